@@ -1,0 +1,93 @@
+"""Map data as the rest of the code sees it: a patch of a nuPlan map around a pose, in that pose's ego frame.
+
+All geometries are shapely 2 objects in the ego frame of the query pose (rear axle, x forward, y left), metres.
+Ids are GPKG fids as strings (nuPlan's convention); `roadblock_id` of a lane is its `lane_group_fid`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from shapely.geometry import LineString, Polygon
+from shapely.geometry.base import BaseGeometry
+
+# nuPlan GPKG layer names (py123d's NUPLAN_MAP_GPKG_LAYERS, nuplan_map.py).
+LAYER_LANES = "lanes_polygons"
+LAYER_ROADBLOCKS = "lane_groups_polygons"
+LAYER_ROADBLOCK_CONNECTORS = "lane_group_connectors"
+LAYER_LANE_CONNECTORS = "lane_connectors"
+LAYER_LANE_CONNECTOR_POLYGONS = "gen_lane_connectors_scaled_width_polygons"
+LAYER_BASELINE_PATHS = "baseline_paths"
+LAYER_INTERSECTIONS = "intersections"
+LAYER_CROSSWALKS = "crosswalks"
+LAYER_WALKWAYS = "walkways"
+LAYER_CARPARKS = "carpark_areas"
+LAYER_ROAD_SEGMENTS = "road_segments"
+LAYER_GENERIC_DRIVABLE = "generic_drivable_areas"
+LAYER_BOUNDARIES = "boundaries"
+LAYER_STOP_POLYGONS = "stop_polygons"
+LAYER_TRAFFIC_LIGHTS = "traffic_lights"
+LAYER_DUBINS_NODES = "dubins_nodes"
+ALL_LAYERS: tuple[str, ...] = (
+    LAYER_BASELINE_PATHS, LAYER_CARPARKS, LAYER_GENERIC_DRIVABLE, LAYER_DUBINS_NODES, LAYER_LANE_CONNECTORS,
+    LAYER_INTERSECTIONS, LAYER_BOUNDARIES, LAYER_CROSSWALKS, LAYER_LANES, LAYER_ROADBLOCK_CONNECTORS,
+    LAYER_ROADBLOCKS, LAYER_ROAD_SEGMENTS, LAYER_STOP_POLYGONS, LAYER_TRAFFIC_LIGHTS, LAYER_WALKWAYS,
+    LAYER_LANE_CONNECTOR_POLYGONS,
+)
+
+
+@dataclass(frozen=True)
+class LaneElement:
+    """A lane or a lane connector.
+
+    Attributes:
+        id: fid of the lane (`lanes_polygons`) or connector (`lane_connectors`).
+        roadblock_id: the lane's `lane_group_fid`, or the connector's `lane_group_connector_fid`.
+        polygon: the lane area (connectors: `gen_lane_connectors_scaled_width_polygons`).
+        baseline: the centerline from `baseline_paths`, in driving direction.
+        is_connector: True for lane connectors (inside junctions).
+        entry_lane_id / exit_lane_id: for connectors, the lanes they join ("" for lanes).
+        speed_limit_mps: may be NaN.
+    """
+
+    id: str
+    roadblock_id: str
+    polygon: Polygon
+    baseline: LineString
+    is_connector: bool = False
+    entry_lane_id: str = ""
+    exit_lane_id: str = ""
+    speed_limit_mps: float = float("nan")
+
+
+@dataclass(frozen=True)
+class MapPatch:
+    """Map objects whose geometry intersects the box pose ± radius, in the ego frame of that pose.
+
+    Attributes:
+        location: the map location (city).
+        radius: half side of the query box, metres.
+        roadblocks: fid -> roadblock polygon (`lane_groups_polygons`).
+        roadblock_connectors: fid -> polygon (`lane_group_connectors`).
+        intersections / carparks / crosswalks / walkways: fid -> polygon.
+        lanes: the lanes and lane connectors, with baselines.
+        drivable_area: PDM's drivable area = union(roadblocks, intersections, carparks) (not roadblock connectors).
+        route_roadblock_ids: the ids asked for as route, in route order, that are present in this patch.
+    """
+
+    location: str
+    radius: float
+    roadblocks: dict[str, Polygon] = field(default_factory=dict)
+    roadblock_connectors: dict[str, Polygon] = field(default_factory=dict)
+    intersections: dict[str, Polygon] = field(default_factory=dict)
+    carparks: dict[str, Polygon] = field(default_factory=dict)
+    crosswalks: dict[str, Polygon] = field(default_factory=dict)
+    walkways: dict[str, Polygon] = field(default_factory=dict)
+    lanes: tuple[LaneElement, ...] = ()
+    drivable_area: BaseGeometry | None = None
+    route_roadblock_ids: tuple[str, ...] = ()
+
+    def route_lanes(self) -> list[LaneElement]:
+        """Lanes and connectors whose roadblock is on the route."""
+        route = set(self.route_roadblock_ids)
+        return [lane for lane in self.lanes if lane.roadblock_id in route]

@@ -1,0 +1,3 @@
+from goalflow_viz.cli import main
+
+main()

@@ -1,0 +1,53 @@
+"""The Typer app: parse, resolve the data source, call the library, map domain errors to exit codes.
+
+Each command lives in its own module and registers itself here; this module owns error handling only.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from goalflow_core.errors import GoalflowError
+
+app = typer.Typer(
+    name="goalflow-viz",
+    help="Interactive visual debugger for the GoalFlow planner on NAVSIM/OpenScene scenes.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _register_commands() -> None:
+    from goalflow_viz import cmd_list
+
+    cmd_list.register(app)
+
+
+_register_commands()
+
+
+def main() -> None:
+    """Console entry point: run the app; a GoalflowError becomes one line on stderr and its exit code."""
+    try:
+        app(standalone_mode=False)
+    except GoalflowError as err:
+        typer.echo(f"error: {err}", err=True)
+        sys.exit(err.exit_code)
+    except typer.Abort:
+        typer.echo("aborted", err=True)
+        sys.exit(130)
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
+    except typer.Exit as exc:
+        sys.exit(exc.exit_code)
+    except Exception as exc:  # click usage errors arrive as click.exceptions.UsageError
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            exc.show()
+            sys.exit(exc.exit_code)
+        raise
