@@ -170,10 +170,10 @@ def lidar_histogram(points: np.ndarray, cfg: FeatureConfig) -> np.ndarray:
     if points.ndim != 2 or points.shape[1] < 3:
         raise ValueError(f"points must be (N, >=3) [x, y, z, ...], got shape {points.shape}")
     z = points[:, 2]
-    points = points[z < cfg.max_height_lidar]
-    above = points[points[:, 2] > cfg.lidar_split_height]
+    # Official: drop z >= max_height, then keep z > split_height; one combined mask selects the same points.
+    above_xy = points[(z < cfg.max_height_lidar) & (z > cfg.lidar_split_height), :2]
     edges = cfg.lidar_bin_edges()
-    hist = np.histogramdd(above[:, :2], bins=(edges, edges))[0]
+    hist = np.histogramdd(above_xy, bins=(edges, edges))[0]
     hist[hist > cfg.hist_max_per_pixel] = cfg.hist_max_per_pixel
     return (hist / cfg.hist_max_per_pixel)[None].astype(np.float32)
 
