@@ -1,0 +1,235 @@
+"""Token index of a split: per-log frame summaries built once from the log pickles, cached on disk.
+
+NAVSIM unpickles every log to list tokens (navsim_format.md §2.1.6). Here each pickle is unpickled once; its summary
+(per frame: token, timestamp, has-route flag, driving command, ego speed) goes to a JSON cache keyed by the
+pickle's size and mtime, so a later start reads only the JSON for unchanged logs. Sensor files are never touched.
+
+Cache location: `<navsim_logs>/.goalflow_index/<split>.json` when that folder is writable, otherwise
+`$XDG_CACHE_HOME/goalflow-viz/index/<hash of the split path>.json` (~/.cache when XDG_CACHE_HOME is unset).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import pickle
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from goalflow_core.data.fileio import atomic_write_bytes
+from goalflow_core.data.types import NAVSIM_INTERVAL_US
+from goalflow_core.errors import CorruptLogError, MissingFileError
+
+INDEX_VERSION = 1
+# Real nuPlan lidar_pc timestamps jitter by a few ms around 20 Hz, so keyframe deltas are not exactly 500 000 us;
+# a dropped frame shows up as >= 1 s. Anything more than one 20 Hz sweep (50 ms) off 0.5 s counts as a gap.
+TIME_GAP_TOLERANCE_US = 50_000
+
+MAP_LOCATION_ALIASES = {"las_vegas": "us-nv-las-vegas-strip"}
+
+
+def canonical_map_location(name: str) -> str:
+    """nuPlan map location of a log's `map_location` (NavSimScenario maps the alias "las_vegas")."""
+    return MAP_LOCATION_ALIASES.get(name, name)
+
+
+def find_time_gaps(
+    timestamps_us: Sequence[int], tolerance_us: int = TIME_GAP_TOLERANCE_US
+) -> tuple[tuple[int, int], ...]:
+    """(i, t[i+1] - t[i]) for every consecutive pair whose delta is not 0.5 s within `tolerance_us` (pure)."""
+    t = np.asarray(timestamps_us, dtype=np.int64)
+    if t.size < 2:
+        return ()
+    deltas = np.diff(t)
+    bad = np.flatnonzero(np.abs(deltas - NAVSIM_INTERVAL_US) > tolerance_us)
+    return tuple((int(i), int(deltas[i])) for i in bad)
+
+
+@dataclass(frozen=True)
+class LogSummary:
+    """Per-frame fields of one log (no sensors), enough to cut and list scenes.
+
+    Attributes:
+        log_name: the pickle stem.
+        map_location: canonical nuPlan location of the log's first frame.
+        tokens: F frame tokens in log order.
+        timestamps_us: (F,) int64 Unix microseconds.
+        has_route: (F,) bool, the frame's roadblock_ids are non-empty.
+        commands: (F,) int64 argmax of the one-hot driving command (3 = unknown).
+        speeds: (F,) float64 ego speed m/s (norm of ego_dynamic_state[:2]).
+    """
+
+    log_name: str
+    map_location: str
+    tokens: tuple[str, ...]
+    timestamps_us: np.ndarray
+    has_route: np.ndarray
+    commands: np.ndarray
+    speeds: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "log_name": self.log_name,
+            "map_location": self.map_location,
+            "tokens": list(self.tokens),
+            "timestamps_us": [int(v) for v in self.timestamps_us],
+            "has_route": [int(v) for v in self.has_route],
+            "commands": [int(v) for v in self.commands],
+            "speeds": [round(float(v), 4) for v in self.speeds],
+        }
+
+    @staticmethod
+    def from_json(content: dict[str, Any]) -> LogSummary:
+        return LogSummary(
+            log_name=str(content["log_name"]),
+            map_location=str(content["map_location"]),
+            tokens=tuple(content["tokens"]),
+            timestamps_us=np.asarray(content["timestamps_us"], dtype=np.int64),
+            has_route=np.asarray(content["has_route"], dtype=bool),
+            commands=np.asarray(content["commands"], dtype=np.int64),
+            speeds=np.asarray(content["speeds"], dtype=np.float64),
+        )
+
+
+def load_log_pickle(path: Path) -> list[dict[str, Any]]:
+    """The frame dicts of one OpenScene log. MissingFileError / CorruptLogError naming `path`."""
+    path = Path(path)
+    try:
+        with path.open("rb") as handle:
+            frames = pickle.load(handle)
+    except FileNotFoundError as exc:
+        raise MissingFileError(f"log {path} does not exist") from exc
+    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, IndexError, ValueError, TypeError) as exc:
+        raise CorruptLogError(f"log {path} could not be unpickled ({type(exc).__name__}); re-download it") from exc
+    if not isinstance(frames, list) or not all(isinstance(f, dict) for f in frames):
+        raise CorruptLogError(f"log {path} does not hold a list of frame dicts (got {type(frames).__name__})")
+    return frames
+
+
+def summarize_log(frames: Sequence[dict[str, Any]], log_name: str, source: str = "<log>") -> LogSummary:
+    """The LogSummary of unpickled frame dicts (pure). CorruptLogError names the first missing key."""
+    try:
+        tokens = tuple(str(f["token"]) for f in frames)
+        timestamps = np.array([int(f["timestamp"]) for f in frames], dtype=np.int64)
+        has_route = np.array([len(f.get("roadblock_ids") or []) > 0 for f in frames], dtype=bool)
+        commands = np.array(
+            [_command_index(f.get("driving_command")) for f in frames], dtype=np.int64
+        )
+        speeds = np.array(
+            [float(np.hypot(*np.asarray(f["ego_dynamic_state"], dtype=np.float64)[:2])) for f in frames],
+            dtype=np.float64,
+        )
+        location = canonical_map_location(str(frames[0]["map_location"])) if frames else ""
+    except KeyError as exc:
+        raise CorruptLogError(f"log {source}: a frame lacks key {exc}; not an OpenScene log") from exc
+    return LogSummary(log_name, location, tokens, timestamps, has_route, commands, speeds)
+
+
+def _command_index(one_hot: Any) -> int:
+    if one_hot is None:
+        return 3
+    arr = np.asarray(one_hot).reshape(-1)
+    return int(np.argmax(arr)) if arr.size == 4 and arr.max() > 0 else 3
+
+
+def default_index_cache_path(log_dir: Path) -> Path:
+    """Where the index of `log_dir` (= navsim_logs/<split>) is cached; see the module docstring."""
+    log_dir = Path(log_dir)
+    local = log_dir.parent / ".goalflow_index"
+    if os.access(local if local.exists() else log_dir.parent, os.W_OK):
+        return local / f"{log_dir.name}.json"
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "goalflow-viz" / "index"
+    digest = hashlib.sha1(str(log_dir.resolve()).encode("utf-8")).hexdigest()[:16]
+    return base / f"{log_dir.name}-{digest}.json"
+
+
+@dataclass
+class IndexBuildStats:
+    """How an index was built: which logs were unpickled and which came from the cache."""
+
+    unpickled: list[str] = field(default_factory=list)
+    from_cache: list[str] = field(default_factory=list)
+    cache_path: Path | None = None
+    cache_written: bool = False
+
+
+@dataclass(frozen=True)
+class SplitIndex:
+    """Summaries of every log of a split, in sorted log-name order."""
+
+    log_dir: Path
+    logs: dict[str, LogSummary]
+    stats: IndexBuildStats
+
+    @property
+    def num_frames(self) -> int:
+        return sum(len(s) for s in self.logs.values())
+
+
+def _file_key(path: Path) -> dict[str, int]:
+    st = path.stat()
+    return {"size": int(st.st_size), "mtime_ns": int(st.st_mtime_ns)}
+
+
+def _read_cache(cache_path: Path) -> dict[str, Any]:
+    try:
+        content = json.loads(cache_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(content, dict) or content.get("version") != INDEX_VERSION:
+        return {}
+    logs = content.get("logs")
+    return logs if isinstance(logs, dict) else {}
+
+
+def build_split_index(log_dir: Path, cache_path: Path | None = None, use_cache: bool = True) -> SplitIndex:
+    """Index every `*.pkl` of `log_dir`, reusing cached summaries of pickles whose size and mtime are unchanged.
+
+    Args:
+        log_dir: navsim_logs/<split>.
+        cache_path: the JSON cache (default `default_index_cache_path(log_dir)`).
+        use_cache: False -> unpickle every log and write nothing.
+    """
+    log_dir = Path(log_dir)
+    stats = IndexBuildStats()
+    cache_path = (cache_path or default_index_cache_path(log_dir)) if use_cache else None
+    stats.cache_path = cache_path
+    cached = _read_cache(cache_path) if cache_path is not None else {}
+    logs: dict[str, LogSummary] = {}
+    new_cache: dict[str, Any] = {}
+    changed = False
+    for pkl in sorted(log_dir.glob("*.pkl")):
+        name = pkl.stem
+        key = _file_key(pkl)
+        entry = cached.get(name)
+        if entry is not None and entry.get("key") == key:
+            try:
+                logs[name] = LogSummary.from_json(entry["summary"])
+                new_cache[name] = entry
+                stats.from_cache.append(name)
+                continue
+            except (KeyError, TypeError, ValueError):
+                pass  # a damaged entry is rebuilt from the pickle
+        summary = summarize_log(load_log_pickle(pkl), name, str(pkl))
+        logs[name] = summary
+        new_cache[name] = {"key": key, "summary": summary.to_json()}
+        stats.unpickled.append(name)
+        changed = True
+    if set(cached) != set(new_cache):
+        changed = True
+    if cache_path is not None and changed:
+        payload = json.dumps({"version": INDEX_VERSION, "log_dir": str(log_dir.resolve()), "logs": new_cache})
+        try:
+            atomic_write_bytes(cache_path, payload.encode("utf-8"))
+            stats.cache_written = True
+        except OSError:
+            stats.cache_written = False  # a read-only location only costs the next start a rebuild
+    return SplitIndex(log_dir, logs, stats)
