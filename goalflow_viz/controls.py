@@ -1,0 +1,427 @@
+"""Viser GUI controllers: plan parameters, goal override, scene navigation, actions and the status panel.
+
+Controllers own widgets and no geometry (the 3D preview lives in `preview.py`). Every callback only reads widgets,
+validates, and calls `RequestGate.request`; the gate turns that into one latest-wins request for the worker
+(`replan_worker.py`). Nothing here plans, sleeps or renders. Viser does not validate programmatic assignments
+(`handle.value = 5.0` on a 0..0.5 slider is accepted), so every callback clamps or refuses, writes the fixed value
+back, and shows a message.
+
+Frames: the goal override, ground clicks and the goal handle are in the current ego frame (x forward, y left, m);
+the Viser world is that frame with +z up.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import viser
+
+from goalflow_core.model.types import GoalSource, PlanParams, PlanResult
+
+GOAL_OVERRIDE_LIMIT_M = 100.0  # |x|, |y| of a user goal; the vocabulary spans well inside this
+
+
+@dataclass(frozen=True)
+class NumericSpec:
+    """One numeric PlanParams field as a widget: its range, step and whether it is an integer."""
+
+    field: str
+    label: str
+    low: float
+    high: float
+    step: float
+    integer: bool = False
+    hint: str = ""
+    slider: bool = True  # False: a number box (ranges too wide for a slider)
+
+
+NUMERIC_SPECS: tuple[NumericSpec, ...] = (
+    NumericSpec("sigma", "noise sigma", 0.0, 0.5, 0.01, hint="start-noise scale (test_scale)"),
+    NumericSpec("steps", "steps T", 1, 50, 1, integer=True, hint="Euler steps of the flow"),
+    NumericSpec("samples", "samples M", 1, 512, 1, integer=True, hint="trajectories sampled per plan"),
+    NumericSpec("seed", "seed", 0, 2**31 - 1, 1, integer=True, slider=False, hint="start-noise seed"),
+    NumericSpec("alpha", "schedule alpha", 0.1, 10.0, 0.1, hint="time-schedule shift"),
+    NumericSpec("top_k", "goal top-k", 1, 256, 1, integer=True, hint="vocabulary points averaged into the goal"),
+    NumericSpec("distance_weight", "w distance", 0.0, 10.0, 0.05, hint="weight of log softmax(im)"),
+    NumericSpec("dac_weight", "w DAC", 0.0, 10.0, 0.1, hint="weight of log sigmoid(dac) (theta)"),
+    NumericSpec("progress_weight", "w progress", 0.0, 5.0, 0.05, hint="goal progress bonus (ep_point_weight)"),
+    NumericSpec("scorer_lambda", "scorer lambda", 0.0, 1.0, 0.05, hint="progress share of the trajectory score"),
+    NumericSpec("shadow_threshold", "shadow threshold", 0.0, 5.0, 0.05, hint="cond_threshold; <= 0 blends"),
+)
+BOOL_FIELDS: tuple[tuple[str, str], ...] = (("shadow", "shadow trajectory"), ("keep_denoise_steps", "keep x_t steps"))
+GOAL_SOURCE_OPTIONS: tuple[str, ...] = tuple(source.value for source in GoalSource)
+
+
+# -- pure validation and geometry -------------------------------------------------------------------------------
+
+
+def clamp_numeric(spec: NumericSpec, value: Any) -> tuple[float | int | None, str | None]:
+    """(accepted value, message). Out of range -> clamped with a message; not a finite number -> (None, message)."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return None, f"{spec.label}: {value!r} is not a number; kept the previous value"
+    if not math.isfinite(number):
+        return None, f"{spec.label}: {value!r} is not finite; kept the previous value"
+    clamped = min(max(number, spec.low), spec.high)
+    if spec.integer:
+        clamped = int(round(clamped))
+    message = None
+    if clamped != number:
+        message = f"{spec.label}: {value!r} is outside [{spec.low:g}, {spec.high:g}]; clamped to {clamped:g}"
+    return (int(clamped) if spec.integer else float(clamped)), message
+
+
+def clamp_goal_xy(value: Any) -> tuple[tuple[float, float] | None, str | None]:
+    """A goal override (x, y) clamped to +-GOAL_OVERRIDE_LIMIT_M; (None, message) when not two finite numbers."""
+    try:
+        x, y = (float(v) for v in value)
+    except (TypeError, ValueError):
+        return None, f"goal override: {value!r} is not an (x, y) pair; kept the previous value"
+    if not (math.isfinite(x) and math.isfinite(y)):
+        return None, f"goal override: {value!r} is not finite; kept the previous value"
+    lim = GOAL_OVERRIDE_LIMIT_M
+    cx, cy = min(max(x, -lim), lim), min(max(y, -lim), lim)
+    message = None if (cx, cy) == (x, y) else f"goal override: ({x:g}, {y:g}) clamped to +-{lim:g} m"
+    return (cx, cy), message
+
+
+def ray_ground_intersection(
+    ray_origin: Sequence[float], ray_direction: Sequence[float], ground_z: float = 0.0
+) -> tuple[float, float] | None:
+    """(x, y) where the ray hits the plane z = ground_z, or None if it is parallel to it or points away."""
+    o = np.asarray(ray_origin, dtype=np.float64)
+    d = np.asarray(ray_direction, dtype=np.float64)
+    if abs(d[2]) < 1e-9:
+        return None
+    t = (ground_z - o[2]) / d[2]
+    if t < 0:
+        return None
+    hit = o + t * d
+    return float(hit[0]), float(hit[1])
+
+
+def snap_to_vocabulary(xy: Sequence[float], vocabulary_xy: np.ndarray) -> tuple[int, tuple[float, float]]:
+    """(index, (x, y)) of the vocabulary point nearest to `xy`. vocabulary_xy: (N, >=2) float, ego frame."""
+    pts = np.asarray(vocabulary_xy, dtype=np.float64)[:, :2]
+    index = int(np.argmin(np.sum((pts - np.asarray(xy, dtype=np.float64)[None, :2]) ** 2, axis=1)))
+    return index, (float(pts[index, 0]), float(pts[index, 1]))
+
+
+# -- the gate between widgets and the worker -------------------------------------------------------------------
+
+
+class RequestGate:
+    """Turns widget events into calls of `submit(reason)`; `batch()` folds several widget writes into one call.
+
+    A batch is per thread: Viser's pool threads handling other clients' events are not held back by it.
+    """
+
+    def __init__(self, submit: Callable[[str], None]) -> None:
+        self._submit = submit
+        self._local = threading.local()
+
+    def request(self, reason: str) -> None:
+        if getattr(self._local, "depth", 0) > 0:
+            return
+        self._submit(reason)
+
+    @contextmanager
+    def batch(self, reason: str) -> Iterator[None]:
+        """Widget writes inside do not request; exactly one request with `reason` is made at the end."""
+        self._local.depth = getattr(self._local, "depth", 0) + 1
+        try:
+            yield
+        finally:
+            self._local.depth -= 1
+        if self._local.depth == 0:
+            self._submit(reason)
+
+    @contextmanager
+    def suppressed(self) -> Iterator[None]:
+        """Widget writes inside make no request at all (reverting a refused value)."""
+        self._local.depth = getattr(self._local, "depth", 0) + 1
+        try:
+            yield
+        finally:
+            self._local.depth -= 1
+
+
+class MessageBoard:
+    """One markdown line for warnings (clamped values, refused tokens, failed plans) visible to every client."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        self._server = server
+        self._markdown = server.gui.add_markdown("")
+        self.last_message = ""
+
+    def show(self, message: str) -> None:
+        self.last_message = message
+        self._markdown.content = f"**note:** {message}" if message else ""
+        for client in self._server.get_clients().values():
+            client.add_notification("goalflow-viz", message, auto_close_seconds=4.0, color="yellow")
+
+    def clear(self) -> None:
+        self.last_message = ""
+        self._markdown.content = ""
+
+
+# -- controllers --------------------------------------------------------------------------------------------------
+
+
+class PlanControls:
+    """Plan-parameter widgets, the goal source, the goal override (input, ground click, draggable handle)."""
+
+    def __init__(
+        self, server: viser.ViserServer, gate: RequestGate, messages: MessageBoard, defaults: PlanParams
+    ) -> None:
+        self._server, self._gate, self._messages = server, gate, messages
+        self._vocabulary_xy: np.ndarray | None = None
+        gui = server.gui
+        self.numeric: dict[str, viser.GuiInputHandle] = {}
+        with gui.add_folder("Plan"):
+            for spec in NUMERIC_SPECS:
+                initial = getattr(defaults, spec.field)
+                if spec.slider:
+                    handle = gui.add_slider(
+                        spec.label, min=spec.low, max=spec.high, step=spec.step, initial_value=initial, hint=spec.hint
+                    )
+                else:
+                    handle = gui.add_number(
+                        spec.label, initial, min=spec.low, max=spec.high, step=spec.step, hint=spec.hint
+                    )
+                handle.on_update(self._numeric_callback(spec, handle))
+                self.numeric[spec.field] = handle
+            self.toggles: dict[str, viser.GuiInputHandle] = {}
+            for field, label in BOOL_FIELDS:
+                toggle = gui.add_checkbox(label, bool(getattr(defaults, field)))
+                toggle.on_update(lambda _e, f=field: self._gate.request(f))
+                self.toggles[field] = toggle
+        with gui.add_folder("Goal"):
+            self.goal_source = gui.add_dropdown(
+                "goal source", GOAL_SOURCE_OPTIONS, initial_value=defaults.goal_source.value
+            )
+            self._last_goal_source = defaults.goal_source.value
+            self.goal_source.on_update(self._on_goal_source_changed)
+            initial_xy = defaults.goal_override_xy or (0.0, 0.0)
+            lim = GOAL_OVERRIDE_LIMIT_M
+            self.goal_xy = gui.add_vector2(
+                "goal override", tuple(initial_xy), min=(-lim, -lim), max=(lim, lim), step=0.1,
+                hint="ego frame (x forward, y left), m; click the ground to set it",
+            )
+            self._last_goal_xy = tuple(float(v) for v in initial_xy)
+            self.goal_xy.on_update(self._on_goal_xy_changed)
+            self.keep_raw_click = gui.add_checkbox(
+                "keep raw click", False, hint="off: a click snaps to the nearest vocabulary point"
+            )
+        self.goal_handle = server.scene.add_transform_controls(
+            "/controls/goal_handle", scale=2.0, disable_rotations=True, active_axes=(True, True, False),
+            position=(float(initial_xy[0]), float(initial_xy[1]), 0.0),
+        )
+        self.goal_handle.on_update(self._on_goal_handle_moved)
+        server.scene.on_click()(self._on_scene_click)
+        self._last_numeric = {spec.field: getattr(defaults, spec.field) for spec in NUMERIC_SPECS}
+
+    # -- reading and writing the whole state
+
+    def params(self) -> PlanParams:
+        """The PlanParams the widgets show now."""
+        values: dict[str, Any] = {}
+        for spec in NUMERIC_SPECS:
+            raw = self.numeric[spec.field].value
+            values[spec.field] = int(round(raw)) if spec.integer else float(raw)
+        for field, toggle in self.toggles.items():
+            values[field] = bool(toggle.value)
+        x, y = self.goal_xy.value
+        return PlanParams(
+            goal_source=GoalSource(self.goal_source.value), goal_override_xy=(float(x), float(y)), **values
+        )
+
+    def apply(self, params: PlanParams, reason: str) -> None:
+        """Show `params` in every widget, then request once."""
+        with self._gate.batch(reason):
+            for spec in NUMERIC_SPECS:
+                self.numeric[spec.field].value = getattr(params, spec.field)
+            for field, toggle in self.toggles.items():
+                toggle.value = bool(getattr(params, field))
+            self.goal_source.value = params.goal_source.value
+            if params.goal_override_xy is not None:
+                self.goal_xy.value = tuple(float(v) for v in params.goal_override_xy)
+
+    def set_vocabulary(self, vocabulary_xy: np.ndarray | None) -> None:
+        """The current scene's vocabulary (N, >=2) for click snapping, or None when the scene has none."""
+        self._vocabulary_xy = None if vocabulary_xy is None else np.asarray(vocabulary_xy)[:, :2].copy()
+
+    def set_goal_override(self, xy: Sequence[float], *, snap: bool, reason: str) -> tuple[float, float]:
+        """Switch the goal source to override at `xy` (snapped to the vocabulary if asked); one request."""
+        target = (float(xy[0]), float(xy[1]))
+        if snap and self._vocabulary_xy is not None and len(self._vocabulary_xy):
+            _, target = snap_to_vocabulary(target, self._vocabulary_xy)
+        clamped, message = clamp_goal_xy(target)
+        assert clamped is not None
+        if message:
+            self._messages.show(message)
+        with self._gate.batch(reason):
+            self.goal_xy.value = clamped
+            self.goal_source.value = GoalSource.OVERRIDE.value
+        return clamped
+
+    def show_goal(self, goal_xy: np.ndarray | None) -> None:
+        """Park the draggable handle on the goal a plan used (no request)."""
+        if goal_xy is not None:
+            self.goal_handle.position = (float(goal_xy[0]), float(goal_xy[1]), 0.0)
+
+    # -- callbacks (only validate and request)
+
+    def _numeric_callback(self, spec: NumericSpec, handle: viser.GuiInputHandle) -> Callable[[Any], None]:
+        def on_update(_event: Any) -> None:
+            accepted, message = clamp_numeric(spec, handle.value)
+            if message:
+                self._messages.show(message)
+            if accepted is None:
+                with self._gate.suppressed():  # refused: back to the last valid value, nothing to re-plan
+                    handle.value = self._last_numeric[spec.field]
+                return
+            if accepted != handle.value or type(accepted) is not type(handle.value):
+                handle.value = accepted  # the nested callback sees a valid value and requests
+                return
+            self._last_numeric[spec.field] = accepted
+            self._gate.request(spec.field)
+
+        return on_update
+
+    def _on_goal_source_changed(self, _event: Any) -> None:
+        value = self.goal_source.value
+        if value not in GOAL_SOURCE_OPTIONS:
+            self._messages.show(f"goal source: {value!r} is not one of {', '.join(GOAL_SOURCE_OPTIONS)}; refused")
+            with self._gate.suppressed():
+                self.goal_source.value = self._last_goal_source
+            return
+        self._last_goal_source = value
+        self._gate.request("goal_source")
+
+    def _on_goal_xy_changed(self, _event: Any) -> None:
+        accepted, message = clamp_goal_xy(self.goal_xy.value)
+        if message:
+            self._messages.show(message)
+        if accepted is None:
+            with self._gate.suppressed():
+                self.goal_xy.value = self._last_goal_xy
+            return
+        if accepted != tuple(self.goal_xy.value):
+            self.goal_xy.value = accepted
+            return
+        self._last_goal_xy = accepted
+        self.goal_handle.position = (accepted[0], accepted[1], 0.0)
+        self._gate.request("goal_override")
+
+    def _on_scene_click(self, event: viser.SceneClickEvent) -> None:
+        hit = ray_ground_intersection(event.ray_origin, event.ray_direction)
+        if hit is None:
+            self._messages.show("click: the ray does not reach the ground; click below the horizon")
+            return
+        self.set_goal_override(hit, snap=not self.keep_raw_click.value, reason="ground_click")
+
+    def _on_goal_handle_moved(self, event: Any) -> None:
+        if getattr(event, "phase", "update") == "start":
+            return  # grabbing the handle does not move it
+        x, y, _ = (float(v) for v in self.goal_handle.position)
+        # A drag is continuous: keep the raw point while dragging, the worker's latest-wins slot absorbs the flood.
+        self.set_goal_override((x, y), snap=False, reason="goal_handle")
+
+
+class SceneNavigator:
+    """Previous/next buttons and a token box over a fixed list of scene tokens."""
+
+    def __init__(
+        self, server: viser.ViserServer, gate: RequestGate, messages: MessageBoard, tokens: Sequence[str],
+        initial_token: str,
+    ) -> None:
+        self._gate, self._messages = gate, messages
+        self.tokens = list(tokens)
+        self._index_of = {token: i for i, token in enumerate(self.tokens)}
+        gui = server.gui
+        with gui.add_folder("Scene"):
+            self.token_box = gui.add_text("token", initial_token)
+            with gui.add_folder("browse", expand_by_default=True):
+                self.prev_button = gui.add_button("previous scene", icon=viser.Icon.ARROW_LEFT)
+                self.next_button = gui.add_button("next scene", icon=viser.Icon.ARROW_RIGHT)
+            self.position = gui.add_markdown(self._position_text(initial_token))
+        self._token = initial_token
+        self.token_box.on_update(self._on_token_changed)
+        self.prev_button.on_click(lambda _e: self.step(-1))
+        self.next_button.on_click(lambda _e: self.step(+1))
+
+    @property
+    def token(self) -> str:
+        return self._token
+
+    def step(self, delta: int) -> None:
+        index = self._index_of.get(self._token, 0)
+        if not self.tokens:
+            return
+        self.token_box.value = self.tokens[(index + delta) % len(self.tokens)]
+
+    def _position_text(self, token: str) -> str:
+        index = self._index_of.get(token)
+        return f"scene {index + 1} of {len(self.tokens)}" if index is not None else f"{len(self.tokens)} scenes"
+
+    def _on_token_changed(self, _event: Any) -> None:
+        token = self.token_box.value.strip()
+        if token not in self._index_of:
+            self._messages.show(f"token {token!r} is not in this split; pick one with previous/next")
+            with self._gate.suppressed():
+                self.token_box.value = self._token
+            return
+        if token != self.token_box.value:
+            self.token_box.value = token
+            return
+        self._token = token
+        self.position.content = self._position_text(token)
+        self._gate.request("scene")
+
+
+class ActionButtons:
+    """Re-run, reset to the checkpoint defaults, and save the current state as a downloadable .rrd."""
+
+    def __init__(
+        self, server: viser.ViserServer, gate: RequestGate, plan_controls: PlanControls, defaults: PlanParams,
+        on_save: Callable[[viser.ClientHandle | None], None],
+    ) -> None:
+        gui = server.gui
+        with gui.add_folder("Actions"):
+            self.rerun_button = gui.add_button("re-run", icon=viser.Icon.REFRESH)
+            self.reset_button = gui.add_button("reset to checkpoint defaults", icon=viser.Icon.RESTORE)
+            self.save_button = gui.add_button("save .rrd", icon=viser.Icon.DOWNLOAD)
+        self.rerun_button.on_click(lambda _e: gate.request("re-run"))
+        self.reset_button.on_click(lambda _e: plan_controls.apply(defaults, "reset"))
+        self.save_button.on_click(lambda event: on_save(event.client))
+
+
+class StatusPanel:
+    """Read-only text: the last re-plan's latency, what was output and why, and the output's metrics."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        with server.gui.add_folder("Status"):
+            self.latency = server.gui.add_markdown("latency: -")
+            self.output = server.gui.add_markdown("output: -")
+            self.metrics = server.gui.add_markdown("metrics: -")
+
+    def show_plan(self, replan_index: int, result: PlanResult, latency_ms: Mapping[str, float]) -> None:
+        parts = ", ".join(f"{name} {ms:.1f}" for name, ms in latency_ms.items() if name != "total")
+        self.latency.content = f"re-plan #{replan_index}: **{latency_ms.get('total', 0.0):.1f} ms** ({parts})"
+        which = "shadow" if result.used_shadow else f"chosen (sample {result.chosen_index})"
+        self.output.content = f"output: **{which}**, {result.output_reason}"
+
+    def show_metrics(self, metrics: Mapping[str, float] | None) -> None:
+        if not metrics:
+            self.metrics.content = "metrics: - (needs a map and agents)"
+            return
+        self.metrics.content = "metrics: " + ", ".join(f"{k} {v:.3f}" for k, v in metrics.items())
+

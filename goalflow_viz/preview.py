@@ -1,0 +1,327 @@
+"""The light Viser 3D preview: scene elements kept apart from the controllers (`controls.py`).
+
+Each element owns its scene nodes behind one contract: `name`, `applies(context)` (register only if the data
+exists), `create(server, context)` once per scene, `update(result, params)` on every re-plan, `remove()`. The
+`PreviewManager` isolates failures: one broken element is reported, the others keep drawing. All geometry is in
+the current ego frame (x forward, y left, z up, metres), which is also the Viser world frame.
+
+Viser point clouds are not clickable, so goal picking goes through the ground-plane click in `controls.py`.
+"""
+
+from __future__ import annotations
+
+import traceback
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+import viser
+from shapely.geometry.base import BaseGeometry
+
+from goalflow_core.geometry import box_corners_2d, ego_corners
+from goalflow_core.model.types import GoalScores, PlanParams, PlanResult
+
+# 5-stop viridis, enough for a preview; Rerun gets its own colours from rerun_log.
+_VIRIDIS = np.array(
+    [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], dtype=np.float64
+)
+SAMPLE_COLOR = (90, 140, 255)
+CHOSEN_COLOR = (255, 40, 40)
+SHADOW_COLOR = (255, 170, 0)
+AGENT_COLOR = (230, 230, 230)
+EGO_COLOR = (60, 220, 120)
+DRIVABLE_COLOR = (70, 70, 80)
+
+
+# -- pure helpers ------------------------------------------------------------------------------------------------
+
+
+def score_colors(scores: np.ndarray) -> np.ndarray:
+    """(N,) float scores -> (N, 3) uint8 viridis colours, min-max normalised (non-finite -> the lowest colour)."""
+    s = np.asarray(scores, dtype=np.float64)
+    finite = np.isfinite(s)
+    if not finite.any():
+        return np.repeat(_VIRIDIS[:1].astype(np.uint8), len(s), axis=0)
+    lo, hi = s[finite].min(), s[finite].max()
+    t = np.where(finite, (s - lo) / (hi - lo) if hi > lo else 0.5, 0.0)
+    pos = t * (len(_VIRIDIS) - 1)
+    i0 = np.clip(np.floor(pos).astype(int), 0, len(_VIRIDIS) - 2)
+    frac = (pos - i0)[:, None]
+    return np.round(_VIRIDIS[i0] * (1 - frac) + _VIRIDIS[i0 + 1] * frac).astype(np.uint8)
+
+
+def minmax(values: np.ndarray) -> np.ndarray:
+    """(v - min) / (max - min) over the last axis; zeros when constant (the official MT:129-132 helper)."""
+    v = np.asarray(values, dtype=np.float64)
+    span = v.max(axis=-1, keepdims=True) - v.min(axis=-1, keepdims=True)
+    return np.where(span > 0, (v - v.min(axis=-1, keepdims=True)) / np.where(span > 0, span, 1.0), 0.0)
+
+
+def goal_final_score(scores: GoalScores, params: PlanParams) -> np.ndarray:
+    """(N,) float64 final goal score with the slider weights: w1 dist + w2 dac + wp minmax(||g_xy||)."""
+    final = params.distance_weight * scores.distance_score.astype(np.float64)
+    final = final + params.dac_weight * scores.dac_score.astype(np.float64)
+    if params.progress_weight > 0:
+        final = final + params.progress_weight * minmax(np.linalg.norm(scores.vocabulary[:, :2], axis=1))
+    return final
+
+
+def trajectory_segments(poses: np.ndarray, z: float) -> np.ndarray:
+    """(M, P, >=2) or (P, >=2) poses -> (M * P, 2, 3) float32 segments, each strip starting at the ego origin."""
+    p = np.asarray(poses, dtype=np.float32)
+    if p.ndim == 2:
+        p = p[None]
+    xy = np.concatenate([np.zeros((p.shape[0], 1, 2), np.float32), p[:, :, :2]], axis=1)  # (M, P+1, 2)
+    pts = np.concatenate([xy, np.full(xy.shape[:2] + (1,), z, np.float32)], axis=2)  # (M, P+1, 3)
+    return np.stack([pts[:, :-1], pts[:, 1:]], axis=2).reshape(-1, 2, 3)
+
+
+def outline_segments(corners: np.ndarray, z: float) -> np.ndarray:
+    """(A, K, 2) closed polygons -> (A * K, 2, 3) float32 edge segments at height z."""
+    c = np.asarray(corners, dtype=np.float32)
+    nxt = np.roll(c, -1, axis=1)
+    seg = np.stack([c, nxt], axis=2)  # (A, K, 2, 2)
+    return np.concatenate([seg, np.full(seg.shape[:3] + (1,), z, np.float32)], axis=3).reshape(-1, 2, 3)
+
+
+def drivable_triangles(geometry: BaseGeometry | None) -> np.ndarray:
+    """(T, 3, 2) float64 triangles covering a (multi)polygon, via shapely's constrained Delaunay; empty if None."""
+    if geometry is None or geometry.is_empty:
+        return np.zeros((0, 3, 2))
+    tris = shapely.constrained_delaunay_triangles(geometry)
+    coords = [np.asarray(t.exterior.coords)[:3, :2] for t in getattr(tris, "geoms", [])]
+    return np.stack(coords) if coords else np.zeros((0, 3, 2))
+
+
+@dataclass(frozen=True)
+class PreviewContext:
+    """What the preview needs of one scene, built once per scene after `encode`.
+
+    Attributes:
+        token: the scene token.
+        drivable_triangles: (T, 3, 2) float64 drivable-area triangles, ego frame; empty without a map.
+        agent_boxes: (A, 7) float64 [x, y, z, length, width, height, yaw], ego frame (ground truth or predicted).
+        goal_scores: the scene's goal scores (vocabulary (N, 3) float32 ego frame), or None.
+    """
+
+    token: str
+    drivable_triangles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 2)))
+    agent_boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
+    goal_scores: GoalScores | None = None
+
+
+# -- elements ------------------------------------------------------------------------------------------------------
+
+
+class PreviewElement(ABC):
+    """One kind of scene geometry; owns its Viser nodes."""
+
+    name: str = ""
+
+    @staticmethod
+    def applies(context: PreviewContext) -> bool:
+        """Whether the scene has this element's data (checked once per scene)."""
+        return True
+
+    @abstractmethod
+    def create(self, server: viser.ViserServer, context: PreviewContext) -> None:
+        """Add the nodes; runs once per scene load."""
+
+    def update(self, result: PlanResult, params: PlanParams) -> None:  # noqa: B027 - optional hook
+        """Refresh from a plan; runs on every re-plan (static elements keep the default no-op)."""
+
+    @abstractmethod
+    def remove(self) -> None:
+        """Remove the nodes; runs before the next scene is created and at shutdown."""
+
+
+class DrivableAreaElement(PreviewElement):
+    """The drivable area as a flat grey mesh slightly below the ground."""
+
+    name = "drivable_area"
+
+    def __init__(self) -> None:
+        self.handle: viser.MeshHandle | None = None
+
+    @staticmethod
+    def applies(context: PreviewContext) -> bool:
+        return len(context.drivable_triangles) > 0
+
+    def create(self, server: viser.ViserServer, context: PreviewContext) -> None:
+        tris = context.drivable_triangles
+        vertices = np.concatenate([tris.reshape(-1, 2), np.full((tris.size // 2, 1), -0.05)], axis=1)
+        faces = np.arange(len(vertices), dtype=np.uint32).reshape(-1, 3)
+        self.handle = server.scene.add_mesh_simple(
+            f"/preview/{self.name}", vertices.astype(np.float32), faces, color=DRIVABLE_COLOR, side="double",
+            flat_shading=True,
+        )
+
+    def remove(self) -> None:
+        if self.handle is not None:
+            self.handle.remove()
+            self.handle = None
+
+
+class AgentsElement(PreviewElement):
+    """Agent footprints (one batched line-segment node) and the ego footprint."""
+
+    name = "agents"
+
+    def __init__(self) -> None:
+        self.handles: list[viser.SceneNodeHandle] = []
+
+    def create(self, server: viser.ViserServer, context: PreviewContext) -> None:
+        ego = ego_corners(np.zeros((1, 3)))  # (1, 4, 2)
+        self.handles.append(
+            server.scene.add_line_segments(
+                "/preview/ego", outline_segments(ego, 0.05), colors=EGO_COLOR, thickness=3.0, thickness_units="screen"
+            )
+        )
+        if len(context.agent_boxes):
+            corners = box_corners_2d(context.agent_boxes)  # (A, 4, 2)
+            self.handles.append(
+                server.scene.add_line_segments(
+                    f"/preview/{self.name}", outline_segments(corners, 0.05), colors=AGENT_COLOR, thickness=2.0,
+                    thickness_units="screen",
+                )
+            )
+
+    def remove(self) -> None:
+        for handle in self.handles:
+            handle.remove()
+        self.handles = []
+
+
+class VocabularyElement(PreviewElement):
+    """The goal vocabulary as one point cloud, coloured by the final score under the current weights."""
+
+    name = "vocabulary"
+
+    def __init__(self) -> None:
+        self.handle: viser.PointCloudHandle | None = None
+        self.scores: GoalScores | None = None
+        self._weights: tuple[float, float, float] | None = None
+
+    @staticmethod
+    def applies(context: PreviewContext) -> bool:
+        return context.goal_scores is not None
+
+    def create(self, server: viser.ViserServer, context: PreviewContext) -> None:
+        assert context.goal_scores is not None
+        self.scores = context.goal_scores
+        vocab = self.scores.vocabulary
+        points = np.concatenate([vocab[:, :2], np.zeros((len(vocab), 1))], axis=1).astype(np.float32)
+        self.handle = server.scene.add_point_cloud(
+            f"/preview/{self.name}", points, score_colors(self.scores.final_score), point_size=0.25,
+            precision="float32", point_shape="circle",
+        )
+
+    def update(self, result: PlanResult, params: PlanParams) -> None:
+        assert self.handle is not None and self.scores is not None
+        weights = (params.distance_weight, params.dac_weight, params.progress_weight)
+        if weights != self._weights:  # colours only change with the score weights
+            self.handle.colors = score_colors(goal_final_score(self.scores, params))
+            self._weights = weights
+
+    def remove(self) -> None:
+        if self.handle is not None:
+            self.handle.remove()
+            self.handle = None
+
+
+class TrajectoriesElement(PreviewElement):
+    """Samples (thin blue), the scorer's chosen one (red), the shadow (orange, hidden when off) and the goal."""
+
+    name = "trajectories"
+
+    def __init__(self) -> None:
+        self.samples: viser.LineSegmentsHandle | None = None
+        self.chosen: viser.LineSegmentsHandle | None = None
+        self.shadow: viser.LineSegmentsHandle | None = None
+        self.goal: viser.IcosphereHandle | None = None
+        self._server: viser.ViserServer | None = None
+
+    def create(self, server: viser.ViserServer, context: PreviewContext) -> None:
+        self._server = server
+
+    def _lines(self, current: viser.LineSegmentsHandle | None, path: str, segments: np.ndarray,
+               color: tuple[int, int, int], thickness: float) -> viser.LineSegmentsHandle:
+        if current is not None and current.points.shape == segments.shape:
+            current.points = segments
+            current.visible = True
+            return current
+        if current is not None:  # a new sample count: viser needs colours of the same length, so rebuild
+            current.remove()
+        assert self._server is not None
+        return self._server.scene.add_line_segments(
+            path, segments, colors=color, thickness=thickness, thickness_units="screen"
+        )
+
+    def update(self, result: PlanResult, params: PlanParams) -> None:
+        base = f"/preview/{self.name}"
+        self.samples = self._lines(self.samples, f"{base}/samples", trajectory_segments(result.samples, 0.1),
+                                   SAMPLE_COLOR, 1.0)
+        self.chosen = self._lines(self.chosen, f"{base}/chosen", trajectory_segments(result.chosen, 0.2),
+                                  CHOSEN_COLOR, 4.0)
+        if result.shadow is not None:
+            self.shadow = self._lines(self.shadow, f"{base}/shadow", trajectory_segments(result.shadow, 0.25),
+                                      SHADOW_COLOR, 3.0)
+        elif self.shadow is not None:
+            self.shadow.visible = False
+        if result.goal_xy is not None:
+            assert self._server is not None
+            if self.goal is None:
+                self.goal = self._server.scene.add_icosphere(f"{base}/goal", radius=0.6, color=CHOSEN_COLOR)
+            self.goal.position = (float(result.goal_xy[0]), float(result.goal_xy[1]), 0.3)
+            self.goal.visible = True
+        elif self.goal is not None:
+            self.goal.visible = False
+
+    def remove(self) -> None:
+        for handle in (self.samples, self.chosen, self.shadow, self.goal):
+            if handle is not None:
+                handle.remove()
+        self.samples = self.chosen = self.shadow = self.goal = None
+
+
+def default_elements() -> list[PreviewElement]:
+    return [DrivableAreaElement(), AgentsElement(), VocabularyElement(), TrajectoriesElement()]
+
+
+class PreviewManager:
+    """The ordered registry of preview elements for the current scene; failures are reported, not fatal."""
+
+    def __init__(self, server: viser.ViserServer, elements: Sequence[PreviewElement] | None = None) -> None:
+        self._server = server
+        self._candidates = list(elements) if elements is not None else default_elements()
+        self.active: list[PreviewElement] = []
+        self.errors: list[str] = []
+
+    def set_scene(self, context: PreviewContext) -> None:
+        """Remove the previous scene's nodes and create the elements whose data this scene has."""
+        self.clear()
+        with self._server.atomic():
+            for element in self._candidates:
+                if element.applies(context) and self._guard(element, "create", element.create, self._server, context):
+                    self.active.append(element)
+
+    def update(self, result: PlanResult, params: PlanParams) -> None:
+        with self._server.atomic():
+            for element in self.active:
+                self._guard(element, "update", element.update, result, params)
+
+    def clear(self) -> None:
+        for element in self.active:
+            self._guard(element, "remove", element.remove)
+        self.active = []
+
+    def _guard(self, element: PreviewElement, stage: str, fn: Callable[..., None], *args: object) -> bool:
+        try:
+            fn(*args)
+            return True
+        except Exception as exc:  # one modality failing must not take the preview down
+            self.errors.append(f"preview {element.name} {stage}: {type(exc).__name__}: {exc}")
+            traceback.print_exc()
+            return False

@@ -1,0 +1,152 @@
+"""Preview elements on a real Viser server: create, update from a plan, remove; pure geometry/colour helpers."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import viser
+from shapely.geometry import box
+
+from goalflow_core.model.types import GoalScores, PlanParams, PlanResult
+from goalflow_viz.preview import (
+    AgentsElement,
+    DrivableAreaElement,
+    PreviewContext,
+    PreviewElement,
+    PreviewManager,
+    TrajectoriesElement,
+    VocabularyElement,
+    drivable_triangles,
+    goal_final_score,
+    outline_segments,
+    score_colors,
+    trajectory_segments,
+)
+from tests.viz.scene_fixture import make_encoding, make_plan_result
+
+
+@pytest.fixture
+def server() -> Iterator[viser.ViserServer]:
+    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture
+def context() -> PreviewContext:
+    encoding = make_encoding("tok", vocabulary_size=64)
+    boxes = np.array([[10.0, 3.5, 0.8, 4.5, 2.0, 1.6, 0.0], [20.0, -3.5, 0.8, 4.5, 2.0, 1.6, np.pi / 2]])
+    return PreviewContext("tok", drivable_triangles(box(-20, -7, 60, 7)), boxes, encoding.goal_scores)
+
+
+def _exists(server: viser.ViserServer, name: str) -> bool:
+    return server.scene.get_handle_by_name(name) is not None
+
+
+def test_drivable_area_mesh_covers_the_polygon(server: viser.ViserServer, context: PreviewContext) -> None:
+    tris = context.drivable_triangles
+    a, b = tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
+    area = 0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).sum()
+    assert area == pytest.approx(80 * 14)
+    element = DrivableAreaElement()
+    assert element.applies(context) and not element.applies(PreviewContext("empty"))
+    element.create(server, context)
+    assert element.handle is not None and element.handle.vertices.shape == (3 * len(tris), 3)
+    element.update(make_plan_result(), PlanParams())
+    element.remove()
+    assert not _exists(server, "/preview/drivable_area")
+
+
+def test_agents_outline_every_box_and_the_ego(server: viser.ViserServer, context: PreviewContext) -> None:
+    element = AgentsElement()
+    element.create(server, context)
+    ego, agents = element.handles
+    assert agents.points.shape == (2 * 4, 2, 3)  # 2 boxes x 4 edges
+    assert ego.points.shape == (4, 2, 3)
+    # the second box is rotated 90 degrees: its 4.5 m side runs along y
+    ys = agents.points[4:, :, 1]
+    assert ys.max() - ys.min() == pytest.approx(4.5, abs=1e-4)
+    element.remove()
+    assert not _exists(server, "/preview/agents") and not _exists(server, "/preview/ego")
+
+
+def test_vocabulary_recolours_only_when_score_weights_change(server: viser.ViserServer,
+                                                            context: PreviewContext) -> None:
+    element = VocabularyElement()
+    element.create(server, context)
+    assert element.handle is not None and element.handle.points.shape == (64, 3)
+    assert element.handle.points.dtype == np.float32  # float16 would quantise goals by centimetres
+    result = make_plan_result()
+    element.update(result, PlanParams())
+    colours_default = element.handle.colors.copy()
+    element.update(result, PlanParams(sigma=0.3))  # not a score weight
+    assert np.array_equal(element.handle.colors, colours_default)
+    element.update(result, PlanParams(distance_weight=5.0, dac_weight=0.0, progress_weight=0.0))
+    expected = score_colors(context.goal_scores.distance_score)
+    assert np.array_equal(element.handle.colors, expected)
+    element.remove()
+    assert not _exists(server, "/preview/vocabulary")
+
+
+def test_trajectories_follow_the_plan_and_hide_the_shadow(server: viser.ViserServer,
+                                                         context: PreviewContext) -> None:
+    element = TrajectoriesElement()
+    element.create(server, context)
+    result = make_plan_result(num_samples=6)
+    element.update(result, result.params)
+    assert element.samples is not None and element.samples.points.shape == (6 * 8, 2, 3)
+    assert element.chosen is not None
+    assert np.allclose(element.chosen.points[-1, 1, :2], result.chosen[-1, :2])
+    assert element.shadow is not None and element.shadow.visible
+    assert element.goal is not None and tuple(element.goal.position[:2]) == pytest.approx((31.0, 0.5))
+    no_shadow = make_plan_result(num_samples=10, shadow=False)
+    no_shadow = dataclasses.replace(no_shadow, goal_xy=None)
+    element.update(no_shadow, no_shadow.params)
+    assert element.samples.points.shape == (10 * 8, 2, 3)  # a new sample count rebuilds the node
+    assert not element.shadow.visible and not element.goal.visible
+    element.remove()
+    assert not _exists(server, "/preview/trajectories/samples")
+
+
+class _Broken(PreviewElement):
+    name = "broken"
+
+    def create(self, server: viser.ViserServer, context: PreviewContext) -> None:
+        pass
+
+    def update(self, result: PlanResult, params: PlanParams) -> None:
+        raise RuntimeError("no data")
+
+    def remove(self) -> None:
+        pass
+
+
+def test_manager_registers_what_exists_and_isolates_failures(server: viser.ViserServer) -> None:
+    trajectories = TrajectoriesElement()
+    manager = PreviewManager(server, [DrivableAreaElement(), VocabularyElement(), _Broken(), trajectories])
+    manager.set_scene(PreviewContext("no_map_no_goals"))
+    assert [e.name for e in manager.active] == ["broken", "trajectories"]
+    manager.update(make_plan_result(), PlanParams())
+    assert manager.errors == ["preview broken update: RuntimeError: no data"]
+    assert trajectories.samples is not None  # the element after the broken one still drew
+    manager.clear()
+    assert manager.active == [] and not _exists(server, "/preview/trajectories/samples")
+
+
+def test_pure_helpers() -> None:
+    colours = score_colors(np.array([0.0, 0.5, 1.0, np.nan]))
+    assert colours.dtype == np.uint8 and colours.shape == (4, 3)
+    assert tuple(colours[0]) == (68, 1, 84) and tuple(colours[2]) == (253, 231, 37)
+    assert tuple(colours[3]) == (68, 1, 84)
+    segs = trajectory_segments(np.array([[1.0, 0.0, 0.0], [2.0, 1.0, 0.0]]), z=0.5)
+    assert np.allclose(segs, [[[0, 0, 0.5], [1, 0, 0.5]], [[1, 0, 0.5], [2, 1, 0.5]]])
+    square = outline_segments(np.array([[[0, 0], [1, 0], [1, 1], [0, 1]]]), z=0.0)
+    assert square.shape == (4, 2, 3) and np.allclose(square[-1, 1], [0, 0, 0])
+    vocab = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]], np.float32)
+    scores = GoalScores(vocab, np.zeros(2, np.float32), np.zeros(2, np.float32), np.array([-1.0, -2.0], np.float32),
+                        np.array([-0.5, -0.1], np.float32), np.zeros(2, np.float32))
+    final = goal_final_score(scores, PlanParams(distance_weight=0.1, dac_weight=4.5, progress_weight=0.5))
+    assert final == pytest.approx([0.1 * -1 + 4.5 * -0.5 + 0.0, 0.1 * -2 + 4.5 * -0.1 + 0.5])
