@@ -8,13 +8,23 @@ poses are (x, y, heading) in metres / radians.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 import torch
 
 
-class GoalSource(str, Enum):
+class ShadowRule(StrEnum):
+    """When the planner replaces its scorer pick by the shadow (goal-free) trajectory."""
+
+    # release code (MT:341-346): ||shadow_end - goal|| / ||shadow_end|| > threshold, endpoints at 4 s
+    CODE_GOAL_DEVIATION = "code_goal_deviation"
+    # paper wording ("the shadow deviates significantly from the main trajectory"), our reading:
+    # ||shadow_end - main_end|| / ||shadow_end|| > threshold
+    PAPER_MAIN_DEVIATION = "paper_main_deviation"
+
+
+class GoalSource(StrEnum):
     """Where the goal point that conditions the planner comes from."""
 
     PREDICTED = "predicted"  # the goal-point scorer's top-k mean (release behaviour)
@@ -109,7 +119,9 @@ class PlanParams:
     progress_weight: float = 0.5  # ep_point_weight: minmax(||g||) goal progress bonus
     scorer_lambda: float = 0.2  # ep_score_weight: score = (1-l)*mm(dist) - l*mm(prog)
     shadow: bool = True  # fusion: run the goal-free shadow pass
-    shadow_threshold: float = 1.0  # cond_threshold on dist(shadow_end, goal) / |shadow_end|
+    shadow_threshold: float = 1.0  # cond_threshold on the shadow rule's deviation; <= 0: blend with beta
+    shadow_rule: ShadowRule = ShadowRule.CODE_GOAL_DEVIATION
+    shadow_blend_beta: float = 0.0  # beta when shadow_threshold <= 0: output = beta*chosen + (1-beta)*shadow
     keep_denoise_steps: bool = False  # return every x_t for scrubbing
 
 
@@ -119,17 +131,20 @@ class PlanResult:
 
     Attributes:
         samples: (M, 8, 3) float32 every sampled trajectory, poses at 0.5..4 s.
-        chosen_index: index into `samples` chosen by the trajectory scorer.
+        chosen_index: index into `samples` chosen by the trajectory scorer, or None when there is no goal to
+            score against (goal source none: `chosen` is then the mean of the samples).
         chosen: (8, 3) float32 the scorer's pick.
         shadow: (8, 3) float32 mean of the goal-free samples, or None when shadow is off.
+        shadow_samples: (M, 8, 3) float32 the goal-free samples (same start noise), or None when shadow is off.
         used_shadow: whether the output is the shadow trajectory.
-        shadow_deviation: ||shadow_end - goal|| / ||shadow_end|| (compared with the threshold), or None.
+        shadow_deviation: the shadow rule's deviation (code rule: ||shadow_end - goal|| / ||shadow_end||) that was
+            compared with the threshold, or None.
         output: (8, 3) float32 the trajectory the planner outputs (chosen or shadow).
         output_reason: one line saying why `output` is what it is.
         goal_xy: (2,) float32 the goal that conditioned the samples, or None (goal source none).
         goal_source: where the goal came from.
         top_k_indices: (k,) int64 vocabulary indices averaged into a predicted goal, else empty.
-        selection_scores: (M,) float32 per-sample score (lower is better; argmin is chosen).
+        selection_scores: (M,) float32 per-sample score (lower is better; argmin is chosen); zeros without a goal.
         denoise_steps: (S+1, M, 8, 3) float32 decoded x_t at each step (x_0 first), or None.
         time_grid: (S+1,) float32 the shifted schedule tau_0..tau_S.
         params: the parameters that produced this result.
@@ -137,9 +152,10 @@ class PlanResult:
     """
 
     samples: np.ndarray
-    chosen_index: int
+    chosen_index: int | None
     chosen: np.ndarray
     shadow: np.ndarray | None
+    shadow_samples: np.ndarray | None
     used_shadow: bool
     shadow_deviation: float | None
     output: np.ndarray

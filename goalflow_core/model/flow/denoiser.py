@@ -1,0 +1,230 @@
+"""The official flow denoiser (MT:86-111, 420-499; diffusion_es.py ParallelAttentionLayer; MHA).
+
+Dimension letters: B rows (scenes x samples), L = 14 tokens (2 condition + 12 trajectory), P = 12, C = 30, D width,
+H heads, Dh = D / H.
+
+Token layout: [F_env (type 0), F_goal (type 2), x_t tokens 0..11 (type 1)].
+
+The release's quirks are reproduced by default, each behind a named `DenoiserConfig` flag:
+- `attention_mask`: the bool mask |i - j| > 1 is *added* (+1.0) to the logits (MHA:395-397), it masks nothing;
+- `rotary_full_width`: rotary PE on the full D of q and k before the head split (so head h sees only frequencies
+  [h Dh/2, (h+1) Dh/2)); it is applied after the 1/sqrt(Dh) scaling, which commutes with a rotation;
+- `type_embedding_on_value`: the type ("semantic position") embedding is added to q and k only;
+- time: SinusoidalPosEmb(t) -> MLP, concatenated to every token, then Linear(2D -> D) (`sigma_proj_layer`);
+- `force_dropout_zeroes_trajectory`: force dropout zeroes all 14 tokens, x_t included (MT:460-462);
+- goal dropout ("navi dropout") zeroes the goal token only and keeps its type embedding.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from goalflow_core.model.encodings import RotaryPositionEncoding, SinusoidalPosEmb, apply_rotary
+from goalflow_core.model.flow.normalization import NUM_TRAJECTORY_TOKENS, TOKEN_DIM
+
+SCENE_TYPE_ID = 0
+TRAJECTORY_TYPE_ID = 1
+GOAL_TYPE_ID = 2
+NUM_CONDITION_TOKENS = 2
+NUM_TYPE_EMBEDDINGS = 30  # the release allocates 30 rows and uses 3
+
+
+class AttentionMaskMode(StrEnum):
+    """How the |i - j| > 1 band mask enters the attention logits."""
+
+    ADD_ONE_FAR = "add_one_far"  # release: +1.0 on non-adjacent pairs (a bool mask added to float logits)
+    BAND_ONLY = "band_only"  # what the code probably meant: attend only to |i - j| <= 1
+    NONE = "none"
+
+
+@dataclass(frozen=True)
+class DenoiserConfig:
+    """The velocity network's shape and quirk switches (defaults = release, except the width given separately)."""
+
+    num_layers: int = 8
+    num_heads: int = 8
+    ffn_dim: int = 1024  # hard-coded in ParallelAttentionLayer, independent of D
+    dropout: float = 0.1
+    attention_mask: AttentionMaskMode = AttentionMaskMode.ADD_ONE_FAR
+    rotary_full_width: bool = True  # False: rotary per head on Dh (standard RoPE)
+    type_embedding_on_value: bool = False
+    force_dropout_zeroes_trajectory: bool = True  # False: force dropout zeroes the 2 condition tokens only
+
+
+class ConditionDropout(StrEnum):
+    """Which conditions a denoiser call hides (training draws one per batch, MT:272-286)."""
+
+    NONE = "none"
+    GOAL = "goal"  # release `navi_dropout`
+    FORCE = "force"  # release `force_dropout`
+
+
+def attention_bias(num_tokens: int, mode: AttentionMaskMode, device: torch.device) -> torch.Tensor | None:
+    """(L, L) additive float bias, bool keep-mask, or None, for `scaled_dot_product_attention`."""
+    idx = torch.arange(num_tokens, device=device)
+    far = (idx[None, :] - idx[:, None]).abs() > 1  # (L, L)
+    if mode is AttentionMaskMode.ADD_ONE_FAR:
+        return far.float()
+    if mode is AttentionMaskMode.BAND_ONLY:
+        return ~far
+    return None
+
+
+class CustomSelfAttention(nn.Module):
+    """MultiheadCustomAttention restricted to what the denoiser uses: self-attention with rotary PE.
+
+    Keys match nn.MultiheadAttention: in_proj_weight (3D, D), in_proj_bias (3D), out_proj.
+    """
+
+    def __init__(self, d_model: int, num_heads: int, dropout: float, rotary_full_width: bool) -> None:
+        super().__init__()
+        if d_model % num_heads:
+            raise ValueError(f"d_model {d_model} is not divisible by {num_heads} heads")
+        self.num_heads = num_heads
+        self.dropout = dropout
+        self.rotary_full_width = rotary_full_width
+        self.in_proj_weight = nn.Parameter(torch.empty(3 * d_model, d_model))
+        self.in_proj_bias = nn.Parameter(torch.empty(3 * d_model))
+        self.out_proj = nn.Linear(d_model, d_model)
+        nn.init.xavier_uniform_(self.in_proj_weight)
+        nn.init.zeros_(self.in_proj_bias)
+        nn.init.zeros_(self.out_proj.bias)
+
+    def forward(
+        self,
+        query: torch.Tensor,
+        key: torch.Tensor,
+        value: torch.Tensor,
+        rotary: tuple[torch.Tensor, torch.Tensor],
+        mask: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """query/key/value: (B, L, D); rotary: cos/sin (L, D) -> (B, L, D)."""
+        B, L, D = query.shape
+        w_q, w_k, w_v = self.in_proj_weight.chunk(3)
+        b_q, b_k, b_v = self.in_proj_bias.chunk(3)
+        q = F.linear(query, w_q, b_q)  # (B, L, D)
+        k = F.linear(key, w_k, b_k)
+        v = F.linear(value, w_v, b_v)
+        cos, sin = rotary
+        if self.rotary_full_width:
+            q, k = apply_rotary(q, cos, sin), apply_rotary(k, cos, sin)
+        Dh = D // self.num_heads
+        q = q.view(B, L, self.num_heads, Dh).transpose(1, 2)  # (B, H, L, Dh)
+        k = k.view(B, L, self.num_heads, Dh).transpose(1, 2)
+        v = v.view(B, L, self.num_heads, Dh).transpose(1, 2)
+        if not self.rotary_full_width:
+            q, k = apply_rotary(q, cos[:, :Dh], sin[:, :Dh]), apply_rotary(k, cos[:, :Dh], sin[:, :Dh])
+        if mask is not None and mask.dtype != torch.bool:
+            mask = mask.to(q.dtype)
+        out = F.scaled_dot_product_attention(
+            q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0, scale=1.0 / math.sqrt(Dh)
+        )  # (B, H, L, Dh)
+        return self.out_proj(out.transpose(1, 2).reshape(B, L, D))  # (B, L, D)
+
+
+class ParallelAttentionLayer(nn.Module):
+    """Post-norm self-attention + FFN block with the release's key names (sa1, norm_1, ffn_12, norm_122)."""
+
+    def __init__(self, d_model: int, cfg: DenoiserConfig) -> None:
+        super().__init__()
+        self.type_embedding_on_value = cfg.type_embedding_on_value
+        self.sa1 = CustomSelfAttention(d_model, cfg.num_heads, cfg.dropout, cfg.rotary_full_width)
+        self.dropout_1 = nn.Dropout(cfg.dropout)
+        self.norm_1 = nn.LayerNorm(d_model)
+        self.ffn_12 = nn.Sequential(
+            nn.Linear(d_model, cfg.ffn_dim), nn.ReLU(), nn.Dropout(cfg.dropout),
+            nn.Linear(cfg.ffn_dim, d_model), nn.Dropout(cfg.dropout),
+        )
+        self.norm_122 = nn.LayerNorm(d_model)
+
+    def forward(
+        self,
+        seq: torch.Tensor,
+        type_embedding: torch.Tensor,
+        rotary: tuple[torch.Tensor, torch.Tensor],
+        mask: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """seq, type_embedding: (B, L, D) -> (B, L, D)."""
+        qk = seq + type_embedding
+        value = qk if self.type_embedding_on_value else seq
+        seq = self.norm_1(seq + self.dropout_1(self.sa1(qk, qk, value, rotary, mask)))
+        return self.norm_122(seq + self.ffn_12(seq))
+
+
+class FlowDenoiser(nn.Module):
+    """v_theta(x_t, t, [F_env, F_goal]) in normalised trajectory space.
+
+    Submodule names equal the release's top-level traj-model keys, so `GoalFlowTrajModel` registers these children
+    directly (no prefix).
+    """
+
+    def __init__(self, d_model: int, cfg: DenoiserConfig) -> None:
+        super().__init__()
+        self.d_model = d_model
+        self.cfg = cfg
+        self.sigma_encoder = nn.Sequential(
+            SinusoidalPosEmb(d_model), nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, d_model)
+        )
+        self.sigma_proj_layer = nn.Linear(2 * d_model, d_model)
+        self.trajectory_encoder = nn.Linear(TOKEN_DIM, d_model)
+        self.trajectory_time_embeddings = RotaryPositionEncoding(d_model)
+        self.type_embedding = nn.Embedding(NUM_TYPE_EMBEDDINGS, d_model)
+        self.global_attention_layers = nn.ModuleList(
+            ParallelAttentionLayer(d_model, cfg) for _ in range(cfg.num_layers)
+        )
+        self.decoder_mlp = nn.Sequential(nn.Linear(d_model, d_model), nn.ReLU(), nn.Linear(d_model, TOKEN_DIM))
+
+    def forward(
+        self,
+        x_t: torch.Tensor,
+        t: torch.Tensor,
+        conditions: torch.Tensor,
+        dropout: ConditionDropout = ConditionDropout.NONE,
+    ) -> torch.Tensor:
+        """Predict the velocity.
+
+        Args:
+            x_t: (B, 12, 30) current state.
+            t: () or (B,) time in [0, 1] (the release divides its step index by infer_steps to get this).
+            conditions: (B, 2, D) [F_env, F_goal]; F_goal = pos2posemb2d(goal_xy, D/2).
+            dropout: which conditions to hide.
+
+        Returns:
+            (B, 12, 30) velocity v_t.
+        """
+        B, P, C = x_t.shape
+        if (P, C) != (NUM_TRAJECTORY_TOKENS, TOKEN_DIM) or conditions.shape[1:] != (NUM_CONDITION_TOKENS, self.d_model):
+            raise ValueError(f"denoiser got x_t {tuple(x_t.shape)} and conditions {tuple(conditions.shape)}")
+        device = x_t.device
+        trajectory = self.trajectory_encoder(x_t)  # (B, 12, D)
+        if dropout is ConditionDropout.GOAL:
+            conditions = torch.cat((conditions[:, :1], torch.zeros_like(conditions[:, 1:])), dim=1)
+        tokens = torch.cat((conditions.to(trajectory.dtype), trajectory), dim=1)  # (B, 14, D)
+        if dropout is ConditionDropout.FORCE:
+            if self.cfg.force_dropout_zeroes_trajectory:
+                tokens = tokens * 0
+            else:
+                tokens = torch.cat((tokens[:, :NUM_CONDITION_TOKENS] * 0, tokens[:, NUM_CONDITION_TOKENS:]), dim=1)
+        type_ids = torch.tensor(
+            [SCENE_TYPE_ID, GOAL_TYPE_ID] + [TRAJECTORY_TYPE_ID] * NUM_TRAJECTORY_TOKENS, device=device
+        )
+        type_embedding = self.type_embedding(type_ids)[None].expand(B, -1, -1)  # (B, 14, D)
+
+        t = t.reshape(-1).float()
+        t = t.expand(B) if t.numel() == 1 else t  # (B,)
+        time = self.sigma_encoder(t)  # (B, D)
+        L = tokens.shape[1]
+        tokens = torch.cat((tokens, time[:, None].expand(B, L, self.d_model).to(tokens.dtype)), dim=-1)  # (B, L, 2D)
+        seq = self.sigma_proj_layer(tokens)  # (B, L, D)
+
+        rotary = self.trajectory_time_embeddings(torch.arange(L, device=device))  # cos/sin (L, D)
+        mask = attention_bias(L, self.cfg.attention_mask, device)
+        for layer in self.global_attention_layers:
+            seq = layer(seq, type_embedding, rotary, mask)
+        return self.decoder_mlp(seq[:, -NUM_TRAJECTORY_TOKENS:])  # (B, 12, 30)

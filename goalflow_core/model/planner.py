@@ -1,0 +1,326 @@
+"""The interactive planner: `encode` a scene once, then `plan` it again for every slider move.
+
+Dimension letters: M samples, N vocabulary, S steps, P = 12 tokens, D width.
+
+encode: Scene | ModelInputs -> perception (traj model) + goal logits (navi model, or official per-token .npy
+files) -> SceneEncoding. plan: goal from the chosen source -> M noises from a seeded CPU generator -> shifted
+schedule -> S Euler steps of the denoiser -> decode -> trajectory scorer -> shadow pass from the SAME noise with the
+goal token zeroed -> the shadow rule -> PlanResult. Everything runs float32 on the CPU; on CUDA `fp16=True` runs
+the networks under fp16 autocast as the release did.
+"""
+
+from __future__ import annotations
+
+import time
+from contextlib import AbstractContextManager, nullcontext
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from goalflow_core.data.types import Scene
+from goalflow_core.errors import InvalidParameter, MissingFileError
+from goalflow_core.model.config import GoalFlowConfig
+from goalflow_core.model.features import build_model_inputs
+from goalflow_core.model.flow.denoiser import ConditionDropout
+from goalflow_core.model.flow.normalization import (
+    NUM_TRAJECTORY_TOKENS,
+    OUTPUT_POSES,
+    TOKEN_DIM,
+    denormalize_trajectory,
+)
+from goalflow_core.model.flow.path import source_noise
+from goalflow_core.model.flow.schedule import shifted_time_grid
+from goalflow_core.model.flow.solver import euler_solve
+from goalflow_core.model.goal import dac_log_score, distance_log_score, final_goal_score, select_goal
+from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
+from goalflow_core.model.scorer import decide_shadow, select_trajectory, selection_scores
+from goalflow_core.model.types import GoalScores, GoalSource, ModelInputs, PlanParams, PlanResult, SceneEncoding
+from goalflow_core.model.vocabulary import validate_vocabulary
+
+GOAL_POSE_INDEX = 7  # future pose 7 = 4.0 s
+
+
+def load_official_goal_logits(score_dir: str | Path, token: str, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """The release's `goal_point_scores` files: `{dir}/im/{token}.npy`, `{dir}/dac/{token}.npy`, (N,) raw logits.
+
+    The release silently uses zeros for a missing file (MT:210-217); we raise instead, so a wrong folder shows.
+    """
+    out = []
+    for kind in ("im", "dac"):
+        path = Path(score_dir) / kind / f"{token}.npy"
+        if not path.is_file():
+            raise MissingFileError(f"goal score file {path} does not exist; check the goal_point_scores folder")
+        arr = np.asarray(np.load(path, allow_pickle=False), dtype=np.float32).reshape(-1)
+        if arr.shape != (size,):
+            raise InvalidParameter(f"{path}: expected {size} logits, got shape {arr.shape}; wrong vocabulary size?")
+        out.append(arr)
+    return out[0], out[1]
+
+
+def goal_scores_from_logits(
+    im_logits: np.ndarray, dac_logits: np.ndarray, vocabulary: np.ndarray, params: PlanParams
+) -> GoalScores:
+    """GoalScores with log-space components and the final score under `params`' weights."""
+    im = torch.as_tensor(np.asarray(im_logits, np.float32))
+    dac = torch.as_tensor(np.asarray(dac_logits, np.float32))
+    vocab = torch.as_tensor(vocabulary)
+    final = final_goal_score(im, dac, vocab, params.distance_weight, params.dac_weight, params.progress_weight)
+    return GoalScores(
+        vocabulary=vocabulary, distance_logits=im.numpy(), dac_logits=dac.numpy(),
+        distance_score=distance_log_score(im).numpy(), dac_score=dac_log_score(dac).numpy(),
+        final_score=final.numpy(),
+    )
+
+
+def validate_plan_params(params: PlanParams, vocabulary_size: int) -> None:
+    """Raise InvalidParameter (one line) for any out-of-range slider value."""
+    checks = [
+        (params.steps >= 1, f"steps must be >= 1, got {params.steps}"),
+        (params.samples >= 1, f"samples must be >= 1, got {params.samples}"),
+        (params.sigma >= 0, f"sigma must be >= 0, got {params.sigma}"),
+        (params.alpha > 0, f"alpha must be > 0, got {params.alpha}"),
+        (1 <= params.top_k <= vocabulary_size, f"top_k must be in [1, {vocabulary_size}], got {params.top_k}"),
+        (0 <= params.scorer_lambda <= 1, f"scorer_lambda must be in [0, 1], got {params.scorer_lambda}"),
+        (0 <= params.shadow_blend_beta <= 1, f"shadow_blend_beta must be in [0, 1], got {params.shadow_blend_beta}"),
+    ]
+    for ok, message in checks:
+        if not ok:
+            raise InvalidParameter(message)
+
+
+def _ms(start: float) -> float:
+    return (time.perf_counter() - start) * 1e3
+
+
+class GoalFlowPlanner:
+    """encode/plan facade over a traj model, an optional navi model and the vocabulary.
+
+    Args:
+        config: the models' configuration (its `plan` field gives the default PlanParams).
+        traj_model: perception + denoiser.
+        vocabulary: (N, 3) float32 goal points.
+        navi_model: goal scorer; None when goal scores come from files or the goal is given otherwise.
+        device: where the networks run.
+        fp16: run the networks under fp16 autocast (CUDA only; ignored on the CPU).
+    """
+
+    def __init__(
+        self,
+        config: GoalFlowConfig,
+        traj_model: GoalFlowTrajModel,
+        vocabulary: np.ndarray,
+        navi_model: GoalFlowNaviModel | None = None,
+        device: str | torch.device = "cpu",
+        fp16: bool = False,
+    ) -> None:
+        self.config = config
+        self.device = torch.device(device)
+        self.vocabulary = validate_vocabulary(vocabulary, "planner", config.goal.vocabulary_size)
+        self.traj_model = traj_model.to(self.device).eval()
+        self.navi_model = None if navi_model is None else navi_model.to(self.device).eval()
+        if self.navi_model is not None:
+            self.navi_model.set_vocabulary(self.vocabulary)
+        self.fp16 = fp16 and self.device.type == "cuda"
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | Path, device: str | torch.device = "cpu", fp16: bool = False
+    ) -> GoalFlowPlanner:
+        """A planner from one of our checkpoint files (see `checkpoint.load_checkpoint`)."""
+        from goalflow_core.model.checkpoint import load_checkpoint
+
+        loaded = load_checkpoint(path)
+        return cls(loaded.config, loaded.traj_model, loaded.vocabulary, loaded.navi_model, device, fp16)
+
+    def _autocast(self) -> AbstractContextManager:
+        return torch.autocast("cuda", dtype=torch.float16) if self.fp16 else nullcontext()
+
+    # ------------------------------------------------------------------ encode
+    @torch.inference_mode()
+    def encode(
+        self,
+        source: Scene | ModelInputs,
+        token: str | None = None,
+        goal_scores_dir: str | Path | None = None,
+        ground_truth_goal: np.ndarray | None = None,
+    ) -> SceneEncoding:
+        """Run perception once and the goal scorer once (or read the official score files).
+
+        Args:
+            source: a Scene (features are built with `config.features`) or ready ModelInputs.
+            token: scene token (taken from the Scene when one is given; required with goal_scores_dir).
+            goal_scores_dir: folder with the release's `im/` and `dac/` per-token .npy logits; overrides the
+                navi model.
+            ground_truth_goal: (3,) human pose at 4 s; taken from the Scene's future when it has 8 poses.
+        """
+        start = time.perf_counter()
+        timings: dict[str, float] = {}
+        if isinstance(source, Scene):
+            token = source.token
+            if ground_truth_goal is None and source.metadata.num_future_frames > GOAL_POSE_INDEX:
+                ground_truth_goal = source.future_trajectory(GOAL_POSE_INDEX + 1)[GOAL_POSE_INDEX]
+            inputs = build_model_inputs(source, self.config.features)
+            timings["features"] = _ms(start)
+        else:
+            inputs = source
+        token = token or "unknown"
+        camera, lidar, status = (x.to(self.device, torch.float32) for x in (inputs.camera, inputs.lidar, inputs.status))
+
+        t0 = time.perf_counter()
+        with self._autocast():
+            perception = self.traj_model.perceive(camera, lidar, status)
+        timings["perception"] = _ms(t0)
+
+        t0 = time.perf_counter()
+        logits: tuple[np.ndarray, np.ndarray] | None = None
+        if goal_scores_dir is not None:
+            logits = load_official_goal_logits(goal_scores_dir, token, self.config.goal.vocabulary_size)
+        elif self.navi_model is not None:
+            with self._autocast():
+                navi = self.navi_model(camera, lidar, status)
+            logits = (navi.im_logits[0].float().cpu().numpy(), navi.dac_logits[0].float().cpu().numpy())
+        goal_scores = None
+        if logits is not None:
+            goal_scores = goal_scores_from_logits(logits[0], logits[1], self.vocabulary, self.config.plan)
+            timings["goal_scores"] = _ms(t0)
+
+        timings["total"] = _ms(start)
+        return SceneEncoding(
+            token=token,
+            bev_feature=perception.bev_feature[0].float().cpu().numpy(),
+            bev_tokens=perception.bev_tokens[0].float(),
+            bev_semantic_logits=perception.bev_semantic_logits[0].float().cpu().numpy(),
+            agent_states=perception.agent_states[0].float().cpu().numpy(),
+            agent_logits=perception.agent_logits[0].float().cpu().numpy(),
+            env_token=perception.env_token[0].float(),
+            goal_scores=goal_scores,
+            ground_truth_goal=None if ground_truth_goal is None else np.asarray(ground_truth_goal, np.float32),
+            timings_ms=timings,
+        )
+
+    # ------------------------------------------------------------------ plan
+    def _goal(self, encoding: SceneEncoding, params: PlanParams) -> tuple[np.ndarray | None, np.ndarray]:
+        """(goal xy (2,) or None, top-k indices) for the params' goal source."""
+        empty = np.zeros(0, np.int64)
+        source = params.goal_source
+        if source is GoalSource.NONE:
+            return None, empty
+        if source is GoalSource.OVERRIDE:
+            if params.goal_override_xy is None:
+                raise InvalidParameter("goal source 'override' needs goal_override_xy = (x, y) in metres")
+            return np.asarray(params.goal_override_xy, np.float32), empty
+        if source is GoalSource.GROUND_TRUTH:
+            if encoding.ground_truth_goal is None:
+                raise InvalidParameter(f"scene {encoding.token} has no 4-s future pose; pick another goal source")
+            return np.asarray(encoding.ground_truth_goal[:2], np.float32), empty
+        if encoding.goal_scores is None:
+            raise InvalidParameter(
+                "goal source 'predicted' needs goal scores: load a navi checkpoint or pass goal_scores_dir"
+            )
+        scores = encoding.goal_scores
+        final = final_goal_score(
+            torch.as_tensor(scores.distance_logits), torch.as_tensor(scores.dac_logits),
+            torch.as_tensor(scores.vocabulary), params.distance_weight, params.dac_weight, params.progress_weight,
+        )
+        goal, indices = select_goal(final, torch.as_tensor(scores.vocabulary), params.top_k)
+        return goal.numpy().astype(np.float32), indices.numpy().astype(np.int64)
+
+    def _integrate(
+        self, x_0: torch.Tensor, time_grid: torch.Tensor, conditions: torch.Tensor, dropout: ConditionDropout,
+        keep_path: bool,
+    ):
+        denoiser = self.traj_model.denoiser
+
+        def velocity(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            with self._autocast():
+                return denoiser(x_t, t, conditions, dropout).float()
+
+        return euler_solve(velocity, x_0, time_grid, keep_path=keep_path)
+
+    @torch.inference_mode()
+    def plan(self, encoding: SceneEncoding, params: PlanParams | None = None) -> PlanResult:
+        """Sample, score and choose a trajectory for an encoded scene (see the module docstring)."""
+        params = self.config.plan if params is None else params
+        validate_plan_params(params, self.vocabulary.shape[0])
+        start = time.perf_counter()
+        timings: dict[str, float] = {}
+
+        goal_xy, top_k = self._goal(encoding, params)
+        timings["goal"] = _ms(start)
+
+        M = params.samples
+        generator = torch.Generator().manual_seed(params.seed)
+        x_0 = source_noise((M, NUM_TRAJECTORY_TOKENS, TOKEN_DIM), params.sigma, generator).to(self.device)
+        time_grid = shifted_time_grid(params.steps, params.alpha).to(self.device)
+        env = encoding.env_token.to(self.device, torch.float32)[None]  # (1, D)
+        goal_t = None if goal_xy is None else torch.as_tensor(goal_xy, device=self.device)[None]  # (1, 2)
+        conditions = self.traj_model.conditions(env, goal_t).expand(M, -1, -1)  # (M, 2, D)
+        main_dropout = ConditionDropout.GOAL if goal_xy is None else ConditionDropout.NONE
+
+        t0 = time.perf_counter()
+        main = self._integrate(x_0, time_grid, conditions, main_dropout, params.keep_denoise_steps)
+        decoded = denormalize_trajectory(main.x_1).cpu().numpy()  # (M, 12, 3)
+        steps = None
+        if params.keep_denoise_steps:
+            path = torch.stack(main.path)  # (S + 1, M, 12, 30)
+            steps = denormalize_trajectory(path)[:, :, OUTPUT_POSES].cpu().numpy()  # (S + 1, M, 8, 3)
+        timings["flow"] = _ms(t0)
+
+        t0 = time.perf_counter()
+        if goal_xy is None:
+            scores = np.zeros(M, np.float32)
+            chosen_index = None
+            chosen_full = decoded.mean(0)  # (12, 3)
+        else:
+            scores = selection_scores(decoded, goal_xy, params.scorer_lambda).astype(np.float32)
+            chosen_index = select_trajectory(scores)
+            chosen_full = decoded[chosen_index]
+        timings["score"] = _ms(t0)
+
+        shadow_full = shadow_samples = deviation = None
+        output_full, used_shadow = chosen_full, False
+        if goal_xy is None:
+            reason = f"mean of {M} goal-free samples (goal source none)"
+        elif not params.shadow:
+            reason = f"scorer pick #{chosen_index} (shadow off)"
+        else:
+            t0 = time.perf_counter()
+            shadow_run = self._integrate(x_0, time_grid, conditions, ConditionDropout.GOAL, False)
+            shadow_decoded = denormalize_trajectory(shadow_run.x_1).cpu().numpy()  # (M, 12, 3)
+            timings["shadow_flow"] = _ms(t0)
+            shadow_full = shadow_decoded.mean(0)  # (12, 3)
+            shadow_samples = shadow_decoded[:, OUTPUT_POSES]
+            decision = decide_shadow(
+                chosen_full, shadow_full, goal_xy, params.shadow_threshold, params.shadow_rule,
+                params.shadow_blend_beta,
+            )
+            output_full, used_shadow, deviation, reason = (
+                decision.output, decision.used_shadow, decision.deviation, decision.reason
+            )
+        timings["total"] = _ms(start)
+
+        return PlanResult(
+            samples=decoded[:, OUTPUT_POSES].astype(np.float32),
+            chosen_index=chosen_index,
+            chosen=chosen_full[OUTPUT_POSES].astype(np.float32),
+            shadow=None if shadow_full is None else shadow_full[OUTPUT_POSES].astype(np.float32),
+            shadow_samples=None if shadow_samples is None else shadow_samples.astype(np.float32),
+            used_shadow=used_shadow,
+            shadow_deviation=deviation,
+            output=np.asarray(output_full[OUTPUT_POSES], np.float32),
+            output_reason=reason,
+            goal_xy=goal_xy,
+            goal_source=params.goal_source,
+            top_k_indices=top_k,
+            selection_scores=scores,
+            denoise_steps=steps,
+            time_grid=time_grid.cpu().numpy(),
+            params=params,
+            timings_ms=timings,
+        )
+
+    def with_defaults(self, **changes: object) -> PlanParams:
+        """The config's default PlanParams with `changes` applied (a convenience for sliders and tests)."""
+        return replace(self.config.plan, **changes)
