@@ -1,0 +1,149 @@
+"""The Rerun layout a reviewer gets on opening a scene, built next to the entity paths it names.
+
+```
++-------------------------------------------+------------------------------+
+| Tabs: Scene 3D/BEV | Goal: final |        |  camera grid (NAVSIM 3x3)    |
+|       Goal: distance | Goal: DAC |        |   L0   F0   R0               |
+|       BEV features                        |   L1  BEV   R1               |
+|                                           |   L2   B0   R2               |
+|  (large 3D view, chase camera)            +------------------------------+
+|                                           | Tabs: Summary | Decision |Log|
++-------------------------------------------+------------------------------+
+```
+
+Camera views pull in the 3D trajectories, goals and agent boxes, so Rerun projects them through each Pinhole.
+The three score maps are separate entities: the main view shows the final score; the distance and DAC clouds
+are hidden there (toggle them in the blueprint panel) and each has its own tab with its colour legend.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+from goalflow_core.data.types import CAMERA_NAMES
+from goalflow_viz import paths
+
+# NAVSIM's plot_cameras_frame arrangement; None is the BEV cell.
+CAMERA_GRID: tuple[tuple[str | None, ...], ...] = (
+    ("CAM_L0", "CAM_F0", "CAM_R0"),
+    ("CAM_L1", None, "CAM_R1"),
+    ("CAM_L2", "CAM_B0", "CAM_R2"),
+)
+# What each camera view projects on top of its image.
+CAMERA_OVERLAYS: tuple[str, ...] = (
+    paths.PLAN_SAMPLES, paths.PLAN_CHOSEN, paths.PLAN_SHADOW, paths.PLAN_OUTPUT, paths.EGO_HUMAN_FUTURE,
+    paths.AGENT_BOXES, paths.GOAL_SELECTED,
+)
+_SCENE_CONTEXT: tuple[str, ...] = (
+    f"{paths.MAP}/**", paths.EGO_BOX, paths.AGENT_BOXES, paths.EGO_HUMAN_FUTURE, paths.PLAN_OUTPUT,
+    paths.GOAL_SELECTED, paths.GOAL_TOP_K, paths.GOAL_GROUND_TRUTH,
+)
+_HIDDEN = rrb.EntityBehavior(visible=False)
+_TITLES = {"final": "Goal: final score", "distance": "Goal: distance score", "dac": "Goal: DAC score"}
+
+
+def _main_view() -> rrb.Spatial3DView:
+    hidden_scores = {paths.score_map(kind): _HIDDEN for kind in paths.SCORE_MAPS if kind != "final"}
+    return rrb.Spatial3DView(
+        name="Scene 3D / BEV",
+        origin=paths.WORLD,
+        contents=[f"+ {paths.WORLD}/**", f"- {paths.CAMERAS}/**", f"- {paths.PLAN_DENOISE}"],
+        overrides={**hidden_scores, paths.PLAN_SHADOW_SAMPLES: _HIDDEN, paths.EGO_TRACK_BOX: _HIDDEN},
+        eye_controls=rrb.EyeControls3D(position=(-22.0, 0.0, 28.0), look_target=(14.0, 0.0, 0.0), eye_up=(0, 0, 1)),
+        background=(20, 20, 25),
+        line_grid=rrb.LineGrid3D(visible=False),
+    )
+
+
+def _bev_cell() -> rrb.Spatial3DView:
+    # Straight down, forward up and the ego's left on the left (eye_up = +x).
+    return rrb.Spatial3DView(
+        name="BEV",
+        origin=paths.WORLD,
+        contents=[f"+ {paths.MAP}/**", f"+ {paths.AGENTS}/**", paths.EGO_BOX, paths.LIDAR, paths.score_map("final"),
+                  paths.PLAN_SAMPLES, paths.PLAN_OUTPUT, paths.EGO_HUMAN_FUTURE, paths.GOAL_SELECTED],
+        eye_controls=rrb.EyeControls3D(position=(12.0, 0.0, 75.0), look_target=(12.0, 0.0, 0.0), eye_up=(1, 0, 0)),
+        background=(20, 20, 25),
+        line_grid=rrb.LineGrid3D(visible=False),
+    )
+
+
+def _camera_view(name: str) -> rrb.Spatial2DView:
+    return rrb.Spatial2DView(name=name, origin=paths.camera(name), contents=["$origin/**", *CAMERA_OVERLAYS])
+
+
+def camera_grid(camera_names: Sequence[str] = CAMERA_NAMES) -> rrb.Grid:
+    """NAVSIM's 3x3 grid [[L0, F0, R0], [L1, BEV, R1], [L2, B0, R2]]; absent cameras leave an empty text cell."""
+    cells: list[rrb.View] = []
+    for row in CAMERA_GRID:
+        for name in row:
+            if name is None:
+                cells.append(_bev_cell())
+            elif name in camera_names:
+                cells.append(_camera_view(name))
+            else:
+                cells.append(rrb.TextDocumentView(name=f"{name} (absent)", origin=paths.camera(name)))
+    return rrb.Grid(*cells, grid_columns=3, name="Cameras")
+
+
+def _score_tab(kind: str) -> rrb.Horizontal:
+    view = rrb.Spatial3DView(
+        name=_TITLES[kind],
+        origin=paths.WORLD,
+        contents=[*_SCENE_CONTEXT, paths.score_map(kind)],
+        eye_controls=rrb.EyeControls3D(position=(12.0, 0.0, 80.0), look_target=(12.0, 0.0, 0.0), eye_up=(1, 0, 0)),
+        background=(20, 20, 25),
+        line_grid=rrb.LineGrid3D(visible=False),
+    )
+    legend = rrb.Vertical(
+        rrb.Spatial2DView(name=f"{kind} colour bar", origin=paths.legend_bar(kind)),
+        rrb.TextDocumentView(name=f"{kind} range", origin=paths.legend_range(kind)),
+        row_shares=[1, 1],
+    )
+    return rrb.Horizontal(view, legend, column_shares=[5, 1], name=_TITLES[kind])
+
+
+def _bev_features_tab() -> rrb.Horizontal:
+    return rrb.Horizontal(
+        rrb.TensorView(name="F_bev (C, H, W)", origin=paths.BEV_FEATURE,
+                       scalar_mapping=rrb.TensorScalarMapping(colormap="viridis")),
+        rrb.Vertical(
+            rrb.Spatial2DView(name="F_bev PCA", origin=paths.BEV_PCA),
+            rrb.Spatial2DView(name="BEV semantic (predicted)", origin=paths.BEV_SEMANTIC),
+            rrb.Spatial2DView(name="LiDAR histogram (model input)", origin=paths.LIDAR_HISTOGRAM),
+        ),
+        column_shares=[1, 1],
+        name="BEV features",
+    )
+
+
+def build_blueprint(camera_names: Sequence[str] = CAMERA_NAMES) -> rrb.Blueprint:
+    """The default layout: large 3D/BEV + score/BEV tabs on the left; camera grid and summary on the right."""
+    left = rrb.Tabs(
+        _main_view(), *(_score_tab(kind) for kind in ("final", "distance", "dac")), _bev_features_tab(),
+        active_tab=0,
+    )
+    right = rrb.Vertical(
+        camera_grid(camera_names),
+        rrb.Tabs(
+            rrb.TextDocumentView(name="Summary", origin=paths.SUMMARY),
+            rrb.TextDocumentView(name="Decision", origin=paths.PLAN_DECISION),
+            rrb.TextLogView(name="Log", origin=paths.LOG),
+        ),
+        row_shares=[3, 2],
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(left, right, column_shares=[3, 2]),
+        rrb.TimePanel(timeline=paths.TIMELINE_FRAME, play_state="paused"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        collapse_panels=False,
+    )
+
+
+def send_blueprint(rec: rr.RecordingStream, camera_names: Sequence[str] = CAMERA_NAMES) -> None:
+    """Send the default blueprint without discarding a layout the user already arranged."""
+    rec.send_blueprint(build_blueprint(camera_names), make_active=False, make_default=True)

@@ -1,0 +1,140 @@
+"""Every Rerun entity path and timeline goalflow-viz writes: one scheme, imported by the logger and the blueprint.
+
+All 3D entities live under `/world`, which is the *current* ego frame of the scene (rear axle, x forward, y left,
+z up, metres; `ViewCoordinates.RIGHT_HAND_Z_UP`). Nothing else in the package spells a path literal.
+
+```
+/world                                  view coordinates (static)
+/world/ego/box                          the ego footprint at the current frame (static)
+/world/ego/cameras/<CAM_X0>             Transform3D + Pinhole (static), EncodedImage (current frame)
+/world/ego/lidar                        the merged LiDAR cloud of the current frame, coloured by height
+/world/ego_track/history                the ego's past rear-axle poses (LineStrips3D + Points3D)
+/world/ego_track/human_future           the human (ground-truth) future
+/world/ego_track/box                    the ego footprint at each frame (`frame` timeline)
+/world/map/drivable_area                filled drivable area (Mesh3D, static)
+/world/map/lanes                        lane and lane-connector outlines (static)
+/world/map/centerlines                  baseline paths (static)
+/world/map/crosswalks                   crosswalk fill + outline (static)
+/world/map/route                        route roadblocks, highlighted (static)
+/world/agents                           AnnotationContext of the agent classes (static)
+/world/agents/boxes                     ground-truth agents, every frame (`frame` timeline)
+/world/agents/future_tracks             each current agent's future centre track
+/world/perception/agents                predicted agent boxes (existence > 0.5)
+/world/goals/{distance,dac,final}       the whole vocabulary coloured by one score (one entity per map)
+/world/goals/selected                   the goal that conditioned the samples
+/world/goals/top_k                      the top-k vocabulary points averaged into a predicted goal
+/world/goals/ground_truth               the human 4 s endpoint
+/world/plan/samples                     all M sampled trajectories, one batched LineStrips3D (M, 8, 3)
+/world/plan/chosen                      the trajectory scorer's pick
+/world/plan/shadow                      the goal-free shadow trajectory (mean of the goal-free samples)
+/world/plan/shadow_samples              the goal-free samples the shadow averages
+/world/plan/output                      what the planner outputs (chosen or shadow), labelled with why
+/world/plan/denoise                     x_t of every sample at each flow step (`denoise_step` timeline)
+/model_input/lidar_histogram            the LiDAR histogram the model saw (image, forward up)
+/bev/feature                            F_bev as a (C, H, W) tensor
+/bev/pca                                a PCA false-colour image of F_bev
+/bev/semantic                           AnnotationContext (static) + predicted BEV SegmentationImage
+/legend/{distance,dac,final}/bar        a colour bar image per score map
+/legend/{distance,dac,final}/range      the colour map and value range as markdown
+/plan_decision                          which trajectory was output and why (markdown)
+/summary                                the scene summary (markdown)
+/log                                    TextLog: warnings (e.g. random weights) and notes
+```
+
+Timelines: `frame` (sequence, index into the scene's frames), `timestamp` (NAVSIM microseconds as a timestamp),
+`denoise_step` (sequence, 0 = noise x_0 .. S = plan) and `replan` (sequence, one per interactive re-plan).
+"""
+
+from __future__ import annotations
+
+from goalflow_core.data.types import CAMERA_NAMES
+
+APPLICATION_ID = "goalflow_viz"
+
+# Timelines.
+TIMELINE_FRAME = "frame"
+TIMELINE_TIMESTAMP = "timestamp"
+TIMELINE_DENOISE_STEP = "denoise_step"
+TIMELINE_REPLAN = "replan"
+
+WORLD = "/world"
+
+EGO = f"{WORLD}/ego"
+EGO_BOX = f"{EGO}/box"
+CAMERAS = f"{EGO}/cameras"
+LIDAR = f"{EGO}/lidar"
+
+EGO_TRACK = f"{WORLD}/ego_track"
+EGO_HISTORY = f"{EGO_TRACK}/history"
+EGO_HUMAN_FUTURE = f"{EGO_TRACK}/human_future"
+EGO_TRACK_BOX = f"{EGO_TRACK}/box"
+
+MAP = f"{WORLD}/map"
+MAP_DRIVABLE = f"{MAP}/drivable_area"
+MAP_LANES = f"{MAP}/lanes"
+MAP_CENTERLINES = f"{MAP}/centerlines"
+MAP_CROSSWALKS = f"{MAP}/crosswalks"
+MAP_ROUTE = f"{MAP}/route"
+
+AGENTS = f"{WORLD}/agents"
+AGENT_BOXES = f"{AGENTS}/boxes"
+AGENT_FUTURE_TRACKS = f"{AGENTS}/future_tracks"
+
+PERCEPTION = f"{WORLD}/perception"
+PREDICTED_AGENTS = f"{PERCEPTION}/agents"
+
+GOALS = f"{WORLD}/goals"
+SCORE_MAPS: tuple[str, ...] = ("distance", "dac", "final")
+GOAL_SELECTED = f"{GOALS}/selected"
+GOAL_TOP_K = f"{GOALS}/top_k"
+GOAL_GROUND_TRUTH = f"{GOALS}/ground_truth"
+
+PLAN = f"{WORLD}/plan"
+PLAN_SAMPLES = f"{PLAN}/samples"
+PLAN_CHOSEN = f"{PLAN}/chosen"
+PLAN_SHADOW = f"{PLAN}/shadow"
+PLAN_SHADOW_SAMPLES = f"{PLAN}/shadow_samples"
+PLAN_OUTPUT = f"{PLAN}/output"
+PLAN_DENOISE = f"{PLAN}/denoise"
+
+LIDAR_HISTOGRAM = "/model_input/lidar_histogram"
+
+BEV = "/bev"
+BEV_FEATURE = f"{BEV}/feature"
+BEV_PCA = f"{BEV}/pca"
+BEV_SEMANTIC = f"{BEV}/semantic"
+
+LEGEND = "/legend"
+PLAN_DECISION = "/plan_decision"
+SUMMARY = "/summary"
+LOG = "/log"
+
+
+def camera(name: str) -> str:
+    """The entity of one camera (Transform3D + Pinhole + image), e.g. `/world/ego/cameras/CAM_F0`."""
+    if name not in CAMERA_NAMES:
+        raise ValueError(f"unknown camera {name!r}; expected one of {', '.join(CAMERA_NAMES)}")
+    return f"{CAMERAS}/{name}"
+
+
+def score_map(kind: str) -> str:
+    """The vocabulary cloud coloured by one score: `distance`, `dac` or `final`."""
+    _check_score_kind(kind)
+    return f"{GOALS}/{kind}"
+
+
+def legend_bar(kind: str) -> str:
+    """The colour-bar image of one score map."""
+    _check_score_kind(kind)
+    return f"{LEGEND}/{kind}/bar"
+
+
+def legend_range(kind: str) -> str:
+    """The markdown legend (colour map, value range) of one score map."""
+    _check_score_kind(kind)
+    return f"{LEGEND}/{kind}/range"
+
+
+def _check_score_kind(kind: str) -> None:
+    if kind not in SCORE_MAPS:
+        raise ValueError(f"unknown score map {kind!r}; expected one of {', '.join(SCORE_MAPS)}")

@@ -1,0 +1,461 @@
+"""One function per stream: what GoalFlow saw (cameras, LiDAR, map, agents) and decided (BEV, goals, trajectories).
+
+Every function takes a `rr.RecordingStream` and plain data (no file reading), sets its own time (Rerun's time
+context is thread-local, rerun_viser.md §1.3) and logs to the paths of `goalflow_viz.paths`. Calibration, the map,
+annotation contexts and scene facts that never change are static; everything a re-plan can change is logged at
+the current frame (and optionally a `replan` index) so a later re-plan can supersede it.
+
+All 3D data is in the current ego frame, Z up; trajectories are lifted slightly above the ground so they do not
+z-fight with the map.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import rerun as rr
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from goalflow_core.data.map_types import MapPatch
+from goalflow_core.data.types import AGENT_CLASSES, Camera, Scene
+from goalflow_core.geometry import EGO_HEIGHT, EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, EGO_WIDTH, global_to_local
+from goalflow_core.model.types import GoalScores, PlanResult, SceneEncoding
+from goalflow_viz import colormaps, paths
+
+# NAVSIM's visualisation palette (navsim_format.md §6).
+AGENT_COLOURS: dict[str, tuple[int, int, int]] = {
+    "vehicle": (0x69, 0x9C, 0xDB), "pedestrian": (0xB0, 0x7A, 0xA1), "bicycle": (0xE3, 0x8C, 0x47),
+    "traffic_cone": (0xED, 0xC9, 0x48), "barrier": (0xED, 0xC9, 0x48), "czone_sign": (0xED, 0xC9, 0x48),
+    "generic_object": (0xED, 0xC9, 0x48),
+}
+EGO_COLOUR = (0xDE, 0x70, 0x61)
+HUMAN_COLOUR = (0x59, 0xA1, 0x4F)
+SAMPLE_COLOUR = (90, 140, 255, 80)
+CHOSEN_COLOUR = (255, 150, 0)
+SHADOW_COLOUR = (200, 80, 230)
+OUTPUT_COLOUR = (230, 30, 30)
+PREDICTED_AGENT_COLOUR = (255, 60, 60)
+# BEV semantic classes (official order, goalflow_core.model.targets.BEV_CLASS_NAMES) and NAVSIM colours.
+BEV_CLASSES: tuple[tuple[str, tuple[int, int, int]], ...] = (
+    ("background", (30, 30, 35)), ("road", (0xD3, 0xD3, 0xD3)), ("walkways", (0xD4, 0xD1, 0x9E)),
+    ("centerline", (0x66, 0x66, 0x66)), ("static_objects", (0xED, 0xC9, 0x48)), ("vehicles", (0x69, 0x9C, 0xDB)),
+    ("pedestrians", (0xB0, 0x7A, 0xA1)),
+)
+SCORE_COLORMAP = "coolwarm"
+SCORE_MEANINGS: dict[str, str] = {
+    "distance": "Distance (imitation) score: log softmax of the distance logits over the vocabulary.",
+    "dac": "DAC score: log sigmoid of the drivable-area-compliance logits.",
+    "final": "Final score: w1 * distance + w2 * DAC (the model config's default weights).",
+}
+LIDAR_HEIGHT_RANGE = (-1.0, 4.0)  # metres mapped onto the turbo colour map
+GROUND_Z, MAP_LINE_Z, GOAL_Z, TRAJECTORY_Z = 0.0, 0.04, 0.06, 0.15
+PREDICTED_AGENT_HEIGHT = 1.6  # the agent head predicts 2D boxes only
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Time
+
+
+def set_frame_time(
+    rec: rr.RecordingStream, frame_index: int, timestamp_us: int, *, denoise_step: int | None = None,
+    replan: int | None = None,
+) -> None:
+    """Reset this thread's time and set `frame` + `timestamp` (and `denoise_step` / `replan` when given)."""
+    rec.reset_time()
+    rec.set_time(paths.TIMELINE_FRAME, sequence=int(frame_index))
+    rec.set_time(paths.TIMELINE_TIMESTAMP, timestamp=np.datetime64(int(timestamp_us), "us"))
+    if denoise_step is not None:
+        rec.set_time(paths.TIMELINE_DENOISE_STEP, sequence=int(denoise_step))
+    if replan is not None:
+        rec.set_time(paths.TIMELINE_REPLAN, sequence=int(replan))
+
+
+def snapshot_time(scene: Scene) -> tuple[int, int]:
+    """(frame index, timestamp us) at which the current frame's sensors and the model's outputs are logged.
+
+    The first frame of the scene: a viewer opening a recording puts its cursor at the start of the timeline, and
+    latest-at queries then show the snapshot at every frame, while agents and the ego footprint animate. The
+    data itself is the current frame's (`scene.current_index`), as the summary says.
+    """
+    return 0, int(scene.frames[0].timestamp_us)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Pure helpers
+
+
+def jpeg_size(data: bytes) -> tuple[int, int]:
+    """(width, height) from a JPEG's SOF header, without decoding the image."""
+    if data[:2] != b"\xff\xd8":
+        raise ValueError("not a JPEG file (no SOI marker)")
+    i = 2
+    while i + 9 < len(data):
+        if data[i] != 0xFF:
+            i += 1
+            continue
+        marker = data[i + 1]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7 or marker == 0xFF:
+            i += 1 if marker == 0xFF else 2
+            continue
+        length = int.from_bytes(data[i + 2 : i + 4], "big")
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            height = int.from_bytes(data[i + 5 : i + 7], "big")
+            width = int.from_bytes(data[i + 7 : i + 9], "big")
+            return width, height
+        i += 2 + length
+    raise ValueError("JPEG has no SOF header")
+
+
+def poses_to_points(poses: np.ndarray, z: float) -> np.ndarray:
+    """(..., P, 3) (x, y, heading) poses -> (..., P, 3) float32 (x, y, z) positions at height `z`."""
+    poses = np.asarray(poses, dtype=np.float32)
+    out = poses.copy()
+    out[..., 2] = z
+    return out
+
+
+def yaw_quaternions(yaw: np.ndarray) -> np.ndarray:
+    """(N,) yaw -> (N, 4) float32 xyzw quaternions of rotations about +z."""
+    yaw = np.asarray(yaw, dtype=np.float64).reshape(-1)
+    out = np.zeros((len(yaw), 4), dtype=np.float32)
+    out[:, 2] = np.sin(yaw / 2)
+    out[:, 3] = np.cos(yaw / 2)
+    return out
+
+
+def polygons_of(geometry: BaseGeometry | None) -> list[shapely.Polygon]:
+    """The polygons inside any geometry (Polygon, MultiPolygon, collections); empty for None."""
+    if geometry is None or geometry.is_empty:
+        return []
+    parts = shapely.get_parts(geometry)
+    out: list[shapely.Polygon] = []
+    for part in parts:
+        if isinstance(part, shapely.Polygon):
+            out.append(part)
+        elif hasattr(part, "geoms"):
+            out.extend(polygons_of(part))
+    return out
+
+
+def triangulate(polygons: list[shapely.Polygon], z: float) -> np.ndarray:
+    """(T * 3, 3) float32 vertices of a constrained Delaunay triangulation of `polygons` (holes respected)."""
+    triangles = []
+    for polygon in polygons:
+        if polygon.is_empty or polygon.area <= 0:
+            continue
+        tris = shapely.constrained_delaunay_triangles(shapely.make_valid(polygon))
+        coords = shapely.get_coordinates(tris)
+        if len(coords) == 0:
+            continue
+        triangles.append(coords.reshape(-1, 4, 2)[:, :3])  # each triangle ring is closed: drop the repeat
+    if not triangles:
+        return np.zeros((0, 3), dtype=np.float32)
+    xy = np.concatenate(triangles).reshape(-1, 2)
+    return np.concatenate([xy, np.full((len(xy), 1), z)], axis=1).astype(np.float32)
+
+
+def outlines(polygons: list[shapely.Polygon], z: float) -> list[np.ndarray]:
+    """The exterior and interior rings of `polygons` as (n, 3) float32 strips at height `z`."""
+    strips = []
+    for polygon in polygons:
+        for ring in (polygon.exterior, *polygon.interiors):
+            xy = np.asarray(ring.coords, dtype=np.float32)
+            if len(xy) >= 2:
+                strips.append(np.concatenate([xy, np.full((len(xy), 1), z, dtype=np.float32)], axis=1))
+    return strips
+
+
+def bev_image(grid_xy: np.ndarray) -> np.ndarray:
+    """A BEV grid (..., X, Y) indexed x-bin then y-bin (ascending) -> an image with forward up and left on the left."""
+    return np.ascontiguousarray(np.asarray(grid_xy)[..., ::-1, ::-1])
+
+
+def _mesh(vertices: np.ndarray, colour: tuple[int, ...]) -> rr.Mesh3D:
+    indices = np.arange(len(vertices), dtype=np.uint32).reshape(-1, 3)
+    return rr.Mesh3D(vertex_positions=vertices, triangle_indices=indices, albedo_factor=colour)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Static set-up
+
+
+def log_setup(rec: rr.RecordingStream) -> None:
+    """World axes and the annotation contexts of agents and BEV semantics (static)."""
+    rec.log(paths.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    agent_context = [(i, name, AGENT_COLOURS[name]) for i, name in enumerate(AGENT_CLASSES)]
+    rec.log(paths.AGENTS, rr.AnnotationContext(agent_context), static=True)
+    rec.log(paths.BEV_SEMANTIC, rr.AnnotationContext([(i, n, c) for i, (n, c) in enumerate(BEV_CLASSES)]), static=True)
+
+
+def log_properties(rec: rr.RecordingStream, name: str, properties: Mapping[str, str | int | float | bool]) -> None:
+    """The recording's name and its `goalflow` properties (token, checkpoint, parameters): self-describing files."""
+    rec.send_recording_name(name)
+    rec.send_property("goalflow", rr.AnyValues(**{k: v for k, v in properties.items()}))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# What the model saw
+
+
+def log_ego(rec: rr.RecordingStream, scene: Scene) -> None:
+    """The ego box (static, at the rear-axle origin), its history and human future, and its box at every frame."""
+    ego_centre = [EGO_REAR_AXLE_TO_CENTER, 0.0, EGO_HEIGHT / 2]
+    half = [EGO_LENGTH / 2, EGO_WIDTH / 2, EGO_HEIGHT / 2]
+    rec.log(paths.EGO_BOX, rr.Boxes3D(centers=[ego_centre], half_sizes=[half], colors=[EGO_COLOUR],
+                                      fill_mode="solid", labels=["ego"]), static=True)
+    history = poses_to_points(scene.history_trajectory(), TRAJECTORY_Z)
+    rec.log(paths.EGO_HISTORY, rr.LineStrips3D([history], colors=[(200, 200, 200)], radii=rr.Radius.ui_points(2.0)),
+            rr.Points3D(history, colors=[(200, 200, 200)], radii=rr.Radius.ui_points(4.0)), static=True)
+    n_future = len(scene.frames) - scene.current_index - 1
+    if n_future > 0:
+        future = poses_to_points(scene.future_trajectory(n_future), TRAJECTORY_Z)
+        future = np.concatenate([np.array([[0.0, 0.0, TRAJECTORY_Z]], dtype=np.float32), future])
+        rec.log(paths.EGO_HUMAN_FUTURE,
+                rr.LineStrips3D([future], colors=[HUMAN_COLOUR], radii=rr.Radius.ui_points(3.0), labels=["human"]),
+                rr.Points3D(future[1:], colors=[HUMAN_COLOUR], radii=rr.Radius.ui_points(5.0)), static=True)
+    poses = global_to_local(np.stack([f.ego.pose_global for f in scene.frames]), scene.current_frame.ego.pose_global)
+    for index, (frame, pose) in enumerate(zip(scene.frames, poses, strict=True)):
+        set_frame_time(rec, index, frame.timestamp_us)
+        c, s = np.cos(pose[2]), np.sin(pose[2])
+        centre = [pose[0] + EGO_REAR_AXLE_TO_CENTER * c, pose[1] + EGO_REAR_AXLE_TO_CENTER * s, EGO_HEIGHT / 2]
+        rec.log(paths.EGO_TRACK_BOX, rr.Boxes3D(centers=[centre], half_sizes=[half],
+                                                quaternions=yaw_quaternions([pose[2]]), colors=[EGO_COLOUR]))
+
+
+def log_cameras(
+    rec: rr.RecordingStream, cameras: Mapping[str, Camera], jpegs: Mapping[str, bytes], frame_index: int,
+    timestamp_us: int,
+) -> None:
+    """Each camera's extrinsics + Pinhole (static) and its JPEG exactly as stored (no decode, no re-encode)."""
+    for name, camera in cameras.items():
+        data = jpegs.get(name)
+        if data is None:
+            continue
+        width, height = jpeg_size(data)
+        rec.log(
+            paths.camera(name),
+            rr.Transform3D(translation=camera.ego_from_camera_translation, mat3x3=camera.ego_from_camera_rotation),
+            rr.Pinhole(image_from_camera=camera.intrinsics, width=width, height=height, image_plane_distance=1.5),
+            static=True,
+        )
+        set_frame_time(rec, frame_index, timestamp_us)
+        rec.log(paths.camera(name), rr.EncodedImage(contents=data, media_type="image/jpeg"))
+
+
+def log_lidar(
+    rec: rr.RecordingStream, points: np.ndarray, frame_index: int, timestamp_us: int, colour_by: str = "height"
+) -> None:
+    """The merged cloud (N, >=4) [x, y, z, intensity, ...], ego frame, coloured by height (or intensity)."""
+    points = np.asarray(points, dtype=np.float32)
+    if colour_by == "intensity":
+        intensity = points[:, 3]
+        rng = colormaps.value_range(intensity, 1.0, 99.0)
+        colours = colormaps.apply_colormap(intensity, "viridis", rng.low, rng.high)
+    else:
+        colours = colormaps.apply_colormap(points[:, 2], "turbo", *LIDAR_HEIGHT_RANGE)
+    set_frame_time(rec, frame_index, timestamp_us)
+    rec.log(paths.LIDAR, rr.Points3D(points[:, :3], colors=colours, radii=rr.Radius.ui_points(1.5)))
+
+
+def log_lidar_histogram(rec: rr.RecordingStream, histogram: np.ndarray, frame_index: int, timestamp_us: int) -> None:
+    """The model's LiDAR input (1, X, Y) or (X, Y) in [0, 1], drawn forward-up as an 8-bit grey image."""
+    grid = np.asarray(histogram, dtype=np.float32).reshape(histogram.shape[-2:])
+    image = np.round(np.clip(bev_image(grid), 0.0, 1.0) * 255.0).astype(np.uint8)
+    set_frame_time(rec, frame_index, timestamp_us)
+    rec.log(paths.LIDAR_HISTOGRAM, rr.Image(image, color_model="L"))
+
+
+def log_map(rec: rr.RecordingStream, patch: MapPatch | None) -> None:
+    """Drivable area (filled), lanes, centerlines, crosswalks and highlighted route roadblocks (static)."""
+    if patch is None:
+        return
+    drivable = triangulate(polygons_of(patch.drivable_area), GROUND_Z)
+    if len(drivable):
+        rec.log(paths.MAP_DRIVABLE, _mesh(drivable, (95, 95, 100, 255)), static=True)
+    lane_polygons = [lane.polygon for lane in patch.lanes if lane.polygon is not None]
+    rec.log(paths.MAP_LANES, rr.LineStrips3D(outlines(lane_polygons, MAP_LINE_Z), colors=[(170, 170, 170)],
+                                             radii=rr.Radius.ui_points(0.8)), static=True)
+    centerlines = [np.asarray(lane.baseline.coords, dtype=np.float32)[:, :2] for lane in patch.lanes]
+    centerlines = [np.concatenate([c, np.full((len(c), 1), MAP_LINE_Z, np.float32)], 1) for c in centerlines if len(c)]
+    rec.log(paths.MAP_CENTERLINES, rr.LineStrips3D(centerlines, colors=[(0x66, 0x66, 0x66)],
+                                                   radii=rr.Radius.ui_points(1.0)), static=True)
+    crosswalks = [p for geom in patch.crosswalks.values() for p in polygons_of(geom)]
+    if crosswalks:
+        rec.log(paths.MAP_CROSSWALKS, _mesh(triangulate(crosswalks, 0.02), (0xB0, 0x7A, 0xA1, 255)),
+                rr.LineStrips3D(outlines(crosswalks, MAP_LINE_Z), colors=[(0xB0, 0x7A, 0xA1)]), static=True)
+    route_ids = set(patch.route_roadblock_ids)
+    route = [p for fid, geom in (*patch.roadblocks.items(), *patch.roadblock_connectors.items())
+             if fid in route_ids for p in polygons_of(geom)]
+    if route:
+        rec.log(paths.MAP_ROUTE, _mesh(triangulate(route, 0.01), (70, 95, 160, 255)),
+                rr.LineStrips3D(outlines(route, MAP_LINE_Z + 0.01), colors=[(90, 160, 255)],
+                                radii=rr.Radius.ui_points(2.0)), static=True)
+
+
+def log_agents(rec: rr.RecordingStream, scene: Scene) -> None:
+    """Ground-truth agents of every frame (in the current ego frame) on `frame`, and their future tracks (static)."""
+    class_index = {name: i for i, name in enumerate(AGENT_CLASSES)}
+    for index, frame in enumerate(scene.frames):
+        ann = scene.boxes_in_current_frame(index)
+        boxes = np.asarray(ann.boxes_ego, dtype=np.float32).reshape(-1, 7)
+        set_frame_time(rec, index, frame.timestamp_us)
+        rec.log(paths.AGENT_BOXES, rr.Boxes3D(
+            centers=boxes[:, 0:3], half_sizes=boxes[:, 3:6] / 2, quaternions=yaw_quaternions(boxes[:, 6]),
+            class_ids=np.array([class_index.get(str(n), len(AGENT_CLASSES) - 1) for n in ann.names], np.uint16),
+        ))
+    tracks: dict[str, list[np.ndarray]] = {}
+    current_tokens = set(scene.current_frame.annotations.track_tokens)
+    for index in range(scene.current_index, len(scene.frames)):
+        ann = scene.boxes_in_current_frame(index)
+        for token, box in zip(ann.track_tokens, ann.boxes_ego, strict=True):
+            if token in current_tokens:
+                tracks.setdefault(token, []).append(np.array([box[0], box[1], TRAJECTORY_Z], np.float32))
+    strips = [np.stack(t) for t in tracks.values() if len(t) >= 2]
+    rec.log(paths.AGENT_FUTURE_TRACKS, rr.LineStrips3D(strips, colors=[(0x69, 0x9C, 0xDB)],
+                                                       radii=rr.Radius.ui_points(1.0)), static=True)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# What the model computed and decided
+
+
+def log_bev(rec: rr.RecordingStream, encoding: SceneEncoding, frame_index: int, timestamp_us: int) -> None:
+    """F_bev as a tensor and a PCA image, the predicted BEV semantic map and the predicted agent boxes.
+
+    All BEV images are drawn forward-up with the ego's left on the left (`bev_image`).
+    """
+    set_frame_time(rec, frame_index, timestamp_us)
+    feature = bev_image(np.asarray(encoding.bev_feature, dtype=np.float32))  # (C, H, W)
+    rec.log(paths.BEV_FEATURE, rr.Tensor(feature, dim_names=("C", "H", "W")))
+    rec.log(paths.BEV_PCA, rr.Image(colormaps.pca_false_colour(feature), magnification_filter="Nearest"))
+    semantic = np.argmax(np.asarray(encoding.bev_semantic_logits), axis=0).astype(np.uint8)  # (128, 256) x, y bins
+    rec.log(paths.BEV_SEMANTIC, rr.SegmentationImage(bev_image(semantic)))
+    states = np.asarray(encoding.agent_states, dtype=np.float32).reshape(-1, 5)
+    probability = 1.0 / (1.0 + np.exp(-np.asarray(encoding.agent_logits, dtype=np.float64).reshape(-1)))
+    keep = probability > 0.5
+    states, probability = states[keep], probability[keep]
+    centres = np.concatenate([states[:, :2], np.full((len(states), 1), PREDICTED_AGENT_HEIGHT / 2)], axis=1)
+    half = np.concatenate([states[:, 3:5] / 2, np.full((len(states), 1), PREDICTED_AGENT_HEIGHT / 2)], axis=1)
+    rec.log(paths.PREDICTED_AGENTS, rr.Boxes3D(
+        centers=centres, half_sizes=half, quaternions=yaw_quaternions(states[:, 2]),
+        colors=[PREDICTED_AGENT_COLOUR], labels=[f"{p:.2f}" for p in probability], show_labels=False,
+    ))
+
+
+def score_values(scores: GoalScores) -> dict[str, np.ndarray]:
+    """Score map name (paths.SCORE_MAPS) -> (N,) float32 values."""
+    return {"distance": scores.distance_score, "dac": scores.dac_score, "final": scores.final_score}
+
+
+def log_goal_scores(rec: rr.RecordingStream, scores: GoalScores, frame_index: int, timestamp_us: int) -> None:
+    """Each score map as the whole vocabulary coloured on the ground, with a colour bar and a range legend."""
+    set_frame_time(rec, frame_index, timestamp_us)
+    vocabulary = poses_to_points(scores.vocabulary, GOAL_Z)
+    bar = colormaps.colorbar_image(SCORE_COLORMAP)
+    for kind, values in score_values(scores).items():
+        rng = colormaps.value_range(values, lower_percentile=1.0)
+        colours = colormaps.apply_colormap(values, SCORE_COLORMAP, rng.low, rng.high)
+        rec.log(paths.score_map(kind), rr.Points3D(vocabulary, colors=colours, radii=0.25),
+                rr.AnyValues(score=np.asarray(values, dtype=np.float32)))
+        rec.log(paths.legend_bar(kind), rr.Image(bar))
+        legend = colormaps.legend_markdown(f"{kind} score", SCORE_COLORMAP, rng, SCORE_MEANINGS[kind])
+        rec.log(paths.legend_range(kind), rr.TextDocument(legend, media_type=rr.MediaType.MARKDOWN))
+
+
+def log_goal_markers(
+    rec: rr.RecordingStream, result: PlanResult, vocabulary: np.ndarray | None, ground_truth_goal: np.ndarray | None,
+    frame_index: int, timestamp_us: int, replan: int | None = None,
+) -> None:
+    """The goal that conditioned the samples, the top-k points averaged into it and the human 4 s endpoint."""
+    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    if result.goal_xy is not None:
+        goal = np.array([[result.goal_xy[0], result.goal_xy[1], GOAL_Z + 0.05]], dtype=np.float32)
+        rec.log(paths.GOAL_SELECTED, rr.Points3D(goal, colors=[(255, 140, 0)], radii=0.8,
+                                                 labels=[f"goal ({result.goal_source.value})"]))
+    else:
+        rec.log(paths.GOAL_SELECTED, rr.Clear(recursive=False))
+    if vocabulary is not None and len(result.top_k_indices):
+        top = poses_to_points(np.asarray(vocabulary)[np.asarray(result.top_k_indices)], GOAL_Z + 0.03)
+        rec.log(paths.GOAL_TOP_K, rr.Points3D(top, colors=[(255, 230, 0)], radii=0.45))
+    else:
+        rec.log(paths.GOAL_TOP_K, rr.Clear(recursive=False))
+    if ground_truth_goal is not None:
+        gt = np.array([[ground_truth_goal[0], ground_truth_goal[1], GOAL_Z + 0.05]], dtype=np.float32)
+        rec.log(paths.GOAL_GROUND_TRUTH, rr.Points3D(gt, colors=[HUMAN_COLOUR], radii=0.8, labels=["human 4 s"]))
+
+
+def decision_markdown(result: PlanResult) -> str:
+    """Which trajectory was output and why (deviation ratio vs threshold)."""
+    which = "shadow" if result.used_shadow else "chosen"
+    lines = [f"### Output: **{which}** trajectory", "", result.output_reason, ""]
+    if result.shadow_deviation is not None:
+        lines.append(f"- shadow deviation ||shadow_end - goal|| / ||shadow_end|| = **{result.shadow_deviation:.3f}** "
+                     f"vs threshold **{result.params.shadow_threshold:.3f}**")
+    else:
+        lines.append("- shadow trajectory: off")
+    if result.chosen_index is None:
+        lines.append(f"- no goal to score against: chosen = the mean of the {len(result.samples)} samples")
+    else:
+        score = float(result.selection_scores[result.chosen_index])
+        lines.append(f"- chosen sample: #{result.chosen_index} of {len(result.samples)} "
+                     f"(selection score {score:.4f}, lower is better)")
+    return "\n".join(lines) + "\n"
+
+
+def log_plan(
+    rec: rr.RecordingStream, result: PlanResult, frame_index: int, timestamp_us: int, replan: int | None = None
+) -> None:
+    """All samples as one batched (M, 8, 3) strip entity, the chosen, shadow and output trajectories, and why."""
+    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    samples = poses_to_points(result.samples, TRAJECTORY_Z)  # (M, 8, 3)
+    rec.log(paths.PLAN_SAMPLES, rr.LineStrips3D(samples, colors=[SAMPLE_COLOUR], radii=rr.Radius.ui_points(1.0)),
+            rr.AnyValues(selection_score=np.asarray(result.selection_scores, dtype=np.float32)))
+    chosen = poses_to_points(result.chosen, TRAJECTORY_Z + 0.01)[None]
+    label = "chosen (mean of samples)" if result.chosen_index is None else f"chosen #{result.chosen_index}"
+    rec.log(paths.PLAN_CHOSEN, rr.LineStrips3D(chosen, colors=[CHOSEN_COLOUR], radii=rr.Radius.ui_points(3.0),
+                                               labels=[label]))
+    if result.shadow is not None:
+        shadow = poses_to_points(result.shadow, TRAJECTORY_Z + 0.02)[None]
+        rec.log(paths.PLAN_SHADOW, rr.LineStrips3D(shadow, colors=[SHADOW_COLOUR], radii=rr.Radius.ui_points(3.0),
+                                                   labels=["shadow"]))
+    else:
+        rec.log(paths.PLAN_SHADOW, rr.Clear(recursive=False))
+    shadow_samples = getattr(result, "shadow_samples", None)
+    if shadow_samples is not None:
+        rec.log(paths.PLAN_SHADOW_SAMPLES, rr.LineStrips3D(poses_to_points(shadow_samples, TRAJECTORY_Z),
+                                                           colors=[(200, 80, 230, 50)], radii=rr.Radius.ui_points(0.8)))
+    else:
+        rec.log(paths.PLAN_SHADOW_SAMPLES, rr.Clear(recursive=False))
+    which = "shadow" if result.used_shadow else "chosen"
+    output = poses_to_points(result.output, TRAJECTORY_Z + 0.03)[None]
+    rec.log(paths.PLAN_OUTPUT, rr.LineStrips3D(output, colors=[OUTPUT_COLOUR], radii=rr.Radius.ui_points(4.0),
+                                               labels=[f"output = {which}"]))
+    rec.log(paths.PLAN_DECISION, rr.TextDocument(decision_markdown(result), media_type=rr.MediaType.MARKDOWN))
+
+
+def log_denoise_steps(rec: rr.RecordingStream, result: PlanResult, frame_index: int, timestamp_us: int) -> None:
+    """Every sample's decoded x_t at each flow step on the `denoise_step` timeline (0 = noise .. S = plan)."""
+    if result.denoise_steps is None:
+        return
+    steps = poses_to_points(result.denoise_steps, TRAJECTORY_Z)  # (S+1, M, 8, 3)
+    for step, x_t in enumerate(steps):
+        set_frame_time(rec, frame_index, timestamp_us, denoise_step=step)
+        tau = float(result.time_grid[step]) if step < len(result.time_grid) else float("nan")
+        rec.log(paths.PLAN_DENOISE, rr.LineStrips3D(x_t, colors=[(120, 220, 255, 90)], radii=rr.Radius.ui_points(1.0)),
+                rr.AnyValues(tau=np.float32(tau)))
+
+
+def log_summary(rec: rr.RecordingStream, markdown: str) -> None:
+    """The scene summary document (static: one per recording)."""
+    rec.log(paths.SUMMARY, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
+
+
+def log_text(rec: rr.RecordingStream, text: str, frame_index: int, timestamp_us: int, level: str = "INFO") -> None:
+    """One line on the recording's TextLog (`level`: TRACE, DEBUG, INFO, WARN, ERROR, CRITICAL).
+
+    Logged on the `frame` timeline (data without it would be hidden while that timeline is selected).
+    """
+    set_frame_time(rec, frame_index, timestamp_us)
+    rec.log(paths.LOG, rr.TextLog(text, level=level))

@@ -1,0 +1,101 @@
+"""The default layout, saved as a real blueprint file and read back: what views exist, where they look, in order."""
+
+from __future__ import annotations
+
+import pytest
+from rerun.chunk import RrdReader
+
+from goalflow_viz import blueprint, paths
+
+
+def _read_blueprint(path):
+    reader = RrdReader(str(path))
+    store = reader.store(store=reader.blueprints()[0])
+    views: dict[str, dict] = {}
+    containers: dict[str, dict] = {}
+    overrides: dict[str, set[str]] = {}
+    for chunk in store.stream().to_chunks():
+        batch = chunk.to_record_batch()
+        row = {n: batch.column(n).to_pylist()[-1] for n in batch.schema.names if ":" in n}
+        entity = chunk.entity_path
+        parts = entity.strip("/").split("/")
+        if parts[0] == "view" and len(parts) == 2:
+            views.setdefault(parts[1], {}).update(row)
+        elif parts[0] == "view" and parts[2:3] == ["ViewContents"] and "overrides" in parts:
+            if row.get("EntityBehavior:visible") == [False]:
+                target = "/" + "/".join(parts[parts.index("overrides") + 1 : -1])
+                overrides.setdefault(parts[1], set()).add(target)
+        elif parts[0] == "view" and parts[2:] == ["ViewContents"]:
+            views.setdefault(parts[1], {}).update(row)
+        elif parts[0] == "container":
+            containers.setdefault(parts[1], {}).update(row)
+    return views, containers, overrides
+
+
+@pytest.fixture(scope="module")
+def layout(tmp_path_factory):
+    path = tmp_path_factory.mktemp("bp") / "layout.rbl"
+    blueprint.build_blueprint().save(paths.APPLICATION_ID, str(path))
+    return _read_blueprint(path)
+
+
+def _name(view: dict) -> str:
+    return view["ViewBlueprint:display_name"][0]
+
+
+def _children(container: dict, views: dict) -> list[str]:
+    contents = container["ContainerBlueprint:contents"]
+    return [_name(views[c.split("/")[1]]) if c.startswith("view/") else c for c in contents]
+
+
+def test_camera_grid_is_navsims_3x3_with_the_bev_in_the_middle(layout):
+    views, containers, _ = layout
+    grids = [c for c in containers.values() if len(c["ContainerBlueprint:contents"]) == 9]
+    assert len(grids) == 1
+    assert _children(grids[0], views) == ["CAM_L0", "CAM_F0", "CAM_R0", "CAM_L1", "BEV", "CAM_R1",
+                                          "CAM_L2", "CAM_B0", "CAM_R2"]
+    cameras = {_name(v): v for v in views.values() if _name(v).startswith("CAM_")}
+    assert len(cameras) == 8
+    for name, view in cameras.items():
+        assert view["ViewBlueprint:space_origin"] == [paths.camera(name)]
+        query = view["ViewContents:query"]
+        # the 3D plan and agents are pulled into every camera, so Rerun projects them through its Pinhole
+        assert paths.PLAN_OUTPUT in query and paths.PLAN_SAMPLES in query and paths.AGENT_BOXES in query
+
+
+def test_score_maps_and_bev_features_are_tabs_each_with_its_own_cloud(layout):
+    views, containers, overrides = layout
+    tabs = [c for c in containers.values() if c["ContainerBlueprint:container_kind"] == [1]]
+    left = next(t for t in tabs if len(t["ContainerBlueprint:contents"]) == 5)
+    names = _children(left, views)
+    assert names[0] == "Scene 3D / BEV"
+    score_views = {_name(v): v for v in views.values() if _name(v).startswith("Goal: ")}
+    for kind, title in (("final", "Goal: final score"), ("distance", "Goal: distance score"),
+                        ("dac", "Goal: DAC score")):
+        query = score_views[title]["ViewContents:query"]
+        assert paths.score_map(kind) in query
+        assert not any(paths.score_map(other) in query for other in paths.SCORE_MAPS if other != kind)
+    legends = {v["ViewBlueprint:space_origin"][0] for v in views.values()}
+    for kind in paths.SCORE_MAPS:
+        assert paths.legend_bar(kind) in legends and paths.legend_range(kind) in legends
+    assert {paths.BEV_FEATURE, paths.BEV_PCA, paths.BEV_SEMANTIC, paths.LIDAR_HISTOGRAM} <= legends
+    main_id = next(i for i, v in views.items() if _name(v) == "Scene 3D / BEV")
+    assert overrides[main_id] >= {paths.score_map("distance"), paths.score_map("dac")}
+    assert paths.score_map("final") not in overrides[main_id]
+
+
+def test_summary_decision_and_log_views(layout):
+    views, _, _ = layout
+    origins = {_name(v): v["ViewBlueprint:space_origin"][0] for v in views.values()}
+    assert origins["Summary"] == paths.SUMMARY
+    assert origins["Decision"] == paths.PLAN_DECISION
+    assert origins["Log"] == paths.LOG
+
+
+def test_absent_cameras_leave_a_placeholder_cell(tmp_path):
+    path = tmp_path / "partial.rbl"
+    blueprint.build_blueprint(("CAM_F0",)).save(paths.APPLICATION_ID, str(path))
+    views, containers, _ = _read_blueprint(path)
+    grid = next(c for c in containers.values() if len(c["ContainerBlueprint:contents"]) == 9)
+    cells = _children(grid, views)
+    assert cells[1] == "CAM_F0" and cells[0] == "CAM_L0 (absent)" and cells[4] == "BEV"

@@ -1,0 +1,150 @@
+"""Log a small scene to an in-memory sink, read it back with RrdReader and check every stream."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from goalflow_core.data.types import CAMERA_NAMES
+from goalflow_viz import blueprint, colormaps, paths, rerun_log
+from tests.viz import scene_fixture as sf
+
+NUM_SAMPLES, STEPS, VOCAB = 6, 2, 64
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("rerun_log")
+    scene = sf.make_scene(tmp / "cams")
+    encoding = sf.make_encoding(scene.token, VOCAB)
+    result = sf.make_plan_result(NUM_SAMPLES, STEPS)
+    rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="test-rerun-log")
+    stream = rec.binary_stream()
+    blueprint.send_blueprint(rec)
+    rerun_log.log_setup(rec)
+    rerun_log.log_properties(rec, "scene test", {"token": scene.token, "sigma": 0.1, "steps": STEPS})
+    frame, ts = rerun_log.snapshot_time(scene)
+    cams = scene.current_frame.cameras
+    rerun_log.log_ego(rec, scene)
+    rerun_log.log_cameras(rec, cams, {n: c.load_jpeg_bytes() for n, c in cams.items()}, frame, ts)
+    rerun_log.log_lidar(rec, sf.make_lidar(500), frame, ts)
+    rerun_log.log_lidar_histogram(rec, np.linspace(0, 1, 256 * 256, dtype=np.float32).reshape(1, 256, 256), frame, ts)
+    rerun_log.log_map(rec, sf.make_map_patch())
+    rerun_log.log_agents(rec, scene)
+    rerun_log.log_bev(rec, encoding, frame, ts)
+    rerun_log.log_goal_scores(rec, encoding.goal_scores, frame, ts)
+    rerun_log.log_goal_markers(rec, result, encoding.goal_scores.vocabulary, encoding.ground_truth_goal, frame, ts)
+    rerun_log.log_plan(rec, result, frame, ts)
+    rerun_log.log_denoise_steps(rec, result, frame, ts)
+    rerun_log.log_summary(rec, "# summary")
+    rerun_log.log_text(rec, "RANDOM WEIGHTS", frame, ts, level="WARN")
+    data = stream.read()
+    return sf.Recording(data, tmp), scene, encoding, result, cams
+
+
+def test_cameras_are_pinholes_with_the_jpeg_bytes_as_stored(recording):
+    rec, scene, _, _, cams = recording
+    for name in CAMERA_NAMES:
+        entity = paths.camera(name)
+        blob = rec.last(entity, "EncodedImage:blob")
+        assert bytes(blob[0]) == cams[name].image_path.read_bytes()  # passed through, never re-encoded
+        assert rec.last(entity, "Pinhole:resolution")[0] == pytest.approx(list(sf.IMAGE_SIZE))
+        np.testing.assert_allclose(np.array(rec.last(entity, "Transform3D:translation")[0]), [1.5, 0.0, 1.6])
+        np.testing.assert_allclose(np.array(rec.last(entity, "Pinhole:image_from_camera")[0]).reshape(3, 3).T,
+                                   cams[name].intrinsics, rtol=1e-6)
+    assert len([p for p in rec.entity_paths if p.startswith(paths.CAMERAS + "/")]) == 8
+
+
+def test_plan_samples_are_one_batched_entity_of_m_by_8_poses(recording):
+    rec, _, _, result, _ = recording
+    strips = rec.last(paths.PLAN_SAMPLES, "LineStrips3D:strips")
+    assert len(strips) == NUM_SAMPLES and all(len(s) == 8 for s in strips)
+    np.testing.assert_allclose(np.array(strips)[..., :2], result.samples[..., :2], rtol=1e-6)
+    for entity, expected in ((paths.PLAN_CHOSEN, result.chosen), (paths.PLAN_SHADOW, result.shadow),
+                             (paths.PLAN_OUTPUT, result.output)):
+        (strip,) = rec.last(entity, "LineStrips3D:strips")
+        np.testing.assert_allclose(np.array(strip)[:, :2], expected[:, :2], rtol=1e-6)
+    assert rec.last(paths.PLAN_OUTPUT, "LineStrips3D:labels") == ["output = chosen"]
+    decision = rec.last(paths.PLAN_DECISION, "TextDocument:text")[0]
+    assert "**chosen**" in decision and "0.400" in decision and "threshold **1.000**" in decision
+
+
+def test_denoise_steps_are_on_their_own_timeline(recording):
+    rec, _, _, result, _ = recording
+    assert rec.timeline_values(paths.TIMELINE_DENOISE_STEP) == set(range(STEPS + 1))
+    rows = rec.column(paths.PLAN_DENOISE, "LineStrips3D:strips")
+    assert len(rows) == STEPS + 1 and all(len(r) == NUM_SAMPLES for r in rows)
+    np.testing.assert_allclose(np.array(rows[-1])[..., 0], result.denoise_steps[-1][..., 0], rtol=1e-6)
+
+
+def test_score_maps_hold_the_whole_vocabulary_with_legends(recording):
+    rec, _, encoding, result, _ = recording
+    scores = rerun_log.score_values(encoding.goal_scores)
+    for kind in paths.SCORE_MAPS:
+        positions = rec.last(paths.score_map(kind), "Points3D:positions")
+        assert len(positions) == VOCAB
+        colours = rec.last(paths.score_map(kind), "Points3D:colors")
+        best = int(np.argmax(scores[kind]))
+        rng = colormaps.value_range(scores[kind], lower_percentile=1.0)
+        expected = colormaps.apply_colormap(scores[kind][best : best + 1], "coolwarm", rng.low, rng.high)[0]
+        assert colours[best] == int.from_bytes(bytes([*expected, 255]), "big")  # packed RGBA
+        np.testing.assert_allclose(rec.last(paths.score_map(kind), "score"), scores[kind], rtol=1e-6)
+        legend = rec.last(paths.legend_range(kind), "TextDocument:text")[0]
+        assert f"{rng.high:.4g}" in legend and f"{rng.low:.4g}" in legend
+        assert paths.legend_bar(kind) in rec.entity_paths
+    np.testing.assert_allclose(np.array(rec.last(paths.GOAL_SELECTED, "Points3D:positions"))[0, :2], result.goal_xy)
+    assert len(rec.last(paths.GOAL_TOP_K, "Points3D:positions")) == 4
+    np.testing.assert_allclose(np.array(rec.last(paths.GOAL_GROUND_TRUTH, "Points3D:positions"))[0, :2], [32, 0])
+
+
+def test_agents_are_logged_for_every_frame_with_classes(recording):
+    rec, scene, _, _, _ = recording
+    assert rec.timeline_values(paths.TIMELINE_FRAME) == set(range(len(scene.frames)))
+    rows = rec.column(paths.AGENT_BOXES, "Boxes3D:centers")
+    assert len(rows) == len(scene.frames) == sf.NUM_HISTORY + sf.NUM_FUTURE
+    # the fixture's first agent drives +3 m per frame in the current ego frame
+    xs = [row[0][0] for row in rows]
+    np.testing.assert_allclose(np.diff(xs), 3.0, atol=1e-4)
+    assert rec.last(paths.AGENT_BOXES, "Boxes3D:class_ids") == [0, 0, 1]  # vehicle, vehicle, pedestrian
+    tracks = rec.last(paths.AGENT_FUTURE_TRACKS, "LineStrips3D:strips")
+    assert len(tracks) == 3 and len(tracks[0]) == sf.NUM_FUTURE + 1
+    assert paths.AGENTS in rec.entity_paths  # annotation context
+    history = rec.last(paths.EGO_HISTORY, "LineStrips3D:strips")[0]
+    np.testing.assert_allclose(np.array(history)[:, 0], [-6, -4, -2, 0], atol=1e-4)
+    assert len(rec.last(paths.EGO_HUMAN_FUTURE, "LineStrips3D:strips")[0]) == sf.NUM_FUTURE + 1
+    assert len(rec.column(paths.EGO_TRACK_BOX, "Boxes3D:centers")) == len(scene.frames)
+
+
+def test_lidar_bev_and_map_streams(recording):
+    rec, _, encoding, _, _ = recording
+    assert len(rec.last(paths.LIDAR, "Points3D:positions")) == 500
+    assert paths.LIDAR_HISTOGRAM in rec.entity_paths
+    assert rec.last(paths.BEV_FEATURE, "Tensor:data")[0]["shape"] == list(encoding.bev_feature.shape)
+    assert paths.BEV_PCA in rec.entity_paths and paths.BEV_SEMANTIC in rec.entity_paths
+    boxes = rec.last(paths.PREDICTED_AGENTS, "Boxes3D:centers")
+    assert len(boxes) == 2  # the third predicted agent has existence logit -4
+    for entity in (paths.MAP_DRIVABLE, paths.MAP_LANES, paths.MAP_CENTERLINES, paths.MAP_CROSSWALKS, paths.MAP_ROUTE):
+        assert entity in rec.entity_paths
+    assert len(rec.last(paths.MAP_CENTERLINES, "LineStrips3D:strips")) == 4
+    # drivable area = a 130 m x 14 m rectangle: the triangles' total area is that
+    vertices = np.array(rec.last(paths.MAP_DRIVABLE, "Mesh3D:vertex_positions")).reshape(-1, 3, 3)
+    a, b, c = vertices[:, 0, :2], vertices[:, 1, :2], vertices[:, 2, :2]
+    area = 0.5 * np.abs((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]).sum()
+    assert area == pytest.approx(130 * 14, rel=1e-4)
+
+
+def test_recording_properties_and_texts(recording):
+    rec, scene, _, _, _ = recording
+    assert rec.recording_name() == "scene test"
+    props = rec.properties()
+    assert props["token"] == scene.token and props["steps"] == STEPS and props["sigma"] == pytest.approx(0.1)
+    assert rec.last(paths.LOG, "TextLog:text") == ["RANDOM WEIGHTS"]
+    assert [e.kind for e in rec.reader.blueprints()] == ["blueprint"]
+
+
+def test_jpeg_size_reads_the_header(tmp_path):
+    path = sf.write_jpeg(tmp_path / "a.jpg", (1, 2, 3))
+    assert rerun_log.jpeg_size(path.read_bytes()) == sf.IMAGE_SIZE
+    with pytest.raises(ValueError):
+        rerun_log.jpeg_size(b"not a jpeg")
