@@ -83,7 +83,7 @@ class LogSummary:
             "timestamps_us": [int(v) for v in self.timestamps_us],
             "has_route": [int(v) for v in self.has_route],
             "commands": [int(v) for v in self.commands],
-            "speeds": [round(float(v), 4) for v in self.speeds],
+            "speeds": [float(v) for v in self.speeds],
         }
 
     @staticmethod
@@ -140,15 +140,22 @@ def _command_index(one_hot: Any) -> int:
     return int(np.argmax(arr)) if arr.size == 4 and arr.max() > 0 else 3
 
 
+def index_cache_path_for(log_dir: Path, local_writable: bool, user_cache_home: Path) -> Path:
+    """The cache file of `log_dir` (pure): beside the split when writable, else under the user cache home."""
+    log_dir = Path(log_dir)
+    if local_writable:
+        return log_dir.parent / ".goalflow_index" / f"{log_dir.name}.json"
+    digest = hashlib.sha1(str(log_dir.resolve()).encode("utf-8")).hexdigest()[:16]
+    return Path(user_cache_home) / "goalflow-viz" / "index" / f"{log_dir.name}-{digest}.json"
+
+
 def default_index_cache_path(log_dir: Path) -> Path:
     """Where the index of `log_dir` (= navsim_logs/<split>) is cached; see the module docstring."""
     log_dir = Path(log_dir)
     local = log_dir.parent / ".goalflow_index"
-    if os.access(local if local.exists() else log_dir.parent, os.W_OK):
-        return local / f"{log_dir.name}.json"
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "goalflow-viz" / "index"
-    digest = hashlib.sha1(str(log_dir.resolve()).encode("utf-8")).hexdigest()[:16]
-    return base / f"{log_dir.name}-{digest}.json"
+    writable = os.access(local if local.exists() else log_dir.parent, os.W_OK)
+    cache_home = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return index_cache_path_for(log_dir, writable, cache_home)
 
 
 @dataclass
