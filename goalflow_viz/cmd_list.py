@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from goalflow_core.data.openscene import NavsimDataset, SceneIndexRow
+if TYPE_CHECKING:  # the data layer (numpy, shapely) is imported only when the command runs
+    from goalflow_core.data.openscene import NavsimDataset, SceneIndexRow
 
 _COLUMNS = ("TOKEN", "LOG", "MAP", "TIME (UTC)", "COMMAND", "SPEED", "SENSORS", "MAP FILE", "GAPS")
 
