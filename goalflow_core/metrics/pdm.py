@@ -1,0 +1,568 @@
+"""Per-trajectory PDM-style metrics (NAVSIM v1 PDM score) for M candidate trajectories. No I/O.
+
+Follows NAVSIM's `PDMScorer` (pdm_scorer.py, pdm_scorer_utils.get_collision_type, pdm_comfort_metrics) on 41
+states at 0.1 s in the current ego frame:
+- ego areas per state: NON_DRIVABLE (a corner outside the drivable area), MULTIPLE_LANES (>= 2 lane polygons
+  hold a corner and none holds all four), ONCOMING (the box centre in no on-route lane or connector);
+- NC: at-fault collisions with the 10 Hz GT boxes (agents 0, static objects 0.5), tracks first met in a
+  non-at-fault collision ignored afterwards;
+- DAC: no NON_DRIVABLE state; `dac_last_point`: GoalFlow's variant that looks at the last state only;
+- DDC: oncoming distance over any 1 s window (v1.1's fixed window) < 2 m -> 1, < 6 m -> 0.5, else 0;
+- TTC: the ego polygon pushed 0, 0.3, 0.6, 0.9 s ahead at its speed meets a box ahead (or, in multiple lanes /
+  off road / an intersection, a box not behind);
+- EP: progress along the route centerline, normalised by the best candidate's progress x multipliers;
+- comfort: the six NAVSIM bounds on Savitzky-Golay derivatives.
+PDMS v1.1 (default) = NC * DAC * (5 TTC + 5 EP + 2 C) / 12; v1.0 (GoalFlow's NAVSIM) also multiplies DDC.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+from shapely.geometry.base import BaseGeometry
+
+from goalflow_core.data.map_types import MapPatch
+from goalflow_core.data.types import Scene
+from goalflow_core.errors import InvalidParameter, MapError
+from goalflow_core.geometry import EGO_LENGTH, EGO_WIDTH, wrap_angle
+from goalflow_core.metrics.comfort import COMFORT_CHECK_NAMES, comfort_checks
+from goalflow_core.metrics.observation import AgentObservation, observation_from_scene
+from goalflow_core.metrics.route import CENTERLINE_GIVEN, RouteCenterline, build_route_centerline, progress_along
+from goalflow_core.metrics.states import STATE_MODE_INTERPOLATED, STATE_MODES, EgoStates, compute_states
+
+VERSION_V1_1 = "v1.1"
+VERSION_V1_0 = "v1.0"
+VERSIONS: tuple[str, ...] = (VERSION_V1_1, VERSION_V1_0)
+
+OUTCOME_SAFE = "safe"
+OUTCOME_COLLISION = "collision"
+OUTCOME_OFF_ROAD = "off_road"
+OUTCOME_OTHER = "other_failure"
+
+COLLISION_STOPPED_EGO = "stopped_ego"
+COLLISION_STOPPED_TRACK = "stopped_track"
+COLLISION_ACTIVE_REAR = "active_rear"
+COLLISION_ACTIVE_FRONT = "active_front"
+COLLISION_ACTIVE_LATERAL = "active_lateral"
+_COLLISION_TYPES = (COLLISION_STOPPED_EGO, COLLISION_STOPPED_TRACK, COLLISION_ACTIVE_REAR, COLLISION_ACTIVE_FRONT,
+                    COLLISION_ACTIVE_LATERAL)
+
+EGO_BOUNDING_RADIUS = 0.5 * float(np.hypot(EGO_LENGTH, EGO_WIDTH))  # box centre -> corner
+
+DDC_FIXED = "fixed_window"
+DDC_GOALFLOW_BUG = "goalflow_v1.0_bug"
+
+
+@dataclass(frozen=True)
+class MetricsConfig:
+    """Scoring options (defaults = NAVSIM's default_scoring_parameters.yaml and PDMScorerConfig).
+
+    Attributes:
+        version: "v1.1" (PDMS without DDC) or "v1.0" (GoalFlow's NAVSIM: DDC is a multiplier).
+        state_mode: "interpolated" (unsimulated) or "lqr_bicycle" (NAVSIM's tracker + bicycle model).
+        ddc_variant: "fixed_window" (v1.1's 1 s window) or "goalflow_v1.0_bug" (the window slices candidates).
+    """
+
+    version: str = VERSION_V1_1
+    state_mode: str = STATE_MODE_INTERPOLATED
+    progress_weight: float = 5.0
+    ttc_weight: float = 5.0
+    comfort_weight: float = 2.0
+    progress_distance_threshold: float = 5.0  # m (yaml; the dataclass default 0.1 is overridden)
+    ttc_stopped_speed_threshold: float = 5e-3  # m/s
+    collision_stopped_speed_threshold: float = 5e-2  # m/s (get_collision_type, is_track_stopped)
+    ttc_future_steps: tuple[int, ...] = (0, 3, 6, 9)  # x 0.1 s
+    ahead_angle_deg: float = 30.0
+    behind_angle_deg: float = 150.0
+    ddc_horizon_s: float = 1.0
+    ddc_compliance_threshold: float = 2.0
+    ddc_violation_threshold: float = 6.0
+    ddc_variant: str = DDC_FIXED
+
+    def __post_init__(self) -> None:
+        if self.version not in VERSIONS:
+            raise InvalidParameter(f"metrics version must be one of {VERSIONS}, got {self.version!r}")
+        if self.state_mode not in STATE_MODES:
+            raise InvalidParameter(f"state_mode must be one of {STATE_MODES}, got {self.state_mode!r}")
+        if self.ddc_variant not in (DDC_FIXED, DDC_GOALFLOW_BUG):
+            raise InvalidParameter(f"ddc_variant must be {DDC_FIXED!r} or {DDC_GOALFLOW_BUG!r}")
+
+
+@dataclass
+class SceneContext:
+    """Everything scoring needs about one scene, in the current ego frame; build with `build_scene_context`.
+
+    Attributes:
+        map_patch: the map around the current pose (goalflow_core.data.map_types.MapPatch, ego frame).
+        observation: GT boxes at 10 Hz (metrics.observation.AgentObservation).
+        ego_velocity: (2,) float64 logged (vx, vy) m/s in the ego frame.
+        ego_acceleration: (2,) float64 logged (ax, ay) m/s^2 in the ego frame.
+        route_lane_ids: ids of the on-route lanes and connectors (lanes of the route roadblocks).
+        centerline: the EP reference line and how it was built.
+        drivable_area: PDM's drivable polygon union (roadblocks, intersections, carparks), prepared.
+        intersections: the union of intersection polygons (TTC's "ego in an intersection"), prepared.
+        lane_ids / lane_polygons / lane_bounds / lane_on_route: lane + connector polygons (prepared), their ids,
+            (L, 4) bounds and on-route mask.
+    """
+
+    map_patch: MapPatch
+    observation: AgentObservation
+    ego_velocity: np.ndarray
+    ego_acceleration: np.ndarray
+    route_lane_ids: frozenset[str]
+    centerline: RouteCenterline
+    drivable_area: BaseGeometry
+    intersections: BaseGeometry
+    lane_ids: tuple[str, ...]
+    lane_polygons: tuple[BaseGeometry, ...] = field(repr=False)
+    lane_bounds: np.ndarray = field(repr=False)
+    lane_on_route: np.ndarray = field(repr=False)
+
+
+def build_scene_context(map_patch: MapPatch, observation: AgentObservation, ego_velocity: np.ndarray,
+                        ego_acceleration: np.ndarray, centerline: RouteCenterline | None = None) -> SceneContext:
+    """Index a map patch and observation once for repeated scoring."""
+    if map_patch is None:
+        raise MapError("metrics need a map patch around the ego; load the scene's GPKG map (or use the demo world)")
+    drivable = map_patch.drivable_area
+    if drivable is None:
+        parts = [*map_patch.roadblocks.values(), *map_patch.intersections.values(), *map_patch.carparks.values()]
+        drivable = shapely.union_all(parts) if parts else shapely.Polygon()
+    shapely.prepare(drivable)
+    intersections = shapely.union_all(list(map_patch.intersections.values())) if map_patch.intersections \
+        else shapely.Polygon()
+    shapely.prepare(intersections)
+    lanes = [lane for lane in map_patch.lanes if lane.polygon is not None and not lane.polygon.is_empty]
+    route = set(map_patch.route_roadblock_ids)
+    route_lane_ids = frozenset(lane.id for lane in map_patch.lanes if lane.roadblock_id in route)
+    lane_on_route = np.array([lane.id in route_lane_ids for lane in lanes], dtype=bool)
+    lane_polygons = tuple(lane.polygon for lane in lanes)
+    for polygon in lane_polygons:
+        shapely.prepare(polygon)
+    lane_bounds = shapely.bounds(np.array(lane_polygons, dtype=object)).reshape(-1, 4)
+    if centerline is None:
+        centerline = build_route_centerline(map_patch)
+    return SceneContext(map_patch, observation, np.asarray(ego_velocity, dtype=np.float64)[:2],
+                        np.asarray(ego_acceleration, dtype=np.float64)[:2], route_lane_ids, centerline, drivable,
+                        intersections, tuple(lane.id for lane in lanes), lane_polygons, lane_bounds, lane_on_route)
+
+
+def scene_context_from_scene(scene: Scene, map_patch: MapPatch) -> SceneContext:
+    """SceneContext of a Scene: its 10 Hz observation, the current ego dynamics and the given map patch."""
+    ego = scene.current_frame.ego
+    return build_scene_context(map_patch, observation_from_scene(scene), ego.velocity_ego, ego.acceleration_ego)
+
+
+def given_centerline(line: shapely.LineString) -> RouteCenterline:
+    """Wrap a caller-provided EP reference line (ego frame)."""
+    return RouteCenterline(line, (), CENTERLINE_GIVEN)
+
+
+@dataclass(frozen=True)
+class EgoAreas:
+    """Ego area flags (M, T) bool per state, and whether the rear axle is in an intersection."""
+
+    multiple_lanes: np.ndarray
+    non_drivable: np.ndarray
+    oncoming: np.ndarray
+    rear_axle_in_intersection: np.ndarray
+
+
+@dataclass(frozen=True)
+class TrajectoryMetrics:
+    """Sub-metrics of M candidates; every array is (M,) unless said otherwise. Steps index the 41 states (0.1 s).
+
+    Attributes:
+        nc: no at-fault collision {0, 0.5, 1}.  nc_step: first at-fault collision step, -1 if none.
+        nc_track / nc_collision_type: track token and collision type of that first at-fault collision ("" if none).
+        dac: drivable area compliance {0, 1}.  dac_step: first off-road step, -1 if none.
+        dac_last_point: GoalFlow's DAC on the last state only {0, 1}.
+        ddc: driving direction compliance {0, 0.5, 1}.  ddc_step: step where the worst 1 s window ends, -1 if 1.
+        ttc: time to collision within bound {0, 1}.  ttc_step: first failing step, -1 if none.
+        ttc_track: the track of that failure ("" if none).
+        ep: normalised ego progress [0, 1].  ep_raw_m: raw progress along the centerline, metres.
+        comfort: {0, 1}.  comfort_checks: (M, 6) bool per check (COMFORT_CHECK_NAMES).
+        comfort_step: first step any comfort bound is violated, -1 if none.
+        pdms: the PDM score of `version`.
+        multiple_lanes / non_drivable / oncoming: (M, 41) bool ego area flags.
+        outcome: (M,) str, "safe" | "collision" | "off_road" | "other_failure".
+        version: "v1.1" | "v1.0".  state_mode: "interpolated" | "lqr_bicycle".
+        ep_reference: what EP is normalised against.  centerline: how the EP line was built.
+        states: the scored ego states (M, 41).
+    """
+
+    nc: np.ndarray
+    nc_step: np.ndarray
+    nc_track: np.ndarray
+    nc_collision_type: np.ndarray
+    dac: np.ndarray
+    dac_step: np.ndarray
+    dac_last_point: np.ndarray
+    ddc: np.ndarray
+    ddc_step: np.ndarray
+    ttc: np.ndarray
+    ttc_step: np.ndarray
+    ttc_track: np.ndarray
+    ep: np.ndarray
+    ep_raw_m: np.ndarray
+    comfort: np.ndarray
+    comfort_checks: np.ndarray
+    comfort_step: np.ndarray
+    pdms: np.ndarray
+    multiple_lanes: np.ndarray
+    non_drivable: np.ndarray
+    oncoming: np.ndarray
+    outcome: np.ndarray
+    version: str
+    state_mode: str
+    ep_reference: str
+    centerline: str
+    states: EgoStates
+    dt: float = 0.1
+
+    def __len__(self) -> int:
+        return int(self.pdms.shape[0])
+
+    def failures(self, i: int) -> list[tuple[int, str]]:
+        """(step, description) of every failing sub-metric of sample i, earliest first (ties: NC, DAC, DDC,
+        TTC, comfort). DDC counts only for v1.0, where it is part of the PDMS."""
+        found: list[tuple[int, int, str]] = []
+        t = self.dt
+        if self.nc[i] < 1.0:
+            s = int(self.nc_step[i])
+            found.append((s, 0, f"NC={self.nc[i]:g} at step {s} ({s * t:.1f} s): at-fault "
+                                f"{self.nc_collision_type[i]} collision with track {self.nc_track[i]!r}"))
+        if self.dac[i] < 1.0:
+            s = int(self.dac_step[i])
+            found.append((s, 1, f"DAC=0 at step {s} ({s * t:.1f} s): a footprint corner leaves the drivable area"))
+        if self.version == VERSION_V1_0 and self.ddc[i] < 1.0:
+            s = int(self.ddc_step[i])
+            found.append((s, 2, f"DDC={self.ddc[i]:g} at step {s} ({s * t:.1f} s): driving against traffic"))
+        if self.ttc[i] < 1.0:
+            s = int(self.ttc_step[i])
+            found.append((s, 3, f"TTC=0 at step {s} ({s * t:.1f} s): within 1 s of track {self.ttc_track[i]!r}"))
+        if self.comfort[i] < 1.0:
+            s = int(self.comfort_step[i])
+            names = ", ".join(n for n, ok in zip(COMFORT_CHECK_NAMES, self.comfort_checks[i], strict=True) if not ok)
+            found.append((s, 4, f"comfort=0 from step {s} ({s * t:.1f} s): {names} out of bounds"))
+        found.sort()
+        return [(s, text) for s, _, text in found]
+
+    def why_failed(self, i: int) -> str:
+        """One line: the earliest failing sub-metric of sample i and its step, then any others."""
+        failures = self.failures(i)
+        if not failures:
+            return (f"no failing sub-metric: PDMS {self.version} {self.pdms[i]:.3f} (EP {self.ep[i]:.3f}, "
+                    f"{self.state_mode} states)")
+        text = failures[0][1]
+        if len(failures) > 1:
+            text += "; also " + "; ".join(f for _, f in failures[1:])
+        return f"{text} [PDMS {self.version} {self.pdms[i]:.3f}, {self.state_mode} states]"
+
+
+def compute_ego_areas(states: EgoStates, context: SceneContext) -> EgoAreas:
+    """Ego area flags per state (pdm_scorer._calculate_ego_area) plus rear axle in an intersection (TTC)."""
+    m, t = states.poses.shape[:2]
+    corners = states.corners()  # (M, T, 4, 2)
+    centers = states.centers()
+    in_drivable = shapely.contains_xy(context.drivable_area, corners[..., 0], corners[..., 1])
+    non_drivable = ~in_drivable.all(axis=-1)
+
+    num_lanes = len(context.lane_ids)
+    multiple_lanes = np.zeros((m, t), dtype=bool)
+    in_route_lane = np.zeros((m, t), dtype=bool)
+    if num_lanes:
+        corner_counts = np.zeros((m, t, num_lanes), dtype=np.int8)
+        cx, cy = corners[..., 0], corners[..., 1]
+        px, py = centers[..., 0], centers[..., 1]
+        for lane_idx, (polygon, bounds) in enumerate(zip(context.lane_polygons, context.lane_bounds, strict=True)):
+            x0, y0, x1, y1 = bounds
+            near = (cx >= x0) & (cx <= x1) & (cy >= y0) & (cy <= y1)  # (M, T, 4)
+            if near.any():
+                inside = np.zeros_like(near)
+                inside[near] = shapely.contains_xy(polygon, cx[near], cy[near])
+                corner_counts[:, :, lane_idx] = inside.sum(axis=-1)
+            if context.lane_on_route[lane_idx]:
+                near_c = (px >= x0) & (px <= x1) & (py >= y0) & (py <= y1)
+                if near_c.any():
+                    rows = np.nonzero(near_c)
+                    in_route_lane[rows] |= shapely.contains_xy(polygon, px[near_c], py[near_c])
+        multiple_lanes = ((corner_counts > 0).sum(axis=-1) > 1) & np.all(corner_counts != 4, axis=-1)
+    oncoming = ~in_route_lane
+    in_intersection = shapely.contains_xy(context.intersections, states.poses[..., 0], states.poses[..., 1])
+    return EgoAreas(multiple_lanes, non_drivable, oncoming, in_intersection)
+
+
+def _bearing_deg(poses: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
+    """|angle| (E,) in degrees between each rear-axle heading and the direction to the target (nuPlan idm utils)."""
+    angle = np.arctan2(target_xy[:, 1] - poses[:, 1], target_xy[:, 0] - poses[:, 0]) - poses[:, 2]
+    return np.abs(np.degrees(wrap_angle(angle)))
+
+
+def _first_per_pair(sample: np.ndarray, track: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """Indices of the earliest event (by `order`) of every (sample, track) pair."""
+    if len(sample) == 0:
+        return np.zeros(0, dtype=np.int64)
+    perm = np.lexsort((order, track, sample))
+    s, k = sample[perm], track[perm]
+    first = np.ones(len(perm), dtype=bool)
+    first[1:] = (s[1:] != s[:-1]) | (k[1:] != k[:-1])
+    return perm[first]
+
+
+def _close_pairs(ego_centers: np.ndarray, agent_centers: np.ndarray, agent_radii: np.ndarray,
+                 mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(sample, time, track) index triples whose bounding circles overlap (the exact test follows in shapely).
+
+    ego_centers (M, T, 2); agent_centers (T, K, 2) with NaN where a track is absent; mask (M, T) optional.
+    """
+    # 1 cm of slack keeps the float32 broad phase conservative; the exact float64 test follows.
+    reach = ((EGO_BOUNDING_RADIUS + agent_radii + 0.01) ** 2).astype(np.float32)  # (K,)
+    ego = ego_centers.astype(np.float32)
+    agents = agent_centers.astype(np.float32)
+    dist2 = np.subtract(ego[:, :, None, 0], agents[None, :, :, 0])
+    dist2 *= dist2
+    dy = np.subtract(ego[:, :, None, 1], agents[None, :, :, 1])
+    dy *= dy
+    dist2 += dy
+    close = dist2 <= reach  # NaN compares False
+    if mask is not None:
+        close &= mask[:, :, None]
+    return np.nonzero(close)
+
+
+def rectangles_intersect(center_a: np.ndarray, half_a: np.ndarray, yaw_a: np.ndarray, center_b: np.ndarray,
+                         half_b: np.ndarray, yaw_b: np.ndarray) -> np.ndarray:
+    """Elementwise overlap (touching counts, as shapely's `intersects`) of rectangles by the separating axis test.
+
+    center_*: (P, 2); half_*: (P, 2) half length / half width; yaw_*: (P,). Returns (P,) bool.
+    """
+    ca, sa = np.cos(yaw_a), np.sin(yaw_a)
+    cb, sb = np.cos(yaw_b), np.sin(yaw_b)
+    dx = center_b[:, 0] - center_a[:, 0]
+    dy = center_b[:, 1] - center_a[:, 1]
+    separated = np.zeros(len(dx), dtype=bool)
+    for nx, ny in ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb)):
+        reach_a = half_a[:, 0] * np.abs(ca * nx + sa * ny) + half_a[:, 1] * np.abs(-sa * nx + ca * ny)
+        reach_b = half_b[:, 0] * np.abs(cb * nx + sb * ny) + half_b[:, 1] * np.abs(-sb * nx + cb * ny)
+        separated |= np.abs(dx * nx + dy * ny) > reach_a + reach_b
+    return ~separated
+
+
+_EGO_HALF = np.array([EGO_LENGTH / 2, EGO_WIDTH / 2])
+
+
+def _ego_hits(ego_centers: np.ndarray, ego_yaw: np.ndarray, obs: AgentObservation, time: np.ndarray,
+              track: np.ndarray) -> np.ndarray:
+    """Exact ego-box vs track-box overlap for candidate pairs (ego_centers (P, 2), ego_yaw (P,), obs indices)."""
+    boxes = obs.boxes[time, track]
+    return rectangles_intersect(ego_centers, np.broadcast_to(_EGO_HALF, ego_centers.shape), ego_yaw,
+                                boxes[:, :2], boxes[:, 3:5] / 2, boxes[:, 6])
+
+
+def _no_at_fault_collisions(states: EgoStates, areas: EgoAreas, obs: AgentObservation, config: MetricsConfig
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    m, t = states.poses.shape[:2]
+    scores = np.ones(m)
+    steps = np.full(m, -1, dtype=np.int64)
+    tracks = np.full(m, "", dtype=object)
+    types = np.full(m, "", dtype=object)
+    if obs.num_tracks == 0:
+        return scores, steps, tracks, types
+    corners = states.corners()  # (M, T, 4, 2)
+    centers = states.centers()
+    sample, time, track = _close_pairs(centers, obs.padded_centers(t), obs.radii)
+    hit = _ego_hits(centers[sample, time], states.poses[sample, time, 2], obs, time, track)
+    sample, time, track = sample[hit], time[hit], track[hit]
+    if len(sample) == 0:
+        return scores, steps, tracks, types
+    track_poly = obs.polygons()[time, track]
+
+    pose = states.poses[sample, time]
+    stopped_ego = states.speed[sample, time] <= config.collision_stopped_speed_threshold
+    stopped_track = ~obs.is_agent[track] | (obs.first_speed[track] <= config.collision_stopped_speed_threshold)
+    behind = _bearing_deg(pose, obs.boxes[time, track, :2]) > config.behind_angle_deg
+    front_edges = shapely.linestrings(corners[sample, time][:, [0, 3]])
+    front = shapely.intersects(front_edges, track_poly)
+    kind = np.select([stopped_ego, stopped_track, behind, front], [0, 1, 2, 3], default=4)
+    lateral_at_fault = (kind == 4) & (areas.multiple_lanes[sample, time] | areas.non_drivable[sample, time])
+    at_fault = (kind == 1) | (kind == 3) | lateral_at_fault
+
+    # A track first met in a non-at-fault collision is ignored afterwards, so each (sample, track) pair is
+    # decided by its earliest event (the reference loops over time and appends such tracks to a skip list).
+    decisive = _first_per_pair(sample, track, time)
+    decisive = decisive[at_fault[decisive]]
+    for e in decisive[np.argsort(time[decisive], kind="stable")]:
+        i = sample[e]
+        value = 0.0 if obs.is_agent[track[e]] else 0.5
+        if steps[i] < 0:
+            steps[i] = time[e]
+            tracks[i] = obs.track_tokens[track[e]]
+            types[i] = _COLLISION_TYPES[kind[e]]
+        scores[i] = min(scores[i], value)
+    return scores, steps, tracks, types
+
+
+def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation, config: MetricsConfig
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    m, t = states.poses.shape[:2]
+    scores = np.ones(m)
+    steps = np.full(m, -1, dtype=np.int64)
+    tracks = np.full(m, "", dtype=object)
+    speed = states.speed
+    moving = speed >= config.ttc_stopped_speed_threshold  # slower states are skipped
+    if not moving.any() or obs.num_tracks == 0:
+        return scores, steps, tracks
+    futures = np.asarray(config.ttc_future_steps, dtype=np.int64)
+    span = t + int(futures.max())
+    agent_centers = obs.padded_centers(span)
+    centers = states.centers()
+    heading = states.poses[..., 2]
+    velocity_xy = np.stack([np.cos(heading) * speed, np.sin(heading) * speed], axis=-1)  # (M, T, 2)
+    ev_sample, ev_time, ev_order, ev_track = [], [], [], []
+    for j, future in enumerate(futures):
+        delta = float(future) * float(states.times_s[1])
+        sample, time, track = _close_pairs(centers + velocity_xy * delta, agent_centers[future:future + t],
+                                           obs.radii, moving)
+        if len(sample) == 0:
+            continue
+        # The polygon pushed ahead along the heading (pdm_scorer._calculate_ttc) is the ego box moved by v*dt.
+        hit = _ego_hits(centers[sample, time] + velocity_xy[sample, time] * delta, states.poses[sample, time, 2],
+                        obs, time + future, track)
+        ev_sample.append(sample[hit])
+        ev_time.append(time[hit])
+        ev_order.append(time[hit] * len(futures) + j)
+        ev_track.append(track[hit])
+    if not ev_sample or sum(len(e) for e in ev_sample) == 0:
+        return scores, steps, tracks
+    sample = np.concatenate(ev_sample)
+    time = np.concatenate(ev_time)
+    order = np.concatenate(ev_order)
+    track = np.concatenate(ev_track)
+    future_time = time + futures[order % len(futures)]
+    pose = states.poses[sample, time]
+    bearing = _bearing_deg(pose, obs.boxes[future_time, track, :2])
+    ahead = bearing < config.ahead_angle_deg
+    behind = bearing > config.behind_angle_deg
+    exposed = (areas.multiple_lanes[sample, time] | areas.non_drivable[sample, time]
+               | areas.rear_axle_in_intersection[sample, time])
+    fails = ahead | (exposed & ~behind)
+    decisive = _first_per_pair(sample, track, order)
+    decisive = decisive[fails[decisive]]
+    for e in decisive[np.argsort(order[decisive], kind="stable")]:
+        i = sample[e]
+        if steps[i] < 0:
+            steps[i] = time[e]
+            tracks[i] = obs.track_tokens[track[e]]
+        scores[i] = 0.0
+    return scores, steps, tracks
+
+
+def _driving_direction(states: EgoStates, areas: EgoAreas, config: MetricsConfig) -> tuple[np.ndarray, np.ndarray]:
+    centers = states.centers()
+    m, t = centers.shape[:2]
+    progress = np.zeros((m, t))
+    progress[:, 1:] = np.linalg.norm(np.diff(centers, axis=1), axis=-1)
+    progress[~areas.oncoming] = 0.0
+    horizon = int(config.ddc_horizon_s / float(states.times_s[1]))
+    cumulative = np.concatenate([np.zeros((m, 1)), np.cumsum(progress, axis=1)], axis=1)
+    end = np.arange(t) + 1
+    start = np.maximum(0, np.arange(t) - horizon)
+    if config.ddc_variant == DDC_FIXED:
+        windows = cumulative[:, end] - cumulative[:, start]  # (M, T): sum over steps t-horizon .. t
+    else:
+        # GoalFlow / NAVSIM v1.0: the window slices the candidate axis, row i sums candidates i-horizon .. i.
+        per_candidate = np.concatenate([np.zeros((1, t)), np.cumsum(progress, axis=0)], axis=0)
+        rows = np.arange(m)
+        windows = per_candidate[rows + 1] - per_candidate[np.maximum(0, rows - horizon)]
+    worst = windows.max(axis=1)
+    worst_step = windows.argmax(axis=1)
+    scores = np.where(worst < config.ddc_compliance_threshold, 1.0,
+                      np.where(worst < config.ddc_violation_threshold, 0.5, 0.0))
+    return scores, np.where(scores < 1.0, worst_step, -1)
+
+
+def score_states(states: EgoStates, context: SceneContext, config: MetricsConfig | None = None,
+                 num_human: int = 0) -> TrajectoryMetrics:
+    """Score precomputed states; the last `num_human` rows only enter EP normalisation and are dropped."""
+    config = config or MetricsConfig()
+    m, t = states.poses.shape[:2]
+    areas = compute_ego_areas(states, context)
+    nc, nc_step, nc_track, nc_type = _no_at_fault_collisions(states, areas, context.observation, config)
+    off_road = areas.non_drivable
+    dac = np.where(off_road.any(axis=1), 0.0, 1.0)
+    dac_step = np.where(off_road.any(axis=1), off_road.argmax(axis=1), -1)
+    dac_last = np.where(off_road[:, -1], 0.0, 1.0)
+    ddc, ddc_step = _driving_direction(states, areas, config)
+    ttc, ttc_step, ttc_track = _time_to_collision(states, areas, context.observation, config)
+
+    centers = states.centers()
+    ep_raw = progress_along(context.centerline.line, centers[:, 0], centers[:, -1])
+    multiplier = nc * dac * (ddc if config.version == VERSION_V1_0 else 1.0)
+    weighted_progress = ep_raw * multiplier
+    best = float(weighted_progress.max()) if m else 0.0
+    if best > config.progress_distance_threshold:
+        ep = weighted_progress / best
+    else:
+        ep = np.where(multiplier == 0.0, 0.0, 1.0)
+
+    checks, check_steps = comfort_checks(states.acceleration, states.poses[..., 2], float(states.times_s[1]))
+    comfort = checks.all(axis=1).astype(np.float64)
+    comfort_step = np.where(comfort < 1.0, np.where(check_steps < 0, t, check_steps).min(axis=1), -1)
+
+    weight_sum = config.progress_weight + config.ttc_weight + config.comfort_weight
+    weighted = (config.ttc_weight * ttc + config.progress_weight * ep + config.comfort_weight * comfort) / weight_sum
+    pdms = multiplier * weighted
+
+    other = (ttc < 1.0) | (comfort < 1.0) | ((ddc < 1.0) if config.version == VERSION_V1_0 else False)
+    outcome = np.select([nc < 1.0, dac < 1.0, other], [OUTCOME_COLLISION, OUTCOME_OFF_ROAD, OUTCOME_OTHER],
+                        default=OUTCOME_SAFE).astype(object)
+
+    n = m - num_human
+    multipliers = "NC*DAC*DDC" if config.version == VERSION_V1_0 else "NC*DAC"
+    reference = f"max over the {n} candidates" + (" and the human trajectory" if num_human else "")
+    ep_reference = (f"{reference} of raw progress x {multipliers} (PDM normalisation; "
+                    f"<= {config.progress_distance_threshold:g} m -> 1)")
+    keep = slice(0, n)
+    kept_states = EgoStates(states.poses[keep], states.velocity[keep], states.acceleration[keep],
+                            states.steering_angle[keep], states.times_s, states.state_mode)
+    return TrajectoryMetrics(
+        nc=nc[keep], nc_step=nc_step[keep], nc_track=nc_track[keep], nc_collision_type=nc_type[keep],
+        dac=dac[keep], dac_step=dac_step[keep], dac_last_point=dac_last[keep], ddc=ddc[keep],
+        ddc_step=ddc_step[keep], ttc=ttc[keep], ttc_step=ttc_step[keep], ttc_track=ttc_track[keep], ep=ep[keep],
+        ep_raw_m=ep_raw[keep], comfort=comfort[keep], comfort_checks=checks[keep], comfort_step=comfort_step[keep],
+        pdms=pdms[keep], multiple_lanes=areas.multiple_lanes[keep], non_drivable=areas.non_drivable[keep],
+        oncoming=areas.oncoming[keep], outcome=outcome[keep], version=config.version,
+        state_mode=states.state_mode, ep_reference=ep_reference, centerline=context.centerline.description,
+        states=kept_states, dt=float(states.times_s[1]),
+    )
+
+
+def score_trajectories(trajectories: np.ndarray, scene_context: SceneContext, config: MetricsConfig | None = None,
+                       human_trajectory: np.ndarray | None = None) -> TrajectoryMetrics:
+    """PDM sub-metrics of candidate trajectories.
+
+    Args:
+        trajectories: (M, 8, 3) float rear-axle poses (x, y, heading) at 0.5 s .. 4.0 s in the current ego frame.
+        scene_context: from `build_scene_context` / `scene_context_from_scene`.
+        config: version ("v1.1" default / "v1.0") and state mode ("interpolated" default / "lqr_bicycle").
+        human_trajectory: optional (8, 3) logged future; it joins the EP normalisation (as PDM-Closed does in
+            NAVSIM) but is not returned.
+    Returns:
+        TrajectoryMetrics with (M,) arrays.
+    """
+    config = config or MetricsConfig()
+    traj = np.asarray(trajectories, dtype=np.float64)
+    if traj.ndim != 3 or traj.shape[-1] != 3:
+        raise InvalidParameter(f"trajectories must be (M, N, 3) poses, got shape {traj.shape}")
+    num_human = 0
+    if human_trajectory is not None:
+        human = np.asarray(human_trajectory, dtype=np.float64).reshape(1, -1, 3)
+        if human.shape[1] != traj.shape[1]:
+            raise InvalidParameter(f"human trajectory has {human.shape[1]} poses, candidates have {traj.shape[1]}")
+        traj = np.concatenate([traj, human], axis=0)
+        num_human = 1
+    states = compute_states(traj, scene_context.ego_velocity, scene_context.ego_acceleration, config.state_mode)
+    return score_states(states, scene_context, config, num_human)

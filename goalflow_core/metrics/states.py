@@ -1,0 +1,307 @@
+"""Ego states at 10 Hz for scoring: interpolated poses, or NAVSIM's LQR tracker + kinematic bicycle. No I/O.
+
+Frames: everything is in the current ego frame (rear axle at the origin, x forward, y left); the current pose is
+(0, 0, 0). Trajectories are (M, N, 3) rear-axle poses (x, y, heading) at `interval_s` (0.5 s) after now.
+
+Two state modes (every score reports which one produced its states):
+- "interpolated": the current pose is prepended, headings are unwrapped, and x, y, heading are interpolated
+  linearly at 0.1 s (NAVSIM's `InterpolatedTrajectory` sampling, without simulation). State 0 carries the logged
+  velocity / acceleration; later states get the longitudinal speed and acceleration by central differences
+  along the heading, lateral velocity and acceleration 0 (as NAVSIM's bicycle states have).
+- "lqr_bicycle": the 41 interpolated poses are the reference of NAVSIM's `BatchLQRTracker`, whose commands drive
+  `BatchKinematicBicycleModel` (rear-axle reference) from the logged ego state, as `PDMSimulator` does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from goalflow_core.geometry import EGO_REAR_AXLE_TO_CENTER, EGO_WHEEL_BASE, ego_corners, wrap_angle
+
+STATE_MODE_INTERPOLATED = "interpolated"
+STATE_MODE_LQR = "lqr_bicycle"
+STATE_MODES: tuple[str, ...] = (STATE_MODE_INTERPOLATED, STATE_MODE_LQR)
+SAMPLE_INTERVAL_S = 0.1
+HORIZON_S = 4.0
+TRAJECTORY_INTERVAL_S = 0.5
+
+
+@dataclass(frozen=True)
+class EgoStates:
+    """Ego states of M candidates at T = 41 times 0, 0.1, ..., 4.0 s, in the current ego frame.
+
+    Attributes:
+        poses: (M, T, 3) float64 rear-axle (x, y, heading); heading continuous (unwrapped) along T.
+        velocity: (M, T, 2) float64 (longitudinal, lateral) m/s in each state's body frame.
+        acceleration: (M, T, 2) float64 (longitudinal, lateral) m/s^2 in each state's body frame.
+        steering_angle: (M, T) float64 rad (0 for interpolated states).
+        times_s: (T,) float64 seconds after now.
+        state_mode: "interpolated" | "lqr_bicycle".
+    """
+
+    poses: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    steering_angle: np.ndarray
+    times_s: np.ndarray
+    state_mode: str
+
+    @property
+    def num_samples(self) -> int:
+        return int(self.poses.shape[0])
+
+    @property
+    def speed(self) -> np.ndarray:
+        """(M, T) |v| m/s (NAVSIM: hypot(vx, vy))."""
+        return np.hypot(self.velocity[..., 0], self.velocity[..., 1])
+
+    def corners(self) -> np.ndarray:
+        """(M, T, 4, 2) ego footprint corners FL, RL, RR, FR (PDM's ego polygon)."""
+        return ego_corners(self.poses)
+
+    def centers(self) -> np.ndarray:
+        """(M, T, 2) ego box centres (rear axle + 1.461 m along the heading)."""
+        h = self.poses[..., 2]
+        return np.stack([self.poses[..., 0] + EGO_REAR_AXLE_TO_CENTER * np.cos(h),
+                         self.poses[..., 1] + EGO_REAR_AXLE_TO_CENTER * np.sin(h)], axis=-1)
+
+
+def sample_times(horizon_s: float = HORIZON_S, dt: float = SAMPLE_INTERVAL_S) -> np.ndarray:
+    """(T,) times 0, dt, ..., horizon_s."""
+    return np.arange(int(round(horizon_s / dt)) + 1, dtype=np.float64) * dt
+
+
+def interpolate_poses(trajectories: np.ndarray, interval_s: float = TRAJECTORY_INTERVAL_S,
+                      horizon_s: float = HORIZON_S, dt: float = SAMPLE_INTERVAL_S) -> np.ndarray:
+    """Poses (M, N, 3) at interval_s, 2*interval_s, ... -> (M, T, 3) at 0, dt, ..., horizon_s with (0,0,0) first.
+
+    Headings are unwrapped along the knots before linear interpolation; times past the last pose are clipped to
+    it (NAVSIM clips the sampling times to the trajectory's end).
+    """
+    traj = np.asarray(trajectories, dtype=np.float64)
+    if traj.ndim == 2:
+        traj = traj[None]
+    if traj.ndim != 3 or traj.shape[-1] != 3 or traj.shape[1] < 1:
+        raise ValueError(f"trajectories must be (M, N, 3), got {np.asarray(trajectories).shape}")
+    knots = np.concatenate([np.zeros((traj.shape[0], 1, 3)), traj], axis=1)  # (M, N+1, 3)
+    knots[..., 2] = np.unwrap(knots[..., 2], axis=-1)
+    times = sample_times(horizon_s, dt)
+    position = np.clip(times / interval_s, 0.0, traj.shape[1])
+    lower = np.minimum(np.floor(position + 1e-9).astype(np.int64), traj.shape[1] - 1)
+    frac = (position - lower)[None, :, None]
+    return knots[:, lower] * (1.0 - frac) + knots[:, lower + 1] * frac
+
+
+def interpolated_states(trajectories: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,
+                        interval_s: float = TRAJECTORY_INTERVAL_S, horizon_s: float = HORIZON_S,
+                        dt: float = SAMPLE_INTERVAL_S) -> EgoStates:
+    """Unsimulated states ("interpolated"): interpolated poses, finite-difference speed and acceleration."""
+    poses = interpolate_poses(trajectories, interval_s, horizon_s, dt)
+    velocity_xy = np.gradient(poses[..., :2], dt, axis=1)  # (M, T, 2) in the current frame
+    heading = poses[..., 2]
+    lon_speed = velocity_xy[..., 0] * np.cos(heading) + velocity_xy[..., 1] * np.sin(heading)
+    lon_speed[:, 0] = float(ego_velocity[0])
+    lon_acc = np.gradient(lon_speed, dt, axis=1)
+    velocity = np.zeros(poses.shape[:2] + (2,))
+    acceleration = np.zeros_like(velocity)
+    velocity[..., 0] = lon_speed
+    acceleration[..., 0] = lon_acc
+    velocity[:, 0] = np.asarray(ego_velocity, dtype=np.float64)[:2]
+    acceleration[:, 0] = np.asarray(ego_acceleration, dtype=np.float64)[:2]
+    return EgoStates(poses, velocity, acceleration, np.zeros(poses.shape[:2]), sample_times(horizon_s, dt),
+                     STATE_MODE_INTERPOLATED)
+
+
+@dataclass(frozen=True)
+class LQRParams:
+    """NAVSIM's BatchLQRTracker + BatchKinematicBicycleModel parameters (batch_lqr.py, batch_kinematic_bicycle.py)."""
+
+    q_longitudinal: float = 10.0
+    r_longitudinal: float = 1.0
+    q_lateral: tuple[float, float, float] = (1.0, 10.0, 0.0)
+    r_lateral: float = 1.0
+    discretization_time: float = 0.1
+    tracking_horizon: int = 10
+    jerk_penalty: float = 1e-4
+    curvature_rate_penalty: float = 1e-2
+    initial_curvature_penalty: float = 1e-10
+    stopping_proportional_gain: float = 0.5
+    stopping_velocity: float = 0.2
+    wheel_base: float = EGO_WHEEL_BASE
+    max_steering_angle: float = np.pi / 3
+    accel_time_constant: float = 0.2
+    steering_angle_time_constant: float = 0.05
+
+
+def _solve_batched(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """lhs^-1 rhs per batch; NAVSIM uses pinv, identical for the positive definite systems here."""
+    try:
+        return np.linalg.solve(lhs, rhs)
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(lhs) @ rhs
+
+
+def fit_velocity_curvature_profiles(poses: np.ndarray, params: LQRParams) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity (M, T-1) and curvature (M, T-1) profiles fitted to poses (M, T, 3) by regularised least squares.
+
+    batch_lqr_utils.get_velocity_curvature_profiles_with_derivatives_from_poses: v0 and accelerations explain the
+    xy displacements along the headings with a jerk penalty; then curvature_0 and curvature rates explain the
+    heading displacements given that velocity, with a curvature-rate penalty.
+    """
+    dt = params.discretization_time
+    displacements = np.diff(poses, axis=1)
+    xy = displacements[..., :2]
+    dheading = wrap_angle(displacements[..., 2])
+    batch, m = dheading.shape
+    headings = poses[:, :-1, 2]
+    y = xy.reshape(batch, -1)
+    column = np.zeros_like(y)
+    column[:, 0::2] = np.cos(headings)
+    column[:, 1::2] = np.sin(headings)
+    design = np.repeat(column[..., None] * dt**2, m, axis=2)  # (B, 2m, m)
+    design[..., 0] = column * dt
+    upper = np.repeat(np.triu(np.ones((m, m), dtype=bool), k=1), 2, axis=0)
+    design[:, upper] = 0.0
+    banded = np.zeros((m - 2, m - 1))
+    banded[:, 1:] += np.eye(m - 2)
+    banded[:, :-1] -= np.eye(m - 2)
+    reg = np.concatenate([np.zeros((m - 2, 1)), banded], axis=1)  # (m-2, m)
+    design_t = design.transpose(0, 2, 1)
+    normal = design_t @ design + params.jerk_penalty * (reg.T @ reg)[None]
+    solution = _solve_batched(normal, (design_t @ y[..., None]))[..., 0]
+    velocity = solution[:, :1] + np.concatenate([np.zeros((batch, 1)), np.cumsum(solution[:, 1:] * dt, axis=1)],
+                                                axis=1)  # (B, m)
+
+    design_k = np.repeat(np.tri(m)[None], batch, axis=0)
+    design_k[:, :, 0] = velocity * dt
+    design_k[:, 1:, 1:] *= (velocity * dt**2)[:, 1:, None]
+    penalty = params.curvature_rate_penalty * np.eye(m)
+    penalty[0, 0] = params.initial_curvature_penalty
+    design_k_t = design_k.transpose(0, 2, 1)
+    solution_k = _solve_batched(design_k_t @ design_k + penalty[None], design_k_t @ dheading[..., None])[..., 0]
+    curvature = solution_k[:, :1] + np.concatenate(
+        [np.zeros((batch, 1)), np.cumsum(solution_k[:, 1:] * dt, axis=1)], axis=1)
+    return velocity, curvature
+
+
+def _lqr_commands(state: dict[str, np.ndarray], reference: np.ndarray, index: int, velocity_profile: np.ndarray,
+                  curvature_profile: np.ndarray, params: LQRParams) -> tuple[np.ndarray, np.ndarray]:
+    """Acceleration and steering-rate commands (B,), (B,) of BatchLQRTracker.track_trajectory at `index`."""
+    dt, horizon = params.discretization_time, params.tracking_horizon
+    batch, num_profile = velocity_profile.shape
+    ref_pose = reference[:, index]
+    dx = state["x"] - ref_pose[:, 0]
+    dy = state["y"] - ref_pose[:, 1]
+    lateral_error = -dx * np.sin(ref_pose[:, 2]) + dy * np.cos(ref_pose[:, 2])
+    heading_error = wrap_angle(state["heading"] - ref_pose[:, 2])
+    v0 = state["vx"]
+
+    reference_idx = min(index + horizon, num_profile - 1)
+    v_ref = velocity_profile[:, reference_idx]
+    curvatures = np.empty((batch, horizon))
+    length = reference_idx - index
+    curvatures[:, :length] = curvature_profile[:, index:reference_idx]
+    if length < horizon:
+        curvatures[:, length:] = curvature_profile[:, reference_idx, None]
+
+    stop = (v_ref <= params.stopping_velocity) & (v0 <= params.stopping_velocity)
+    accel = np.where(stop, -params.stopping_proportional_gain * (v0 - v_ref), 0.0)
+    b_lon = horizon * dt
+    lqr_accel = -(b_lon * params.q_longitudinal * (v0 - v_ref)) / (b_lon * params.q_longitudinal * b_lon
+                                                                      + params.r_longitudinal)
+    accel = np.where(stop, accel, lqr_accel)
+
+    # Lateral: roll the linear time-varying error dynamics over the horizon at the commanded velocity.
+    velocities = v0[:, None] + np.concatenate([np.zeros((batch, 1)), np.cumsum(
+        np.repeat(accel[:, None] * dt, horizon, axis=1), axis=1)[:, :-1]], axis=1)  # (B, horizon)
+    a_mat = np.tile(np.eye(3), (batch, 1, 1))
+    b_vec = np.zeros((batch, 3))
+    g_vec = np.zeros((batch, 3))
+    input_vec = np.array([0.0, 0.0, dt])
+    for k in range(horizon):
+        step = np.tile(np.eye(3), (batch, 1, 1))
+        step[:, 0, 1] = velocities[:, k] * dt
+        step[:, 1, 2] = velocities[:, k] * dt / params.wheel_base
+        affine = np.zeros((batch, 3))
+        affine[:, 1] = -velocities[:, k] * curvatures[:, k] * dt
+        a_mat = step @ a_mat
+        b_vec = np.einsum("bij,bj->bi", step, b_vec) + input_vec
+        g_vec = np.einsum("bij,bj->bi", step, g_vec) + affine
+    x0 = np.stack([lateral_error, heading_error, state["steering"]], axis=-1)
+    error = np.einsum("bij,bj->bi", a_mat, x0) + g_vec
+    error[:, 1:] = np.arctan2(np.sin(error[:, 1:]), np.cos(error[:, 1:]))
+    q = np.asarray(params.q_lateral, dtype=np.float64)
+    bq = b_vec * q
+    steering_rate = -(bq * error).sum(-1) / ((bq * b_vec).sum(-1) + params.r_lateral)
+    return accel, np.where(stop, 0.0, steering_rate)
+
+
+def _propagate(state: dict[str, np.ndarray], accel_cmd: np.ndarray, steering_rate_cmd: np.ndarray,
+               params: LQRParams) -> dict[str, np.ndarray]:
+    """One forward-Euler step of BatchKinematicBicycleModel.propagate_state (first-order command lags)."""
+    dt = params.discretization_time
+    accel = state["ax"]
+    steering = state["steering"]
+    ideal_steering = dt * steering_rate_cmd + steering
+    new_accel = dt / (dt + params.accel_time_constant) * (accel_cmd - accel) + accel
+    new_steering = dt / (dt + params.steering_angle_time_constant) * (ideal_steering - steering) + steering
+    steering_rate = (new_steering - steering) / dt
+    vx = state["vx"]
+    out = {
+        "x": state["x"] + vx * np.cos(state["heading"]) * dt,
+        "y": state["y"] + vx * np.sin(state["heading"]) * dt,
+        # The heading rate uses the steering angle before this step's update, as the reference code does.
+        "heading": state["heading"] + vx * np.tan(steering) / params.wheel_base * dt,
+        "vx": vx + new_accel * dt,
+        "vy": np.zeros_like(vx),
+        "ax": new_accel,
+        "ay": np.zeros_like(vx),
+        "steering": np.clip(steering + steering_rate * dt, -params.max_steering_angle, params.max_steering_angle),
+    }
+    return out
+
+
+def simulate_lqr_bicycle(trajectories: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,
+                         params: LQRParams | None = None, interval_s: float = TRAJECTORY_INTERVAL_S,
+                         horizon_s: float = HORIZON_S) -> EgoStates:
+    """States ("lqr_bicycle") of NAVSIM's PDMSimulator tracking the interpolated trajectories from the logged state.
+
+    The initial state is the logged ego at the origin: velocity and acceleration from the log, steering 0.
+    Headings in the output are kept continuous (NAVSIM wraps them; every consumer here is wrap-invariant).
+    """
+    params = params or LQRParams()
+    dt = params.discretization_time
+    reference = interpolate_poses(trajectories, interval_s, horizon_s, dt)  # (B, T, 3)
+    batch, steps, _ = reference.shape
+    velocity_profile, curvature_profile = fit_velocity_curvature_profiles(reference, params)
+    ego_velocity = np.asarray(ego_velocity, dtype=np.float64)
+    ego_acceleration = np.asarray(ego_acceleration, dtype=np.float64)
+    state = {
+        "x": np.zeros(batch), "y": np.zeros(batch), "heading": np.zeros(batch),
+        "vx": np.full(batch, ego_velocity[0]), "vy": np.full(batch, ego_velocity[1]),
+        "ax": np.full(batch, ego_acceleration[0]), "ay": np.full(batch, ego_acceleration[1]),
+        "steering": np.zeros(batch),
+    }
+    history = [state]
+    for index in range(steps - 1):
+        accel_cmd, steering_rate_cmd = _lqr_commands(state, reference, index, velocity_profile, curvature_profile,
+                                                      params)
+        state = _propagate(state, accel_cmd, steering_rate_cmd, params)
+        history.append(state)
+    poses = np.stack([np.stack([s["x"], s["y"], s["heading"]], axis=-1) for s in history], axis=1)
+    velocity = np.stack([np.stack([s["vx"], s["vy"]], axis=-1) for s in history], axis=1)
+    acceleration = np.stack([np.stack([s["ax"], s["ay"]], axis=-1) for s in history], axis=1)
+    steering = np.stack([s["steering"] for s in history], axis=1)
+    return EgoStates(poses, velocity, acceleration, steering, sample_times(horizon_s, dt), STATE_MODE_LQR)
+
+
+def compute_states(trajectories: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,
+                   state_mode: str = STATE_MODE_INTERPOLATED) -> EgoStates:
+    """The 41 scoring states of trajectories (M, 8, 3) in the chosen state mode."""
+    if state_mode == STATE_MODE_INTERPOLATED:
+        return interpolated_states(trajectories, ego_velocity, ego_acceleration)
+    if state_mode == STATE_MODE_LQR:
+        return simulate_lqr_bicycle(trajectories, ego_velocity, ego_acceleration)
+    raise ValueError(f"state_mode must be one of {STATE_MODES}, got {state_mode!r}")
