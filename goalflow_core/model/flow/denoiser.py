@@ -199,6 +199,7 @@ class FlowDenoiser(nn.Module):
             (B, 12, 30) velocity v_t.
         """
         B, P, C = x_t.shape
+        dropout = ConditionDropout(dropout)
         if (P, C) != (NUM_TRAJECTORY_TOKENS, TOKEN_DIM) or conditions.shape[1:] != (NUM_CONDITION_TOKENS, self.d_model):
             raise ValueError(f"denoiser got x_t {tuple(x_t.shape)} and conditions {tuple(conditions.shape)}")
         device = x_t.device
