@@ -1,0 +1,450 @@
+"""The interactive session: a scene source, a planner, Rerun recordings and a Viser control page, wired together.
+
+Data flow (one way): a widget changes -> `RequestGate` -> `ReplanWorker.submit(ReplanRequest)` (latest wins) ->
+on the worker thread: load + `encode` only when the token changed, then `plan`, Rerun logging on the `replan`
+timeline, and the Viser preview/status update. A slider move therefore re-enters at `plan`, never at the reader.
+
+Each scene gets its own Rerun recording (recording id = token, one shared application id and blueprint), made by
+`recording_for(token)`, so a scene switch never mixes static map data of two scenes and every scene keeps its own
+`replan` history. `serve_interactive` adds the servers: Viser on a free port and Rerun's gRPC + web viewer, both
+URLs printed, Ctrl-C stops everything.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+from urllib.parse import quote
+
+import numpy as np
+import rerun as rr
+import viser
+from shapely.geometry.base import BaseGeometry
+
+from goalflow_core.data.map_types import MapPatch
+from goalflow_core.data.types import Scene
+from goalflow_core.errors import GoalflowError, PortInUse, SceneNotFound
+from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
+from goalflow_viz import paths, replan_log, rerun_log
+from goalflow_viz.controls import ActionButtons, MessageBoard, PlanControls, RequestGate, SceneNavigator, StatusPanel
+from goalflow_viz.preview import PreviewContext, PreviewManager, drivable_triangles, goal_final_score
+from goalflow_viz.replan_worker import ReplanWorker
+
+
+class ScenePlanner(Protocol):
+    """What the session needs of a planner (`goalflow_core.model.goalflow.GoalFlowPlanner` has this shape)."""
+
+    def encode(self, scene: Scene) -> SceneEncoding: ...
+
+    def plan(self, encoding: SceneEncoding, params: PlanParams) -> PlanResult: ...
+
+
+class SceneSource(Protocol):
+    """What the session needs of a dataset (`goalflow_core.data.openscene.NavsimDataset` has this shape)."""
+
+    def tokens(self) -> list[str]: ...
+
+    def load_scene(self, token: str) -> Scene: ...
+
+
+SceneLogger = Callable[[rr.RecordingStream, Scene, SceneEncoding], None]
+MetricsFn = Callable[[Scene, PlanResult], Mapping[str, float] | None]
+RecordingFactory = Callable[[str], rr.RecordingStream]
+
+
+@dataclass(frozen=True)
+class ReplanRequest:
+    """The whole desired state (not a delta), so dropping an older request loses nothing.
+
+    Attributes:
+        token: the scene to plan on.
+        params: the parameters to plan with.
+        reason: which widget asked (for the summary).
+        submitted_s: `time.perf_counter()` when the widget fired.
+    """
+
+    token: str
+    params: PlanParams
+    reason: str
+    submitted_s: float
+
+
+@dataclass(frozen=True)
+class ReplanRecord:
+    """One finished re-plan, as the session remembers it.
+
+    Attributes:
+        index: the value on the `replan` timeline (1-based, per scene).
+        token / reason / params: from the request.
+        result: the planner's output.
+        latency_ms: plan, selection (when the planner reports it), rerun, viser, queue and total (submit -> shown).
+    """
+
+    index: int
+    token: str
+    reason: str
+    params: PlanParams
+    result: PlanResult
+    latency_ms: dict[str, float]
+
+
+MAP_RADIUS_M = 64.0
+
+
+def scene_map_patch(scene: Scene) -> MapPatch | None:
+    """The map around the current ego pose (ego frame), or None when the scene has no map."""
+    if scene.map is None:
+        return None
+    frame = scene.current_frame
+    return scene.map.query(frame.ego.pose_global, MAP_RADIUS_M, frame.roadblock_ids)
+
+
+def scene_drivable_area(scene: Scene) -> BaseGeometry | None:
+    patch = scene_map_patch(scene)
+    return None if patch is None else patch.drivable_area
+
+
+def default_scene_logger(rec: rr.RecordingStream, scene: Scene, encoding: SceneEncoding) -> None:
+    """An interactive recording's scene context: axes, map, ego, agents, current cameras + LiDAR, BEV, goal maps."""
+    frame, index = scene.current_frame, scene.current_index
+    rerun_log.log_setup(rec)
+    rerun_log.log_map(rec, scene_map_patch(scene))
+    rerun_log.log_ego(rec, scene)
+    rerun_log.log_agents(rec, scene)
+    cameras = {name: cam for name, cam in frame.cameras.items() if cam.image_path is not None}
+    if cameras:
+        jpegs = {name: cam.load_jpeg_bytes() for name, cam in cameras.items()}
+        rerun_log.log_cameras(rec, cameras, jpegs, index, frame.timestamp_us)
+    if frame.lidar is not None and frame.lidar.path is not None:
+        rerun_log.log_lidar(rec, frame.lidar.load(), index, frame.timestamp_us)
+    rerun_log.log_bev(rec, encoding, index, frame.timestamp_us)
+    if encoding.goal_scores is not None:
+        rerun_log.log_goal_scores(rec, encoding.goal_scores, index, frame.timestamp_us)
+
+
+def preview_context(
+    scene: Scene, encoding: SceneEncoding, drivable_area: BaseGeometry | None = None
+) -> PreviewContext:
+    """The preview's per-scene data: ground-truth agents of the current frame, the vocabulary and its scores."""
+    return PreviewContext(
+        token=scene.token,
+        drivable_triangles=drivable_triangles(drivable_area),
+        agent_boxes=np.asarray(scene.current_frame.annotations.boxes_ego, dtype=np.float64).reshape(-1, 7),
+        goal_scores=encoding.goal_scores,
+    )
+
+
+def selection_ms(result: PlanResult) -> float | None:
+    """The planner's own selection timing, whatever its stage is called (`select*`/`scor*`), else None."""
+    hits = [ms for name, ms in result.timings_ms.items() if name.startswith(("select", "scor"))]
+    return float(sum(hits)) if hits else None
+
+
+@dataclass
+class _LoadedScene:
+    scene: Scene
+    encoding: SceneEncoding
+    recording: rr.RecordingStream
+    replans: int = 0
+    metrics_warned: bool = False
+
+
+class InteractiveSession:
+    """One Viser page driving one planner over a list of scenes; all heavy work on one worker thread.
+
+    Args:
+        server: a started Viser server (the session adds its GUI and scene nodes).
+        source: the scenes (`tokens()`, `load_scene(token)`).
+        planner: `encode(scene)` once per scene, `plan(encoding, params)` per re-plan.
+        recording_for: the Rerun recording of a token (called once per token, on the worker thread).
+        initial_token: the first scene (default: the source's first token).
+        defaults: the checkpoint's plan parameters (reset target); default `PlanParams()`.
+        scene_logger: logs a newly encoded scene's context into its recording.
+        metrics_fn: the output trajectory's metrics, or None while no metrics exist for the scene.
+        drivable_area_of: the scene's drivable area (shapely, ego frame) for the preview (None: no area).
+    """
+
+    def __init__(
+        self, server: viser.ViserServer, source: SceneSource, planner: ScenePlanner, recording_for: RecordingFactory,
+        *, initial_token: str | None = None, defaults: PlanParams | None = None,
+        scene_logger: SceneLogger = default_scene_logger, metrics_fn: MetricsFn | None = None,
+        drivable_area_of: Callable[[Scene], BaseGeometry | None] | None = scene_drivable_area,
+    ) -> None:
+        tokens = list(source.tokens())
+        if not tokens:
+            raise SceneNotFound("the scene source has no scenes; check the data root and split")
+        token = initial_token if initial_token is not None else tokens[0]
+        if token not in tokens:
+            raise SceneNotFound(f"token {token} is not a scene of this split; run `goalflow-viz list` to see tokens")
+        self.server, self.source, self.planner = server, source, planner
+        self._recording_for = recording_for
+        self._scene_logger, self._metrics_fn, self._drivable_area_of = scene_logger, metrics_fn, drivable_area_of
+        self.defaults = defaults or PlanParams()
+        self.history: list[ReplanRecord] = []
+        self.encode_count = 0
+        self._loaded: _LoadedScene | None = None
+        self._recordings: dict[str, rr.RecordingStream] = {}
+        self._submit_lock = threading.Lock()
+        self.last_saved: tuple[str, bytes] | None = None
+
+        server.gui.configure_theme(titlebar_content=None, control_width="medium", show_share_button=False)
+        server.scene.set_up_direction("+z")
+        self.gate = RequestGate(self._submit)
+        self.messages = MessageBoard(server)
+        self.navigator = SceneNavigator(server, self.gate, self.messages, tokens, token)
+        self.plan_controls = PlanControls(server, self.gate, self.messages, self.defaults)
+        self.actions = ActionButtons(server, self.gate, self.plan_controls, self.defaults, self._request_save)
+        self.status = StatusPanel(server)
+        self.preview = PreviewManager(server)
+        self.worker: ReplanWorker[ReplanRequest] = ReplanWorker(self._handle, on_error=self._on_worker_error)
+
+    # -- lifecycle ---------------------------------------------------------------------------------------------
+
+    def start(self) -> InteractiveSession:
+        """Start the worker and plan the initial scene once."""
+        self.worker.start()
+        self.gate.request("start")
+        return self
+
+    def close(self) -> None:
+        """Stop the worker (a running plan finishes), then flush every recording."""
+        self.worker.stop()
+        for rec in self._recordings.values():
+            rec.flush(timeout_sec=5.0)
+
+    def wait_idle(self, timeout: float = 30.0) -> bool:
+        return self.worker.wait_idle(timeout)
+
+    @property
+    def loaded_token(self) -> str | None:
+        return None if self._loaded is None else self._loaded.scene.token
+
+    def recording(self, token: str) -> rr.RecordingStream | None:
+        return self._recordings.get(token)
+
+    # -- any thread: widgets -> one request ------------------------------------------------------------------
+
+    def _submit(self, reason: str) -> None:
+        # Read the widgets and submit under one lock: whichever callback submits last read the newest values.
+        with self._submit_lock:
+            request = ReplanRequest(self.navigator.token, self.plan_controls.params(), reason, time.perf_counter())
+            self.worker.submit(request)
+
+    def _request_save(self, client: viser.ClientHandle | None) -> None:
+        self.worker.run_task(lambda: self._save_current(client))
+
+    # -- worker thread ---------------------------------------------------------------------------------------
+
+    def _load(self, token: str) -> _LoadedScene:
+        scene = self.source.load_scene(token)
+        encoding = self.planner.encode(scene)
+        self.encode_count += 1
+        rec = self._recordings.get(token)
+        fresh = rec is None
+        if rec is None:
+            rec = self._recording_for(token)
+            self._recordings[token] = rec
+        loaded = _LoadedScene(scene, encoding, rec)
+        if fresh:
+            self._scene_logger(rec, scene, encoding)
+        else:  # back to a scene seen before: continue its replan history
+            loaded.replans = max((r.index for r in self.history if r.token == token), default=0)
+        drivable = self._drivable_area_of(scene) if self._drivable_area_of is not None else None
+        self.preview.set_scene(preview_context(scene, encoding, drivable))
+        scores = encoding.goal_scores
+        self.plan_controls.set_vocabulary(None if scores is None else scores.vocabulary)
+        return loaded
+
+    def _handle(self, request: ReplanRequest) -> None:
+        started = time.perf_counter()
+        if self._loaded is None or self._loaded.scene.token != request.token:
+            self._loaded = self._load(request.token)
+        loaded = self._loaded
+        t_plan = time.perf_counter()
+        result = self.planner.plan(loaded.encoding, request.params)
+        t_planned = time.perf_counter()
+        metrics = self._metrics_fn(loaded.scene, result) if self._metrics_fn is not None else None
+
+        loaded.replans += 1
+        index = loaded.replans
+        frame_index, timestamp_us = loaded.scene.current_index, loaded.scene.current_frame.timestamp_us
+        latency = {"queue": (started - request.submitted_s) * 1e3, "load": (t_plan - started) * 1e3,
+                   "plan": (t_planned - t_plan) * 1e3}
+        if (sel := selection_ms(result)) is not None:
+            latency["selection"] = sel
+        replan_log.log_replan(
+            loaded.recording, index, request.token, request.reason, result, latency, frame_index, timestamp_us,
+            vocabulary=None if loaded.encoding.goal_scores is None else loaded.encoding.goal_scores.vocabulary,
+            ground_truth_goal=loaded.encoding.ground_truth_goal, metrics=metrics,
+        )
+        scores = loaded.encoding.goal_scores
+        if scores is not None and _weights_changed(request.params, self.defaults):
+            replan_log.log_final_score_cloud(loaded.recording, scores, goal_final_score(scores, request.params),
+                                             frame_index, timestamp_us, index)
+        t_logged = time.perf_counter()
+        latency["rerun"] = (t_logged - t_planned) * 1e3
+
+        self.preview.update(result, request.params)
+        self.plan_controls.show_goal(result.goal_xy)
+        self.status.show_plan(index, result, latency)
+        self.status.show_metrics(metrics)
+        t_shown = time.perf_counter()
+        latency["viser"] = (t_shown - t_logged) * 1e3
+        latency["total"] = (t_shown - request.submitted_s) * 1e3
+        self.status.show_plan(index, result, latency)
+        replan_log.log_latency(loaded.recording, index, latency, frame_index, timestamp_us)
+        self.history.append(ReplanRecord(index, request.token, request.reason, request.params, result, latency))
+
+    def _save_current(self, client: viser.ClientHandle | None) -> None:
+        """Log the loaded scene and its last plan into a fresh in-memory recording and send it to the browser."""
+        loaded = self._loaded
+        if loaded is None or not self.history:
+            self.messages.show("nothing to save yet: wait for the first plan")
+            return
+        last = next(r for r in reversed(self.history) if r.token == loaded.scene.token)
+        data = snapshot_rrd(loaded.scene, loaded.encoding, last, self._scene_logger)
+        filename = f"goalflow_{loaded.scene.token}_replan{last.index}.rrd"
+        target = client if client is not None else self.server
+        target.send_file_download(filename, data)
+        self.last_saved = (filename, data)
+        self.messages.show(f"saved {filename} ({len(data) / 1e6:.1f} MB)")
+
+    def _on_worker_error(self, request: ReplanRequest | None, exc: BaseException) -> None:
+        what = "re-plan" if request is not None else "task"
+        detail = str(exc) if isinstance(exc, GoalflowError) else f"{type(exc).__name__}: {exc}"
+        self.messages.show(f"{what} failed: {detail}")
+        if request is not None and self._loaded is not None and self._loaded.scene.token != request.token:
+            self._loaded = None  # a failed scene switch: the next request loads again
+
+
+def _weights_changed(params: PlanParams, defaults: PlanParams) -> bool:
+    keys = ("distance_weight", "dac_weight", "progress_weight")
+    return any(getattr(params, k) != getattr(defaults, k) for k in keys)
+
+
+def snapshot_rrd(scene: Scene, encoding: SceneEncoding, record: ReplanRecord, scene_logger: SceneLogger) -> bytes:
+    """The .rrd bytes of one scene's context plus one re-plan (a self-contained snapshot of the page's state)."""
+    rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"{scene.token}-replan{record.index}",
+                             send_properties=False)
+    stream = rec.binary_stream()
+    scene_logger(rec, scene, encoding)
+    frame_index, timestamp_us = scene.current_index, scene.current_frame.timestamp_us
+    scores = encoding.goal_scores
+    replan_log.log_replan(rec, record.index, scene.token, record.reason, record.result, record.latency_ms,
+                          frame_index, timestamp_us, vocabulary=None if scores is None else scores.vocabulary,
+                          ground_truth_goal=encoding.ground_truth_goal)
+    data = stream.read(flush=True) or b""
+    rec.disconnect()
+    return data
+
+
+# -- servers ---------------------------------------------------------------------------------------------------
+
+
+def pick_port(preferred: int, host: str = "127.0.0.1", attempts: int = 100) -> int:
+    """`preferred` if free, else the next free port above it; 0 asks the OS for any free port."""
+    candidates: Sequence[int] = [0] if preferred == 0 else range(preferred, min(preferred + attempts, 65536))
+    for port in candidates:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+            try:
+                sock.bind((host, port))
+            except OSError:
+                continue
+            return int(sock.getsockname()[1])
+    raise PortInUse(f"no free port in {preferred}..{preferred + attempts - 1} on {host}; pass another --port")
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    """Where the two servers listen. Ports: 0 = any free port; otherwise that port or the next free one."""
+
+    host: str = "127.0.0.1"
+    viser_port: int = 8080
+    grpc_port: int = 9876
+    web_port: int = 9090
+    serve_rerun: bool = True  # False: only Viser (the caller already streams Rerun somewhere)
+
+
+@dataclass
+class RunningServers:
+    """The live servers and their URLs."""
+
+    viser_server: viser.ViserServer
+    viser_url: str
+    grpc_uri: str | None = None
+    rerun_url: str | None = None
+    recordings: list[rr.RecordingStream] = field(default_factory=list)
+
+
+def start_servers(config: ServeConfig) -> RunningServers:
+    """Viser on a free port and, when asked, a Rerun gRPC server plus the bundled web viewer pointing at it."""
+    viser_port = pick_port(config.viser_port, config.host)
+    server = viser.ViserServer(host=config.host, port=viser_port, verbose=False)
+    running = RunningServers(server, f"http://{config.host}:{server.get_port()}")
+    if config.serve_rerun:
+        hub = rr.RecordingStream(paths.APPLICATION_ID, recording_id="interactive-hub", send_properties=False)
+        grpc_port = pick_port(config.grpc_port, config.host)
+        running.grpc_uri = hub.serve_grpc(grpc_port=grpc_port)
+        web_port = pick_port(config.web_port, config.host)
+        rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=running.grpc_uri)
+        running.rerun_url = f"http://{config.host}:{web_port}/?url={quote(running.grpc_uri, safe='')}"
+        running.recordings.append(hub)
+    return running
+
+
+def grpc_recording_factory(grpc_uri: str, blueprint: object | None = None) -> RecordingFactory:
+    """Per-token recordings streaming into one gRPC server (the viewer lists them side by side)."""
+
+    def make(token: str) -> rr.RecordingStream:
+        rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=token)
+        rec.connect_grpc(grpc_uri, default_blueprint=blueprint)  # type: ignore[arg-type]
+        rec.send_recording_name(f"{token} (interactive)")
+        return rec
+
+    return make
+
+
+def serve_interactive(
+    source: SceneSource, planner: ScenePlanner, *, initial_token: str | None = None, config: ServeConfig | None = None,
+    defaults: PlanParams | None = None, recording_for: RecordingFactory | None = None,
+    scene_logger: SceneLogger = default_scene_logger, metrics_fn: MetricsFn | None = None,
+    drivable_area_of: Callable[[Scene], BaseGeometry | None] | None = scene_drivable_area,
+    blueprint: object | None = None,
+    echo: Callable[[str], None] = print, stop: threading.Event | None = None,
+) -> None:
+    """Serve the control page (and Rerun) until Ctrl-C or `stop` is set; then shut everything down cleanly.
+
+    `goalflow-viz serve` calls this with a whole split; `goalflow-viz scene TOKEN --interactive` calls it with its
+    own recording factory (`recording_for`) and `config.serve_rerun=False` when it already serves Rerun.
+    """
+    config = config or ServeConfig()
+    running = start_servers(config)
+    session: InteractiveSession | None = None
+    try:
+        if recording_for is None:
+            if running.grpc_uri is None:
+                raise GoalflowError("serve_interactive needs `recording_for` when it does not serve Rerun itself")
+            recording_for = grpc_recording_factory(running.grpc_uri, blueprint)
+        session = InteractiveSession(
+            running.viser_server, source, planner, recording_for, initial_token=initial_token, defaults=defaults,
+            scene_logger=scene_logger, metrics_fn=metrics_fn, drivable_area_of=drivable_area_of,
+        ).start()
+        echo(f"Viser controls: {running.viser_url}")
+        if running.rerun_url is not None:
+            echo(f"Rerun viewer:   {running.rerun_url}")
+        echo("Press Ctrl-C to stop.")
+        stop = stop or threading.Event()
+        while not stop.wait(0.25):
+            pass
+    except KeyboardInterrupt:
+        echo("stopping ...")
+    finally:
+        if session is not None:
+            session.close()
+        running.viser_server.stop()
+        for rec in running.recordings:
+            rec.flush(timeout_sec=2.0)

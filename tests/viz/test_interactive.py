@@ -1,0 +1,327 @@
+"""The interactive session end to end: a real Viser server on a free port, the real GoalFlowPlanner (demo config,
+random init) over a real-format split, real Rerun recordings read back with RrdReader, and a websocket client
+speaking Viser's protocol for browser-side events (pool-thread callbacks, ground clicks, handle drags)."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+import torch
+import viser
+
+from goalflow_core.data.openscene import NavsimDataset
+from goalflow_core.model.config import GoalFlowConfig
+from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
+from goalflow_core.model.planner import GoalFlowPlanner
+from goalflow_core.model.types import GoalSource, PlanParams
+from goalflow_core.model.vocabulary import synthetic_vocabulary
+from goalflow_viz import paths, replan_log
+from goalflow_viz.interactive import InteractiveSession, ServeConfig, pick_port, serve_interactive
+from goalflow_viz.viser_probe import probe
+from tests.viz.replan_fixtures import DictSource, TinyPlanner
+from tests.viz.scene_fixture import Recording
+
+# Small enough for a loaded 2-core CI box; the benchmark measures the demo config (128 samples, T = 5, shadow on).
+TEST_DEFAULTS = PlanParams(samples=8, steps=2)
+
+
+class MemoryRecordings:
+    """One in-memory Rerun recording per token; `read(token)` parses everything logged so far."""
+
+    def __init__(self, tmp_path: Path) -> None:
+        self.tmp_path = tmp_path
+        self.streams: dict[str, rr.BinaryStream] = {}
+        self.data: dict[str, bytes] = {}
+        self.made: list[str] = []
+
+    def __call__(self, token: str) -> rr.RecordingStream:
+        rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"test-{token}", send_properties=False)
+        self.streams[token] = rec.binary_stream()
+        self.data[token] = b""
+        self.made.append(token)
+        return rec
+
+    def read(self, token: str) -> Recording:
+        self.data[token] += self.streams[token].read(flush=True) or b""
+        folder = self.tmp_path / f"rrd_{token}_{len(self.data[token])}"
+        folder.mkdir(exist_ok=True)
+        return Recording(self.data[token], folder)
+
+
+@pytest.fixture(scope="module")
+def planner() -> GoalFlowPlanner:
+    torch.manual_seed(0)
+    config = GoalFlowConfig.demo()
+    vocabulary = synthetic_vocabulary(config.goal.vocabulary_size)
+    return GoalFlowPlanner(config, GoalFlowTrajModel(config), vocabulary, GoalFlowNaviModel(config, vocabulary))
+
+
+@pytest.fixture(scope="module")
+def dataset(small_split: tuple[Path, str, Path]) -> NavsimDataset:
+    data_root, split, maps_root = small_split
+    return NavsimDataset(data_root, split, maps_root)
+
+
+@pytest.fixture
+def recordings(tmp_path: Path) -> MemoryRecordings:
+    return MemoryRecordings(tmp_path)
+
+
+@pytest.fixture
+def session(dataset: NavsimDataset, planner: GoalFlowPlanner,
+            recordings: MemoryRecordings) -> Iterator[InteractiveSession]:
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    app = InteractiveSession(server, dataset, planner, recordings, defaults=TEST_DEFAULTS).start()
+    assert app.wait_idle(60)
+    yield app
+    app.close()
+    server.stop()
+
+
+def _url(app: InteractiveSession) -> str:
+    return f"http://127.0.0.1:{app.server.get_port()}"
+
+
+def _wait_for_replans(app: InteractiveSession, count: int, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while len(app.history) < count and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert app.wait_idle(timeout)
+    assert len(app.history) >= count, f"expected {count} re-plans, got {len(app.history)}"
+
+
+def test_initial_plan_encodes_once_and_logs_replan_one(session: InteractiveSession,
+                                                       recordings: MemoryRecordings) -> None:
+    token = session.navigator.tokens[0]
+    assert session.encode_count == 1 and session.loaded_token == token and len(session.history) == 1
+    first = session.history[0]
+    assert first.index == 1 and first.params == session.plan_controls.params()
+    assert first.result.samples.shape == (8, 8, 3)
+    assert {"plan", "selection", "rerun", "viser", "total"} <= set(first.latency_ms)
+    rec = recordings.read(token)
+    assert rec.timeline_values(paths.TIMELINE_REPLAN) == {1}
+    assert rec.last(f"{replan_log.REPLAN_PARAMS}/sigma", "Scalars:scalars") == pytest.approx([0.1])
+    assert len(rec.last(paths.PLAN_SAMPLES, "LineStrips3D:strips")) == 8
+    assert "Re-plan #1" in rec.last(replan_log.REPLAN_SUMMARY, "TextDocument:text")[0]
+    assert "re-plan #1" in session.status.latency.content
+    assert session.status.output.content.startswith("output: **")
+
+
+CONTROL_VALUES: tuple[tuple[str, object], ...] = (
+    ("sigma", 0.3), ("steps", 3), ("samples", 6), ("seed", 11), ("alpha", 2.0), ("top_k", 4),
+    ("distance_weight", 0.5), ("dac_weight", 2.0), ("progress_weight", 0.0), ("scorer_lambda", 0.6),
+    ("shadow_threshold", 0.3), ("shadow", False), ("keep_denoise_steps", True),
+)
+
+
+def test_each_control_triggers_exactly_one_replan_with_its_value(session: InteractiveSession,
+                                                                 recordings: MemoryRecordings) -> None:
+    controls = session.plan_controls
+    for field, value in CONTROL_VALUES:
+        before = len(session.history)
+        handle = controls.toggles[field] if isinstance(value, bool) else controls.numeric[field]
+        handle.value = value
+        assert session.wait_idle(60)
+        assert len(session.history) == before + 1, field
+        record = session.history[-1]
+        assert getattr(record.params, field) == pytest.approx(value), field
+        assert record.result.params is record.params
+    for value, field in ((GoalSource.GROUND_TRUTH, "goal_source"), ((6.0, -1.0), "goal_override_xy")):
+        before = len(session.history)
+        if field == "goal_source":
+            controls.goal_source.value = value.value
+        else:
+            controls.goal_xy.value = value
+        assert session.wait_idle(60) and len(session.history) == before + 1
+        assert getattr(session.history[-1].params, field) == value
+    last = session.history[-1].result
+    assert last.samples.shape[0] == 6 and len(last.time_grid) == 3 + 1  # samples M and steps T reached the planner
+    assert last.shadow is None and last.denoise_steps is not None
+    token = session.loaded_token
+    rec = recordings.read(token)
+    assert rec.timeline_values(paths.TIMELINE_REPLAN) == set(range(1, len(session.history) + 1))
+    for field, value in CONTROL_VALUES:
+        logged = rec.last(f"{replan_log.REPLAN_PARAMS}/{field}", "Scalars:scalars")[0]
+        assert logged == pytest.approx(float(value)), field
+    assert session.encode_count == 1  # slider moves never re-encode
+
+
+def test_burst_of_fifty_browser_slider_updates_ends_in_the_last_value(session: InteractiveSession) -> None:
+    before = len(session.history)
+    values = [round(0.01 * i, 2) for i in range(1, 51)]
+    with probe(_url(session)) as client:
+        for value in values:
+            client.set_value("noise sigma", value)  # each runs its callback on Viser's thread pool
+        deadline = time.monotonic() + 30
+        while session.plan_controls.numeric["sigma"].value != 0.5 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.2)  # let the last pool-thread callbacks submit
+        assert session.wait_idle(60)
+    new = session.history[before:]
+    assert new[-1].params.sigma == pytest.approx(0.5)
+    assert 1 <= len(new) < 25, f"{len(new)} re-plans for 50 updates: the queue did not coalesce"
+    stats = session.worker.stats
+    assert not session.worker.pending and stats.handled + stats.coalesced == stats.submitted
+    assert [r.index for r in session.history] == list(range(1, len(session.history) + 1))
+
+
+def test_ground_click_sets_the_override_and_the_next_plan_uses_it(session: InteractiveSession,
+                                                                 recordings: MemoryRecordings) -> None:
+    vocabulary = session.planner.vocabulary
+    target = vocabulary[int(np.argmax(vocabulary[:, 0]))][:2] + np.array([0.3, -0.2])
+    origin = np.array([0.0, 0.0, 40.0])
+    direction = np.array([target[0], target[1], -40.0])
+    before = len(session.history)
+    with probe(_url(session)) as client:
+        client.click_scene(origin, direction / np.linalg.norm(direction))
+        _wait_for_replans(session, before + 1)
+    record = session.history[-1]
+    snapped = vocabulary[np.argmin(np.sum((vocabulary[:, :2] - target) ** 2, axis=1)), :2]
+    assert record.reason == "ground_click" and len(session.history) == before + 1
+    assert record.params.goal_source is GoalSource.OVERRIDE
+    assert record.params.goal_override_xy == pytest.approx(tuple(snapped), abs=1e-4)
+    assert record.result.goal_xy == pytest.approx(snapped, abs=1e-4)
+    assert tuple(session.plan_controls.goal_handle.position[:2]) == pytest.approx(tuple(snapped), abs=1e-4)
+    rec = recordings.read(session.loaded_token)
+    goal = rec.last(paths.GOAL_SELECTED, "Points3D:positions")[0]
+    assert goal[:2] == pytest.approx(list(snapped), abs=1e-4)
+
+
+def test_dragging_the_goal_handle_plans_to_the_raw_point(session: InteractiveSession) -> None:
+    before = len(session.history)
+    with probe(_url(session)) as client:
+        client.drag_transform("/controls/goal_handle", (15.0, 2.5, 0.0))
+        _wait_for_replans(session, before + 1)
+    record = session.history[-1]
+    assert record.reason == "goal_handle" and record.params.goal_source is GoalSource.OVERRIDE
+    assert record.params.goal_override_xy == pytest.approx((15.0, 2.5))
+    assert record.result.goal_xy == pytest.approx([15.0, 2.5])
+
+
+def test_scene_switch_reencodes_and_keeps_each_scene_history(session: InteractiveSession,
+                                                             recordings: MemoryRecordings) -> None:
+    first, second = session.navigator.tokens[:2]
+    session.plan_controls.numeric["seed"].value = 3
+    assert session.wait_idle(60)
+    session.navigator.next_button.value = True
+    assert session.wait_idle(60)
+    assert session.loaded_token == second and session.encode_count == 2
+    assert session.history[-1].token == second and session.history[-1].index == 1
+    assert session.history[-1].params.seed == 3  # the parameters carry over to the new scene
+    session.plan_controls.numeric["sigma"].value = 0.2
+    assert session.wait_idle(60) and session.encode_count == 2
+    session.navigator.token_box.value = first
+    assert session.wait_idle(60)
+    assert session.loaded_token == first and session.encode_count == 3
+    assert session.history[-1].index == 3  # replan 1 (start), 2 (seed), then 3 back on the first scene
+    assert recordings.made == [first, second]  # one recording per scene, reused on return
+    assert recordings.read(second).timeline_values(paths.TIMELINE_REPLAN) == {1, 2}
+    assert recordings.read(first).timeline_values(paths.TIMELINE_REPLAN) == {1, 2, 3}
+
+
+def test_out_of_range_values_are_clamped_or_refused_visibly(session: InteractiveSession) -> None:
+    before = len(session.history)
+    session.plan_controls.numeric["sigma"].value = 5.0
+    assert session.wait_idle(60) and len(session.history) == before + 1
+    assert session.history[-1].params.sigma == 0.5
+    session.plan_controls.numeric["top_k"].value = -3
+    assert session.wait_idle(60) and session.history[-1].params.top_k == 1
+    session.plan_controls.goal_source.value = "nowhere"
+    session.navigator.token_box.value = "ffffffffffffffff"
+    assert session.wait_idle(60) and len(session.history) == before + 2  # refusals re-plan nothing
+    with probe(_url(session)) as client:
+        client.drain(0.3)
+        notes = [m for m in client.state.markdown() if m.startswith("**note:**")]
+    assert notes and "not in this split" in notes[-1]
+    assert session.worker.stats.failed == 0
+
+
+def test_save_button_sends_a_readable_snapshot(session: InteractiveSession, tmp_path: Path) -> None:
+    session.actions.save_button.value = True
+    assert session.wait_idle(60)
+    assert session.last_saved is not None
+    filename, data = session.last_saved
+    assert filename == f"goalflow_{session.loaded_token}_replan1.rrd"
+    rec = Recording(data, tmp_path)
+    assert {paths.PLAN_SAMPLES, paths.PLAN_OUTPUT, replan_log.REPLAN_SUMMARY, paths.EGO_BOX} <= rec.entity_paths
+    assert rec.timeline_values(paths.TIMELINE_REPLAN) == {1}
+    assert session.messages.last_message.startswith(f"saved {filename}")
+
+
+def test_a_real_client_sees_every_control(session: InteractiveSession) -> None:
+    with probe(_url(session)) as client:
+        client.drain(0.3)
+        components = client.state.components()
+        sliders = client.state.components("GuiSliderMessage")
+    expected = {
+        "noise sigma", "steps T", "samples M", "seed", "schedule alpha", "goal top-k", "w distance", "w DAC",
+        "scorer lambda", "shadow trajectory", "shadow threshold", "goal source", "goal override", "keep raw click",
+        "re-run", "reset to checkpoint defaults", "save .rrd", "previous scene", "next scene", "token",
+    }
+    assert expected <= set(components)
+    assert (sliders["noise sigma"]["props"]["min"], sliders["noise sigma"]["props"]["max"]) == (0.0, 0.5)
+    assert (sliders["steps T"]["props"]["min"], sliders["steps T"]["props"]["max"]) == (1, 50)
+    assert (sliders["samples M"]["props"]["min"], sliders["samples M"]["props"]["max"]) == (1, 512)
+    assert components["goal source"]["props"]["options"] == ["predicted", "ground_truth", "override", "none"]
+
+
+def test_worker_never_plans_concurrently_under_a_browser_burst(tmp_path: Path) -> None:
+    planner = TinyPlanner(plan_delay_s=0.02)
+    source = DictSource(tmp_path / "scenes")
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    app = InteractiveSession(server, source, planner, MemoryRecordings(tmp_path)).start()
+    try:
+        assert app.wait_idle(30)
+        with probe(f"http://127.0.0.1:{server.get_port()}") as client:
+            for seed in range(1, 41):
+                client.set_value("seed", seed)
+            deadline = time.monotonic() + 20
+            while app.plan_controls.numeric["seed"].value != 40 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            time.sleep(0.2)
+            assert app.wait_idle(30)
+        assert planner.max_concurrent_calls == 1
+        assert planner.planned[-1].seed == 40 and len(planner.planned) < 20
+        assert planner.encoded_tokens == [source.tokens()[0]]
+    finally:
+        app.close()
+        server.stop()
+
+
+def test_serve_interactive_prints_both_urls_and_stops_cleanly(dataset: NavsimDataset, planner: GoalFlowPlanner,
+                                                              recordings: MemoryRecordings) -> None:
+    lines: list[str] = []
+    stop = threading.Event()
+    config = ServeConfig(viser_port=0, serve_rerun=False)
+    thread = threading.Thread(target=serve_interactive, args=(dataset, planner), kwargs=dict(
+        config=config, defaults=TEST_DEFAULTS, recording_for=recordings, echo=lines.append, stop=stop), daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 60
+    while not any(line.startswith("Viser controls:") for line in lines) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    url = next(line.split(": ", 1)[1] for line in lines if line.startswith("Viser controls:"))
+    with probe(url) as client:
+        assert client.receive_until(lambda s: "noise sigma" in s.components(), 10)
+    stop.set()
+    thread.join(15)
+    assert not thread.is_alive()
+    port = int(url.rsplit(":", 1)[1])
+    with socket.socket() as sock:
+        assert sock.connect_ex(("127.0.0.1", port)) != 0  # the Viser port is closed again
+
+
+def test_pick_port_takes_the_next_free_port() -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        taken = busy.getsockname()[1]
+        chosen = pick_port(taken)
+        assert chosen != taken and taken < chosen <= taken + 100
+    assert pick_port(0) > 0
