@@ -116,9 +116,10 @@ class PerceptionConfig:
 
     @classmethod
     def demo(cls) -> PerceptionConfig:
-        """Small CNNs for the procedural demo: 128 x 512 camera strip (official / 4), same token grids and heads.
+        """Small CNNs for the procedural demo on a 128 x 512 camera strip (the official strip scaled by 1/4).
 
-        The small image CNN has 4 stride-2 stages, so a 128 x 512 strip maps exactly onto the 8 x 32 anchors.
+        Same token grids (8 x 32 image, 8 x 8 LiDAR), 4 fusion stages of a 2-layer, 4-head GPT 64 wide, C5 = 128,
+        32 top-down channels. The small image CNN has 4 stride-2 stages, so 128 x 512 maps exactly onto 8 x 32.
         """
         return cls(
             image_encoder="small_cnn",
@@ -131,7 +132,7 @@ class PerceptionConfig:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dict (tuples as lists are fine for YAML/JSON/torch.save)."""
+        """Plain dict of builtins (`dataclasses.asdict`; tuples stay tuples, lists from YAML/JSON are accepted back)."""
         return asdict(self)
 
     @classmethod

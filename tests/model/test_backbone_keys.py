@@ -62,6 +62,7 @@ def _assert_same_keys(mine: dict[str, tuple[int, ...]], ref: dict[str, tuple[int
     assert not extra, f"{len(extra)} keys not in the official dump, e.g. {extra[:5]}"
     wrong = [(k, mine[k], ref[k]) for k in ref if mine[k] != ref[k]]
     assert not wrong, f"shape mismatches (key, ours, official): {wrong[:5]}"
+    assert list(mine) == list(ref), "same keys, but state_dict() lists them in another order than the dump"
 
 
 def test_reference_backbone_keys_match_official(official_backbone: TransfuserBackbone) -> None:

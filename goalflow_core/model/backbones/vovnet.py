@@ -198,13 +198,14 @@ class VoVNetFPN(nn.Module):
 
     def __init__(self, in_channels: int = 3, out_channels: int = FPN_OUT_CHANNELS) -> None:
         super().__init__()
-        self.bottom_up = VoVNet(in_channels)
-        self.in_features = self.bottom_up.stage_names
+        # Registered after the FPN convs and top block, as upstream does, so state_dict() lists keys in its order.
+        bottom_up = VoVNet(in_channels)
+        self.in_features = bottom_up.stage_names
         self.out_channels = out_channels
         lateral, output = [], []
         for name in self.in_features:
-            level = int(math.log2(self.bottom_up.strides[name]))
-            lateral_conv = ConvNorm(self.bottom_up.out_channels[name], out_channels, 1)
+            level = int(math.log2(bottom_up.strides[name]))
+            lateral_conv = ConvNorm(bottom_up.out_channels[name], out_channels, 1)
             output_conv = ConvNorm(out_channels, out_channels, 3)
             _c2_xavier_fill(lateral_conv)
             _c2_xavier_fill(output_conv)
@@ -216,6 +217,7 @@ class VoVNetFPN(nn.Module):
         self._lateral_top_down = lateral[::-1]
         self._output_top_down = output[::-1]
         self.top_block = LastLevelP6(out_channels, out_channels)
+        self.bottom_up = bottom_up
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         feats = self.bottom_up(x)
