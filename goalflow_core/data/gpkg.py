@@ -171,7 +171,10 @@ def _write_gpkg_tables(
             columns.extend(k for k in attrs if k != "fid" and k not in columns)
         col_types = {c: _column_type([attrs.get(c) for _, attrs in features]) for c in columns}
         col_sql = "".join(f', "{c}" {col_types[c]}' for c in columns)
-        conn.execute(f'CREATE TABLE "{table}" (fid INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL, geom BLOB{col_sql})')
+        geometry_type = _geometry_type_name(geometries)
+        conn.execute(
+            f'CREATE TABLE "{table}" (fid INTEGER PRIMARY KEY AUTOINCREMENT NOT NULL, geom {geometry_type}{col_sql})'
+        )
         rows = []
         for i, (geom, attrs) in enumerate(features):
             fid = int(attrs["fid"]) if "fid" in attrs else i + 1
@@ -187,7 +190,7 @@ def _write_gpkg_tables(
         )
         conn.execute(
             "INSERT INTO gpkg_geometry_columns VALUES (?, 'geom', ?, ?, 0, 0)",
-            (table, _geometry_type_name(geometries), srs_id),
+            (table, geometry_type, srs_id),
         )
     for table, rows_in in attribute_tables.items():
         columns = []

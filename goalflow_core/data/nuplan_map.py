@@ -141,6 +141,7 @@ class CityMap:
             fid: row for row in self._lane_connector_rows if (fid := normalize_fid(row.get("fid"))) is not None
         }
         self._baselines: tuple[dict[str, int], dict[str, int]] | None = None
+        self._connector_polygons: dict[str, int] | None = None
 
     @staticmethod
     def _table_exists(conn: Any, table: str) -> bool:
@@ -199,6 +200,17 @@ class CityMap:
                     connector_rows.setdefault(connector, i)
             self._baselines = (lane_rows, connector_rows)
         return self._baselines
+
+    def _connector_polygon_rows(self) -> dict[str, int]:
+        """lane_connector_fid -> row of gen_lane_connectors_scaled_width_polygons (built once)."""
+        if self._connector_polygons is None:
+            layer = self.layer(mt.LAYER_LANE_CONNECTOR_POLYGONS)
+            rows: dict[str, int] = {}
+            for i, value in enumerate(layer.attributes.get("lane_connector_fid", [None] * len(layer))):
+                if (fid := normalize_fid(value)) is not None:
+                    rows.setdefault(fid, i)
+            self._connector_polygons = rows
+        return self._connector_polygons
 
     def polygons_global(self, layer_name: str, fids: Sequence[str]) -> dict[str, BaseGeometry]:
         """fid -> geometry (projected CRS) of the listed fids that exist in `layer_name`."""
@@ -271,12 +283,8 @@ class CityMap:
             )
 
         polygons_layer = self.layer(mt.LAYER_LANE_CONNECTOR_POLYGONS)
-        connector_polygon: dict[str, int] = {}
+        connector_polygon = self._connector_polygon_rows()
         hit_connectors: list[str] = []
-        for i in range(len(polygons_layer)):
-            fid = normalize_fid(polygons_layer.value("lane_connector_fid", i))
-            if fid is not None:
-                connector_polygon.setdefault(fid, i)
         for i in polygons_layer.query_box(box):
             fid = normalize_fid(polygons_layer.value("lane_connector_fid", i))
             if fid is not None and fid not in hit_connectors:

@@ -242,6 +242,7 @@ class NavsimDataset:
         self._by_token = {w.token: w for w in self._windows}
         self._map_repository = map_repository
         self._log_cache: OrderedDict[str, list[dict[str, Any]]] = OrderedDict()
+        self._camera_folders: dict[str, int] = {}  # log -> CAM folders holding a JPEG (for sensor_status)
 
     @staticmethod
     def _cut(index: SplitIndex, scene_filter: SceneFilter) -> list[SceneWindow]:
@@ -359,5 +360,8 @@ class NavsimDataset:
         window = self._window(token)
         log_root = self.sensor_root / window.log_name
         lidar = (log_root / "MergedPointCloud" / f"{token}.pcd").is_file()
-        cameras = sum(1 for name in CAMERA_NAMES if (log_root / name).is_dir() and any((log_root / name).iterdir()))
-        return SensorStatus(lidar, cameras, len(CAMERA_NAMES))
+        if window.log_name not in self._camera_folders:
+            self._camera_folders[window.log_name] = sum(
+                1 for name in CAMERA_NAMES if (log_root / name).is_dir() and any((log_root / name).iterdir())
+            )
+        return SensorStatus(lidar, self._camera_folders[window.log_name], len(CAMERA_NAMES))

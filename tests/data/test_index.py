@@ -105,3 +105,17 @@ def test_find_time_gaps_tolerates_jitter_but_not_drops() -> None:
     stamps = [0, 500_020, 999_990, 2_000_000, 2_500_000, 2_500_000]
     assert find_time_gaps(stamps) == ((2, 1_000_010), (4, 0))
     assert find_time_gaps([5]) == ()
+
+
+def test_numpy1_pickles_load(tmp_path: Path) -> None:
+    """Released OpenScene pickles were written by numpy 1 (module path numpy.core); numpy 2 must read them."""
+    import numpy as np
+
+    from goalflow_core.data.index import load_log_pickle
+
+    frames = [{"token": "a" * 16, "can_bus": np.arange(18.0)}]
+    data = pickle.dumps(frames, protocol=0).replace(b"numpy._core", b"numpy.core")
+    assert b"cnumpy.core.multiarray" in data
+    path = tmp_path / "old.pkl"
+    path.write_bytes(data)
+    np.testing.assert_array_equal(load_log_pickle(path)[0]["can_bus"], np.arange(18.0))
