@@ -100,3 +100,11 @@ def test_module_entry_point_help() -> None:
                             cwd=REPO_ROOT, timeout=120)
     assert result.returncode == 0, result.stderr
     assert "Usage" in result.stdout
+
+
+def test_module_entry_point_bad_root_is_one_line_and_exit_code_2(tmp_path: Path) -> None:
+    result = subprocess.run([sys.executable, "-m", "goalflow_viz", "list", "--data-root", str(tmp_path / "absent")],
+                            capture_output=True, text=True, cwd=REPO_ROOT, timeout=120)
+    assert result.returncode == DataRootError.exit_code == 2
+    assert result.stderr.strip() == f"error: data root {tmp_path / 'absent'} does not exist; pass --data-root or set " \
+        "OPENSCENE_DATA_ROOT"
