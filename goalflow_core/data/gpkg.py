@@ -238,7 +238,7 @@ def open_gpkg(path: Path) -> sqlite3.Connection:
     if not path.is_file():
         raise MissingFileError(f"map file {path} does not exist; check NUPLAN_MAPS_ROOT / --maps-root")
     try:
-        conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        conn = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
         conn.execute("SELECT count(*) FROM gpkg_contents").fetchone()
     except sqlite3.DatabaseError as exc:
         raise MapError(f"map file {path} is not a GeoPackage ({exc}); re-download the nuPlan maps") from exc
