@@ -15,24 +15,32 @@ from __future__ import annotations
 import socket
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 from urllib.parse import quote
 
-import numpy as np
 import rerun as rr
 import viser
-from shapely.geometry.base import BaseGeometry
 
-from goalflow_core.data.map_types import MapPatch
 from goalflow_core.data.types import Scene
 from goalflow_core.errors import GoalflowError, PortInUse, SceneNotFound
 from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
 from goalflow_viz import paths, replan_log, rerun_log
 from goalflow_viz.controls import ActionButtons, MessageBoard, PlanControls, RequestGate, SceneNavigator, StatusPanel
-from goalflow_viz.preview import PreviewContext, PreviewManager, drivable_triangles, goal_final_score
+from goalflow_viz.interactive_scene import (
+    MetricsFn,
+    OutputMetricsScorer,
+    SceneLogger,
+    as_loaded_planner,
+    log_scene_context,
+    log_scene_summary,
+    metrics_line,
+    preview_context,
+)
+from goalflow_viz.preview import PreviewManager, goal_final_score
 from goalflow_viz.replan_worker import ReplanWorker
+from goalflow_viz.session import LoadedPlanner, SceneSession, describe_dataset
 
 
 class ScenePlanner(Protocol):
@@ -51,8 +59,6 @@ class SceneSource(Protocol):
     def load_scene(self, token: str) -> Scene: ...
 
 
-SceneLogger = Callable[[rr.RecordingStream, Scene, SceneEncoding], None]
-MetricsFn = Callable[[Scene, PlanResult], Mapping[str, float] | None]
 RecordingFactory = Callable[[str], rr.RecordingStream]
 
 
@@ -81,7 +87,9 @@ class ReplanRecord:
         index: the value on the `replan` timeline (1-based, per scene).
         token / reason / params: from the request.
         result: the planner's output.
-        latency_ms: plan, selection (when the planner reports it), rerun, viser, queue and total (submit -> shown).
+        latency_ms: queue, load (+ encode on a scene change), plan, selection (the planner's own scorer timing),
+            metrics, rerun, viser and total (widget event -> page updated), milliseconds.
+        metrics: the output trajectory's nc, dac, ttc, ep, comfort, pdms, or None without a map.
     """
 
     index: int
@@ -90,52 +98,7 @@ class ReplanRecord:
     params: PlanParams
     result: PlanResult
     latency_ms: dict[str, float]
-
-
-MAP_RADIUS_M = 64.0
-
-
-def scene_map_patch(scene: Scene) -> MapPatch | None:
-    """The map around the current ego pose (ego frame), or None when the scene has no map."""
-    if scene.map is None:
-        return None
-    frame = scene.current_frame
-    return scene.map.query(frame.ego.pose_global, MAP_RADIUS_M, frame.roadblock_ids)
-
-
-def scene_drivable_area(scene: Scene) -> BaseGeometry | None:
-    patch = scene_map_patch(scene)
-    return None if patch is None else patch.drivable_area
-
-
-def default_scene_logger(rec: rr.RecordingStream, scene: Scene, encoding: SceneEncoding) -> None:
-    """An interactive recording's scene context: axes, map, ego, agents, current cameras + LiDAR, BEV, goal maps."""
-    frame, index = scene.current_frame, scene.current_index
-    rerun_log.log_setup(rec)
-    rerun_log.log_map(rec, scene_map_patch(scene))
-    rerun_log.log_ego(rec, scene)
-    rerun_log.log_agents(rec, scene)
-    cameras = {name: cam for name, cam in frame.cameras.items() if cam.image_path is not None}
-    if cameras:
-        jpegs = {name: cam.load_jpeg_bytes() for name, cam in cameras.items()}
-        rerun_log.log_cameras(rec, cameras, jpegs, index, frame.timestamp_us)
-    if frame.lidar is not None and frame.lidar.path is not None:
-        rerun_log.log_lidar(rec, frame.lidar.load(), index, frame.timestamp_us)
-    rerun_log.log_bev(rec, encoding, index, frame.timestamp_us)
-    if encoding.goal_scores is not None:
-        rerun_log.log_goal_scores(rec, encoding.goal_scores, index, frame.timestamp_us)
-
-
-def preview_context(
-    scene: Scene, encoding: SceneEncoding, drivable_area: BaseGeometry | None = None
-) -> PreviewContext:
-    """The preview's per-scene data: ground-truth agents of the current frame, the vocabulary and its scores."""
-    return PreviewContext(
-        token=scene.token,
-        drivable_triangles=drivable_triangles(drivable_area),
-        agent_boxes=np.asarray(scene.current_frame.annotations.boxes_ego, dtype=np.float64).reshape(-1, 7),
-        goal_scores=encoding.goal_scores,
-    )
+    metrics: dict[str, float] | None = None
 
 
 def selection_ms(result: PlanResult) -> float | None:
@@ -146,11 +109,17 @@ def selection_ms(result: PlanResult) -> float | None:
 
 @dataclass
 class _LoadedScene:
-    scene: Scene
-    encoding: SceneEncoding
+    session: SceneSession
     recording: rr.RecordingStream
     replans: int = 0
-    metrics_warned: bool = False
+
+    @property
+    def scene(self) -> Scene:
+        return self.session.scene
+
+    @property
+    def encoding(self) -> SceneEncoding:
+        return self.session.encoding
 
 
 class InteractiveSession:
@@ -159,20 +128,21 @@ class InteractiveSession:
     Args:
         server: a started Viser server (the session adds its GUI and scene nodes).
         source: the scenes (`tokens()`, `load_scene(token)`).
-        planner: `encode(scene)` once per scene, `plan(encoding, params)` per re-plan.
+        planner: a `session.LoadedPlanner` (or a bare planner): `encode(scene)` once per scene,
+            `plan(encoding, params)` per re-plan.
         recording_for: the Rerun recording of a token (called once per token, on the worker thread).
         initial_token: the first scene (default: the source's first token).
         defaults: the checkpoint's plan parameters (reset target); default `PlanParams()`.
-        scene_logger: logs a newly encoded scene's context into its recording.
-        metrics_fn: the output trajectory's metrics, or None while no metrics exist for the scene.
-        drivable_area_of: the scene's drivable area (shapely, ego frame) for the preview (None: no area).
+        scene_logger: logs a newly encoded scene's context into its recording (once per token).
+        metrics_fn: the output trajectory's metrics (None while no metrics exist for the scene); None: off.
+        data_description: where the scenes come from, for the summary (default: from the source).
     """
 
     def __init__(
-        self, server: viser.ViserServer, source: SceneSource, planner: ScenePlanner, recording_for: RecordingFactory,
-        *, initial_token: str | None = None, defaults: PlanParams | None = None,
-        scene_logger: SceneLogger = default_scene_logger, metrics_fn: MetricsFn | None = None,
-        drivable_area_of: Callable[[Scene], BaseGeometry | None] | None = scene_drivable_area,
+        self, server: viser.ViserServer, source: SceneSource, planner: ScenePlanner | LoadedPlanner,
+        recording_for: RecordingFactory, *, initial_token: str | None = None, defaults: PlanParams | None = None,
+        scene_logger: SceneLogger = log_scene_context, metrics_fn: MetricsFn | None = None,
+        data_description: str | None = None,
     ) -> None:
         tokens = list(source.tokens())
         if not tokens:
@@ -180,10 +150,16 @@ class InteractiveSession:
         token = initial_token if initial_token is not None else tokens[0]
         if token not in tokens:
             raise SceneNotFound(f"token {token} is not a scene of this split; run `goalflow-viz list` to see tokens")
-        self.server, self.source, self.planner = server, source, planner
+        self.model = as_loaded_planner(planner)
+        self.server, self.source, self.planner = server, source, self.model.planner
         self._recording_for = recording_for
-        self._scene_logger, self._metrics_fn, self._drivable_area_of = scene_logger, metrics_fn, drivable_area_of
-        self.defaults = defaults or PlanParams()
+        self._scene_logger = scene_logger
+        self._metrics_fn = metrics_fn if metrics_fn is not None else OutputMetricsScorer()
+        if data_description is None:
+            is_dataset = hasattr(source, "data_root") and hasattr(source, "split")
+            data_description = describe_dataset(source, False) if is_dataset else type(source).__name__
+        self._data_description = data_description
+        self.defaults = defaults or getattr(getattr(self.planner, "config", None), "plan", None) or PlanParams()
         self.history: list[ReplanRecord] = []
         self.encode_count = 0
         self._loaded: _LoadedScene | None = None
@@ -239,65 +215,65 @@ class InteractiveSession:
 
     # -- worker thread ---------------------------------------------------------------------------------------
 
-    def _load(self, token: str) -> _LoadedScene:
-        scene = self.source.load_scene(token)
-        encoding = self.planner.encode(scene)
+    def _load(self, token: str, params: PlanParams) -> _LoadedScene:
+        scene_session = SceneSession(self.source.load_scene(token), self.model, self._data_description)
+        scene_session.encoding  # noqa: B018 - encode now, once per scene visit
         self.encode_count += 1
         rec = self._recordings.get(token)
-        fresh = rec is None
+        loaded = _LoadedScene(scene_session, rec if rec is not None else self._recording_for(token))
         if rec is None:
-            rec = self._recording_for(token)
-            self._recordings[token] = rec
-        loaded = _LoadedScene(scene, encoding, rec)
-        if fresh:
-            self._scene_logger(rec, scene, encoding)
-        else:  # back to a scene seen before: continue its replan history
+            self._recordings[token] = loaded.recording
+            self._scene_logger(loaded.recording, scene_session, params)
+        else:  # back to a scene seen before: continue its replan history in its recording
             loaded.replans = max((r.index for r in self.history if r.token == token), default=0)
-        drivable = self._drivable_area_of(scene) if self._drivable_area_of is not None else None
-        self.preview.set_scene(preview_context(scene, encoding, drivable))
-        scores = encoding.goal_scores
+        self.preview.set_scene(preview_context(scene_session))
+        scores = scene_session.encoding.goal_scores
         self.plan_controls.set_vocabulary(None if scores is None else scores.vocabulary)
         return loaded
 
     def _handle(self, request: ReplanRequest) -> None:
         started = time.perf_counter()
         if self._loaded is None or self._loaded.scene.token != request.token:
-            self._loaded = self._load(request.token)
+            self._loaded = self._load(request.token, request.params)
         loaded = self._loaded
         t_plan = time.perf_counter()
         result = self.planner.plan(loaded.encoding, request.params)
         t_planned = time.perf_counter()
-        metrics = self._metrics_fn(loaded.scene, result) if self._metrics_fn is not None else None
+        metrics = self._metrics_fn(loaded.session, result)
+        t_scored = time.perf_counter()
 
         loaded.replans += 1
         index = loaded.replans
-        frame_index, timestamp_us = loaded.scene.current_index, loaded.scene.current_frame.timestamp_us
+        frame_index, timestamp_us = rerun_log.snapshot_time(loaded.scene)
         latency = {"queue": (started - request.submitted_s) * 1e3, "load": (t_plan - started) * 1e3,
-                   "plan": (t_planned - t_plan) * 1e3}
+                   "plan": (t_planned - t_plan) * 1e3, "metrics": (t_scored - t_planned) * 1e3}
         if (sel := selection_ms(result)) is not None:
             latency["selection"] = sel
         replan_log.log_replan(
             loaded.recording, index, request.token, request.reason, result, latency, frame_index, timestamp_us,
             vocabulary=None if loaded.encoding.goal_scores is None else loaded.encoding.goal_scores.vocabulary,
-            ground_truth_goal=loaded.encoding.ground_truth_goal, metrics=metrics,
+            ground_truth_goal=loaded.encoding.ground_truth_goal, metrics=metrics_line(metrics),
         )
+        log_scene_summary(loaded.recording, loaded.session, result, metrics)
         scores = loaded.encoding.goal_scores
         if scores is not None and _weights_changed(request.params, self.defaults):
             replan_log.log_final_score_cloud(loaded.recording, scores, goal_final_score(scores, request.params),
                                              frame_index, timestamp_us, index)
         t_logged = time.perf_counter()
-        latency["rerun"] = (t_logged - t_planned) * 1e3
+        latency["rerun"] = (t_logged - t_scored) * 1e3
 
         self.preview.update(result, request.params)
         self.plan_controls.show_goal(result.goal_xy)
         self.status.show_plan(index, result, latency)
-        self.status.show_metrics(metrics)
+        self.status.show_metrics(metrics_line(metrics))
         t_shown = time.perf_counter()
         latency["viser"] = (t_shown - t_logged) * 1e3
         latency["total"] = (t_shown - request.submitted_s) * 1e3
         self.status.show_plan(index, result, latency)
         replan_log.log_latency(loaded.recording, index, latency, frame_index, timestamp_us)
-        self.history.append(ReplanRecord(index, request.token, request.reason, request.params, result, latency))
+        row = metrics_line(metrics)
+        self.history.append(ReplanRecord(index, request.token, request.reason, request.params, result, latency,
+                                         None if row is None else dict(row)))
 
     def _save_current(self, client: viser.ClientHandle | None) -> None:
         """Log the loaded scene and its last plan into a fresh in-memory recording and send it to the browser."""
@@ -306,7 +282,7 @@ class InteractiveSession:
             self.messages.show("nothing to save yet: wait for the first plan")
             return
         last = next(r for r in reversed(self.history) if r.token == loaded.scene.token)
-        data = snapshot_rrd(loaded.scene, loaded.encoding, last, self._scene_logger)
+        data = snapshot_rrd(loaded.session, last, self._scene_logger)
         filename = f"goalflow_{loaded.scene.token}_replan{last.index}.rrd"
         target = client if client is not None else self.server
         target.send_file_download(filename, data)
@@ -326,17 +302,19 @@ def _weights_changed(params: PlanParams, defaults: PlanParams) -> bool:
     return any(getattr(params, k) != getattr(defaults, k) for k in keys)
 
 
-def snapshot_rrd(scene: Scene, encoding: SceneEncoding, record: ReplanRecord, scene_logger: SceneLogger) -> bytes:
+def snapshot_rrd(scene_session: SceneSession, record: ReplanRecord, scene_logger: SceneLogger) -> bytes:
     """The .rrd bytes of one scene's context plus one re-plan (a self-contained snapshot of the page's state)."""
+    scene, encoding = scene_session.scene, scene_session.encoding
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"{scene.token}-replan{record.index}",
                              send_properties=False)
     stream = rec.binary_stream()
-    scene_logger(rec, scene, encoding)
-    frame_index, timestamp_us = scene.current_index, scene.current_frame.timestamp_us
+    scene_logger(rec, scene_session, record.params)
+    frame_index, timestamp_us = rerun_log.snapshot_time(scene)
     scores = encoding.goal_scores
     replan_log.log_replan(rec, record.index, scene.token, record.reason, record.result, record.latency_ms,
                           frame_index, timestamp_us, vocabulary=None if scores is None else scores.vocabulary,
                           ground_truth_goal=encoding.ground_truth_goal)
+    log_scene_summary(rec, scene_session, record.result, None)
     data = stream.read(flush=True) or b""
     rec.disconnect()
     return data
@@ -396,24 +374,23 @@ def start_servers(config: ServeConfig) -> RunningServers:
     return running
 
 
-def grpc_recording_factory(grpc_uri: str, blueprint: object | None = None) -> RecordingFactory:
-    """Per-token recordings streaming into one gRPC server (the viewer lists them side by side)."""
+def grpc_recording_factory(grpc_uri: str) -> RecordingFactory:
+    """Per-token recordings streaming into one gRPC server (the viewer lists them side by side; the scene logger
+    sends the blueprint and the recording name)."""
 
     def make(token: str) -> rr.RecordingStream:
-        rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=token)
-        rec.connect_grpc(grpc_uri, default_blueprint=blueprint)  # type: ignore[arg-type]
-        rec.send_recording_name(f"{token} (interactive)")
+        rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"interactive-{token}")
+        rec.connect_grpc(grpc_uri)
         return rec
 
     return make
 
 
 def serve_interactive(
-    source: SceneSource, planner: ScenePlanner, *, initial_token: str | None = None, config: ServeConfig | None = None,
-    defaults: PlanParams | None = None, recording_for: RecordingFactory | None = None,
-    scene_logger: SceneLogger = default_scene_logger, metrics_fn: MetricsFn | None = None,
-    drivable_area_of: Callable[[Scene], BaseGeometry | None] | None = scene_drivable_area,
-    blueprint: object | None = None,
+    source: SceneSource, planner: ScenePlanner | LoadedPlanner, *, initial_token: str | None = None,
+    config: ServeConfig | None = None, defaults: PlanParams | None = None,
+    recording_for: RecordingFactory | None = None, scene_logger: SceneLogger = log_scene_context,
+    metrics_fn: MetricsFn | None = None, data_description: str | None = None,
     echo: Callable[[str], None] = print, stop: threading.Event | None = None,
 ) -> None:
     """Serve the control page (and Rerun) until Ctrl-C or `stop` is set; then shut everything down cleanly.
@@ -428,10 +405,10 @@ def serve_interactive(
         if recording_for is None:
             if running.grpc_uri is None:
                 raise GoalflowError("serve_interactive needs `recording_for` when it does not serve Rerun itself")
-            recording_for = grpc_recording_factory(running.grpc_uri, blueprint)
+            recording_for = grpc_recording_factory(running.grpc_uri)
         session = InteractiveSession(
             running.viser_server, source, planner, recording_for, initial_token=initial_token, defaults=defaults,
-            scene_logger=scene_logger, metrics_fn=metrics_fn, drivable_area_of=drivable_area_of,
+            scene_logger=scene_logger, metrics_fn=metrics_fn, data_description=data_description,
         ).start()
         echo(f"Viser controls: {running.viser_url}")
         if running.rerun_url is not None:

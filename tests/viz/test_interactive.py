@@ -112,6 +112,12 @@ def test_initial_plan_encodes_once_and_logs_replan_one(session: InteractiveSessi
     assert "Re-plan #1" in rec.last(replan_log.REPLAN_SUMMARY, "TextDocument:text")[0]
     assert "re-plan #1" in session.status.latency.content
     assert session.status.output.content.startswith("output: **")
+    # the split has a map, so the output trajectory gets PDM metrics, shown on the page and in the summary
+    assert first.metrics is not None and set(first.metrics) == {"nc", "dac", "ttc", "ep", "comfort", "pdms"}
+    assert 0.0 <= first.metrics["pdms"] <= 1.0
+    assert f"pdms {first.metrics['pdms']:.3f}" in session.status.metrics.content
+    summary = rec.last(paths.SUMMARY, "TextDocument:text")[0]
+    assert f"## Scene `{token}`" in summary and "sigma 0.1, steps 2, samples 8" in summary
 
 
 CONTROL_VALUES: tuple[tuple[str, object], ...] = (

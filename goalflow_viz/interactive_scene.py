@@ -1,0 +1,140 @@
+"""What the interactive session needs of one scene, built on `session.SceneSession` (encode once, cached sensors and
+map patch): the scene context logged into its recording, the output trajectory's metrics, the preview context.
+
+Kept apart from `interactive.py` so the wiring module stays small; everything here runs on the re-plan worker.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from goalflow_core.errors import GoalflowError
+from goalflow_core.model.types import PlanParams, PlanResult
+from goalflow_viz import blueprint, rerun_log
+from goalflow_viz.preview import PreviewContext, drivable_triangles
+from goalflow_viz.session import (
+    RANDOM_WEIGHTS_WARNING,
+    LoadedPlanner,
+    SceneSession,
+    recording_name,
+    recording_properties,
+    summary_markdown,
+)
+
+SceneLogger = Callable[[rr.RecordingStream, SceneSession, PlanParams], None]
+MetricsFn = Callable[[SceneSession, PlanResult], "OutputMetrics | None"]
+METRIC_NAMES: tuple[str, ...] = ("nc", "dac", "ttc", "ep", "comfort", "pdms")
+
+
+def as_loaded_planner(planner: object) -> LoadedPlanner:
+    """A `LoadedPlanner` as is; a bare planner (encode/plan) wrapped with what is known about it."""
+    if isinstance(planner, LoadedPlanner):
+        return planner
+    config = getattr(planner, "config", None)
+    return LoadedPlanner(planner, f"in-process {type(planner).__name__}", getattr(config, "name", "unknown"),
+                         False, 0.0)
+
+
+def log_scene_context(rec: rr.RecordingStream, scene_session: SceneSession, params: PlanParams) -> None:
+    """Everything `session.log_scene` logs except the plan (the re-plans add it on the `replan` timeline)."""
+    scene, model = scene_session.scene, scene_session.model
+    frame_index, timestamp_us = rerun_log.snapshot_time(scene)
+    sensors, encoding = scene_session.sensors, scene_session.encoding
+    blueprint.send_blueprint(rec, tuple(sensors.jpegs))
+    rerun_log.log_properties(rec, recording_name(scene_session, params) + " · interactive",
+                             recording_properties(scene_session, params))
+    rerun_log.log_setup(rec)
+    if model.random_weights:
+        rerun_log.log_text(rec, RANDOM_WEIGHTS_WARNING, frame_index, timestamp_us, level="WARN")
+    if not scene.has_map:
+        rerun_log.log_text(rec, f"map missing: {scene.map_missing_reason}", frame_index, timestamp_us, level="WARN")
+    rerun_log.log_ego(rec, scene)
+    rerun_log.log_cameras(rec, scene.current_frame.cameras, sensors.jpegs, frame_index, timestamp_us)
+    if sensors.lidar is not None:
+        rerun_log.log_lidar(rec, sensors.lidar, frame_index, timestamp_us)
+        histogram = scene_session.lidar_histogram
+        if histogram is not None:
+            rerun_log.log_lidar_histogram(rec, histogram, frame_index, timestamp_us)
+    rerun_log.log_map(rec, scene_session.map_patch)
+    rerun_log.log_agents(rec, scene)
+    rerun_log.log_bev(rec, encoding, frame_index, timestamp_us)
+    if encoding.goal_scores is not None:
+        rerun_log.log_goal_scores(rec, encoding.goal_scores, frame_index, timestamp_us)
+
+
+def log_scene_summary(
+    rec: rr.RecordingStream, scene_session: SceneSession, result: PlanResult, metrics: OutputMetrics | None
+) -> None:
+    """The scene summary (static, replaced on every re-plan so it states the latest parameters)."""
+    raw = None if metrics is None else {"scores": metrics.scores, "named": metrics.named}
+    rerun_log.log_summary(rec, summary_markdown(scene_session, result, "goalflow-viz (interactive)", raw))
+
+
+@dataclass(frozen=True)
+class OutputMetrics:
+    """PDM sub-metrics of the named trajectories of one plan.
+
+    Attributes:
+        scores: `goalflow_core.metrics.pdm.TrajectoryMetrics` over the rows of `named`.
+        named: trajectory name ("output", "chosen", "shadow") -> row.
+    """
+
+    scores: Any
+    named: dict[str, int]
+
+    def row(self, name: str = "output") -> dict[str, float]:
+        """name -> {nc, dac, ttc, ep, comfort, pdms} as floats."""
+        i = self.named[name]
+        return {metric: float(getattr(self.scores, metric)[i]) for metric in METRIC_NAMES}
+
+
+class OutputMetricsScorer:
+    """Scores only the output, chosen and shadow trajectories (not all M samples) so a re-plan stays fast;
+    the scene context is built once per scene. Returns None without a map or the metrics module."""
+
+    def __init__(self) -> None:
+        self._contexts: dict[str, Any] = {}
+
+    def __call__(self, scene_session: SceneSession, result: PlanResult) -> OutputMetrics | None:
+        if scene_session.map_patch is None:
+            return None
+        try:
+            from goalflow_core.metrics.pdm import scene_context_from_scene, score_trajectories
+        except ImportError:
+            return None
+        token = scene_session.scene.token
+        if token not in self._contexts:
+            self._contexts[token] = scene_context_from_scene(scene_session.scene, scene_session.map_patch)
+        named = {"output": result.output, "chosen": result.chosen}
+        if result.shadow is not None:
+            named["shadow"] = result.shadow
+        human = None
+        if scene_session.scene.metadata.num_future_frames >= 8:
+            human = scene_session.scene.future_trajectory(8).astype(np.float32)
+        try:
+            scores = score_trajectories(np.stack(list(named.values())), self._contexts[token],
+                                        human_trajectory=human)
+        except GoalflowError:
+            return None
+        return OutputMetrics(scores, {name: i for i, name in enumerate(named)})
+
+
+def metrics_line(metrics: OutputMetrics | None) -> Mapping[str, float] | None:
+    return None if metrics is None else metrics.row("output")
+
+
+def preview_context(scene_session: SceneSession) -> PreviewContext:
+    """The preview's per-scene data: the map's drivable area, the current frame's agents, the goal scores."""
+    patch = scene_session.map_patch
+    boxes = np.asarray(scene_session.scene.current_frame.annotations.boxes_ego, dtype=np.float64).reshape(-1, 7)
+    return PreviewContext(
+        token=scene_session.scene.token,
+        drivable_triangles=drivable_triangles(None if patch is None else patch.drivable_area),
+        agent_boxes=boxes,
+        goal_scores=scene_session.encoding.goal_scores,
+    )
