@@ -21,9 +21,10 @@ app = typer.Typer(
 
 
 def _register_commands() -> None:
-    from goalflow_viz import cmd_list
+    from goalflow_viz import cmd_list, cmd_serve
 
     cmd_list.register(app)
+    cmd_serve.register(app)
 
 
 _register_commands()

@@ -1,0 +1,76 @@
+"""`goalflow-viz serve`: the interactive debugger over a whole split.
+
+One Viser control page (sliders, goal override by click or handle, scene previous/next and a token box) next to
+the Rerun web viewer; every re-plan streams into the scene's Rerun recording on the `replan` timeline. Ports: the
+given one or the next free one (0 = any free port); both URLs are printed. Ctrl-C stops both servers.
+
+`goalflow-viz scene TOKEN --interactive` is the same session started on TOKEN: call `serve_split` with it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+DEFAULT_VISER_PORT = 8080
+DEFAULT_GRPC_PORT = 9876
+DEFAULT_WEB_PORT = 9090
+
+
+def serve_split(
+    *, token: str | None, data_root: Path | None, maps_root: Path | None, split: str | None, checkpoint: str,
+    navi_checkpoint: Path | None, vocabulary: Path | None, host: str, port: int, grpc_port: int, web_port: int,
+    metrics: bool, echo: Callable[..., None] = typer.echo,
+) -> None:
+    """Load the planner and the split, then serve the interactive session until Ctrl-C."""
+    from goalflow_core.data.openscene import resolve_data_root
+    from goalflow_viz import session
+    from goalflow_viz.data_source import open_dataset
+    from goalflow_viz.interactive import ServeConfig, serve_interactive
+
+    model = session.load_planner(checkpoint, navi_checkpoint, vocabulary)
+    if model.random_weights:
+        echo(f"WARNING: {session.RANDOM_WEIGHTS_WARNING}", err=True)
+    is_demo = resolve_data_root(data_root) is None
+    dataset = open_dataset(data_root, split, maps_root, None)
+    echo(f"{len(dataset)} scenes from {session.describe_dataset(dataset, is_demo)}; planner {model.checkpoint} "
+         f"({model.config_name})")
+    serve_interactive(
+        dataset, model, initial_token=token,
+        config=ServeConfig(host=host, viser_port=port, grpc_port=grpc_port, web_port=web_port),
+        metrics_fn=None if metrics else (lambda _session, _result: None),
+        data_description=session.describe_dataset(dataset, is_demo), echo=echo,
+    )
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("serve")
+    def serve_command(
+        token: Annotated[str | None, typer.Option(help="The first scene (default: the split's first).")] = None,
+        data_root: Annotated[Path | None, typer.Option(help="OpenScene data root; default $OPENSCENE_DATA_ROOT, "
+                                                            "else the embedded demo world.")] = None,
+        maps_root: Annotated[Path | None, typer.Option(help="nuPlan maps root; default $NUPLAN_MAPS_ROOT, "
+                                                            "else <data-root>/maps.")] = None,
+        split: Annotated[str | None, typer.Option(help="Split folder name (default mini, or the only one).")] = None,
+        checkpoint: Annotated[str, typer.Option(help="'demo', one of our checkpoint files, or the official "
+                                                     "Lightning traj checkpoint (with --vocabulary).")] = "demo",
+        navi_checkpoint: Annotated[Path | None, typer.Option(help="Official goal-point (navi) checkpoint.")] = None,
+        vocabulary: Annotated[Path | None, typer.Option(help="Goal vocabulary .npy (N, 3) for official files.")]
+        = None,
+        host: Annotated[str, typer.Option(help="Interface both servers listen on.")] = "127.0.0.1",
+        port: Annotated[int, typer.Option(help="Viser control page port (next free one if taken; 0 = any).")]
+        = DEFAULT_VISER_PORT,
+        grpc_port: Annotated[int, typer.Option(help="Rerun gRPC port (next free one if taken; 0 = any).")]
+        = DEFAULT_GRPC_PORT,
+        web_port: Annotated[int, typer.Option(help="Rerun web viewer port (next free one if taken; 0 = any).")]
+        = DEFAULT_WEB_PORT,
+        metrics: Annotated[bool, typer.Option(help="Score the output trajectory on every re-plan (needs a map).")]
+        = True,
+    ) -> None:
+        """Serve the interactive debugger: Viser sliders re-plan live into the Rerun web viewer."""
+        serve_split(token=token, data_root=data_root, maps_root=maps_root, split=split, checkpoint=checkpoint,
+                    navi_checkpoint=navi_checkpoint, vocabulary=vocabulary, host=host, port=port,
+                    grpc_port=grpc_port, web_port=web_port, metrics=metrics)
