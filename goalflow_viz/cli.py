@@ -20,10 +20,17 @@ app = typer.Typer(
 )
 
 
+@app.callback()
+def _root() -> None:
+    """Interactive visual debugger for the GoalFlow planner on NAVSIM/OpenScene scenes."""
+
+
 def _register_commands() -> None:
-    from goalflow_viz import cmd_list, cmd_serve
+    from goalflow_viz import cmd_list, cmd_record, cmd_scene, cmd_serve
 
     cmd_list.register(app)
+    cmd_scene.register(app)
+    cmd_record.register(app)
     cmd_serve.register(app)
 
 
@@ -33,22 +40,19 @@ _register_commands()
 def main() -> None:
     """Console entry point: run the app; a GoalflowError becomes one line on stderr and its exit code."""
     try:
-        app(standalone_mode=False)
+        result = app(standalone_mode=False)
     except GoalflowError as err:
         typer.echo(f"error: {err}", err=True)
         sys.exit(err.exit_code)
-    except typer.Abort:
-        typer.echo("aborted", err=True)
-        sys.exit(130)
-    except KeyboardInterrupt:
+    except (typer.Abort, KeyboardInterrupt):
         typer.echo("interrupted", err=True)
         sys.exit(130)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
-    except Exception as exc:  # click usage errors arrive as click.exceptions.UsageError
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
+    except Exception as exc:
+        # Usage errors come from typer's bundled click; they know how to print themselves in one line.
+        if callable(getattr(exc, "show", None)) and isinstance(getattr(exc, "exit_code", None), int):
             exc.show()
             sys.exit(exc.exit_code)
         raise
+    sys.exit(result if isinstance(result, int) else 0)

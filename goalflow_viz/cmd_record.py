@@ -1,0 +1,79 @@
+"""`goalflow-viz record TOKENS... | --filter YAML | --all`: one `.rrd` per scene, with a progress bar.
+
+A bad scene is reported and skipped; the summary lists what failed and why, and the exit code is non-zero when any
+scene failed.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from goalflow_core.errors import InvalidParameter
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("record")
+    def record_command(
+        tokens: Annotated[list[str] | None, typer.Argument(help="Scene tokens to record.")] = None,
+        filter_yaml: Annotated[Path | None, typer.Option("--filter", help="NAVSIM scene-filter YAML: record "
+                                                                          "every scene it selects.")] = None,
+        all_scenes: Annotated[bool, typer.Option("--all", help="Record every scene of the split.")] = False,
+        out: Annotated[Path, typer.Option(help="Output folder (one <token>.rrd per scene).")] = Path("recordings"),
+        workers: Annotated[int, typer.Option(help="Worker processes.")] = 1,
+        data_root: Annotated[Path | None, typer.Option(help="OpenScene data root; default $OPENSCENE_DATA_ROOT, "
+                                                            "else the embedded demo world.")] = None,
+        maps_root: Annotated[Path | None, typer.Option(help="nuPlan maps root.")] = None,
+        split: Annotated[str | None, typer.Option(help="Split folder name.")] = None,
+        checkpoint: Annotated[str, typer.Option(help="'demo' or a checkpoint file (see `scene --help`).")] = "demo",
+        navi_checkpoint: Annotated[Path | None, typer.Option(help="Official navi checkpoint.")] = None,
+        vocabulary: Annotated[Path | None, typer.Option(help="Goal vocabulary .npy for official files.")] = None,
+        sigma: Annotated[float | None, typer.Option(help="Start-noise scale.")] = None,
+        steps: Annotated[int | None, typer.Option(help="Euler steps T.")] = None,
+        samples: Annotated[int | None, typer.Option(help="Sampled trajectories M.")] = None,
+        seed: Annotated[int | None, typer.Option(help="Noise seed.")] = None,
+        denoise_steps: Annotated[bool, typer.Option(help="Log every x_t on a denoise_step timeline.")] = True,
+        metrics: Annotated[bool, typer.Option(help="Score every trajectory (needs a map).")] = True,
+    ) -> None:
+        """Write one .rrd per scene for reviews; bad scenes are reported and skipped."""
+        from goalflow_viz import record, session
+        from goalflow_viz.cmd_scene import loud_warning
+        from goalflow_viz.data_source import open_dataset
+
+        chosen = [name for name, on in (("TOKENS", bool(tokens)), ("--filter", filter_yaml is not None),
+                                        ("--all", all_scenes)) if on]
+        if len(chosen) != 1:
+            raise InvalidParameter("give exactly one of TOKENS..., --filter YAML or --all"
+                                   + (f" (got {', '.join(chosen)})" if chosen else ""))
+        if workers < 1:
+            raise InvalidParameter(f"--workers must be >= 1, got {workers}")
+        dataset = open_dataset(data_root, split, maps_root, filter_yaml)
+        todo = list(dict.fromkeys(tokens)) if tokens else dataset.tokens()
+        if not todo:
+            raise InvalidParameter(f"no scenes selected in split {dataset.split!r}")
+        changes = {"keep_denoise_steps": denoise_steps}
+        changes.update({k: v for k, v in (("sigma", sigma), ("steps", steps), ("samples", samples), ("seed", seed))
+                        if v is not None})
+        job = record.RecordJob(
+            data_root=data_root, maps_root=maps_root, split=split, filter_yaml=filter_yaml, checkpoint=checkpoint,
+            navi_checkpoint=navi_checkpoint, vocabulary=vocabulary, plan_changes=tuple(changes.items()),
+            out_dir=out, with_metrics=metrics, torch_threads=1 if workers > 1 else None,
+        )
+        model = None
+        if workers == 1:
+            model = session.load_planner(checkpoint, navi_checkpoint, vocabulary)
+            if model.random_weights:
+                typer.echo(loud_warning(session.RANDOM_WEIGHTS_WARNING), err=True)
+        with typer.progressbar(length=len(todo), label=f"recording {len(todo)} scenes", file=None) as bar:
+            def done(outcome: record.SceneOutcome) -> None:
+                if outcome.error is not None:
+                    typer.echo(f"\nskipped {outcome.token}: {outcome.error}", err=True)
+                bar.update(1)
+
+            summary = record.record_scenes(job, todo, workers, done, dataset=dataset if workers == 1 else None,
+                                           model=model)
+        typer.echo(summary.text())
+        if summary.failed:
+            raise typer.Exit(code=1)

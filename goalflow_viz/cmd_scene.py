@@ -1,0 +1,260 @@
+"""`goalflow-viz scene TOKEN`: stream everything GoalFlow saw and decided for one scene to Rerun.
+
+Viewer flags follow Rerun's script conventions (`rr.script_add_args`): `--save FILE` alone writes the file and
+exits; `--serve` hosts the web viewer and a gRPC stream on localhost and prints the URL; `--connect URL` streams to
+a running viewer; `--spawn` starts the native viewer. With no viewer flag the native viewer is spawned only where a
+display exists; otherwise the command serves (never hangs trying to spawn a viewer that cannot start).
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import shutil
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated
+from urllib.parse import quote
+
+import typer
+
+from goalflow_core.errors import InvalidParameter, PortInUse
+from goalflow_core.model.types import GoalSource
+
+DEFAULT_GRPC_PORT = 9876
+DEFAULT_WEB_PORT = 9090
+DEFAULT_CONNECT_URL = f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
+
+
+class ViewerMode(StrEnum):
+    SAVE = "save"  # --save alone: write the file, exit
+    SERVE = "serve"
+    CONNECT = "connect"
+    SPAWN = "spawn"
+
+
+# ---------------------------------------------------------------------------------------------------- pure helpers
+
+
+def parse_goal(text: str | None) -> tuple[float, float] | None:
+    """'X,Y' (metres, current ego frame) -> (x, y); InvalidParameter otherwise."""
+    if text is None:
+        return None
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InvalidParameter(f"--goal {text!r}: expected X,Y in metres, e.g. --goal 25,-3.5") from None
+    return x, y
+
+
+def has_display(environ: dict[str, str] | None = None, platform: str | None = None) -> bool:
+    """Whether a native viewer window could open (macOS/Windows always; elsewhere DISPLAY or WAYLAND_DISPLAY)."""
+    environ = dict(os.environ) if environ is None else environ
+    platform = sys.platform if platform is None else platform
+    if platform in ("darwin", "win32"):
+        return True
+    return bool(environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"))
+
+
+def rerun_executable() -> str | None:
+    """The `rerun` viewer binary: on PATH, else next to this interpreter (an un-activated venv)."""
+    found = shutil.which("rerun")
+    if found:
+        return found
+    beside = Path(sys.executable).with_name("rerun")
+    return str(beside) if beside.is_file() else None
+
+
+def choose_mode(save: Path | None, serve: bool, connect: str | None, spawn: bool, display: bool) -> ViewerMode:
+    """The viewer mode from the flags (at most one of serve/connect/spawn)."""
+    chosen = [name for name, on in (("--serve", serve), ("--connect", connect is not None), ("--spawn", spawn)) if on]
+    if len(chosen) > 1:
+        raise InvalidParameter(f"{' and '.join(chosen)} are exclusive; pick one viewer flag")
+    if serve:
+        return ViewerMode.SERVE
+    if connect is not None:
+        return ViewerMode.CONNECT
+    if spawn:
+        return ViewerMode.SPAWN
+    if save is not None:
+        return ViewerMode.SAVE
+    return ViewerMode.SPAWN if display and rerun_executable() else ViewerMode.SERVE
+
+
+def check_port_free(port: int, what: str, flag: str, host: str = "127.0.0.1") -> None:
+    """PortInUse (one line) when something already listens on `host:port`."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError:
+            message = f"port {port} ({what}) is already in use; pass {flag} N or stop the process on it"
+            raise PortInUse(message) from None
+
+
+def loud_warning(text: str) -> str:
+    """A warning framed so it cannot be missed in a terminal."""
+    bar = "!" * 100
+    return f"{bar}\nWARNING: {text}\n{bar}"
+
+
+def web_viewer_url(web_port: int, grpc_uri: str, host: str = "127.0.0.1") -> str:
+    return f"http://{host}:{web_port}/?url={quote(grpc_uri, safe='')}"
+
+
+# ---------------------------------------------------------------------------------------------------- command
+
+
+@dataclass(frozen=True)
+class SceneOptions:
+    """The parsed command line of `scene`."""
+
+    token: str | None
+    data_root: Path | None
+    maps_root: Path | None
+    split: str | None
+    checkpoint: str
+    navi_checkpoint: Path | None
+    vocabulary: Path | None
+    sigma: float | None
+    steps: int | None
+    samples: int | None
+    seed: int | None
+    goal: tuple[float, float] | None
+    goal_source: GoalSource | None
+    save: Path | None
+    mode: ViewerMode
+    connect_url: str
+    web_port: int
+    grpc_port: int
+    denoise_steps: bool
+    metrics: bool
+
+
+def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path | None:
+    """Load, encode, plan and stream one scene; returns the saved file (if any)."""
+    import rerun as rr
+
+    from goalflow_core.data.openscene import resolve_data_root
+    from goalflow_viz import paths, record, session
+    from goalflow_viz.data_source import open_dataset
+
+    if options.mode is ViewerMode.SERVE:  # fail before minutes of loading, not after
+        check_port_free(options.grpc_port, "Rerun gRPC", "--grpc-port")
+        check_port_free(options.web_port, "Rerun web viewer", "--web-port")
+    if options.mode is ViewerMode.SPAWN and not has_display():
+        raise InvalidParameter("--spawn needs a display (none found: DISPLAY/WAYLAND_DISPLAY unset); use --serve "
+                               "and open the printed URL, or --save FILE.rrd")
+    start = time.perf_counter()
+    is_demo = resolve_data_root(options.data_root) is None
+    dataset = open_dataset(options.data_root, options.split, options.maps_root, None)
+    index_ms = (time.perf_counter() - start) * 1e3
+    if options.token is not None:
+        dataset.index_row(options.token)  # a bad token fails here, before the model loads
+    model = session.load_planner(options.checkpoint, options.navi_checkpoint, options.vocabulary)
+    if model.random_weights:
+        echo(loud_warning(session.RANDOM_WEIGHTS_WARNING), err=True)
+    scene_session = session.open_scene_session(dataset, options.token, model, is_demo)
+    scene_session.timings_ms = {"model_load": model.load_ms, "index": index_ms, **scene_session.timings_ms}
+    params = session.plan_params_from_flags(
+        scene_session, sigma=options.sigma, steps=options.steps, samples=options.samples, seed=options.seed,
+        goal_xy=options.goal, goal_source=options.goal_source, keep_denoise_steps=options.denoise_steps,
+    )
+    token = scene_session.scene.token
+    if options.mode is ViewerMode.SAVE:
+        assert options.save is not None
+        path = record.write_scene_recording(scene_session, params, options.save, command_line, options.metrics)
+        echo(f"scene {token}: wrote {path} ({path.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - start:.1f} s"
+             f"; open it with `rerun {path}`")
+        return path
+
+    rec = rr.RecordingStream(paths.APPLICATION_ID)
+    url = None
+    if options.mode is ViewerMode.SERVE:
+        server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=options.grpc_port)
+        rec.set_sinks(server)
+        rr.serve_web_viewer(web_port=options.web_port, open_browser=False, connect_to=server.uri)
+        url = web_viewer_url(options.web_port, server.uri)
+    elif options.mode is ViewerMode.CONNECT:
+        rec.connect_grpc(options.connect_url)
+    else:
+        rr.spawn(port=options.grpc_port, connect=False, executable_path=rerun_executable(), recording=rec)
+        rec.connect_grpc(f"rerun+http://127.0.0.1:{options.grpc_port}/proxy")
+    result = session.log_scene(rec, scene_session, params, command_line, options.metrics)
+    rec.flush()
+    saved = None
+    if options.save is not None:  # the same recording (id and plan) as the viewer got, written as a finished file
+        saved = record.write_scene_recording(scene_session, params, options.save, command_line, options.metrics,
+                                             result, rec.get_recording_id())
+        echo(f"wrote {saved}")
+    echo(f"scene {token}: logged in {time.perf_counter() - start:.1f} s")
+    if url is None:
+        rec.disconnect()
+        return saved
+    echo(f"Rerun web viewer: {url}")
+    echo(f"  (remote machine: ssh -L {options.web_port}:localhost:{options.web_port} "
+         f"-L {options.grpc_port}:localhost:{options.grpc_port} HOST, then open the URL locally)")
+    echo("serving; press Ctrl-C to stop", err=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        echo("stopped", err=True)
+    finally:
+        rec.disconnect()
+    return saved
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("scene")
+    def scene_command(
+        token: Annotated[str | None, typer.Argument(help="Scene token (current frame); default: the split's first.")]
+        = None,
+        data_root: Annotated[Path | None, typer.Option(help="OpenScene data root; default $OPENSCENE_DATA_ROOT, "
+                                                            "else the embedded demo world.")] = None,
+        maps_root: Annotated[Path | None, typer.Option(help="nuPlan maps root; default $NUPLAN_MAPS_ROOT, "
+                                                            "else <data-root>/maps.")] = None,
+        split: Annotated[str | None, typer.Option(help="Split folder name (default mini, or the only one).")] = None,
+        checkpoint: Annotated[str, typer.Option(help="'demo', one of our checkpoint files, or the official "
+                                                     "Lightning traj checkpoint (with --vocabulary).")] = "demo",
+        navi_checkpoint: Annotated[Path | None, typer.Option(help="Official goal-point (navi) checkpoint.")] = None,
+        vocabulary: Annotated[Path | None, typer.Option(help="Goal vocabulary .npy (N, 3) for official files.")]
+        = None,
+        sigma: Annotated[float | None, typer.Option(help="Start-noise scale (config default 0.1).")] = None,
+        steps: Annotated[int | None, typer.Option(help="Euler steps T (config default 5).")] = None,
+        samples: Annotated[int | None, typer.Option(help="Sampled trajectories M (config default 128).")] = None,
+        seed: Annotated[int | None, typer.Option(help="Noise seed (config default 0).")] = None,
+        goal: Annotated[str | None, typer.Option(help="Goal override X,Y in metres (current ego frame).")] = None,
+        goal_source: Annotated[GoalSource | None, typer.Option(help="Where the goal comes from.")] = None,
+        save: Annotated[Path | None, typer.Option(help="Write the recording to FILE.rrd (alone: write and exit).")]
+        = None,
+        serve: Annotated[bool, typer.Option(help="Serve the web viewer + gRPC on localhost, print the URL.")] = False,
+        connect: Annotated[str | None, typer.Option(help=f"Stream to a running viewer (e.g. {DEFAULT_CONNECT_URL}).")]
+        = None,
+        spawn: Annotated[bool, typer.Option(help="Start the native Rerun viewer (needs a display).")] = False,
+        web_port: Annotated[int, typer.Option(help="Web viewer port for --serve.")] = DEFAULT_WEB_PORT,
+        grpc_port: Annotated[int, typer.Option(help="gRPC port for --serve / --spawn.")] = DEFAULT_GRPC_PORT,
+        denoise_steps: Annotated[bool, typer.Option(help="Log every x_t on a denoise_step timeline.")] = True,
+        metrics: Annotated[bool, typer.Option(help="Score every trajectory (needs a map).")] = True,
+    ) -> None:
+        """Stream everything GoalFlow saw and decided for one scene to Rerun (and/or save an .rrd)."""
+        goal_xy = parse_goal(goal)
+        if goal_xy is not None and goal_source not in (None, GoalSource.OVERRIDE):
+            raise InvalidParameter(f"--goal sets an override goal; it contradicts --goal-source {goal_source.value}")
+        if goal_source is GoalSource.OVERRIDE and goal_xy is None:
+            raise InvalidParameter("--goal-source override needs --goal X,Y")
+        if save is not None and save.suffix != ".rrd":
+            raise InvalidParameter(f"--save {save}: the file name must end in .rrd")
+        mode = choose_mode(save, serve, connect, spawn, has_display())
+        options = SceneOptions(
+            token=token, data_root=data_root, maps_root=maps_root, split=split, checkpoint=checkpoint,
+            navi_checkpoint=navi_checkpoint, vocabulary=vocabulary, sigma=sigma, steps=steps, samples=samples,
+            seed=seed, goal=goal_xy, goal_source=goal_source, save=save, mode=mode,
+            connect_url=connect or DEFAULT_CONNECT_URL, web_port=web_port, grpc_port=grpc_port,
+            denoise_steps=denoise_steps, metrics=metrics,
+        )
+        run_scene(options, "goalflow-viz " + shlex.join(sys.argv[1:]))
