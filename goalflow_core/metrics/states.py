@@ -164,9 +164,12 @@ def fit_velocity_curvature_profiles(poses: np.ndarray, params: LQRParams) -> tup
     design[..., 0] = column * dt
     upper = np.repeat(np.triu(np.ones((m, m), dtype=bool), k=1), 2, axis=0)
     design[:, upper] = 0.0
+    # NAVSIM's _make_banded_difference_matrix assigns [:, 1:] = I and then [:, :-1] = -I, so the second write
+    # erases all but the last +1: the "jerk" penalty acts on the accelerations themselves (nuPlan's original is a
+    # true difference matrix). Reproduced on purpose: it changes the fitted profiles by up to ~0.5 m/s.
     banded = np.zeros((m - 2, m - 1))
-    banded[:, 1:] += np.eye(m - 2)
-    banded[:, :-1] -= np.eye(m - 2)
+    banded[:, 1:] = np.eye(m - 2)
+    banded[:, :-1] = -np.eye(m - 2)
     reg = np.concatenate([np.zeros((m - 2, 1)), banded], axis=1)  # (m-2, m)
     design_t = design.transpose(0, 2, 1)
     normal = design_t @ design + params.jerk_penalty * (reg.T @ reg)[None]
