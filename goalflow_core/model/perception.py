@@ -126,7 +126,7 @@ class PerceptionConfig:
             lidar_encoder="small_cnn",
             gpt_n_embd=64,
             lidar_stage_channels=(24, 48, 64, 128),
-            small_image_widths=(16, 32, 48, 64),
+            small_image_widths=(8, 24, 48, 64),
             bev_features_channels=32,
             camera_size=(128, 512),
         )
