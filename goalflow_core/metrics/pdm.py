@@ -141,7 +141,8 @@ def build_scene_context(map_patch: MapPatch, observation: AgentObservation, ego_
     lane_polygons = tuple(lane.polygon for lane in lanes)
     for polygon in lane_polygons:
         shapely.prepare(polygon)
-    lane_bounds = shapely.bounds(np.array(lane_polygons, dtype=object)).reshape(-1, 4)
+    lane_bounds = (shapely.bounds(np.array(lane_polygons, dtype=object)).reshape(-1, 4) if lane_polygons
+                   else np.zeros((0, 4)))
     if centerline is None:
         centerline = build_route_centerline(map_patch)
     return SceneContext(map_patch, observation, np.asarray(ego_velocity, dtype=np.float64)[:2],
@@ -297,8 +298,10 @@ def compute_ego_areas(states: EgoStates, context: SceneContext) -> EgoAreas:
 
 def _bearing_deg(poses: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
     """|angle| (E,) in degrees between each rear-axle heading and the direction to the target (nuPlan idm utils)."""
-    angle = np.arctan2(target_xy[:, 1] - poses[:, 1], target_xy[:, 0] - poses[:, 0]) - poses[:, 2]
-    return np.abs(np.degrees(wrap_angle(angle)))
+    dx, dy = target_xy[:, 0] - poses[:, 0], target_xy[:, 1] - poses[:, 1]
+    angle = np.abs(np.degrees(wrap_angle(np.arctan2(dy, dx) - poses[:, 2])))
+    # nuPlan divides by the distance: coincident centres give NaN, i.e. neither ahead nor behind.
+    return np.where(np.hypot(dx, dy) > 0.0, angle, np.nan)
 
 
 def _first_per_pair(sample: np.ndarray, track: np.ndarray, order: np.ndarray) -> np.ndarray:

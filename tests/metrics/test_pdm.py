@@ -215,3 +215,21 @@ def test_separating_axis_test_agrees_with_shapely() -> None:
     got = rectangles_intersect(ca, ha, ya, cb, hb, yb)
     assert expected.any() and (~expected).any()
     np.testing.assert_array_equal(got, expected)
+
+
+def test_map_without_lanes_scores_with_the_ego_axis_as_ep_reference() -> None:
+    from shapely.geometry import box
+
+    from goalflow_core.data.types import Annotations
+    from goalflow_core.metrics import build_observation, build_scene_context
+    from goalflow_core.metrics.route import CENTERLINE_EGO_AXIS
+
+    patch = MapPatch(location="x", radius=50.0, carparks={"1": box(-10, -20, 60, 20)},
+                     drivable_area=box(-10, -20, 60, 20))
+    ctx = build_scene_context(patch, build_observation(np.zeros(1), [Annotations.empty()]), np.array([10.0, 0.0]),
+                              np.zeros(2))
+    m = score_trajectories(straight(10.0)[None], ctx)
+    assert m.centerline == CENTERLINE_EGO_AXIS
+    np.testing.assert_allclose(m.ep_raw_m, [40.0])
+    # No lane polygons: every state counts as oncoming (as in NAVSIM), which only DDC reads.
+    assert m.oncoming.all() and m.ddc.tolist() == [0.0] and m.pdms.tolist() == [1.0]
