@@ -149,7 +149,9 @@ def test_demo_forward_shapes_deterministic_and_batch_independent(demo_backbone: 
 def test_demo_train_mode_applies_dropout_eval_mode_does_not() -> None:
     torch.manual_seed(0)
     backbone = TransfuserBackbone(PerceptionConfig.demo())
-    image, lidar = _demo_inputs(1)
+    # Small inputs keep this cheap: the encoders are fully convolutional and the fusion pools to the anchors.
+    image = torch.rand(1, 3, 32, 128, generator=torch.Generator().manual_seed(3))
+    lidar = torch.rand(1, 1, 64, 64, generator=torch.Generator().manual_seed(4))
     backbone.train()
     with torch.no_grad():
         a, _ = backbone(image, lidar)
