@@ -60,6 +60,8 @@ class SceneSource(Protocol):
 
 
 RecordingFactory = Callable[[str], rr.RecordingStream]
+BEV_CAMERA_POSITION = (-22.0, 0.0, 38.0)
+BEV_CAMERA_LOOK_AT = (18.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -169,12 +171,17 @@ class InteractiveSession:
 
         server.gui.configure_theme(titlebar_content=None, control_width="medium", show_share_button=False)
         server.scene.set_up_direction("+z")
+        # A bird's-eye view from behind the ego over the 0..50 m the plans cover (ego frame = Viser world).
+        server.initial_camera.position = BEV_CAMERA_POSITION
+        server.initial_camera.look_at = BEV_CAMERA_LOOK_AT
+        server.initial_camera.up = (0.0, 0.0, 1.0)
         self.gate = RequestGate(self._submit)
+        # What a re-plan did comes first on the page; the widgets that start one follow.
+        self.status = StatusPanel(server)
         self.messages = MessageBoard(server)
         self.navigator = SceneNavigator(server, self.gate, self.messages, tokens, token)
         self.plan_controls = PlanControls(server, self.gate, self.messages, self.defaults)
         self.actions = ActionButtons(server, self.gate, self.plan_controls, self.defaults, self._request_save)
-        self.status = StatusPanel(server)
         self.preview = PreviewManager(server)
         self.worker: ReplanWorker[ReplanRequest] = ReplanWorker(self._handle, on_error=self._on_worker_error)
 
