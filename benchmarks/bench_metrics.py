@@ -48,14 +48,16 @@ def _candidates(rng: np.random.Generator, count: int) -> np.ndarray:
     return np.stack([x, y, heading], axis=-1)
 
 
-def _median_ms(fn, runs: int) -> float:
-    fn()  # warm-up (STRtree caches, imports)
-    times = []
+def _median_ms(fn, runs: int) -> tuple[float, float]:
+    """(median wall ms, median process-CPU ms); CPU time is less sensitive to other jobs on a shared machine."""
+    fn()  # warm-up (caches, imports)
+    wall, cpu = [], []
     for _ in range(runs):
-        start = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times)
+        wall.append((time.perf_counter() - w0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def main() -> None:
@@ -73,11 +75,12 @@ def main() -> None:
         config = MetricsConfig(state_mode=mode)
         for count in (128, 512):
             candidates = _candidates(rng, count)
-            ms = _median_ms(lambda c=candidates, cfg=config: score_trajectories(c, context, cfg), args.runs)
-            print(f"score_trajectories  {mode:12s} M={count:4d}: {ms:8.1f} ms (median of {args.runs})")
+            wall, cpu = _median_ms(lambda c=candidates, cfg=config: score_trajectories(c, context, cfg), args.runs)
+            print(f"score_trajectories  {mode:12s} M={count:4d}: {wall:8.1f} ms wall, {cpu:8.1f} ms CPU "
+                  f"(median of {args.runs})")
     goals = np.column_stack([rng.uniform(-20, 80, 8192), rng.uniform(-15, 15, 8192), rng.uniform(-np.pi, np.pi, 8192)])
-    ms = _median_ms(lambda: goal_dac_labels(goals, patch), args.runs)
-    print(f"goal_dac_labels     N=8192: {ms:8.1f} ms (median of {args.runs})")
+    wall, cpu = _median_ms(lambda: goal_dac_labels(goals, patch), args.runs)
+    print(f"goal_dac_labels     N=8192:              {wall:8.1f} ms wall, {cpu:8.1f} ms CPU (median of {args.runs})")
 
 
 if __name__ == "__main__":

@@ -365,39 +365,48 @@ def _ego_hits(ego_centers: np.ndarray, ego_yaw: np.ndarray, obs: AgentObservatio
                                 boxes[:, :2], boxes[:, 3:5] / 2, boxes[:, 6])
 
 
-def _no_at_fault_collisions(states: EgoStates, areas: EgoAreas, obs: AgentObservation, config: MetricsConfig
+def _overlaps_now(states: EgoStates, obs: AgentObservation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(sample, time, track) of every ego box overlapping a GT box at the same time step (NC, and TTC at 0 s)."""
+    if obs.num_tracks == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, empty
+    centers = states.centers()
+    sample, time, track = _close_pairs(centers, obs.padded_centers(states.poses.shape[1]), obs.radii)
+    hit = _ego_hits(centers[sample, time], states.poses[sample, time, 2], obs, time, track)
+    return sample[hit], time[hit], track[hit]
+
+
+def _no_at_fault_collisions(states: EgoStates, areas: EgoAreas, obs: AgentObservation, config: MetricsConfig,
+                            overlaps: tuple[np.ndarray, np.ndarray, np.ndarray]
                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    m, t = states.poses.shape[:2]
+    m = states.poses.shape[0]
     scores = np.ones(m)
     steps = np.full(m, -1, dtype=np.int64)
     tracks = np.full(m, "", dtype=object)
     types = np.full(m, "", dtype=object)
-    if obs.num_tracks == 0:
-        return scores, steps, tracks, types
-    corners = states.corners()  # (M, T, 4, 2)
-    centers = states.centers()
-    sample, time, track = _close_pairs(centers, obs.padded_centers(t), obs.radii)
-    hit = _ego_hits(centers[sample, time], states.poses[sample, time, 2], obs, time, track)
-    sample, time, track = sample[hit], time[hit], track[hit]
+    sample, time, track = overlaps
     if len(sample) == 0:
         return scores, steps, tracks, types
-    track_poly = obs.polygons()[time, track]
+    # A track first met in a non-at-fault collision is ignored afterwards, and one met in an at-fault collision
+    # has already set the score, so each (sample, track) pair is decided by its earliest event alone (the
+    # reference loops over time and appends non-at-fault tracks to a skip list).
+    first = _first_per_pair(sample, track, time)
+    sample, time, track = sample[first], time[first], track[first]
 
     pose = states.poses[sample, time]
     stopped_ego = states.speed[sample, time] <= config.collision_stopped_speed_threshold
     stopped_track = ~obs.is_agent[track] | (obs.first_speed[track] <= config.collision_stopped_speed_threshold)
     behind = _bearing_deg(pose, obs.boxes[time, track, :2]) > config.behind_angle_deg
-    front_edges = shapely.linestrings(corners[sample, time][:, [0, 3]])
-    front = shapely.intersects(front_edges, track_poly)
+    undecided = ~(stopped_ego | stopped_track | behind)
+    front = np.zeros(len(sample), dtype=bool)
+    if undecided.any():
+        edges = shapely.linestrings(states.corners()[sample[undecided], time[undecided]][:, [0, 3]])
+        front[undecided] = shapely.intersects(edges, obs.polygons()[time[undecided], track[undecided]])
     kind = np.select([stopped_ego, stopped_track, behind, front], [0, 1, 2, 3], default=4)
     lateral_at_fault = (kind == 4) & (areas.multiple_lanes[sample, time] | areas.non_drivable[sample, time])
     at_fault = (kind == 1) | (kind == 3) | lateral_at_fault
 
-    # A track first met in a non-at-fault collision is ignored afterwards, so each (sample, track) pair is
-    # decided by its earliest event (the reference loops over time and appends such tracks to a skip list).
-    decisive = _first_per_pair(sample, track, time)
-    decisive = decisive[at_fault[decisive]]
-    for e in decisive[np.argsort(time[decisive], kind="stable")]:
+    for e in np.flatnonzero(at_fault)[np.argsort(time[at_fault], kind="stable")]:
         i = sample[e]
         value = 0.0 if obs.is_agent[track[e]] else 0.5
         if steps[i] < 0:
@@ -408,7 +417,8 @@ def _no_at_fault_collisions(states: EgoStates, areas: EgoAreas, obs: AgentObserv
     return scores, steps, tracks, types
 
 
-def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation, config: MetricsConfig
+def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation, config: MetricsConfig,
+                       overlaps: tuple[np.ndarray, np.ndarray, np.ndarray]
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     m, t = states.poses.shape[:2]
     scores = np.ones(m)
@@ -426,6 +436,14 @@ def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation
     velocity_xy = np.stack([np.cos(heading) * speed, np.sin(heading) * speed], axis=-1)  # (M, T, 2)
     ev_sample, ev_time, ev_order, ev_track = [], [], [], []
     for j, future in enumerate(futures):
+        if future == 0:  # the unprojected ego box: the NC overlaps, restricted to moving states
+            sample, time, track = overlaps
+            keep = moving[sample, time]
+            ev_sample.append(sample[keep])
+            ev_time.append(time[keep])
+            ev_order.append(time[keep] * len(futures) + j)
+            ev_track.append(track[keep])
+            continue
         delta = float(future) * float(states.times_s[1])
         sample, time, track = _close_pairs(centers + velocity_xy * delta, agent_centers[future:future + t],
                                            obs.radii, moving)
@@ -452,6 +470,7 @@ def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation
     exposed = (areas.multiple_lanes[sample, time] | areas.non_drivable[sample, time]
                | areas.rear_axle_in_intersection[sample, time])
     fails = ahead | (exposed & ~behind)
+    # As for NC, the earliest event of each (sample, track) pair decides (non-failing tracks are skipped after).
     decisive = _first_per_pair(sample, track, order)
     decisive = decisive[fails[decisive]]
     for e in decisive[np.argsort(order[decisive], kind="stable")]:
@@ -493,13 +512,14 @@ def score_states(states: EgoStates, context: SceneContext, config: MetricsConfig
     config = config or MetricsConfig()
     m, t = states.poses.shape[:2]
     areas = compute_ego_areas(states, context)
-    nc, nc_step, nc_track, nc_type = _no_at_fault_collisions(states, areas, context.observation, config)
+    overlaps = _overlaps_now(states, context.observation)
+    nc, nc_step, nc_track, nc_type = _no_at_fault_collisions(states, areas, context.observation, config, overlaps)
     off_road = areas.non_drivable
     dac = np.where(off_road.any(axis=1), 0.0, 1.0)
     dac_step = np.where(off_road.any(axis=1), off_road.argmax(axis=1), -1)
     dac_last = np.where(off_road[:, -1], 0.0, 1.0)
     ddc, ddc_step = _driving_direction(states, areas, config)
-    ttc, ttc_step, ttc_track = _time_to_collision(states, areas, context.observation, config)
+    ttc, ttc_step, ttc_track = _time_to_collision(states, areas, context.observation, config, overlaps)
 
     centers = states.centers()
     ep_raw = progress_along(context.centerline.line, centers[:, 0], centers[:, -1])
