@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from goalflow_core.geometry import EGO_REAR_AXLE_TO_CENTER
 from goalflow_core.metrics.states import (
@@ -96,3 +97,26 @@ def test_lqr_smooths_a_lateral_jump_and_stays_bounded() -> None:
     assert np.all(np.abs(states.steering_angle) <= np.pi / 3 + 1e-12)
     assert 0.5 < states.poses[0, -1, 1] < 2.5  # drifts toward the offset lane
     assert np.all(np.diff(states.poses[0, :, 1]) > -0.2)  # no oscillating wreck
+
+
+def test_velocity_fit_penalises_accelerations_like_navsim() -> None:
+    # NAVSIM's banded "difference" matrix is -I plus one +1 (an overwritten assignment), so its jerk penalty pulls
+    # accelerations toward 0: a constant 2 m/s^2 ramp is fitted slightly under 2, where a true difference
+    # penalty (nuPlan) would fit it exactly (checked: 5e-14). NAVSIM's fit is 0.124 m/s off at worst.
+    t = np.arange(41) * 0.1
+    x = 5.0 * t + 1.0 * t**2
+    poses = np.stack([x, np.zeros(41), np.zeros(41)], axis=-1)[None]
+    velocity, _ = fit_velocity_curvature_profiles(poses, LQRParams())
+    exact_chord_speed = 5.0 + 2.0 * (t[:-1] + 0.05)
+    deviation = np.abs(velocity[0] - exact_chord_speed).max()
+    assert deviation == pytest.approx(0.1236, abs=1e-3)
+
+
+def test_bicycle_states_have_no_lateral_velocity_or_acceleration() -> None:
+    t = np.arange(1, 9) * 0.5
+    heading = 0.05 * t
+    traj = np.stack([8.0 * t, 0.2 * t**2, heading], axis=-1)[None]
+    states = simulate_lqr_bicycle(traj, np.array([8.0, 0.3]), np.array([0.4, 0.6]))
+    np.testing.assert_allclose(states.velocity[0, 0], [8.0, 0.3])  # state 0 is the logged ego
+    np.testing.assert_allclose(states.acceleration[0, 0], [0.4, 0.6])
+    assert np.all(states.velocity[0, 1:, 1] == 0.0) and np.all(states.acceleration[0, 1:, 1] == 0.0)
