@@ -226,6 +226,17 @@ class TrajectoryMetrics:
     def __len__(self) -> int:
         return int(self.pdms.shape[0])
 
+    def row(self, i: int) -> dict[str, float | int | str]:
+        """Sample i as plain Python values (sub-metrics, first-failure steps, outcome, version, state mode)."""
+        out: dict[str, float | int | str] = {
+            name: float(getattr(self, name)[i])
+            for name in ("nc", "dac", "dac_last_point", "ddc", "ttc", "ep", "ep_raw_m", "comfort", "pdms")
+        }
+        out.update({name: int(getattr(self, name)[i]) for name in ("nc_step", "dac_step", "ddc_step", "ttc_step",
+                                                                   "comfort_step")})
+        out.update(outcome=str(self.outcome[i]), version=self.version, state_mode=self.state_mode)
+        return out
+
     def failures(self, i: int) -> list[tuple[int, str]]:
         """(step, description) of every failing sub-metric of sample i, earliest first (ties: NC, DAC, DDC,
         TTC, comfort). DDC counts only for v1.0, where it is part of the PDMS."""

@@ -56,6 +56,9 @@ def test_drift_off_the_road_fails_dac_at_the_step_the_corner_leaves(scenario_pat
     assert m.outcome.tolist() == [OUTCOME_OFF_ROAD]
     assert m.non_drivable[0, 27] == np.False_ and m.non_drivable[0, 28] == np.True_
     assert m.why_failed(0).startswith("DAC=0 at step 28 (2.8 s)")
+    row = m.row(0)
+    assert row["dac"] == 0.0 and row["dac_step"] == 28 and row["outcome"] == OUTCOME_OFF_ROAD
+    assert row["version"] == "v1.1" and row["state_mode"] == "interpolated" and row["nc_step"] == -1
 
 
 def test_corner_cut_off_road_and_back_fails_dac_but_not_goalflows_last_point_dac(scenario_patch: MapPatch) -> None:
