@@ -419,9 +419,11 @@ class StatusPanel:
         which = "shadow" if result.used_shadow else f"chosen (sample {result.chosen_index})"
         self.output.content = f"output: **{which}**, {result.output_reason}"
 
-    def show_metrics(self, metrics: Mapping[str, float] | None) -> None:
+    def show_metrics(self, metrics: Mapping[str, Mapping[str, float]] | None) -> None:
+        """metrics: trajectory name ("output", "chosen", ...) -> metric name -> value, or None (no map)."""
         if not metrics:
-            self.metrics.content = "metrics: - (needs a map and agents)"
+            self.metrics.content = "metrics: - (needs a map)"
             return
-        self.metrics.content = "metrics: " + ", ".join(f"{k} {v:.3f}" for k, v in metrics.items())
+        lines = [f"{name}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()) for name, row in metrics.items()]
+        self.metrics.content = "metrics (PDM): " + "; ".join(lines)
 

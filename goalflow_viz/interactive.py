@@ -36,6 +36,7 @@ from goalflow_viz.interactive_scene import (
     log_scene_context,
     log_scene_summary,
     metrics_line,
+    metrics_table,
     preview_context,
 )
 from goalflow_viz.preview import PreviewManager, goal_final_score
@@ -272,7 +273,7 @@ class InteractiveSession:
         self.preview.update(result, request.params)
         self.plan_controls.show_goal(result.goal_xy)
         self.status.show_plan(index, result, latency)
-        self.status.show_metrics(metrics_line(metrics))
+        self.status.show_metrics(metrics_table(metrics))
         t_shown = time.perf_counter()
         latency["viser"] = (t_shown - t_logged) * 1e3
         latency["total"] = (t_shown - request.submitted_s) * 1e3

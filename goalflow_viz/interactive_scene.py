@@ -125,7 +125,15 @@ class OutputMetricsScorer:
 
 
 def metrics_line(metrics: OutputMetrics | None) -> Mapping[str, float] | None:
+    """The output trajectory's metrics, or None."""
     return None if metrics is None else metrics.row("output")
+
+
+def metrics_table(metrics: OutputMetrics | None) -> dict[str, dict[str, float]] | None:
+    """The output's and the scorer's chosen trajectory's metrics (the page shows both), or None."""
+    if metrics is None:
+        return None
+    return {name: metrics.row(name) for name in ("output", "chosen") if name in metrics.named}
 
 
 def preview_context(scene_session: SceneSession) -> PreviewContext:

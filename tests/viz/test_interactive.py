@@ -115,7 +115,8 @@ def test_initial_plan_encodes_once_and_logs_replan_one(session: InteractiveSessi
     # the split has a map, so the output trajectory gets PDM metrics, shown on the page and in the summary
     assert first.metrics is not None and set(first.metrics) == {"nc", "dac", "ttc", "ep", "comfort", "pdms"}
     assert 0.0 <= first.metrics["pdms"] <= 1.0
-    assert f"pdms {first.metrics['pdms']:.3f}" in session.status.metrics.content
+    assert f"output: nc {first.metrics['nc']:.3f}" in session.status.metrics.content
+    assert "; chosen: nc" in session.status.metrics.content
     summary = rec.last(paths.SUMMARY, "TextDocument:text")[0]
     assert f"## Scene `{token}`" in summary and "sigma 0.1, steps 2, samples 8" in summary
 
