@@ -13,6 +13,12 @@ states at 0.1 s in the current ego frame:
 - EP: progress along the route centerline, normalised by the best candidate's progress x multipliers;
 - comfort: the six NAVSIM bounds on Savitzky-Golay derivatives.
 PDMS v1.1 (default) = NC * DAC * (5 TTC + 5 EP + 2 C) / 12; v1.0 (GoalFlow's NAVSIM) also multiplies DDC.
+
+Implementation (vectorised over candidates x time): corner / centre containment with `shapely.contains_xy` on the
+prepared drivable union and on each lane polygon (bounding-box prefiltered); box overlaps with a float32
+bounding-circle broad phase and an exact separating-axis test (equal to shapely's `intersects` for rectangles,
+tested), instead of NAVSIM's STRtree query per time step; the front-edge test with shapely linestrings. The
+reference's sequential skip lists reduce to "the earliest event of each (candidate, track) pair decides".
 """
 
 from __future__ import annotations
