@@ -12,10 +12,11 @@ from typing import Any
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 
 from goalflow_core.errors import GoalflowError
 from goalflow_core.model.types import PlanParams, PlanResult
-from goalflow_viz import blueprint, rerun_log
+from goalflow_viz import blueprint, paths, replan_log, rerun_log
 from goalflow_viz.preview import PreviewContext, drivable_triangles
 from goalflow_viz.session import (
     RANDOM_WEIGHTS_WARNING,
@@ -40,12 +41,34 @@ def as_loaded_planner(planner: object) -> LoadedPlanner:
                          False, 0.0)
 
 
+def interactive_blueprint(camera_names: tuple[str, ...]) -> rrb.Blueprint:
+    """The batch layout as a "Scene" tab plus a "Re-plans" tab (parameter and latency series, the re-plan summary),
+    with the time panel on the `replan` timeline so a reviewer scrubs through what they tried. Data logged only on
+    `frame` (cameras, LiDAR, BEV) shows when the `frame` timeline is picked; the map and ego are static."""
+    base = blueprint.build_blueprint(camera_names)
+    replans = rrb.Horizontal(
+        rrb.Vertical(
+            rrb.TimeSeriesView(name="Parameters", origin=replan_log.REPLAN_PARAMS),
+            rrb.TimeSeriesView(name="Latency (ms)", origin=replan_log.REPLAN_LATENCY),
+        ),
+        rrb.TextDocumentView(name="Re-plan", origin=replan_log.REPLAN_SUMMARY),
+        column_shares=[3, 2], name="Re-plans",
+    )
+    return rrb.Blueprint(
+        rrb.Tabs(base.root_container, replans, active_tab=0),
+        rrb.TimePanel(timeline=paths.TIMELINE_REPLAN, play_state="paused"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        collapse_panels=False,
+    )
+
+
 def log_scene_context(rec: rr.RecordingStream, scene_session: SceneSession, params: PlanParams) -> None:
     """Everything `session.log_scene` logs except the plan (the re-plans add it on the `replan` timeline)."""
     scene, model = scene_session.scene, scene_session.model
     frame_index, timestamp_us = rerun_log.snapshot_time(scene)
     sensors, encoding = scene_session.sensors, scene_session.encoding
-    blueprint.send_blueprint(rec, tuple(sensors.jpegs))
+    rec.send_blueprint(interactive_blueprint(tuple(sensors.jpegs)), make_active=False, make_default=True)
     rerun_log.log_properties(rec, recording_name(scene_session, params) + " · interactive",
                              recording_properties(scene_session, params))
     rerun_log.log_setup(rec)

@@ -259,6 +259,7 @@ def test_save_button_sends_a_readable_snapshot(session: InteractiveSession, tmp_
     rec = Recording(data, tmp_path)
     assert {paths.PLAN_SAMPLES, paths.PLAN_OUTPUT, replan_log.REPLAN_SUMMARY, paths.EGO_BOX} <= rec.entity_paths
     assert rec.timeline_values(paths.TIMELINE_REPLAN) == {1}
+    assert len(rec.reader.blueprints()) == 1  # the interactive layout (Scene + Re-plans tabs) travels with it
     assert session.messages.last_message.startswith(f"saved {filename}")
 
 
