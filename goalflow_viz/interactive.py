@@ -104,6 +104,16 @@ class ReplanRecord:
     metrics: dict[str, float] | None = None
 
 
+def check_initial_token(tokens: Sequence[str], initial_token: str | None) -> str:
+    """The first scene to show; SceneNotFound (one line) for an empty split or an unknown token."""
+    if not tokens:
+        raise SceneNotFound("the scene source has no scenes; check the data root and split")
+    token = initial_token if initial_token is not None else tokens[0]
+    if token not in tokens:
+        raise SceneNotFound(f"token {token} is not a scene of this split; run `goalflow-viz list` to see tokens")
+    return token
+
+
 def selection_ms(result: PlanResult) -> float | None:
     """The planner's own selection timing, whatever its stage is called (`select*`/`scor*`), else None."""
     hits = [ms for name, ms in result.timings_ms.items() if name.startswith(("select", "scor"))]
@@ -148,11 +158,7 @@ class InteractiveSession:
         data_description: str | None = None,
     ) -> None:
         tokens = list(source.tokens())
-        if not tokens:
-            raise SceneNotFound("the scene source has no scenes; check the data root and split")
-        token = initial_token if initial_token is not None else tokens[0]
-        if token not in tokens:
-            raise SceneNotFound(f"token {token} is not a scene of this split; run `goalflow-viz list` to see tokens")
+        token = check_initial_token(tokens, initial_token)
         self.model = as_loaded_planner(planner)
         self.server, self.source, self.planner = server, source, self.model.planner
         self._recording_for = recording_for
@@ -407,12 +413,14 @@ def serve_interactive(
     own recording factory (`recording_for`) and `config.serve_rerun=False` when it already serves Rerun.
     """
     config = config or ServeConfig()
+    check_initial_token(list(source.tokens()), initial_token)  # fail before any port is opened
+    if recording_for is None and not config.serve_rerun:
+        raise GoalflowError("serve_interactive needs `recording_for` when it does not serve Rerun itself")
     running = start_servers(config)
     session: InteractiveSession | None = None
     try:
         if recording_for is None:
-            if running.grpc_uri is None:
-                raise GoalflowError("serve_interactive needs `recording_for` when it does not serve Rerun itself")
+            assert running.grpc_uri is not None
             recording_for = grpc_recording_factory(running.grpc_uri)
         session = InteractiveSession(
             running.viser_server, source, planner, recording_for, initial_token=initial_token, defaults=defaults,

@@ -15,14 +15,18 @@ import pytest
 import rerun as rr
 import torch
 import viser
+from typer.testing import CliRunner
 
 from goalflow_core.data.openscene import NavsimDataset
+from goalflow_core.errors import SceneNotFound
 from goalflow_core.model.config import GoalFlowConfig
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.model.planner import GoalFlowPlanner
 from goalflow_core.model.types import GoalSource, PlanParams
 from goalflow_core.model.vocabulary import synthetic_vocabulary
 from goalflow_viz import paths, replan_log
+from goalflow_viz.cli import app
+from goalflow_viz.cmd_serve import serve_split
 from goalflow_viz.interactive import InteractiveSession, ServeConfig, pick_port, serve_interactive
 from goalflow_viz.viser_probe import probe
 from tests.viz.replan_fixtures import DictSource, TinyPlanner
@@ -323,6 +327,21 @@ def test_serve_interactive_prints_both_urls_and_stops_cleanly(dataset: NavsimDat
     port = int(url.rsplit(":", 1)[1])
     with socket.socket() as sock:
         assert sock.connect_ex(("127.0.0.1", port)) != 0  # the Viser port is closed again
+
+
+def test_serve_rejects_an_unknown_token_before_opening_ports(small_split: tuple[Path, str, Path]) -> None:
+    data_root, split, maps_root = small_split
+    with pytest.raises(SceneNotFound, match="token 0123456789abcdef is not a scene of this split"):
+        serve_split(token="0123456789abcdef", data_root=data_root, maps_root=maps_root, split=split,
+                    checkpoint="demo", navi_checkpoint=None, vocabulary=None, host="127.0.0.1", port=0,
+                    grpc_port=0, web_port=0, metrics=False, echo=lambda *a, **k: None)
+
+
+def test_serve_command_is_registered_with_its_port_options() -> None:
+    result = CliRunner().invoke(app, ["serve", "--help"], terminal_width=200)
+    assert result.exit_code == 0
+    for option in ("--token", "--port", "--grpc-port", "--web-port", "--checkpoint", "--no-metrics"):
+        assert option in result.output
 
 
 def test_pick_port_takes_the_next_free_port() -> None:
