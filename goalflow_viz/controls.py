@@ -368,6 +368,11 @@ class SceneNavigator:
             return
         self.token_box.value = self.tokens[(index + delta) % len(self.tokens)]
 
+    def revert_to(self, token: str) -> None:
+        """Show `token` again without requesting (a scene that failed to load)."""
+        with self._gate.suppressed():
+            self.token_box.value = token
+
     def _position_text(self, token: str) -> str:
         index = self._index_of.get(token)
         return f"scene {index + 1} of {len(self.tokens)}" if index is not None else f"{len(self.tokens)} scenes"

@@ -308,7 +308,7 @@ class InteractiveSession:
         detail = str(exc) if isinstance(exc, GoalflowError) else f"{type(exc).__name__}: {exc}"
         self.messages.show(f"{what} failed: {detail}")
         if request is not None and self._loaded is not None and self._loaded.scene.token != request.token:
-            self._loaded = None  # a failed scene switch: the next request loads again
+            self.navigator.revert_to(self._loaded.scene.token)  # a failed scene switch: stay on the loaded scene
 
 
 def _weights_changed(params: PlanParams, defaults: PlanParams) -> bool:

@@ -18,7 +18,7 @@ import viser
 from typer.testing import CliRunner
 
 from goalflow_core.data.openscene import NavsimDataset
-from goalflow_core.errors import SceneNotFound
+from goalflow_core.errors import CorruptLogError, SceneNotFound
 from goalflow_core.model.config import GoalFlowConfig
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.model.planner import GoalFlowPlanner
@@ -302,6 +302,33 @@ def test_worker_never_plans_concurrently_under_a_browser_burst(tmp_path: Path) -
         assert planner.max_concurrent_calls == 1
         assert planner.planned[-1].seed == 40 and len(planner.planned) < 20
         assert planner.encoded_tokens == [source.tokens()[0]]
+    finally:
+        app.close()
+        server.stop()
+
+
+class _SourceWithABrokenScene(DictSource):
+    def load_scene(self, token: str):  # noqa: ANN201
+        if token == self.tokens()[1]:
+            raise CorruptLogError(f"log of scene {token} is truncated; re-download it")
+        return super().load_scene(token)
+
+
+def test_a_scene_that_fails_to_load_is_reported_and_the_page_stays(tmp_path: Path) -> None:
+    source = _SourceWithABrokenScene(tmp_path / "scenes")
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    app = InteractiveSession(server, source, TinyPlanner(), MemoryRecordings(tmp_path)).start()
+    try:
+        assert app.wait_idle(30)
+        first, broken = source.tokens()
+        app.navigator.next_button.value = True
+        assert app.wait_idle(30)
+        assert "re-plan failed: log of scene" in app.messages.last_message
+        assert app.navigator.token == first and app.navigator.token_box.value == first
+        assert app.worker.stats.failed == 1 and not app.worker.busy
+        app.plan_controls.numeric["seed"].value = 5  # the session keeps working on the loaded scene
+        assert app.wait_idle(30)
+        assert app.history[-1].token == first and app.history[-1].params.seed == 5
     finally:
         app.close()
         server.stop()
