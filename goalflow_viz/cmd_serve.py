@@ -4,7 +4,8 @@ One Viser control page (sliders, goal override by click or handle, scene previou
 the Rerun web viewer; every re-plan streams into the scene's Rerun recording on the `replan` timeline. Ports: the
 given one or the next free one (0 = any free port); both URLs are printed. Ctrl-C stops both servers.
 
-`goalflow-viz scene TOKEN --interactive` is the same session started on TOKEN: call `serve_split` with it.
+`goalflow-viz scene TOKEN --interactive` is the same session started on TOKEN: call `serve_split(token=TOKEN, ...)`
+(or `interactive_serve.serve_interactive` with an already open dataset and planner).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ def serve_split(
     from goalflow_core.data.openscene import resolve_data_root
     from goalflow_viz import session
     from goalflow_viz.data_source import open_dataset
-    from goalflow_viz.interactive import ServeConfig, serve_interactive
+    from goalflow_viz.interactive_serve import ServeConfig, serve_interactive
 
     model = session.load_planner(checkpoint, navi_checkpoint, vocabulary)
     if model.random_weights:

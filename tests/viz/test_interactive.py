@@ -27,7 +27,8 @@ from goalflow_core.model.vocabulary import synthetic_vocabulary
 from goalflow_viz import paths, replan_log
 from goalflow_viz.cli import app
 from goalflow_viz.cmd_serve import serve_split
-from goalflow_viz.interactive import InteractiveSession, ServeConfig, pick_port, serve_interactive
+from goalflow_viz.interactive import InteractiveSession
+from goalflow_viz.interactive_serve import ServeConfig, pick_port, serve_interactive
 from goalflow_viz.viser_probe import probe
 from tests.viz.replan_fixtures import DictSource, TinyPlanner
 from tests.viz.scene_fixture import Recording

@@ -1,0 +1,137 @@
+"""The servers of an interactive session: Viser and Rerun's gRPC + web viewer on free ports, and the blocking
+`serve_interactive` loop that `goalflow-viz serve` and `goalflow-viz scene TOKEN --interactive` run.
+
+Ports: the given one or the next free one (0 = any free port); both URLs are printed; Ctrl-C (or `stop`) stops
+the worker and the Viser server and flushes the recordings (Rerun's servers end with the process).
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from urllib.parse import quote
+
+import rerun as rr
+import viser
+
+from goalflow_core.errors import GoalflowError, PortInUse
+from goalflow_core.model.types import PlanParams
+from goalflow_viz import paths
+from goalflow_viz.interactive import (
+    InteractiveSession,
+    RecordingFactory,
+    SceneLogger,
+    ScenePlanner,
+    SceneSource,
+    check_initial_token,
+)
+from goalflow_viz.interactive_scene import MetricsFn, log_scene_context
+from goalflow_viz.session import LoadedPlanner
+
+
+def pick_port(preferred: int, host: str = "127.0.0.1", attempts: int = 100) -> int:
+    """`preferred` if free, else the next free port above it; 0 asks the OS for any free port."""
+    candidates: Sequence[int] = [0] if preferred == 0 else range(preferred, min(preferred + attempts, 65536))
+    for port in candidates:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+            try:
+                sock.bind((host, port))
+            except OSError:
+                continue
+            return int(sock.getsockname()[1])
+    raise PortInUse(f"no free port in {preferred}..{preferred + attempts - 1} on {host}; pass another --port")
+
+
+@dataclass(frozen=True)
+class ServeConfig:
+    """Where the two servers listen. Ports: 0 = any free port; otherwise that port or the next free one."""
+
+    host: str = "127.0.0.1"
+    viser_port: int = 8080
+    grpc_port: int = 9876
+    web_port: int = 9090
+    serve_rerun: bool = True  # False: only Viser (the caller already streams Rerun somewhere)
+
+
+@dataclass
+class RunningServers:
+    """The live servers and their URLs."""
+
+    viser_server: viser.ViserServer
+    viser_url: str
+    grpc_uri: str | None = None
+    rerun_url: str | None = None
+    recordings: list[rr.RecordingStream] = field(default_factory=list)
+
+
+def start_servers(config: ServeConfig) -> RunningServers:
+    """Viser on a free port and, when asked, a Rerun gRPC server plus the bundled web viewer pointing at it."""
+    viser_port = pick_port(config.viser_port, config.host)
+    server = viser.ViserServer(host=config.host, port=viser_port, verbose=False)
+    running = RunningServers(server, f"http://{config.host}:{server.get_port()}")
+    if config.serve_rerun:
+        hub = rr.RecordingStream(paths.APPLICATION_ID, recording_id="interactive-hub", send_properties=False)
+        grpc_port = pick_port(config.grpc_port, config.host)
+        running.grpc_uri = hub.serve_grpc(grpc_port=grpc_port)
+        web_port = pick_port(config.web_port, config.host)
+        rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=running.grpc_uri)
+        running.rerun_url = f"http://{config.host}:{web_port}/?url={quote(running.grpc_uri, safe='')}"
+        running.recordings.append(hub)
+    return running
+
+
+def grpc_recording_factory(grpc_uri: str) -> RecordingFactory:
+    """Per-token recordings streaming into one gRPC server (the viewer lists them side by side; the scene logger
+    sends the blueprint and the recording name)."""
+
+    def make(token: str) -> rr.RecordingStream:
+        rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"interactive-{token}")
+        rec.connect_grpc(grpc_uri)
+        return rec
+
+    return make
+
+
+def serve_interactive(
+    source: SceneSource, planner: ScenePlanner | LoadedPlanner, *, initial_token: str | None = None,
+    config: ServeConfig | None = None, defaults: PlanParams | None = None,
+    recording_for: RecordingFactory | None = None, scene_logger: SceneLogger = log_scene_context,
+    metrics_fn: MetricsFn | None = None, data_description: str | None = None,
+    echo: Callable[[str], None] = print, stop: threading.Event | None = None,
+) -> None:
+    """Serve the control page (and Rerun) until Ctrl-C or `stop` is set; then shut everything down cleanly.
+
+    `goalflow-viz serve` calls this with a whole split; `goalflow-viz scene TOKEN --interactive` calls it with its
+    own recording factory (`recording_for`) and `config.serve_rerun=False` when it already serves Rerun.
+    """
+    config = config or ServeConfig()
+    check_initial_token(list(source.tokens()), initial_token)  # fail before any port is opened
+    if recording_for is None and not config.serve_rerun:
+        raise GoalflowError("serve_interactive needs `recording_for` when it does not serve Rerun itself")
+    running = start_servers(config)
+    session: InteractiveSession | None = None
+    try:
+        if recording_for is None:
+            assert running.grpc_uri is not None
+            recording_for = grpc_recording_factory(running.grpc_uri)
+        session = InteractiveSession(
+            running.viser_server, source, planner, recording_for, initial_token=initial_token, defaults=defaults,
+            scene_logger=scene_logger, metrics_fn=metrics_fn, data_description=data_description,
+        ).start()
+        echo(f"Viser controls: {running.viser_url}")
+        if running.rerun_url is not None:
+            echo(f"Rerun viewer:   {running.rerun_url}")
+        echo("Press Ctrl-C to stop.")
+        stop = stop or threading.Event()
+        while not stop.wait(0.25):
+            pass
+    except KeyboardInterrupt:
+        echo("stopping ...")
+    finally:
+        if session is not None:
+            session.close()
+        running.viser_server.stop()
+        for rec in running.recordings:
+            rec.flush(timeout_sec=2.0)
