@@ -32,6 +32,9 @@ def _register_commands() -> None:
     cmd_scene.register(app)
     cmd_record.register(app)
     cmd_serve.register(app)
+    from goalflow_viz import cmd_demo_data
+
+    cmd_demo_data.register(app)
 
 
 _register_commands()

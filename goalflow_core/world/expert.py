@@ -19,6 +19,7 @@ from goalflow_core.world.layouts import Layout
 from goalflow_core.world.traffic import (
     IDM_ACCEL,
     Obstacle,
+    ObstacleSet,
     Path,
     SignalPlan,
     idm_acceleration,
@@ -244,9 +245,11 @@ class ExpertDriver:
         return float(np.interp(self.state.s + 3.0, self.route.path.cum, self.v_allowed))
 
     def step(self, obstacles: list[Obstacle], signals: SignalPlan, t: float, dt: float) -> None:
+        """Advance by `dt` seconds given the other road users and the signals at time `t`."""
         st = self.state
         s_front = st.s + EGO_FRONT_LENGTH
-        gap, lead_speed = leader_gap(self.route.path, s_front, 0.0, EGO_WIDTH / 2, obstacles, horizon=70.0,
+        gap, lead_speed = leader_gap(self.route.path, s_front, 0.0, EGO_WIDTH / 2, ObstacleSet.of(obstacles),
+                                     horizon=70.0,
                                      skip=EGO_TOKEN)
         red = red_light_gap(self.stops, s_front, st.speed, signals, t)
         if red < gap:

@@ -29,7 +29,7 @@ from goalflow_core.data.writer import (
     write_gpkg_map,
     write_maps_json,
 )
-from goalflow_core.geometry import global_to_local
+from goalflow_core.geometry import EGO_WIDTH, global_to_local
 from goalflow_core.world import polyline as pl
 from goalflow_core.world.expert import EGO_TOKEN, ExpertDriver, driving_command, plan_route
 from goalflow_core.world.layouts import Layout, build_layout
@@ -61,7 +61,6 @@ LOCATION_ANCHORS: dict[str, tuple[float, float]] = {
     "sg-one-north": (364_500.0, 143_500.0),
 }
 LAYOUT_SPACING = 900.0
-BASE_UNIX_US = 1_620_850_838_000_000  # 2021-05-12 20:20:38 UTC, nuPlan's collection period
 
 # (layout slot, scenario, turn) cycled over logs. Slots: cross, straight, curve_left, curve_right, tee, merge.
 SCENARIO_CYCLE: tuple[tuple[str, str, str | None], ...] = (
@@ -140,6 +139,14 @@ def _log_name(seed: int, index: int) -> str:
            f"{start:05d}_{start + int(rng.integers(300, 600)):05d}"
 
 
+def log_start_us(log_name: str) -> int:
+    """Unix microseconds of the date/time in a nuPlan-style log name (2021.05.12.22.00.38_...), read as UTC."""
+    from datetime import UTC, datetime
+
+    stamp = datetime.strptime(log_name[:19], "%Y.%m.%d.%H.%M.%S").replace(tzinfo=UTC)
+    return int(stamp.timestamp()) * 1_000_000
+
+
 def plan_dataset(config: GenerationConfig) -> tuple[list[LayoutSpec], list[LogSpec]]:
     """The layouts (each built once, ids unique across the map) and the logs that drive through them."""
     anchor = np.array(LOCATION_ANCHORS.get(config.location, LOCATION_ANCHORS[DEFAULT_LOCATION]))
@@ -210,10 +217,14 @@ def setup_scenario(layout: Layout, spec: LogSpec) -> ScenarioState:
         speed0 = float(rng.uniform(9.0, 12.0))
     else:
         entries = [lane for lane in layout.entry_lanes() if lane.successors or lane.length > 300]
+        if spec.scenario == "curve":  # drive the bend in the layout's own direction (left or right)
+            first_block = min(lane.roadblock_id for lane in entries)
+            entries = [lane for lane in entries if lane.roadblock_id == first_block]
         if spec.scenario == "nudge":
             entries = [lane for lane in entries if lane.right_neighbor is None and lane.left_neighbor is not None]
         start = entries[int(rng.integers(len(entries)))]
-        s0 = float(rng.uniform(40.0, 60.0)) if spec.scenario in ("curve", "nudge") else float(rng.uniform(15.0, 30.0))
+        s0 = float(rng.uniform(85.0, 100.0)) if spec.scenario == "curve" else \
+            float(rng.uniform(40.0, 55.0)) if spec.scenario == "nudge" else float(rng.uniform(15.0, 30.0))
         speed0 = float(rng.uniform(9.0, 12.0))
         if spec.scenario in ("blocked_lane", "slow_leader"):
             sides = [side for side, n in (("left", start.left_neighbor), ("right", start.right_neighbor)) if n]
@@ -236,12 +247,15 @@ def setup_scenario(layout: Layout, spec: LogSpec) -> ScenarioState:
             keep_clear.append((mid, 35.0))
         if spec.scenario == "nudge":
             s_obs = s0 + float(rng.uniform(45.0, 55.0))
-            x, y, h = pl.interpolate_pose(pl.offset(start.centerline, -(start.width / 2 - 0.3) + 1.025), start.cum,
-                                          s_obs)
+            van_width = 2.05
+            van_offset = -(start.width / 2 - van_width / 2 - 0.1)  # 0.1 m inside the lane's right edge
+            x, y, h = pl.interpolate_pose(pl.offset(start.centerline, van_offset), start.cum, s_obs)
             van = make_static(token(900), "parked", np.array([x, y, h]), rng)
-            van.kind, van.size = "van", np.array([5.4, 2.05, 2.2])
+            van.kind, van.size = "van", np.array([5.4, van_width, 2.2])
             statics.append(van)
-            nudges = ((s_obs - 4.0, s_obs + 4.0, 1.4),)
+            # Pass with the ego's right side 0.55 m clear of the van's left side.
+            clearance = van_offset + van_width / 2 + EGO_WIDTH / 2 + 0.55
+            nudges = ((s_obs - 5.0, s_obs + 5.0, clearance),)
             keep_clear.append((np.array([x, y]), 40.0))
     route = plan_route(layout, start.id, turn, lane_change, lane_change_s if lane_change else 30.0, nudges)
     driver = ExpertDriver(layout, route, s0, speed0)
@@ -356,7 +370,7 @@ def generate_log(data_root: Path, spec: LogSpec, config: GenerationConfig) -> Pa
             boxes, names, vels, tokens = frame_annotations(snap)
             writer.add_frame(FrameRecord(
                 token=deterministic_token(f"{config.seed}/{spec.log_name}/frame/{i}"),
-                timestamp_us=BASE_UNIX_US + spec.index * 3_600_000_000 + i * NAVSIM_INTERVAL_US,
+                timestamp_us=log_start_us(spec.log_name) + i * NAVSIM_INTERVAL_US,
                 ego_pose=snap.ego_pose,
                 velocity_ego=np.array([snap.ego_speed, 0.0]),
                 acceleration_ego=np.array([snap.ego_accel, snap.ego_speed ** 2 * snap.ego_curvature]),

@@ -5,7 +5,7 @@ GPKG stores (lanes, lane connectors, roadblocks, roadblock connectors, intersect
 stop lines, boundaries) and what only the sensors see (curbs, sidewalks, buildings, walls, railings, poles, trees,
 lane markings). Ids are integers unique across every layer of one map (nuPlan fids, written as strings).
 
-Kinds: "straight" (multi-lane arterial with a carpark), "curve" (left or right, radius 40-120 m), "cross" (4-way
+Kinds: "straight" (multi-lane arterial with a carpark), "curve" (left or right, radius 35-90 m), "cross" (4-way
 junction, dedicated left-turn lanes on the main road), "tee" (T-junction), "merge" (two lanes narrowing to one).
 """
 
@@ -421,7 +421,11 @@ class _Builder:
             road = roads[k]
             corners.append(pl.offset(road.ref[:2], road.right_edge)[0])
             corners.append(pl.offset(road.ref[:2], road.left_edge)[0])
-        inter_ring = _ccw(np.array(corners))
+        # Grown to the connectors' hull so that every turn stays inside the drivable area.
+        connector_hull = shapely.union_all([lay.lanes[c].polygon for ids in connector_groups.values() for c in ids])
+        grown = Polygon(np.array(corners)).buffer(0).union(connector_hull.convex_hull)
+        inter_ring = _ccw(np.asarray(grown.convex_hull.exterior.coords)[:-1]) if connector_groups else \
+            _ccw(np.array(corners))
         lay.intersections[inter_id] = inter_ring
         lay.flats.append(FlatPolygon(inter_ring, COLOR_INTERSECTION, 1))
         for j, k in enumerate(order):
@@ -625,7 +629,7 @@ def build_layout(kind: str, name: str, origin: np.ndarray, heading: float, first
         road = b.add_road(ref, 3, 2, speed, railing=(False, bool(rng.random() < 0.6)))
         b.add_carpark(road, 170.0 + rng.uniform(0, 40), 52.0, 24.0)
     elif kind == "curve":
-        radius = float(rng.uniform(40.0, 120.0))
+        radius = float(rng.uniform(35.0, 90.0))
         angle = float(np.deg2rad(rng.uniform(70.0, 100.0))) * (1 if turn_side == "left" else -1)
         p0 = np.array([-60.0, 0.0])
         first = pl.straight(p0, 0.0, 130.0)
@@ -639,7 +643,7 @@ def build_layout(kind: str, name: str, origin: np.ndarray, heading: float, first
                 (-np.pi / 2 + skew, 2, 2, 15.0)]
         b.add_junction(np.zeros(2), arms, 120.0, 11.2, signalised=True, crosswalks=True)
     elif kind == "tee":
-        arms = [(0.0, 2, 2, 12.0), (np.pi / 2, 1, 2, 11.0), (np.pi, 2, 2, 12.0)]
+        arms = [(0.0, 2, 2, 12.0), (np.pi / 2, 2, 2, 11.5), (np.pi, 2, 2, 12.0)]
         b.add_junction(np.zeros(2), arms, 120.0, 11.2, signalised=True, crosswalks=True)
     else:  # merge
         arms = [(0.0, 1, 2, 22.0), (np.pi, 2, 2, 22.0)]

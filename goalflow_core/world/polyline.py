@@ -62,13 +62,12 @@ def project(points: np.ndarray, cum: np.ndarray, query: np.ndarray,
     `s_range` restricts the search to segments overlapping [s_min, s_max] (paths that come back on themselves).
     """
     query = np.atleast_2d(np.asarray(query, dtype=np.float64))
-    a, b = points[:-1], points[1:]
-    seg_lo, seg_hi = cum[:-1], cum[1:]
+    i0, i1 = 0, len(points) - 1
     if s_range is not None:
-        keep = (seg_hi >= s_range[0]) & (seg_lo <= s_range[1])
-        if not keep.any():
-            keep[:] = True
-        a, b, seg_lo, seg_hi = a[keep], b[keep], seg_lo[keep], seg_hi[keep]
+        i0 = min(max(int(np.searchsorted(cum, s_range[0], side="right")) - 1, 0), len(points) - 2)
+        i1 = max(min(int(np.searchsorted(cum, s_range[1])) + 1, len(points) - 1), i0 + 1)
+    a, b = points[i0:i1], points[i0 + 1 : i1 + 1]
+    seg_lo = cum[i0:i1]
     ab = b - a
     len2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
     ap = query[:, None, :] - a[None, :, :]

@@ -21,7 +21,7 @@ IDM_MIN_GAP = 2.5
 IDM_ACCEL = 1.5
 IDM_DECEL = 2.5
 MAX_BRAKE = 7.0
-PEDESTRIAN_MARGIN = 1.6  # extra lateral clearance drivers keep from pedestrians
+PEDESTRIAN_MARGIN = 1.0  # extra lateral clearance drivers keep from pedestrians
 
 VEHICLE_TYPES: dict[str, tuple[float, float, float]] = {  # length, width, height (m)
     "car": (4.6, 1.9, 1.5), "suv": (4.9, 2.0, 1.8), "van": (5.4, 2.05, 2.2), "truck": (8.5, 2.5, 3.2),
@@ -163,24 +163,45 @@ class Obstacle:
     key: str
 
 
+@dataclass(frozen=True)
+class ObstacleSet:
+    """Obstacles packed for vectorised corridor checks.
+
+    Attributes:
+        arr: (N, 7) float64 [x, y, yaw, length, width, speed, is_pedestrian] (box centres, global frame).
+        keys: (N,) track tokens (an agent skips itself by key).
+    """
+
+    arr: np.ndarray
+    keys: np.ndarray
+
+    @staticmethod
+    def of(obstacles: list[Obstacle]) -> ObstacleSet:
+        arr = np.array([[o.x, o.y, o.yaw, o.length, o.width, o.speed, o.name == "pedestrian"] for o in obstacles],
+                       dtype=np.float64).reshape(-1, 7)
+        return ObstacleSet(arr, np.array([o.key for o in obstacles], dtype=object))
+
+
 def obstacles_of(agents: list[Agent]) -> list[Obstacle]:
     return [Obstacle(a.pose[0], a.pose[1], a.pose[2], a.size[0], a.size[1], a.speed, a.name, a.token)
             for a in agents if a.active]
 
 
-def leader_gap(path: Path, s_front: float, lateral: float, half_width: float, obstacles: list[Obstacle],
+def leader_gap(path: Path, s_front: float, lateral: float, half_width: float, obstacles: ObstacleSet,
                horizon: float = 60.0, skip: str = "") -> tuple[float, float]:
     """Nearest obstacle ahead inside the corridor of `path` (lateral offset `lateral`, half width `half_width`).
 
     Returns (gap from `s_front` to the obstacle's near edge, obstacle speed along the path); (inf, 0) if none.
     Pedestrians get a wider corridor and are also checked one second ahead of where they are.
     """
-    obs = [o for o in obstacles if o.key != skip]
-    if not obs:
-        return float("inf"), 0.0
-    arr = np.array([[o.x, o.y, o.yaw, o.length, o.width, o.speed, o.name == "pedestrian"] for o in obs])
-    here = path.pose(s_front)[:2]
-    arr = arr[np.hypot(arr[:, 0] - here[0], arr[:, 1] - here[1]) < horizon + 10.0]
+    i0 = max(int(np.searchsorted(path.cum, s_front - 8.0)) - 1, 0)
+    i1 = int(np.searchsorted(path.cum, s_front + horizon)) + 1
+    window = path.points[i0 : i1 + 1]
+    lo, hi = window.min(axis=0) - 6.0, window.max(axis=0) + 6.0
+    arr = obstacles.arr
+    sel = (arr[:, 0] > lo[0]) & (arr[:, 0] < hi[0]) & (arr[:, 1] > lo[1]) & (arr[:, 1] < hi[1]) \
+        & (obstacles.keys != skip)
+    arr = arr[sel]
     if not len(arr):
         return float("inf"), 0.0
     ped = arr[:, 6] > 0
@@ -251,12 +272,13 @@ def red_light_gap(stops: list[tuple[float, int]], s_front: float, speed: float, 
 def step_traffic(agents: list[Agent], ego: Obstacle, layout: Layout, signals: SignalPlan, t: float,
                  dt: float) -> None:
     """Advance every moving agent by `dt` seconds (in place): IDM behind leaders / red lights, pedestrians walk."""
-    obstacles = obstacles_of(agents) + [ego]
+    everyone = obstacles_of(agents) + [ego]
+    obstacles = ObstacleSet.of(everyone)
     for agent in agents:
         if not agent.active or agent.path is None:
             continue
         if agent.name == "pedestrian":
-            _step_pedestrian(agent, obstacles, t, dt)
+            _step_pedestrian(agent, everyone, t, dt)
             continue
         s_front = agent.s + agent.size[0] / 2
         gap, lead_speed = leader_gap(agent.path, s_front, agent.lateral, agent.size[1] / 2, obstacles,
