@@ -6,7 +6,7 @@ timeline, and the Viser preview/status update. A slider move therefore re-enters
 
 Each scene gets its own Rerun recording (recording id = token, one shared application id and blueprint), made by
 `recording_for(token)`, so a scene switch never mixes static map data of two scenes and every scene keeps its own
-`replan` history. `cmd_serve.serve_interactive` adds the servers (Viser and Rerun's gRPC + web viewer on free
+`replan` history. `interactive_serve.serve_interactive` adds the servers (Viser and Rerun's gRPC + web viewer on free
 ports, both URLs printed, Ctrl-C stops everything).
 """
 
@@ -59,6 +59,7 @@ class SceneSource(Protocol):
 
 
 RecordingFactory = Callable[[str], rr.RecordingStream]
+HISTORY_LIMIT = 500
 BEV_CAMERA_POSITION = (-22.0, 0.0, 38.0)
 BEV_CAMERA_LOOK_AT = (18.0, 0.0, 0.0)
 
@@ -122,7 +123,7 @@ def selection_ms(result: PlanResult) -> float | None:
 class _LoadedScene:
     session: SceneSession
     recording: rr.RecordingStream
-    replans: int = 0
+    last: ReplanRecord | None = None
 
     @property
     def scene(self) -> Scene:
@@ -167,7 +168,8 @@ class InteractiveSession:
             data_description = describe_dataset(source, False) if is_dataset else type(source).__name__
         self._data_description = data_description
         self.defaults = defaults or getattr(getattr(self.planner, "config", None), "plan", None) or PlanParams()
-        self.history: list[ReplanRecord] = []
+        self.history: list[ReplanRecord] = []  # the newest HISTORY_LIMIT re-plans, oldest first
+        self._replan_counts: dict[str, int] = {}  # token -> last index on its `replan` timeline
         self.encode_count = 0
         self._loaded: _LoadedScene | None = None
         self._recordings: dict[str, rr.RecordingStream] = {}
@@ -236,8 +238,6 @@ class InteractiveSession:
         if rec is None:
             self._recordings[token] = loaded.recording
             self._scene_logger(loaded.recording, scene_session, params)
-        else:  # back to a scene seen before: continue its replan history in its recording
-            loaded.replans = max((r.index for r in self.history if r.token == token), default=0)
         self.preview.set_scene(preview_context(scene_session))
         scores = scene_session.encoding.goal_scores
         self.plan_controls.set_vocabulary(None if scores is None else scores.vocabulary)
@@ -254,8 +254,8 @@ class InteractiveSession:
         metrics = self._metrics_fn(loaded.session, result)
         t_scored = time.perf_counter()
 
-        loaded.replans += 1
-        index = loaded.replans
+        index = self._replan_counts.get(request.token, 0) + 1  # a scene seen before continues its timeline
+        self._replan_counts[request.token] = index
         frame_index, timestamp_us = rerun_log.snapshot_time(loaded.scene)
         latency = {"queue": (started - request.submitted_s) * 1e3, "load": (t_plan - started) * 1e3,
                    "plan": (t_planned - t_plan) * 1e3, "metrics": (t_scored - t_planned) * 1e3}
@@ -284,16 +284,18 @@ class InteractiveSession:
         self.status.show_plan(index, result, latency)
         replan_log.log_latency(loaded.recording, index, latency, frame_index, timestamp_us)
         row = metrics_line(metrics)
-        self.history.append(ReplanRecord(index, request.token, request.reason, request.params, result, latency,
-                                         None if row is None else dict(row)))
+        loaded.last = ReplanRecord(index, request.token, request.reason, request.params, result, latency,
+                                   None if row is None else dict(row))
+        self.history.append(loaded.last)
+        del self.history[:-HISTORY_LIMIT]  # results can hold every x_t: keep memory bounded in long sessions
 
     def _save_current(self, client: viser.ClientHandle | None) -> None:
         """Log the loaded scene and its last plan into a fresh in-memory recording and send it to the browser."""
         loaded = self._loaded
-        if loaded is None or not self.history:
+        if loaded is None or loaded.last is None:
             self.messages.show("nothing to save yet: wait for the first plan")
             return
-        last = next(r for r in reversed(self.history) if r.token == loaded.scene.token)
+        last = loaded.last
         data = snapshot_rrd(loaded.session, last, self._scene_logger)
         filename = f"goalflow_{loaded.scene.token}_replan{last.index}.rrd"
         target = client if client is not None else self.server
