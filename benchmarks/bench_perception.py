@@ -1,5 +1,7 @@
 """Median CPU latency of the perception trunk (backbone + BEV downscale + BEV semantic head), batch 1.
 
+Also prints the FLOP count (torch FlopCounterMode, conv/matmul only), which does not depend on machine load.
+
 Usage: .venv/bin/python benchmarks/bench_perception.py [--config demo|official] [--runs 20] [--threads 2]
 """
 
@@ -10,6 +12,7 @@ import statistics
 import time
 
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from goalflow_core.model.perception import (
     PerceptionConfig,
@@ -44,6 +47,9 @@ def main() -> None:
             logits = head(topdown)
             if i >= 2:  # two warm-up runs
                 times_ms.append((time.perf_counter() - start) * 1e3)
+    counter = FlopCounterMode(display=False)
+    with torch.inference_mode(), counter:
+        head(backbone(image, lidar).topdown)
     n_params = sum(p.numel() for p in backbone.parameters())
     print(
         f"{args.config}: image {tuple(image.shape)} lidar {tuple(lidar.shape)} -> fused {tuple(fused.shape)}, "
@@ -51,7 +57,7 @@ def main() -> None:
     )
     print(
         f"median {statistics.median(times_ms):.1f} ms, min {min(times_ms):.1f} ms over {len(times_ms)} runs, "
-        f"{args.threads} threads"
+        f"{args.threads} threads; {counter.get_total_flops() / 1e9:.2f} GFLOP (load-independent)"
     )
 
 
