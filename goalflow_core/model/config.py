@@ -12,7 +12,8 @@ Demo choices (and why):
 - perception decoder 1 layer x 4 heads, FFN 256 (official 3 x 8, 1024).
 - goal module: 1024-point vocabulary (official 8192; self-attention over N is O(N^2)), 1 + 1 decoder layers,
   4 heads, FFN 256.
-- denoiser: 2 layers x 4 heads, FFN 256 (official 8 x 8, 1024); all quirks kept.
+- denoiser: 2 layers x 4 heads, FFN 128 = D as in the release (official 8 x 8, FFN 1024 = D); all quirks kept.
+  One denoiser call on 128 samples x 14 tokens is ~0.8 GFLOP, so T = 5 is ~4 GFLOP (x 2 with the shadow pass).
 - plan defaults: identical to the official ones (sigma 0.1, 5 steps, alpha 3, 128 samples, top-15, theta 4.5, ...).
 """
 
@@ -106,7 +107,7 @@ class GoalFlowConfig:
             features=FeatureConfig.demo(),
             decoder=DecoderConfig(num_heads=4, ffn_dim=256, num_layers=1),
             goal=GoalModuleConfig(num_heads=4, ffn_dim=256, num_layers=1, vocabulary_size=1024),
-            denoiser=DenoiserConfig(num_layers=2, num_heads=4, ffn_dim=256),
+            denoiser=DenoiserConfig(num_layers=2, num_heads=4, ffn_dim=128),
             train_sigma=0.1,
             plan=PlanParams(),
         )

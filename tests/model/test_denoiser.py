@@ -37,8 +37,9 @@ def test_release_bool_mask_is_added_as_plus_one() -> None:
     bias = attention_bias(4, AttentionMaskMode.ADD_ONE_FAR, torch.device("cpu"))
     expected = torch.tensor([[0, 0, 1, 1], [0, 0, 0, 1], [1, 0, 0, 0], [1, 1, 0, 0]], dtype=torch.float32)
     torch.testing.assert_close(bias, expected)
-    keep = attention_bias(4, AttentionMaskMode.BAND_ONLY, torch.device("cpu"))
-    assert keep.dtype == torch.bool and bool(keep[0, 1]) and not bool(keep[0, 2])
+    band = attention_bias(4, AttentionMaskMode.BAND_ONLY, torch.device("cpu"))
+    assert float(band[0, 1]) == 0.0 and float(band[0, 2]) == float("-inf")
+    assert attention_bias(4, AttentionMaskMode.NONE, torch.device("cpu")) is None
 
 
 def test_attention_applies_rotary_on_full_width_before_head_split() -> None:
@@ -59,7 +60,7 @@ def test_attention_applies_rotary_on_full_width_before_head_split() -> None:
         heads.append(torch.softmax(q[:, s] @ k[:, s].T + bias, dim=-1) @ v[:, s])
     expected = attn.out_proj(torch.cat(heads, dim=-1))
     with torch.no_grad():
-        torch.testing.assert_close(attn(x, x, x, rotary, bias)[0], expected, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(attn(x, x, rotary, bias)[0], expected, atol=1e-5, rtol=1e-5)
 
 
 def test_type_embedding_reaches_value_only_when_asked() -> None:

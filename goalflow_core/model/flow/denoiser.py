@@ -10,7 +10,8 @@ The release's quirks are reproduced by default, each behind a named `DenoiserCon
 - `rotary_full_width`: rotary PE on the full D of q and k before the head split (so head h sees only frequencies
   [h Dh/2, (h+1) Dh/2)); it is applied after the 1/sqrt(Dh) scaling, which commutes with a rotation;
 - `type_embedding_on_value`: the type ("semantic position") embedding is added to q and k only;
-- time: SinusoidalPosEmb(t) -> MLP, concatenated to every token, then Linear(2D -> D) (`sigma_proj_layer`);
+- time: SinusoidalPosEmb(t) -> MLP, concatenated to every token, then Linear(2D -> D) (`sigma_proj_layer`; computed
+  as two half products, see `FlowDenoiser.forward`);
 - `force_dropout_zeroes_trajectory`: force dropout zeroes all 14 tokens, x_t included (MT:460-462);
 - goal dropout ("navi dropout") zeroes the goal token only and keeps its type embedding.
 """
@@ -66,13 +67,16 @@ class ConditionDropout(StrEnum):
 
 
 def attention_bias(num_tokens: int, mode: AttentionMaskMode, device: torch.device) -> torch.Tensor | None:
-    """(L, L) additive float bias, bool keep-mask, or None, for `scaled_dot_product_attention`."""
+    """(L, L) float bias added to the attention logits, or None.
+
+    ADD_ONE_FAR: 1.0 where |i - j| > 1 (the release's bool mask, added); BAND_ONLY: -inf there.
+    """
     idx = torch.arange(num_tokens, device=device)
     far = (idx[None, :] - idx[:, None]).abs() > 1  # (L, L)
     if mode is AttentionMaskMode.ADD_ONE_FAR:
         return far.float()
     if mode is AttentionMaskMode.BAND_ONLY:
-        return ~far
+        return torch.zeros(num_tokens, num_tokens, device=device).masked_fill(far, float("-inf"))
     return None
 
 
@@ -98,34 +102,35 @@ class CustomSelfAttention(nn.Module):
 
     def forward(
         self,
-        query: torch.Tensor,
-        key: torch.Tensor,
+        query_key: torch.Tensor,
         value: torch.Tensor,
         rotary: tuple[torch.Tensor, torch.Tensor],
-        mask: torch.Tensor | None,
+        bias: torch.Tensor | None,
     ) -> torch.Tensor:
-        """query/key/value: (B, L, D); rotary: cos/sin (L, D) -> (B, L, D)."""
-        B, L, D = query.shape
-        w_q, w_k, w_v = self.in_proj_weight.chunk(3)
-        b_q, b_k, b_v = self.in_proj_bias.chunk(3)
-        q = F.linear(query, w_q, b_q)  # (B, L, D)
-        k = F.linear(key, w_k, b_k)
-        v = F.linear(value, w_v, b_v)
+        """Self-attention with query = key = `query_key` (B, L, D), values from `value` (B, L, D).
+
+        rotary: cos/sin (L, D); bias: (L, L) additive float logits bias or None -> (B, L, D).
+        """
+        B, L, D = query_key.shape
+        H, Dh = self.num_heads, D // self.num_heads
+        qk = F.linear(query_key, self.in_proj_weight[: 2 * D], self.in_proj_bias[: 2 * D])  # (B, L, 2D)
+        q, k = qk.chunk(2, dim=-1)  # (B, L, D) each
+        v = F.linear(value, self.in_proj_weight[2 * D :], self.in_proj_bias[2 * D :])  # (B, L, D)
         cos, sin = rotary
         if self.rotary_full_width:
             q, k = apply_rotary(q, cos, sin), apply_rotary(k, cos, sin)
-        Dh = D // self.num_heads
-        q = q.view(B, L, self.num_heads, Dh).transpose(1, 2)  # (B, H, L, Dh)
-        k = k.view(B, L, self.num_heads, Dh).transpose(1, 2)
-        v = v.view(B, L, self.num_heads, Dh).transpose(1, 2)
+        q = q.reshape(B, L, H, Dh).transpose(1, 2).reshape(B * H, L, Dh)  # (BH, L, Dh)
+        k = k.reshape(B, L, H, Dh).transpose(1, 2).reshape(B * H, L, Dh)
+        v = v.reshape(B, L, H, Dh).transpose(1, 2).reshape(B * H, L, Dh)
         if not self.rotary_full_width:
             q, k = apply_rotary(q, cos[:, :Dh], sin[:, :Dh]), apply_rotary(k, cos[:, :Dh], sin[:, :Dh])
-        if mask is not None and mask.dtype != torch.bool:
-            mask = mask.to(q.dtype)
-        out = F.scaled_dot_product_attention(
-            q, k, v, attn_mask=mask, dropout_p=self.dropout if self.training else 0.0, scale=1.0 / math.sqrt(Dh)
-        )  # (B, H, L, Dh)
-        return self.out_proj(out.transpose(1, 2).reshape(B, L, D))  # (B, L, D)
+        # explicit softmax: for 14 tokens bmm beats the fused CPU kernels, and the release adds its bias here too
+        logits = torch.bmm(q, k.transpose(1, 2)) * (1.0 / math.sqrt(Dh))  # (BH, L, L)
+        if bias is not None:
+            logits = logits + bias.to(logits.dtype)
+        weights = F.dropout(torch.softmax(logits, dim=-1), self.dropout, self.training)
+        out = torch.bmm(weights, v).reshape(B, H, L, Dh).transpose(1, 2).reshape(B, L, D)  # (B, L, D)
+        return self.out_proj(out)
 
 
 class ParallelAttentionLayer(nn.Module):
@@ -153,7 +158,7 @@ class ParallelAttentionLayer(nn.Module):
         """seq, type_embedding: (B, L, D) -> (B, L, D)."""
         qk = seq + type_embedding
         value = qk if self.type_embedding_on_value else seq
-        seq = self.norm_1(seq + self.dropout_1(self.sa1(qk, qk, value, rotary, mask)))
+        seq = self.norm_1(seq + self.dropout_1(self.sa1(qk, value, rotary, mask)))
         return self.norm_122(seq + self.ffn_12(seq))
 
 
@@ -221,8 +226,11 @@ class FlowDenoiser(nn.Module):
         t = t.expand(B) if t.numel() == 1 else t  # (B,)
         time = self.sigma_encoder(t)  # (B, D)
         L = tokens.shape[1]
-        tokens = torch.cat((tokens, time[:, None].expand(B, L, self.d_model).to(tokens.dtype)), dim=-1)  # (B, L, 2D)
-        seq = self.sigma_proj_layer(tokens)  # (B, L, D)
+        # Linear(2D -> D) on cat(token, time) for every token = W_tok token + (W_time time + b): the time half is
+        # computed once per row instead of L times (same maths, summed in a different order)
+        w = self.sigma_proj_layer.weight
+        time_term = F.linear(time.to(tokens.dtype), w[:, self.d_model :], self.sigma_proj_layer.bias)  # (B, D)
+        seq = F.linear(tokens, w[:, : self.d_model]) + time_term[:, None]  # (B, L, D)
 
         rotary = self.trajectory_time_embeddings(torch.arange(L, device=device))  # cos/sin (L, D)
         mask = attention_bias(L, self.cfg.attention_mask, device)

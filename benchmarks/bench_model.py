@@ -1,0 +1,100 @@
+"""Latency of GoalFlowPlanner.encode / plan on the CPU (randomly initialised weights: timing only).
+
+Usage:
+    .venv/bin/python benchmarks/bench_model.py                 # demo table + official (2 runs each)
+    .venv/bin/python benchmarks/bench_model.py --official-runs 0   # demo only
+    .venv/bin/python benchmarks/bench_model.py --runs 20 --threads 1
+
+Demo: `plan` with 128 samples at T = 1, 5, 10, 20, shadow on and off, median of --runs; `encode` median of --runs.
+Official (D 1024, VoVNet-99 / ResNet-34, vocabulary 8192): encode and plan (T = 5, 128 samples, shadow on) for
+--official-runs runs each. Prints one table; all numbers are milliseconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from dataclasses import replace
+
+import torch
+
+from goalflow_core.model.config import GoalFlowConfig
+from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
+from goalflow_core.model.planner import GoalFlowPlanner
+from goalflow_core.model.types import ModelInputs
+from goalflow_core.model.vocabulary import synthetic_vocabulary
+
+
+def _planner(config: GoalFlowConfig) -> GoalFlowPlanner:
+    torch.manual_seed(0)
+    vocabulary = synthetic_vocabulary(config.goal.vocabulary_size)
+    return GoalFlowPlanner(config, GoalFlowTrajModel(config), vocabulary, GoalFlowNaviModel(config, vocabulary))
+
+
+def _inputs(config: GoalFlowConfig) -> ModelInputs:
+    gen = torch.Generator().manual_seed(0)
+    h, w = config.perception.camera_size
+    return ModelInputs(
+        torch.rand(1, 3, h, w, generator=gen), (torch.rand(1, 1, 256, 256, generator=gen) > 0.97).float(),
+        torch.tensor([[0.0, 1.0, 0.0, 0.0, 8.0, 0.0, 0.3, 0.0]]),
+    )
+
+
+def _median_ms(fn, runs: int, warmup: int = 2) -> tuple[float, float]:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - start) * 1e3)
+    return statistics.median(times), min(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=10, help="timed runs per demo row (median reported)")
+    parser.add_argument("--official-runs", type=int, default=2, help="timed runs per official row; 0 skips")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+
+    rows: list[tuple[str, str, float, float]] = []
+    demo = GoalFlowConfig.demo()
+    planner = _planner(demo)
+    inputs = _inputs(demo)
+    encoding = planner.encode(inputs)
+    med, best = _median_ms(lambda: planner.encode(inputs), args.runs)
+    rows.append(("demo", "encode (perception + goal scores, N=1024)", med, best))
+    for shadow in (False, True):
+        for steps in (1, 5, 10, 20):
+            params = replace(demo.plan, steps=steps, samples=128, shadow=shadow)
+            med, best = _median_ms(lambda p=params: planner.plan(encoding, p), args.runs)
+            rows.append(("demo", f"plan T={steps:<2d} M=128 shadow={'on ' if shadow else 'off'}", med, best))
+
+    if args.official_runs > 0:
+        official = GoalFlowConfig.official()
+        start = time.perf_counter()
+        planner = _planner(official)
+        build_ms = (time.perf_counter() - start) * 1e3
+        rows.append(("official", "build both models (random init)", build_ms, build_ms))
+        inputs = _inputs(official)
+        encoding = planner.encode(inputs)
+        med, best = _median_ms(lambda: planner.encode(inputs), args.official_runs, warmup=0)
+        rows.append(("official", "encode (perception + goal scores, N=8192)", med, best))
+        params = replace(official.plan, steps=5, samples=128, shadow=True)
+        med, best = _median_ms(lambda: planner.plan(encoding, params), args.official_runs, warmup=0)
+        rows.append(("official", "plan T=5  M=128 shadow=on ", med, best))
+
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, CPU float32, load average {load:.2f}")
+    print(f"{'config':<9} {'stage':<46} {'median ms':>10} {'min ms':>9}")
+    for config_name, stage, med, best in rows:
+        print(f"{config_name:<9} {stage:<46} {med:>10.1f} {best:>9.1f}")
+
+
+if __name__ == "__main__":
+    main()
