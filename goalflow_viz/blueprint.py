@@ -65,7 +65,7 @@ def _bev_cell() -> rrb.Spatial3DView:
         origin=paths.WORLD,
         contents=[f"+ {paths.MAP}/**", f"+ {paths.AGENTS}/**", paths.EGO_BOX, paths.LIDAR, paths.score_map("final"),
                   paths.PLAN_SAMPLES, paths.PLAN_OUTPUT, paths.EGO_HUMAN_FUTURE, paths.GOAL_SELECTED],
-        eye_controls=rrb.EyeControls3D(position=(12.0, 0.0, 75.0), look_target=(12.0, 0.0, 0.0), eye_up=(1, 0, 0)),
+        eye_controls=rrb.EyeControls3D(position=(12.0, 0.0, 55.0), look_target=(12.0, 0.0, 0.0), eye_up=(1, 0, 0)),
         background=(20, 20, 25),
         line_grid=rrb.LineGrid3D(visible=False),
     )
@@ -120,11 +120,14 @@ def _bev_features_tab() -> rrb.Horizontal:
     )
 
 
-def build_blueprint(camera_names: Sequence[str] = CAMERA_NAMES) -> rrb.Blueprint:
-    """The default layout: large 3D/BEV + score/BEV tabs on the left; camera grid and summary on the right."""
+def build_blueprint(camera_names: Sequence[str] = CAMERA_NAMES, active_tab: int = 0) -> rrb.Blueprint:
+    """The default layout: large 3D/BEV + score/BEV tabs on the left; camera grid and summary on the right.
+
+    `active_tab` picks the left tab shown first: 0 scene, 1-3 the final/distance/DAC score maps, 4 BEV features.
+    """
     left = rrb.Tabs(
         _main_view(), *(_score_tab(kind) for kind in ("final", "distance", "dac")), _bev_features_tab(),
-        active_tab=0,
+        active_tab=active_tab,
     )
     right = rrb.Vertical(
         camera_grid(camera_names),
@@ -137,7 +140,7 @@ def build_blueprint(camera_names: Sequence[str] = CAMERA_NAMES) -> rrb.Blueprint
     )
     return rrb.Blueprint(
         rrb.Horizontal(left, right, column_shares=[3, 2]),
-        rrb.TimePanel(timeline=paths.TIMELINE_FRAME, play_state="paused"),
+        rrb.TimePanel(timeline=paths.TIMELINE_FRAME, play_state="paused", state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         collapse_panels=False,

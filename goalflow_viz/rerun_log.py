@@ -256,7 +256,7 @@ def log_lidar(
     else:
         colours = colormaps.apply_colormap(points[:, 2], "turbo", *LIDAR_HEIGHT_RANGE)
     set_frame_time(rec, frame_index, timestamp_us)
-    rec.log(paths.LIDAR, rr.Points3D(points[:, :3], colors=colours, radii=rr.Radius.ui_points(1.5)))
+    rec.log(paths.LIDAR, rr.Points3D(points[:, :3], colors=colours, radii=rr.Radius.ui_points(1.0)))
 
 
 def log_lidar_histogram(rec: rr.RecordingStream, histogram: np.ndarray, frame_index: int, timestamp_us: int) -> None:
@@ -289,7 +289,7 @@ def log_map(rec: rr.RecordingStream, patch: MapPatch | None) -> None:
     route = [p for fid, geom in (*patch.roadblocks.items(), *patch.roadblock_connectors.items())
              if fid in route_ids for p in polygons_of(geom)]
     if route:
-        rec.log(paths.MAP_ROUTE, _mesh(triangulate(route, 0.01), (70, 95, 160, 255)),
+        rec.log(paths.MAP_ROUTE, _mesh(triangulate(route, 0.01), (80, 92, 125, 255)),
                 rr.LineStrips3D(outlines(route, MAP_LINE_Z + 0.01), colors=[(90, 160, 255)],
                                 radii=rr.Radius.ui_points(2.0)), static=True)
 
@@ -304,6 +304,7 @@ def log_agents(rec: rr.RecordingStream, scene: Scene) -> None:
         rec.log(paths.AGENT_BOXES, rr.Boxes3D(
             centers=boxes[:, 0:3], half_sizes=boxes[:, 3:6] / 2, quaternions=yaw_quaternions(boxes[:, 6]),
             class_ids=np.array([class_index.get(str(n), len(AGENT_CLASSES) - 1) for n in ann.names], np.uint16),
+            show_labels=False,
         ))
     tracks: dict[str, list[np.ndarray]] = {}
     current_tokens = set(scene.current_frame.annotations.track_tokens)

@@ -43,6 +43,8 @@ def saved(small_split, tmp_path_factory):
     ])
     try:
         cli.main()
+    except SystemExit as exc:
+        assert not exc.code
     finally:
         monkeypatch.undo()
     return Recording(out), out
