@@ -37,6 +37,11 @@ class ViewerMode(StrEnum):
     SPAWN = "spawn"
 
 
+class LidarColour(StrEnum):
+    HEIGHT = "height"
+    INTENSITY = "intensity"
+
+
 # ---------------------------------------------------------------------------------------------------- pure helpers
 
 
@@ -133,6 +138,7 @@ class SceneOptions:
     grpc_port: int
     denoise_steps: bool
     metrics: bool
+    lidar_colour: str = "height"
 
 
 def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path | None:
@@ -167,7 +173,8 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     token = scene_session.scene.token
     if options.mode is ViewerMode.SAVE:
         assert options.save is not None
-        path = record.write_scene_recording(scene_session, params, options.save, command_line, options.metrics)
+        path = record.write_scene_recording(scene_session, params, options.save, command_line, options.metrics,
+                                            lidar_colour=options.lidar_colour)
         echo(f"scene {token}: wrote {path} ({path.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - start:.1f} s"
              f"; open it with `rerun {path}`")
         return path
@@ -184,12 +191,13 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     else:
         rr.spawn(port=options.grpc_port, connect=False, executable_path=rerun_executable(), recording=rec)
         rec.connect_grpc(f"rerun+http://127.0.0.1:{options.grpc_port}/proxy")
-    result = session.log_scene(rec, scene_session, params, command_line, options.metrics)
+    result = session.log_scene(rec, scene_session, params, command_line, options.metrics,
+                               lidar_colour=options.lidar_colour)
     rec.flush()
     saved = None
     if options.save is not None:  # the same recording (id and plan) as the viewer got, written as a finished file
         saved = record.write_scene_recording(scene_session, params, options.save, command_line, options.metrics,
-                                             result, rec.get_recording_id())
+                                             result, rec.get_recording_id(), options.lidar_colour)
         echo(f"wrote {saved}")
     echo(f"scene {token}: logged in {time.perf_counter() - start:.1f} s")
     if url is None:
@@ -240,6 +248,8 @@ def register(app: typer.Typer) -> None:
         grpc_port: Annotated[int, typer.Option(help="gRPC port for --serve / --spawn.")] = DEFAULT_GRPC_PORT,
         denoise_steps: Annotated[bool, typer.Option(help="Log every x_t on a denoise_step timeline.")] = True,
         metrics: Annotated[bool, typer.Option(help="Score every trajectory (needs a map).")] = True,
+        lidar_colour: Annotated[LidarColour, typer.Option(help="Colour the LiDAR cloud by height or intensity.")]
+        = LidarColour.HEIGHT,
     ) -> None:
         """Stream everything GoalFlow saw and decided for one scene to Rerun (and/or save an .rrd)."""
         goal_xy = parse_goal(goal)
@@ -255,6 +265,6 @@ def register(app: typer.Typer) -> None:
             navi_checkpoint=navi_checkpoint, vocabulary=vocabulary, sigma=sigma, steps=steps, samples=samples,
             seed=seed, goal=goal_xy, goal_source=goal_source, save=save, mode=mode,
             connect_url=connect or DEFAULT_CONNECT_URL, web_port=web_port, grpc_port=grpc_port,
-            denoise_steps=denoise_steps, metrics=metrics,
+            denoise_steps=denoise_steps, metrics=metrics, lidar_colour=lidar_colour.value,
         )
         run_scene(options, "goalflow-viz " + shlex.join(sys.argv[1:]))

@@ -45,11 +45,11 @@ def atomic_rrd(path: Path, recording_id: str | None = None) -> Iterator[rr.Recor
 
 def write_scene_recording(
     session: SceneSession, params: PlanParams, path: Path, command_line: str = "", with_metrics: bool = True,
-    result: PlanResult | None = None, recording_id: str | None = None,
+    result: PlanResult | None = None, recording_id: str | None = None, lidar_colour: str = "height",
 ) -> Path:
     """Log one scene to `path` (temp file + rename) and return it; `result` reuses a plan already made."""
     with atomic_rrd(path, recording_id) as rec:
-        log_scene(rec, session, params, command_line, with_metrics, result)
+        log_scene(rec, session, params, command_line, with_metrics, result, lidar_colour)
     return Path(path)
 
 

@@ -295,9 +295,12 @@ def recording_name(session: SceneSession, params: PlanParams) -> str:
 
 def log_scene(
     rec: rr.RecordingStream, session: SceneSession, params: PlanParams, command_line: str = "",
-    with_metrics: bool = True, result: PlanResult | None = None,
+    with_metrics: bool = True, result: PlanResult | None = None, lidar_colour: str = "height",
 ) -> PlanResult:
-    """Encode (once), plan with `params` (unless `result` is given) and stream everything to `rec`."""
+    """Encode (once), plan with `params` (unless `result` is given) and stream everything to `rec`.
+
+    `lidar_colour`: "height" or "intensity".
+    """
     scene = session.scene
     frame_index, timestamp_us = rerun_log.snapshot_time(scene)
     sensors, encoding = session.sensors, session.encoding
@@ -319,7 +322,7 @@ def log_scene(
     rerun_log.log_ego(rec, scene)
     rerun_log.log_cameras(rec, scene.current_frame.cameras, sensors.jpegs, frame_index, timestamp_us)
     if sensors.lidar is not None:
-        rerun_log.log_lidar(rec, sensors.lidar, frame_index, timestamp_us)
+        rerun_log.log_lidar(rec, sensors.lidar, frame_index, timestamp_us, lidar_colour)
         rerun_log.log_lidar_histogram(rec, session.lidar_histogram, frame_index, timestamp_us)
     rerun_log.log_map(rec, session.map_patch)
     rerun_log.log_agents(rec, scene)

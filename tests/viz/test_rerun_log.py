@@ -148,3 +148,31 @@ def test_jpeg_size_reads_the_header(tmp_path):
     assert rerun_log.jpeg_size(path.read_bytes()) == sf.IMAGE_SIZE
     with pytest.raises(ValueError):
         rerun_log.jpeg_size(b"not a jpeg")
+
+
+def test_lidar_can_be_coloured_by_intensity(tmp_path):
+    points = np.zeros((3, 6), dtype=np.float32)
+    points[:, 2] = [0.0, 1.0, 2.0]
+    points[:, 3] = [0.0, 50.0, 100.0]
+    rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="lidar-colours")
+    stream = rec.binary_stream()
+    rerun_log.log_lidar(rec, points, 0, 0, colour_by="intensity")
+    colours = sf.Recording(stream.read(), tmp_path).last(paths.LIDAR, "Points3D:colors")
+    rng = colormaps.value_range(points[:, 3], 1.0, 99.0)
+    expected = colormaps.apply_colormap(points[:, 3], "viridis", rng.low, rng.high)
+    assert colours == [int.from_bytes(bytes([*c, 255]), "big") for c in expected]
+
+
+def test_colour_maps_bars_and_pca():
+    assert colormaps.colormap_unit(np.array([0.0, 1.0]), "viridis").tolist() == [[68, 1, 84], [253, 231, 37]]
+    bar = colormaps.colorbar_image("coolwarm", height=10, width=3)
+    assert bar.shape == (10, 3, 3) and bar[0, 0].tolist() == [180, 4, 38] and bar[-1, 0].tolist() == [59, 76, 192]
+    rng = colormaps.value_range(np.array([-100.0, 0.0, 1.0, 2.0, 3.0]), lower_percentile=25.0)
+    assert (rng.low, rng.high, rng.data_min) == (0.0, 3.0, -100.0)
+    assert "clipped" in colormaps.legend_markdown("x", "coolwarm", rng, "m")
+    # a feature varying along one direction only: the first component carries it, the others are flat (0)
+    feature = np.zeros((4, 2, 3))
+    feature[0] = np.arange(6).reshape(2, 3)
+    image = colormaps.pca_false_colour(feature)
+    assert image.shape == (2, 3, 3) and sorted(image[..., 0].ravel().tolist()) in ([0, 51, 102, 153, 204, 255],)
+    assert not image[..., 1].any() and not image[..., 2].any()
