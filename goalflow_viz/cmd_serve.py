@@ -10,7 +10,7 @@ given one or the next free one (0 = any free port); both URLs are printed. Ctrl-
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Annotated
 
@@ -24,9 +24,13 @@ DEFAULT_WEB_PORT = 9090
 def serve_split(
     *, token: str | None, data_root: Path | None, maps_root: Path | None, split: str | None, checkpoint: str,
     navi_checkpoint: Path | None, vocabulary: Path | None, host: str, port: int, grpc_port: int, web_port: int,
-    metrics: bool, echo: Callable[..., None] = typer.echo,
+    metrics: bool, initial_changes: Mapping[str, object] | None = None, echo: Callable[..., None] = typer.echo,
 ) -> None:
-    """Load the planner and the split, then serve the interactive session until Ctrl-C."""
+    """Load the planner and the split, then serve the interactive session until Ctrl-C.
+
+    `initial_changes` (PlanParams field -> value, e.g. from `scene` flags) set where the widgets start; "reset to
+    checkpoint defaults" still returns to the checkpoint's own parameters.
+    """
     from goalflow_core.data.openscene import resolve_data_root
     from goalflow_viz import session
     from goalflow_viz.data_source import open_dataset
@@ -39,8 +43,9 @@ def serve_split(
     dataset = open_dataset(data_root, split, maps_root, None)
     echo(f"{len(dataset)} scenes from {session.describe_dataset(dataset, is_demo)}; planner {model.checkpoint} "
          f"({model.config_name})")
+    initial = model.planner.with_defaults(**initial_changes) if initial_changes else None
     serve_interactive(
-        dataset, model, initial_token=token,
+        dataset, model, initial_token=token, initial_params=initial,
         config=ServeConfig(host=host, viser_port=port, grpc_port=grpc_port, web_port=web_port),
         metrics_fn=None if metrics else (lambda _session, _result: None),
         data_description=session.describe_dataset(dataset, is_demo), echo=echo,

@@ -144,7 +144,8 @@ class InteractiveSession:
             `plan(encoding, params)` per re-plan.
         recording_for: the Rerun recording of a token (called once per token, on the worker thread).
         initial_token: the first scene (default: the source's first token).
-        defaults: the checkpoint's plan parameters (reset target); default `PlanParams()`.
+        defaults: the checkpoint's plan parameters (the reset target); default: the planner config's `plan`.
+        initial_params: what the widgets start at (e.g. from command-line flags); default `defaults`.
         scene_logger: logs a newly encoded scene's context into its recording (once per token).
         metrics_fn: the output trajectory's metrics (None while no metrics exist for the scene); None: off.
         data_description: where the scenes come from, for the summary (default: from the source).
@@ -153,6 +154,7 @@ class InteractiveSession:
     def __init__(
         self, server: viser.ViserServer, source: SceneSource, planner: ScenePlanner | LoadedPlanner,
         recording_for: RecordingFactory, *, initial_token: str | None = None, defaults: PlanParams | None = None,
+        initial_params: PlanParams | None = None,
         scene_logger: SceneLogger = log_scene_context, metrics_fn: MetricsFn | None = None,
         data_description: str | None = None,
     ) -> None:
@@ -187,7 +189,7 @@ class InteractiveSession:
         self.status = StatusPanel(server)
         self.messages = MessageBoard(server)
         self.navigator = SceneNavigator(server, self.gate, self.messages, tokens, token)
-        self.plan_controls = PlanControls(server, self.gate, self.messages, self.defaults)
+        self.plan_controls = PlanControls(server, self.gate, self.messages, initial_params or self.defaults)
         self.actions = ActionButtons(server, self.gate, self.plan_controls, self.defaults, self._request_save)
         self.preview = PreviewManager(server)
         self.worker: ReplanWorker[ReplanRequest] = ReplanWorker(self._handle, on_error=self._on_worker_error)

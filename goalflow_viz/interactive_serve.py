@@ -96,7 +96,7 @@ def grpc_recording_factory(grpc_uri: str) -> RecordingFactory:
 
 def serve_interactive(
     source: SceneSource, planner: ScenePlanner | LoadedPlanner, *, initial_token: str | None = None,
-    config: ServeConfig | None = None, defaults: PlanParams | None = None,
+    config: ServeConfig | None = None, defaults: PlanParams | None = None, initial_params: PlanParams | None = None,
     recording_for: RecordingFactory | None = None, scene_logger: SceneLogger = log_scene_context,
     metrics_fn: MetricsFn | None = None, data_description: str | None = None,
     echo: Callable[[str], None] = print, stop: threading.Event | None = None,
@@ -118,6 +118,7 @@ def serve_interactive(
             recording_for = grpc_recording_factory(running.grpc_uri)
         session = InteractiveSession(
             running.viser_server, source, planner, recording_for, initial_token=initial_token, defaults=defaults,
+            initial_params=initial_params,
             scene_logger=scene_logger, metrics_fn=metrics_fn, data_description=data_description,
         ).start()
         echo(f"Viser controls: {running.viser_url}")

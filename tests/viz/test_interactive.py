@@ -308,6 +308,25 @@ def test_worker_never_plans_concurrently_under_a_browser_burst(tmp_path: Path) -
         server.stop()
 
 
+def test_initial_params_start_the_page_and_reset_returns_to_the_checkpoint(tmp_path: Path) -> None:
+    defaults = PlanParams(samples=16, steps=4)
+    initial = PlanParams(samples=16, steps=4, sigma=0.35, seed=9, shadow=False)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    app = InteractiveSession(server, DictSource(tmp_path / "scenes"), TinyPlanner(), MemoryRecordings(tmp_path),
+                             defaults=defaults, initial_params=initial).start()
+    try:
+        assert app.wait_idle(30)
+        first = app.history[0].params
+        assert (first.sigma, first.seed, first.shadow) == (0.35, 9, False)
+        app.actions.reset_button.value = True
+        assert app.wait_idle(30) and len(app.history) == 2
+        reset = app.history[-1].params
+        assert (reset.sigma, reset.seed, reset.shadow, reset.samples) == (0.1, 0, True, 16)
+    finally:
+        app.close()
+        server.stop()
+
+
 class _SourceWithABrokenScene(DictSource):
     def load_scene(self, token: str):  # noqa: ANN201
         if token == self.tokens()[1]:
