@@ -5,7 +5,9 @@ shipped demo checkpoint, else random demo weights, which cost the same), a Rerun
 server sink, and the scene's metrics. Each run moves the sigma slider to a new value (the callback runs as a
 browser's would, then the worker plans) and waits for the page update. Figures per stage: queue (slider -> worker),
 plan (the planner call; its own flow / shadow flow / selection timings beside it), metrics, Rerun logging, Viser
-update, and total (slider -> page updated; the Rerun log is complete before the Viser update starts).
+update, and total (slider -> page updated; the Rerun log is complete before the Viser update starts). `cpu` is the
+process CPU time of one re-plan over all threads (torch's included): on a shared, loaded machine wall times grow
+with the other jobs, CPU time much less; on an idle 2-core machine the wall time is at least cpu / 2.
 
     .venv/bin/python benchmarks/bench_replan.py --runs 40                 # demo world (or --data-root DIR)
     .venv/bin/python benchmarks/bench_replan.py --runs 40 --no-metrics    # without the PDM metrics stage
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -32,7 +35,8 @@ from goalflow_viz import paths, session  # noqa: E402
 from goalflow_viz.data_source import open_dataset  # noqa: E402
 from goalflow_viz.interactive import InteractiveSession  # noqa: E402
 
-STAGES = ("queue", "plan", "plan/flow", "plan/shadow_flow", "selection", "metrics", "rerun", "viser", "total")
+STAGES = ("queue", "plan", "plan/flow", "plan/shadow_flow", "selection", "metrics", "rerun", "viser", "total",
+          "cpu")
 
 
 def open_scenes(data_root: str | None, maps_root: str | None) -> object:
@@ -95,6 +99,7 @@ def main() -> None:
         if value == sigma.value:
             value = round(value + 0.005, 3)
         before = len(app.history)
+        cpu_start = time.process_time()
         if client is not None:
             client.set_value("noise sigma", value)
             while len(app.history) == before:
@@ -102,10 +107,12 @@ def main() -> None:
         else:
             sigma.value = value
         assert app.wait_idle(120)
+        cpu_ms = (time.process_time() - cpu_start) * 1e3
         record = app.history[-1]
         assert record.params.sigma == value and len(app.history) == before + 1
         if run >= args.warmup:
             row = dict(record.latency_ms)
+            row["cpu"] = cpu_ms
             for name in ("flow", "shadow_flow"):
                 if name in record.result.timings_ms:
                     row[f"plan/{name}"] = record.result.timings_ms[name]
@@ -121,6 +128,8 @@ def main() -> None:
     print(f"re-plan latency over {len(records)} runs: samples {params.samples}, T {params.steps}, "
           f"shadow {params.shadow}, metrics {'off' if args.no_metrics else 'on'}, torch threads "
           f"{torch.get_num_threads()}, planner {model.checkpoint}, via {'websocket' if client else 'handle.value'}")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"machine: {os.cpu_count()} CPUs, load average {load:.1f} at the end")
     print(f"{'stage':<18}{'median ms':>12}{'p90 ms':>12}")
     for stage, row in table.items():
         print(f"{stage:<18}{row['median']:>12.1f}{row['p90']:>12.1f}")
