@@ -84,7 +84,10 @@ class SceneEncoding:
         env_token: (D,) float32 F_env, the first query of the perception decoder (trajectory query).
         goal_scores: per-vocabulary scores, or None when no goal model is loaded.
         ground_truth_goal: (3,) float32 human pose at 4 s, or None (test splits have no future).
-        timings_ms: stage name -> milliseconds.
+        timings_ms: stage name -> milliseconds (features, perception, goal_scores, total).
+
+    The two torch fields live on the planner's device and were made under `torch.inference_mode()`: use them for
+    `plan`, not for training.
     """
 
     token: str
@@ -148,7 +151,7 @@ class PlanResult:
         denoise_steps: (S+1, M, 8, 3) float32 decoded x_t at each step (x_0 first), or None.
         time_grid: (S+1,) float32 the shifted schedule tau_0..tau_S.
         params: the parameters that produced this result.
-        timings_ms: stage name -> milliseconds.
+        timings_ms: stage name -> milliseconds (goal, flow, score, shadow_flow when run, total).
     """
 
     samples: np.ndarray

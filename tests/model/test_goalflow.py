@@ -192,3 +192,23 @@ def test_flat_children_are_shared_and_flow_loss_trains(demo_planner) -> None:
     loss.backward()
     assert float(loss.detach()) > 0 and model.decoder_mlp[2].weight.grad is not None
     assert torch.count_nonzero(sample.x_0[:, 0]) == 0 and sample.x_1.shape == (2, 12, 30)
+
+
+def test_encode_a_scene_on_disk_takes_token_and_ground_truth_goal(demo_planner, tmp_path) -> None:
+    from goalflow_core.data.pcd import write_binary_pcd
+    from goalflow_core.data.types import Lidar
+    from tests.model.feature_scenes import cameras, straight_scene
+
+    colours = {"CAM_L0": (200, 30, 90), "CAM_F0": (10, 120, 250), "CAM_R0": (51, 102, 153)}
+    points = np.zeros((3, 6), np.float32)
+    points[:, :3] = [(10.0, -5.0, 0.5), (12.0, 3.0, 1.0), (4.0, 0.0, 0.1)]
+    pcd = write_binary_pcd(tmp_path / "sweep.pcd", points)
+    scene = straight_scene(
+        step_m=2.0, current_cameras=cameras(tmp_path, colours, 320, 180),
+        current_lidar=Lidar(path=pcd, ego_from_lidar=np.eye(4)),
+    )
+    enc = demo_planner.encode(scene)
+    assert enc.token == scene.token and "features" in enc.timings_ms
+    np.testing.assert_allclose(enc.ground_truth_goal, [16.0, 0.0, 0.0], atol=1e-5)  # future pose 7 = 4 s = 8 x 2 m
+    result = demo_planner.plan(enc, replace(demo_planner.config.plan, samples=4, goal_source=GoalSource.GROUND_TRUTH))
+    np.testing.assert_allclose(result.goal_xy, [16.0, 0.0], atol=1e-5)
