@@ -4,7 +4,7 @@ Data flow (one way): a widget changes -> `RequestGate` -> `ReplanWorker.submit(R
 on the worker thread: load + `encode` only when the token changed, then `plan`, Rerun logging on the `replan`
 timeline, and the Viser preview/status update. A slider move therefore re-enters at `plan`, never at the reader.
 
-Each scene gets its own Rerun recording (recording id = token, one shared application id and blueprint), made by
+Each scene gets its own Rerun recording (one per token, one shared application id and blueprint), made by
 `recording_for(token)`, so a scene switch never mixes static map data of two scenes and every scene keeps its own
 `replan` history. `interactive_serve.serve_interactive` adds the servers (Viser and Rerun's gRPC + web viewer on free
 ports, both URLs printed, Ctrl-C stops everything).
