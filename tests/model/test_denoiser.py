@@ -16,6 +16,7 @@ from goalflow_core.model.flow.denoiser import (
     DenoiserConfig,
     FlowDenoiser,
     ParallelAttentionLayer,
+    TimeConditioning,
     attention_bias,
 )
 
@@ -127,3 +128,20 @@ def test_release_key_names_and_shapes() -> None:
 def test_bad_shapes_raise() -> None:
     with pytest.raises(ValueError, match="denoiser got"):
         _denoiser()(torch.zeros(2, 11, 30), torch.tensor(0.0), torch.zeros(2, 2, D))
+
+
+def test_alternative_time_conditioning_and_goal_type_dropout_flags() -> None:
+    x, c = _inputs(4)
+    t = torch.tensor(0.5)
+    added = _denoiser(replace(CFG, time_conditioning=TimeConditioning.ADD))
+    with torch.no_grad():
+        v = added(x, t, c)
+        added.sigma_proj_layer.weight.mul_(3.0)  # unused in ADD mode
+        torch.testing.assert_close(added(x, t, c), v)
+        release = _denoiser()
+        release.sigma_proj_layer.weight.mul_(3.0)
+        assert not torch.allclose(release(x, t, c), _denoiser()(x, t, c))
+        hide_type = _denoiser(replace(CFG, goal_dropout_zeroes_type_embedding=True))
+        keep_type = _denoiser()
+        assert not torch.allclose(hide_type(x, t, c, ConditionDropout.GOAL), keep_type(x, t, c, ConditionDropout.GOAL))
+        torch.testing.assert_close(hide_type(x, t, c), keep_type(x, t, c))  # same weights, no dropout: identical

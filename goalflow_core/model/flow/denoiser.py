@@ -10,10 +10,12 @@ The release's quirks are reproduced by default, each behind a named `DenoiserCon
 - `rotary_full_width`: rotary PE on the full D of q and k before the head split (so head h sees only frequencies
   [h Dh/2, (h+1) Dh/2)); it is applied after the 1/sqrt(Dh) scaling, which commutes with a rotation;
 - `type_embedding_on_value`: the type ("semantic position") embedding is added to q and k only;
-- time: SinusoidalPosEmb(t) -> MLP, concatenated to every token, then Linear(2D -> D) (`sigma_proj_layer`; computed
-  as two half products, see `FlowDenoiser.forward`);
+- time: SinusoidalPosEmb(t) on t in [0, 1] -> MLP, concatenated to every token, then Linear(2D -> D)
+  (`sigma_proj_layer`; computed as two half products, see `FlowDenoiser.forward`);
 - `force_dropout_zeroes_trajectory`: force dropout zeroes all 14 tokens, x_t included (MT:460-462);
-- goal dropout ("navi dropout") zeroes the goal token only and keeps its type embedding.
+- `goal_dropout_zeroes_type_embedding`: goal dropout ("navi dropout") zeroes the goal token only and keeps its type
+  embedding;
+- `time_conditioning`: concatenate-then-project (release) or add.
 """
 
 from __future__ import annotations
@@ -44,6 +46,13 @@ class AttentionMaskMode(StrEnum):
     NONE = "none"
 
 
+class TimeConditioning(StrEnum):
+    """How the time embedding enters the tokens."""
+
+    CONCAT_PROJECT = "concat_project"  # release: cat(token, time) -> sigma_proj_layer Linear(2D -> D)
+    ADD = "add"  # common alternative: token + time (sigma_proj_layer unused but kept for the keys)
+
+
 @dataclass(frozen=True)
 class DenoiserConfig:
     """The velocity network's shape and quirk switches (defaults = release, except the width given separately)."""
@@ -56,6 +65,8 @@ class DenoiserConfig:
     rotary_full_width: bool = True  # False: rotary per head on Dh (standard RoPE)
     type_embedding_on_value: bool = False
     force_dropout_zeroes_trajectory: bool = True  # False: force dropout zeroes the 2 condition tokens only
+    goal_dropout_zeroes_type_embedding: bool = False  # True: goal dropout also hides the goal token's type embedding
+    time_conditioning: TimeConditioning = TimeConditioning.CONCAT_PROJECT
 
 
 class ConditionDropout(StrEnum):
@@ -221,6 +232,10 @@ class FlowDenoiser(nn.Module):
             [SCENE_TYPE_ID, GOAL_TYPE_ID] + [TRAJECTORY_TYPE_ID] * NUM_TRAJECTORY_TOKENS, device=device
         )
         type_embedding = self.type_embedding(type_ids)[None].expand(B, -1, -1)  # (B, 14, D)
+        if dropout is ConditionDropout.GOAL and self.cfg.goal_dropout_zeroes_type_embedding:
+            keep = torch.ones(type_ids.shape[0], 1, device=device)
+            keep[1] = 0.0
+            type_embedding = type_embedding * keep  # (B, 14, D), goal row zeroed
 
         t = t.reshape(-1).float()
         t = t.expand(B) if t.numel() == 1 else t  # (B,)
@@ -228,9 +243,12 @@ class FlowDenoiser(nn.Module):
         L = tokens.shape[1]
         # Linear(2D -> D) on cat(token, time) for every token = W_tok token + (W_time time + b): the time half is
         # computed once per row instead of L times (same maths, summed in a different order)
-        w = self.sigma_proj_layer.weight
-        time_term = F.linear(time.to(tokens.dtype), w[:, self.d_model :], self.sigma_proj_layer.bias)  # (B, D)
-        seq = F.linear(tokens, w[:, : self.d_model]) + time_term[:, None]  # (B, L, D)
+        if self.cfg.time_conditioning is TimeConditioning.ADD:
+            seq = tokens + time.to(tokens.dtype)[:, None]  # (B, L, D)
+        else:
+            w = self.sigma_proj_layer.weight
+            time_term = F.linear(time.to(tokens.dtype), w[:, self.d_model :], self.sigma_proj_layer.bias)  # (B, D)
+            seq = F.linear(tokens, w[:, : self.d_model]) + time_term[:, None]  # (B, L, D)
 
         rotary = self.trajectory_time_embeddings(torch.arange(L, device=device))  # cos/sin (L, D)
         mask = attention_bias(L, self.cfg.attention_mask, device)
