@@ -45,13 +45,16 @@ _HIDDEN = rrb.EntityBehavior(visible=False)
 _TITLES = {"final": "Goal: final score", "distance": "Goal: distance score", "dac": "Goal: DAC score"}
 
 
-def _main_view() -> rrb.Spatial3DView:
-    hidden_scores = {paths.score_map(kind): _HIDDEN for kind in paths.SCORE_MAPS if kind != "final"}
+def _main_view(samples_by_outcome: bool) -> rrb.Spatial3DView:
+    hidden = {paths.score_map(kind): _HIDDEN for kind in paths.SCORE_MAPS if kind != "final"}
+    hidden.update({paths.PLAN_SHADOW_SAMPLES: _HIDDEN, paths.EGO_TRACK_BOX: _HIDDEN})
+    if samples_by_outcome:  # the outcome groups cover every sample, coloured; the plain batch is one toggle away
+        hidden[paths.PLAN_SAMPLES] = _HIDDEN
     return rrb.Spatial3DView(
         name="Scene 3D / BEV",
         origin=paths.WORLD,
         contents=[f"+ {paths.WORLD}/**", f"- {paths.CAMERAS}/**", f"- {paths.PLAN_DENOISE}"],
-        overrides={**hidden_scores, paths.PLAN_SHADOW_SAMPLES: _HIDDEN, paths.EGO_TRACK_BOX: _HIDDEN},
+        overrides=hidden,
         eye_controls=rrb.EyeControls3D(position=(-22.0, 0.0, 28.0), look_target=(14.0, 0.0, 0.0), eye_up=(0, 0, 1)),
         background=(20, 20, 25),
         line_grid=rrb.LineGrid3D(visible=False),
@@ -120,13 +123,18 @@ def _bev_features_tab() -> rrb.Horizontal:
     )
 
 
-def build_blueprint(camera_names: Sequence[str] = CAMERA_NAMES, active_tab: int = 0) -> rrb.Blueprint:
+def build_blueprint(
+    camera_names: Sequence[str] = CAMERA_NAMES, active_tab: int = 0, samples_by_outcome: bool = False
+) -> rrb.Blueprint:
     """The default layout: large 3D/BEV + score/BEV tabs on the left; camera grid and summary on the right.
 
     `active_tab` picks the left tab shown first: 0 scene, 1-3 the final/distance/DAC score maps, 4 BEV features.
+    `samples_by_outcome`: the recording has per-outcome sample groups, shown instead of the plain sample batch.
     """
     left = rrb.Tabs(
-        _main_view(), *(_score_tab(kind) for kind in ("final", "distance", "dac")), _bev_features_tab(),
+        _main_view(samples_by_outcome),
+        *(_score_tab(kind) for kind in ("final", "distance", "dac")),
+        _bev_features_tab(),
         active_tab=active_tab,
     )
     right = rrb.Vertical(
@@ -147,6 +155,9 @@ def build_blueprint(camera_names: Sequence[str] = CAMERA_NAMES, active_tab: int 
     )
 
 
-def send_blueprint(rec: rr.RecordingStream, camera_names: Sequence[str] = CAMERA_NAMES) -> None:
+def send_blueprint(
+    rec: rr.RecordingStream, camera_names: Sequence[str] = CAMERA_NAMES, samples_by_outcome: bool = False
+) -> None:
     """Send the default blueprint without discarding a layout the user already arranged."""
-    rec.send_blueprint(build_blueprint(camera_names), make_active=False, make_default=True)
+    rec.send_blueprint(build_blueprint(camera_names, samples_by_outcome=samples_by_outcome), make_active=False,
+                       make_default=True)

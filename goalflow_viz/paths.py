@@ -30,6 +30,8 @@ z up, metres; `ViewCoordinates.RIGHT_HAND_Z_UP`). Nothing else in the package sp
 /world/plan/shadow_samples              the goal-free samples the shadow averages
 /world/plan/output                      what the planner outputs (chosen or shadow), labelled with why
 /world/plan/denoise                     x_t of every sample at each flow step (`denoise_step` timeline)
+/world/plan/by_outcome/<outcome>        the samples grouped by PDM outcome (safe, collision, off_road,
+                                        other_failure), per-sample sub-metrics attached (when metrics exist)
 /model_input/lidar_histogram            the LiDAR histogram the model saw (image, forward up)
 /bev/feature                            F_bev as a (C, H, W) tensor
 /bev/pca                                a PCA false-colour image of F_bev
@@ -96,6 +98,8 @@ PLAN_SHADOW = f"{PLAN}/shadow"
 PLAN_SHADOW_SAMPLES = f"{PLAN}/shadow_samples"
 PLAN_OUTPUT = f"{PLAN}/output"
 PLAN_DENOISE = f"{PLAN}/denoise"
+PLAN_OUTCOMES = f"{PLAN}/by_outcome"
+OUTCOMES: tuple[str, ...] = ("safe", "collision", "off_road", "other_failure")  # metrics.pdm OUTCOME_*
 
 LIDAR_HISTOGRAM = "/model_input/lidar_histogram"
 
@@ -115,6 +119,13 @@ def camera(name: str) -> str:
     if name not in CAMERA_NAMES:
         raise ValueError(f"unknown camera {name!r}; expected one of {', '.join(CAMERA_NAMES)}")
     return f"{CAMERAS}/{name}"
+
+
+def plan_outcome(outcome: str) -> str:
+    """The samples of one PDM outcome group (see OUTCOMES)."""
+    if outcome not in OUTCOMES:
+        raise ValueError(f"unknown outcome {outcome!r}; expected one of {', '.join(OUTCOMES)}")
+    return f"{PLAN_OUTCOMES}/{outcome}"
 
 
 def score_map(kind: str) -> str:

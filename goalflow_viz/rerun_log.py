@@ -43,6 +43,10 @@ BEV_CLASSES: tuple[tuple[str, tuple[int, int, int]], ...] = (
     ("centerline", (0x66, 0x66, 0x66)), ("static_objects", (0xED, 0xC9, 0x48)), ("vehicles", (0x69, 0x9C, 0xDB)),
     ("pedestrians", (0xB0, 0x7A, 0xA1)),
 )
+OUTCOME_COLOURS: dict[str, tuple[int, int, int, int]] = {
+    "safe": (80, 200, 120, 160), "collision": (235, 60, 60, 200), "off_road": (255, 160, 40, 200),
+    "other_failure": (190, 110, 255, 180),
+}
 SCORE_COLORMAP = "coolwarm"
 SCORE_MEANINGS: dict[str, str] = {
     "distance": "Distance (imitation) score: log softmax of the distance logits over the vocabulary.",
@@ -434,6 +438,30 @@ def log_plan(
     rec.log(paths.PLAN_OUTPUT, rr.LineStrips3D(output, colors=[OUTPUT_COLOUR], radii=rr.Radius.ui_points(4.0),
                                                labels=[f"output = {which}"]))
     rec.log(paths.PLAN_DECISION, rr.TextDocument(decision_markdown(result), media_type=rr.MediaType.MARKDOWN))
+
+
+def log_sample_outcomes(
+    rec: rr.RecordingStream, samples: np.ndarray, outcome: np.ndarray, sub_metrics: Mapping[str, np.ndarray],
+    frame_index: int, timestamp_us: int, replan: int | None = None,
+) -> None:
+    """The samples (M, 8, 3) split into one entity per PDM outcome, each strip carrying its sub-metrics.
+
+    Args:
+        outcome: (M,) str, one of paths.OUTCOMES per sample.
+        sub_metrics: name -> (M,) values (e.g. pdms, nc, dac, ttc, ep, comfort), attached per strip.
+    """
+    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    outcome = np.asarray(outcome).astype(str)
+    for group in paths.OUTCOMES:
+        index = np.flatnonzero(outcome == group)
+        if len(index) == 0:
+            rec.log(paths.plan_outcome(group), rr.Clear(recursive=False))
+            continue
+        values = {name: np.asarray(v, dtype=np.float32)[index] for name, v in sub_metrics.items()}
+        rec.log(paths.plan_outcome(group),
+                rr.LineStrips3D(poses_to_points(samples[index], TRAJECTORY_Z + 0.005), colors=[OUTCOME_COLOURS[group]],
+                                radii=rr.Radius.ui_points(1.2)),
+                rr.AnyValues(sample_index=index.astype(np.int32), **values))
 
 
 def log_denoise_steps(rec: rr.RecordingStream, result: PlanResult, frame_index: int, timestamp_us: int) -> None:

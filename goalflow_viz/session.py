@@ -312,7 +312,7 @@ def log_scene(
         except GoalflowError:
             metrics = None
     start = time.perf_counter()
-    blueprint.send_blueprint(rec, tuple(sensors.jpegs))
+    blueprint.send_blueprint(rec, tuple(sensors.jpegs), samples_by_outcome=metrics is not None)
     rerun_log.log_properties(rec, recording_name(session, params), recording_properties(session, params))
     rerun_log.log_setup(rec)
     if session.model.random_weights:
@@ -333,6 +333,10 @@ def log_scene(
         vocabulary = encoding.goal_scores.vocabulary
     rerun_log.log_goal_markers(rec, result, vocabulary, encoding.ground_truth_goal, frame_index, timestamp_us)
     rerun_log.log_plan(rec, result, frame_index, timestamp_us)
+    if metrics is not None:
+        scores, count = metrics["scores"], len(result.samples)
+        sub = {name: getattr(scores, name)[:count] for name in ("pdms", "nc", "dac", "ttc", "ep", "comfort")}
+        rerun_log.log_sample_outcomes(rec, result.samples, scores.outcome[:count], sub, frame_index, timestamp_us)
     rerun_log.log_denoise_steps(rec, result, frame_index, timestamp_us)
     rerun_log.log_text(rec, f"output = {'shadow' if result.used_shadow else 'chosen'}: {result.output_reason}",
                        frame_index, timestamp_us)

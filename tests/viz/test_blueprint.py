@@ -99,3 +99,12 @@ def test_absent_cameras_leave_a_placeholder_cell(tmp_path):
     grid = next(c for c in containers.values() if len(c["ContainerBlueprint:contents"]) == 9)
     cells = _children(grid, views)
     assert cells[1] == "CAM_F0" and cells[0] == "CAM_L0 (absent)" and cells[4] == "BEV"
+
+
+def test_outcome_groups_replace_the_plain_samples_in_the_main_view(tmp_path):
+    path = tmp_path / "outcomes.rbl"
+    blueprint.build_blueprint(samples_by_outcome=True).save(paths.APPLICATION_ID, str(path))
+    views, _, overrides = _read_blueprint(path)
+    main_id = next(i for i, v in views.items() if _name(v) == "Scene 3D / BEV")
+    assert paths.PLAN_SAMPLES in overrides[main_id]
+    assert not any(paths.PLAN_OUTCOMES in o for o in overrides[main_id])

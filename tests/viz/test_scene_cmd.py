@@ -78,6 +78,21 @@ def test_every_stream_is_recorded_with_the_right_shapes(saved, small_split):
         assert entity in rec.entity_paths, entity
 
 
+def test_samples_are_grouped_by_outcome_with_their_metrics(saved):
+    rec, _ = saved
+    groups = [paths.plan_outcome(o) for o in paths.OUTCOMES if rec.column(paths.plan_outcome(o), "LineStrips3D:strips")]
+    assert groups  # the map exists, so every sample was scored; empty groups are cleared
+    counts = [len(rec.last(g, "LineStrips3D:strips")) for g in groups]
+    assert sum(counts) == SAMPLES
+    indices = sorted(i for g in groups for i in rec.last(g, "sample_index"))
+    assert indices == list(range(SAMPLES))
+    for group in groups:
+        pdms = rec.last(group, "pdms")
+        assert len(pdms) == len(rec.last(group, "LineStrips3D:strips")) and all(0.0 <= p <= 1.0 for p in pdms)
+        if group.endswith("/collision"):
+            assert all(v < 1.0 for v in rec.last(group, "nc"))
+
+
 def test_recording_is_self_describing(saved):
     rec, _ = saved
     props = rec.properties()
