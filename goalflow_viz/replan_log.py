@@ -82,6 +82,8 @@ def log_replan(
     `latency_ms` so far; `log_latency` adds the complete figures once the Viser page is updated)."""
     rerun_log.log_plan(rec, result, frame_index, timestamp_us, replan=replan)
     rerun_log.log_goal_markers(rec, result, vocabulary, ground_truth_goal, frame_index, timestamp_us, replan=replan)
+    if result.denoise_steps is not None:  # the "keep x_t steps" toggle: scrub the flow on `denoise_step`
+        rerun_log.log_denoise_steps(rec, result, frame_index, timestamp_us)
     rerun_log.set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     for name, value in param_scalars(result.params).items():
         rec.log(f"{REPLAN_PARAMS}/{name}", rr.Scalars(value))

@@ -159,6 +159,7 @@ def test_each_control_triggers_exactly_one_replan_with_its_value(session: Intera
     token = session.loaded_token
     rec = recordings.read(token)
     assert rec.timeline_values(paths.TIMELINE_REPLAN) == set(range(1, len(session.history) + 1))
+    assert rec.timeline_values(paths.TIMELINE_DENOISE_STEP) == {0, 1, 2, 3}  # "keep x_t steps" with T = 3
     for field, value in CONTROL_VALUES:
         logged = rec.last(f"{replan_log.REPLAN_PARAMS}/{field}", "Scalars:scalars")[0]
         assert logged == pytest.approx(float(value)), field
