@@ -1,0 +1,83 @@
+"""`goalflow-viz eval`: score held-out scenes and print the paper-shaped tables (Markdown)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("eval")
+    def eval_command(
+        data_root: Annotated[
+            Path | None, typer.Option(help="OpenScene data root; default $OPENSCENE_DATA_ROOT, else the demo world.")
+        ] = None,
+        split: Annotated[str | None, typer.Option(help="Held-out split under navsim_logs/.")] = None,
+        maps_root: Annotated[Path | None, typer.Option(help="nuPlan maps root; default <data-root>/maps.")] = None,
+        checkpoint: Annotated[str, typer.Option(help="'demo' (shipped) or one of our checkpoint files.")] = "demo",
+        ego_mlp: Annotated[
+            Path | None, typer.Option(help="Ego-status MLP file; default ego_mlp.pt next to the checkpoint "
+                                      "(the shipped baseline for demo).")
+        ] = None,
+        max_scenes: Annotated[int | None, typer.Option(min=1, help="Evaluate at most N scenes.")] = None,
+        samples: Annotated[int, typer.Option(min=1, help="Trajectories per plan (paper 128).")] = 128,
+        seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+        metrics_version: Annotated[str, typer.Option(help="PDMS version: v1.1 or v1.0.")] = "v1.1",
+        lqr: Annotated[bool, typer.Option(help="Score LQR + bicycle-model states (NAVSIM) instead of "
+                                          "interpolated poses.")] = False,
+        output: Annotated[Path | None, typer.Option(help="Also write the Markdown tables to this file.")] = None,
+        threads: Annotated[int | None, typer.Option(min=1, help="torch CPU threads.")] = None,
+    ) -> None:
+        """Evaluate constant velocity, the ego-status MLP, GoalFlow (+ GT goal) and the human; ablations T and sigma."""
+        import torch
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        from goalflow_core.data.openscene import NavsimDataset
+        from goalflow_core.data.scene_filter import SceneFilter
+        from goalflow_core.errors import InvalidParameter
+        from goalflow_core.metrics import MetricsConfig
+        from goalflow_core.training.evaluate import EvalSettings, evaluate_planner
+        from goalflow_core.training.train import load_ego_mlp
+        from goalflow_viz.data_source import resolve_root_or_demo, resolve_split
+        from goalflow_viz.session import demo_checkpoint_path, load_planner
+
+        if threads is not None:
+            torch.set_num_threads(threads)
+        loaded = load_planner(checkpoint)
+        if loaded.random_weights:
+            typer.echo("warning: no shipped demo checkpoint; evaluating random weights", err=True)
+        mlp_path = ego_mlp
+        if mlp_path is None:
+            ckpt_path = demo_checkpoint_path() if checkpoint == "demo" else Path(checkpoint)
+            if ckpt_path is not None:
+                for candidate in (ckpt_path.parent / "ego_mlp.pt", ckpt_path.parent / "ego_mlp_baseline.pt"):
+                    if candidate.is_file():
+                        mlp_path = candidate
+                        break
+        mlp = load_ego_mlp(mlp_path) if mlp_path is not None else None
+        if mlp is None:
+            typer.echo("warning: no ego-status MLP file; its row is left out (pass --ego-mlp)", err=True)
+        root, _ = resolve_root_or_demo(data_root)
+        split_name = resolve_split(root, split)
+        dataset = NavsimDataset(root, split_name, maps_root, SceneFilter(max_scenes=max_scenes))
+        tokens = dataset.tokens()
+        if not tokens:
+            raise InvalidParameter(f"split {split_name!r} has no scenes with 10 future frames to evaluate")
+        settings = EvalSettings(samples=samples, seed=seed,
+                                metrics=MetricsConfig(version=metrics_version,
+                                                      state_mode="lqr_bicycle" if lqr else "interpolated"))
+        columns = (TextColumn("eval"), BarColumn(), TextColumn("{task.completed}/{task.total} scenes"),
+                   TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+        with Progress(*columns, transient=True) as progress:
+            task = progress.add_task("eval", total=len(tokens))
+            report = evaluate_planner(loaded.planner, dataset, tokens, mlp, settings,
+                                      lambda done, _total: progress.update(task, completed=done))
+        text = f"Checkpoint: {loaded.checkpoint}; split {split_name!r}\n\n" + report.to_markdown()
+        typer.echo(text)
+        if output is not None:
+            output.parent.mkdir(parents=True, exist_ok=True)
+            tmp = output.with_name(f".{output.name}.tmp")
+            tmp.write_text(text + "\n")
+            tmp.replace(output)

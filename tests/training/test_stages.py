@@ -1,0 +1,146 @@
+"""A few optimisation steps of every stage lower its loss; interrupted + resumed training equals uninterrupted."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+import torch
+
+from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
+from goalflow_core.training.baselines import EgoStatusMLP
+from goalflow_core.training.stages import (
+    StageSettings,
+    draw_condition_dropout,
+    ego_mlp_parameters,
+    ego_mlp_step_fn,
+    encode_training_set,
+    flow_parameters,
+    flow_step_fn,
+    goal_logits,
+    goal_parameters,
+    goal_step_fn,
+    init_navi_from_traj,
+    load_state,
+    perception_parameters,
+    perception_step_fn,
+    run_stage,
+)
+from tests.training.fixtures import tiny_config, tiny_training_set, tiny_vocabulary
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = tiny_config()
+    data = tiny_training_set(cfg)
+    torch.manual_seed(0)
+    traj = GoalFlowTrajModel(cfg)
+    return cfg, data, traj
+
+
+def _loss_after(step_fn, steps: int, settings: StageSettings, modules, params, tmp_path, name: str) -> list[float]:
+    result = run_stage(name, modules, params, step_fn, 2, settings, tmp_path / f"state_{name}.pt")
+    return [row["loss"] for row in result.history]
+
+
+def _fixed_loss(step_fn) -> float:
+    with torch.no_grad():
+        torch.manual_seed(123)
+        return float(step_fn(torch.arange(2), random.Random(0), torch.Generator().manual_seed(7))[0])
+
+
+def test_perception_steps_reduce_the_loss(setup, tmp_path) -> None:
+    _, data, traj = setup
+    step = perception_step_fn(traj, data)
+    before = _fixed_loss(step)
+    settings = StageSettings(epochs=3, batch_size=2, lr=2e-3)
+    _loss_after(step, 3, settings, {"traj": traj}, perception_parameters(traj), tmp_path, "perception")
+    assert _fixed_loss(step) < 0.9 * before
+    denoiser_grads = [p.grad for p in traj.denoiser.parameters()]
+    assert all(g is None for g in denoiser_grads)  # stage 1 never touches the flow modules
+
+
+def test_flow_goal_and_mlp_steps_reduce_their_losses(setup, tmp_path) -> None:
+    cfg, data, traj = setup
+    enc = encode_training_set(traj, data)
+    assert enc.env_token.shape == (2, cfg.d_model) and enc.bev_tokens.shape == (2, 64, cfg.d_model)
+
+    flow = flow_step_fn(traj, data, enc)
+
+    def flow_eval() -> float:  # the same noise, t and full conditioning before and after
+        with torch.no_grad():
+            traj.eval()
+            return float(traj.flow_loss(enc.env_token, data.trajectory[:, 7, :2], data.trajectory,
+                                        generator=torch.Generator().manual_seed(5))[0])
+
+    before = flow_eval()
+    run_stage("flow", {"traj": traj}, flow_parameters(traj), flow, 2, StageSettings(epochs=10, batch_size=2, lr=2e-3),
+              tmp_path / "state_flow.pt")
+    assert flow_eval() < 0.8 * before
+
+    navi = GoalFlowNaviModel(cfg, tiny_vocabulary())
+    init_navi_from_traj(navi, traj)
+    assert not any(p.requires_grad for p in navi._backbone.parameters())
+    torch.testing.assert_close(navi._status_encoding.weight, traj._status_encoding.weight)
+    goal = goal_step_fn(navi, data, enc)
+    before = _fixed_loss(goal)
+    run_stage("goal", {"navi": navi}, goal_parameters(navi), goal, 2, StageSettings(epochs=5, batch_size=2, lr=1e-3),
+              tmp_path / "state_goal.pt")
+    assert _fixed_loss(goal) < 0.8 * before
+
+    mlp = EgoStatusMLP()
+    mlp_step = ego_mlp_step_fn(mlp, data)
+    before = _fixed_loss(mlp_step)
+    run_stage("ego_mlp", {"mlp": mlp}, ego_mlp_parameters(mlp), mlp_step, 2,
+              StageSettings(epochs=10, batch_size=2, lr=1e-3), tmp_path / "state_mlp.pt")
+    assert _fixed_loss(mlp_step) < 0.7 * before
+
+
+def test_fast_goal_logits_equal_the_head_forward(setup) -> None:
+    cfg, _, traj = setup
+    navi = GoalFlowNaviModel(cfg, tiny_vocabulary()).eval()
+    bev = torch.randn(3, 64, cfg.d_model)
+    status = torch.randn(3, cfg.d_model)
+    with torch.no_grad():
+        fast = goal_logits(navi, bev, status)
+        reference = navi.head(bev, status, navi.vocabulary)
+    torch.testing.assert_close(fast[0], reference[0], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(fast[1], reference[1], atol=1e-5, rtol=1e-5)
+
+
+def test_condition_dropout_draws_each_mode_about_a_third() -> None:
+    rng = random.Random(0)
+    draws = [draw_condition_dropout(rng).value for _ in range(3000)]
+    for mode in ("none", "force", "goal"):
+        assert 0.3 < draws.count(mode) / 3000 < 0.37
+
+
+def test_resume_restores_optimizer_step_and_rng(setup, tmp_path) -> None:
+    cfg, data, traj = setup
+    enc = encode_training_set(traj, data)
+    settings = StageSettings(epochs=2, batch_size=1, save_every_steps=2, lr=1e-3)
+
+    def fresh() -> GoalFlowTrajModel:
+        torch.manual_seed(1)
+        return GoalFlowTrajModel(cfg)
+
+    straight = fresh()
+    full = run_stage("flow", {"traj": straight}, flow_parameters(straight), flow_step_fn(straight, data, enc), 2,
+                     settings, tmp_path / "a.pt")
+    interrupted = fresh()
+    run_stage("flow", {"traj": interrupted}, flow_parameters(interrupted), flow_step_fn(interrupted, data, enc), 2,
+              settings, tmp_path / "b.pt", max_steps=3)
+    state = load_state(tmp_path / "b.pt")
+    assert state["global_step"] == 3 and state["epoch"] == 1 and state["step_in_epoch"] == 1
+    assert not state["done"]
+    adam_steps = {int(s["step"]) for s in state["optimizer"]["state"].values()}
+    assert adam_steps == {3}
+
+    resumed_model = fresh()  # a new process: weights come back from the state file
+    resumed = run_stage("flow", {"traj": resumed_model}, flow_parameters(resumed_model),
+                        flow_step_fn(resumed_model, data, enc), 2, settings, tmp_path / "b.pt", resume=True)
+    assert resumed.resumed_from == 3
+    assert [r["loss"] for r in resumed.history] == pytest.approx([r["loss"] for r in full.history], rel=1e-5)
+    for a, b in zip(straight.denoiser.parameters(), resumed_model.denoiser.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert load_state(tmp_path / "b.pt")["done"]
