@@ -35,6 +35,10 @@ def _register_commands() -> None:
     from goalflow_viz import cmd_demo_data
 
     cmd_demo_data.register(app)
+    from goalflow_viz import cmd_eval, cmd_train
+
+    cmd_train.register(app)
+    cmd_eval.register(app)
 
 
 _register_commands()
