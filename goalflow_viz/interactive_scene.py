@@ -43,8 +43,8 @@ def as_loaded_planner(planner: object) -> LoadedPlanner:
 
 def interactive_blueprint(camera_names: tuple[str, ...]) -> rrb.Blueprint:
     """The batch layout as a "Scene" tab plus a "Re-plans" tab (parameter and latency series, the re-plan summary),
-    with the time panel on the `replan` timeline so a reviewer scrubs through what they tried. Data logged only on
-    `frame` (cameras, LiDAR, BEV) shows when the `frame` timeline is picked; the map and ego are static."""
+    with the time panel on the `replan` timeline so a reviewer scrubs through what they tried. The scene snapshot
+    is stamped at replan 0 (see `_AlsoAtReplanZero`); the per-frame agent and ego boxes show on `frame`."""
     base = blueprint.build_blueprint(camera_names)
     replans = rrb.Horizontal(
         rrb.Vertical(
@@ -63,31 +63,53 @@ def interactive_blueprint(camera_names: tuple[str, ...]) -> rrb.Blueprint:
     )
 
 
+class _AlsoAtReplanZero:
+    """A RecordingStream view whose every time reset also sets `replan` = 0.
+
+    Rerun hides data that lacks the selected timeline, and the snapshot streams (cameras, LiDAR, BEV, goal maps)
+    are logged on `frame` only; stamped at replan 0 they stay visible while a reviewer scrubs `replan`. Only for
+    streams logged at one time: per-frame animations (agent and ego boxes) would collapse onto their last frame.
+    """
+
+    def __init__(self, rec: rr.RecordingStream) -> None:
+        self._rec = rec
+
+    def reset_time(self) -> None:
+        self._rec.reset_time()
+        self._rec.set_time(paths.TIMELINE_REPLAN, sequence=0)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._rec, name)
+
+
 def log_scene_context(rec: rr.RecordingStream, scene_session: SceneSession, params: PlanParams) -> None:
     """Everything `session.log_scene` logs except the plan (the re-plans add it on the `replan` timeline)."""
     scene, model = scene_session.scene, scene_session.model
     frame_index, timestamp_us = rerun_log.snapshot_time(scene)
     sensors, encoding = scene_session.sensors, scene_session.encoding
+    snapshot: Any = _AlsoAtReplanZero(rec)
     rec.send_blueprint(interactive_blueprint(tuple(sensors.jpegs)), make_active=False, make_default=True)
     rerun_log.log_properties(rec, recording_name(scene_session, params) + " · interactive",
                              recording_properties(scene_session, params))
     rerun_log.log_setup(rec)
     if model.random_weights:
-        rerun_log.log_text(rec, RANDOM_WEIGHTS_WARNING, frame_index, timestamp_us, level="WARN")
+        rerun_log.log_text(snapshot, RANDOM_WEIGHTS_WARNING, frame_index, timestamp_us, level="WARN")
     if not scene.has_map:
-        rerun_log.log_text(rec, f"map missing: {scene.map_missing_reason}", frame_index, timestamp_us, level="WARN")
+        rerun_log.log_text(snapshot, f"map missing: {scene.map_missing_reason}", frame_index, timestamp_us,
+                           level="WARN")
     rerun_log.log_ego(rec, scene)
-    rerun_log.log_cameras(rec, scene.current_frame.cameras, sensors.jpegs, frame_index, timestamp_us)
+    rerun_log.log_cameras(snapshot, scene.current_frame.cameras, sensors.jpegs, frame_index, timestamp_us)
     if sensors.lidar is not None:
-        rerun_log.log_lidar(rec, sensors.lidar, frame_index, timestamp_us)
+        rerun_log.log_lidar(snapshot, sensors.lidar, frame_index, timestamp_us)
         histogram = scene_session.lidar_histogram
         if histogram is not None:
-            rerun_log.log_lidar_histogram(rec, histogram, frame_index, timestamp_us)
+            rerun_log.log_lidar_histogram(snapshot, histogram, frame_index, timestamp_us)
     rerun_log.log_map(rec, scene_session.map_patch)
     rerun_log.log_agents(rec, scene)
-    rerun_log.log_bev(rec, encoding, frame_index, timestamp_us)
+    rerun_log.log_bev(snapshot, encoding, frame_index, timestamp_us)
     if encoding.goal_scores is not None:
-        rerun_log.log_goal_scores(rec, encoding.goal_scores, frame_index, timestamp_us)
+        rerun_log.log_goal_scores(snapshot, encoding.goal_scores, frame_index, timestamp_us)
+    rec.reset_time()
 
 
 def log_scene_summary(

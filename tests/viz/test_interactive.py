@@ -111,7 +111,7 @@ def test_initial_plan_encodes_once_and_logs_replan_one(session: InteractiveSessi
     assert first.result.samples.shape == (8, 8, 3)
     assert {"plan", "selection", "rerun", "viser", "total"} <= set(first.latency_ms)
     rec = recordings.read(token)
-    assert rec.timeline_values(paths.TIMELINE_REPLAN) == {1}
+    assert rec.timeline_values(paths.TIMELINE_REPLAN) == {0, 1}
     assert rec.last(f"{replan_log.REPLAN_PARAMS}/sigma", "Scalars:scalars") == pytest.approx([0.1])
     assert len(rec.last(paths.PLAN_SAMPLES, "LineStrips3D:strips")) == 8
     assert "Re-plan #1" in rec.last(replan_log.REPLAN_SUMMARY, "TextDocument:text")[0]
@@ -122,6 +122,10 @@ def test_initial_plan_encodes_once_and_logs_replan_one(session: InteractiveSessi
     assert 0.0 <= first.metrics["pdms"] <= 1.0
     assert f"output: nc {first.metrics['nc']:.3f}" in session.status.metrics.content
     assert "; chosen: nc" in session.status.metrics.content
+    # the snapshot streams are stamped at replan 0 so they stay visible while the replan timeline is scrubbed
+    for entity in (paths.camera("CAM_F0"), paths.LIDAR, paths.BEV_SEMANTIC, paths.score_map("final")):
+        assert any(paths.TIMELINE_REPLAN in b.schema.names and b.column(paths.TIMELINE_REPLAN).to_pylist() == [0]
+                   for b in rec.batches[entity] if b.num_rows == 1), entity
     summary = rec.last(paths.SUMMARY, "TextDocument:text")[0]
     assert f"## Scene `{token}`" in summary and "sigma 0.1, steps 2, samples 8" in summary
 
@@ -158,7 +162,7 @@ def test_each_control_triggers_exactly_one_replan_with_its_value(session: Intera
     assert last.shadow is None and last.denoise_steps is not None
     token = session.loaded_token
     rec = recordings.read(token)
-    assert rec.timeline_values(paths.TIMELINE_REPLAN) == set(range(1, len(session.history) + 1))
+    assert rec.timeline_values(paths.TIMELINE_REPLAN) == set(range(0, len(session.history) + 1))
     assert rec.timeline_values(paths.TIMELINE_DENOISE_STEP) == {0, 1, 2, 3}  # "keep x_t steps" with T = 3
     for field, value in CONTROL_VALUES:
         logged = rec.last(f"{replan_log.REPLAN_PARAMS}/{field}", "Scalars:scalars")[0]
@@ -235,8 +239,8 @@ def test_scene_switch_reencodes_and_keeps_each_scene_history(session: Interactiv
     assert session.loaded_token == first and session.encode_count == 3
     assert session.history[-1].index == 3  # replan 1 (start), 2 (seed), then 3 back on the first scene
     assert recordings.made == [first, second]  # one recording per scene, reused on return
-    assert recordings.read(second).timeline_values(paths.TIMELINE_REPLAN) == {1, 2}
-    assert recordings.read(first).timeline_values(paths.TIMELINE_REPLAN) == {1, 2, 3}
+    assert recordings.read(second).timeline_values(paths.TIMELINE_REPLAN) == {0, 1, 2}  # 0: the scene snapshot
+    assert recordings.read(first).timeline_values(paths.TIMELINE_REPLAN) == {0, 1, 2, 3}
 
 
 def test_out_of_range_values_are_clamped_or_refused_visibly(session: InteractiveSession) -> None:
@@ -264,7 +268,7 @@ def test_save_button_sends_a_readable_snapshot(session: InteractiveSession, tmp_
     assert filename == f"goalflow_{session.loaded_token}_replan1.rrd"
     rec = Recording(data, tmp_path)
     assert {paths.PLAN_SAMPLES, paths.PLAN_OUTPUT, replan_log.REPLAN_SUMMARY, paths.EGO_BOX} <= rec.entity_paths
-    assert rec.timeline_values(paths.TIMELINE_REPLAN) == {1}
+    assert rec.timeline_values(paths.TIMELINE_REPLAN) == {0, 1}
     assert len(rec.reader.blueprints()) == 1  # the interactive layout (Scene + Re-plans tabs) travels with it
     assert session.messages.last_message.startswith(f"saved {filename}")
 
