@@ -7,7 +7,7 @@ import pytest
 import rerun as rr
 
 from goalflow_core.data.types import CAMERA_NAMES
-from goalflow_viz import blueprint, colormaps, paths, rerun_log
+from goalflow_viz import blueprint, colormaps, draw, paths, rerun_log
 from tests.viz import scene_fixture as sf
 
 NUM_SAMPLES, STEPS, VOCAB = 6, 2, 64
@@ -145,9 +145,9 @@ def test_recording_properties_and_texts(recording):
 
 def test_jpeg_size_reads_the_header(tmp_path):
     path = sf.write_jpeg(tmp_path / "a.jpg", (1, 2, 3))
-    assert rerun_log.jpeg_size(path.read_bytes()) == sf.IMAGE_SIZE
+    assert draw.jpeg_size(path.read_bytes()) == sf.IMAGE_SIZE
     with pytest.raises(ValueError):
-        rerun_log.jpeg_size(b"not a jpeg")
+        draw.jpeg_size(b"not a jpeg")
 
 
 def test_lidar_can_be_coloured_by_intensity(tmp_path):
