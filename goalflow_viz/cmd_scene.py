@@ -139,6 +139,8 @@ class SceneOptions:
     denoise_steps: bool
     metrics: bool
     lidar_colour: str = "height"
+    trust_checkpoint: bool = False
+    goal_scores: Path | None = None
 
 
 def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path | None:
@@ -161,11 +163,13 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     index_ms = (time.perf_counter() - start) * 1e3
     if options.token is not None:
         dataset.index_row(options.token)  # a bad token fails here, before the model loads
-    model = session.load_planner(options.checkpoint, options.navi_checkpoint, options.vocabulary)
+    model = session.load_planner(options.checkpoint, options.navi_checkpoint, options.vocabulary,
+                                 options.trust_checkpoint)
     if model.random_weights:
         echo(loud_warning(session.RANDOM_WEIGHTS_WARNING), err=True)
     scene_session = session.open_scene_session(dataset, options.token, model, is_demo)
     scene_session.timings_ms = {"model_load": model.load_ms, "index": index_ms, **scene_session.timings_ms}
+    scene_session.goal_scores_dir = options.goal_scores
     params = session.plan_params_from_flags(
         scene_session, sigma=options.sigma, steps=options.steps, samples=options.samples, seed=options.seed,
         goal_xy=options.goal, goal_source=options.goal_source, keep_denoise_steps=options.denoise_steps,
@@ -250,6 +254,10 @@ def register(app: typer.Typer) -> None:
         metrics: Annotated[bool, typer.Option(help="Score every trajectory (needs a map).")] = True,
         lidar_colour: Annotated[LidarColour, typer.Option(help="Colour the LiDAR cloud by height or intensity.")]
         = LidarColour.HEIGHT,
+        trust_checkpoint: Annotated[bool, typer.Option(help="Allow pickled objects in official Lightning "
+                                                           "checkpoints (only for files you trust).")] = False,
+        goal_scores: Annotated[Path | None, typer.Option(help="The release's goal_point_scores folder (im/, dac/ "
+                                                              "per-token .npy) instead of the navi model.")] = None,
     ) -> None:
         """Stream everything GoalFlow saw and decided for one scene to Rerun (and/or save an .rrd)."""
         goal_xy = parse_goal(goal)
@@ -266,5 +274,6 @@ def register(app: typer.Typer) -> None:
             seed=seed, goal=goal_xy, goal_source=goal_source, save=save, mode=mode,
             connect_url=connect or DEFAULT_CONNECT_URL, web_port=web_port, grpc_port=grpc_port,
             denoise_steps=denoise_steps, metrics=metrics, lidar_colour=lidar_colour.value,
+            trust_checkpoint=trust_checkpoint, goal_scores=goal_scores,
         )
         run_scene(options, "goalflow-viz " + shlex.join(sys.argv[1:]))

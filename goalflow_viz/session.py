@@ -86,10 +86,14 @@ def random_demo_planner(seed: int = 0) -> object:
 
 
 def load_planner(
-    checkpoint: str | Path = DEMO_CHECKPOINT, navi_checkpoint: Path | None = None, vocabulary: Path | None = None
+    checkpoint: str | Path = DEMO_CHECKPOINT, navi_checkpoint: Path | None = None, vocabulary: Path | None = None,
+    trust_pickle: bool = False,
 ) -> LoadedPlanner:
     """Resolve `--checkpoint`: "demo" (shipped demo checkpoint, else random demo weights), one of our checkpoint
-    files, or the official Lightning traj checkpoint (with `--vocabulary` and optionally `--navi-checkpoint`)."""
+    files, or the official Lightning traj checkpoint (with `--vocabulary` and optionally `--navi-checkpoint`).
+
+    `trust_pickle` lets official Lightning files carry pickled objects (only for files from a trusted source).
+    """
     from goalflow_core.model.planner import GoalFlowPlanner
 
     start = time.perf_counter()
@@ -111,7 +115,7 @@ def load_planner(
             raise CheckpointMismatch("official checkpoints need the goal vocabulary: pass --vocabulary FILE.npy")
         from goalflow_core.model.checkpoint import load_official_models
 
-        loaded = load_official_models(path, vocabulary, navi_checkpoint)
+        loaded = load_official_models(path, vocabulary, navi_checkpoint, trust_pickle=trust_pickle)
         planner = GoalFlowPlanner(loaded.config, loaded.traj_model, loaded.vocabulary, loaded.navi_model)
     else:
         planner = GoalFlowPlanner.from_checkpoint(path)
@@ -146,6 +150,7 @@ class SceneSession:
     model: LoadedPlanner
     data_description: str = ""
     timings_ms: dict[str, float] = field(default_factory=dict)
+    goal_scores_dir: Path | None = None  # the release's per-token goal_point_scores (im/, dac/) instead of navi
 
     @cached_property
     def sensors(self) -> SceneSensors:
@@ -169,7 +174,7 @@ class SceneSession:
     @cached_property
     def encoding(self) -> SceneEncoding:
         start = time.perf_counter()
-        encoding = self.model.planner.encode(self.scene)
+        encoding = self.model.planner.encode(self.scene, goal_scores_dir=self.goal_scores_dir)
         self.timings_ms["encode"] = _ms(start)
         return encoding
 

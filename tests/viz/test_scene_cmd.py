@@ -176,3 +176,33 @@ def test_serve_prints_a_working_url_and_stops_on_ctrl_c(small_split, tmp_path):
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
+
+
+def test_checkpoint_file_and_goal_override(monkeypatch, capsys, small_split, tmp_path):
+    from goalflow_core.model.checkpoint import save_checkpoint
+
+    planner = session.random_demo_planner(seed=1)
+    ckpt = save_checkpoint(tmp_path / "mine.pt", planner.config, planner.traj_model, planner.vocabulary,
+                           planner.navi_model)
+    data_root, split, maps_root = small_split
+    out = tmp_path / "override.rrd"
+    code, _, err = run_cli(monkeypatch, capsys, "scene", "--data-root", str(data_root), "--maps-root",
+                           str(maps_root), "--split", split, "--checkpoint", str(ckpt), "--goal", "20,1.5",
+                           "--samples", "4", "--steps", "1", "--no-metrics", "--no-denoise-steps", "--save", str(out))
+    assert code == 0, err
+    assert "RANDOM WEIGHTS" not in err  # trained or not, a checkpoint file is what the user asked for
+    rec = Recording(out)
+    props = rec.properties()
+    assert props["checkpoint"] == str(ckpt) and props["random_weights"] is False
+    assert props["goal_source"] == "override" and (props["goal_override_x"], props["goal_override_y"]) == (20, 1.5)
+    np.testing.assert_allclose(np.array(rec.last(paths.GOAL_SELECTED, "Points3D:positions"))[0, :2], [20, 1.5])
+    assert rec.last(paths.GOAL_SELECTED, "Points3D:labels") == ["goal (override)"]
+    assert paths.PLAN_DENOISE not in rec.entity_paths
+
+
+def test_missing_checkpoint_is_one_line(monkeypatch, capsys, small_split, tmp_path):
+    data_root, split, _ = small_split
+    code, _, err = run_cli(monkeypatch, capsys, "scene", "--data-root", str(data_root), "--split", split,
+                           "--checkpoint", str(tmp_path / "nope.pt"), "--save", str(tmp_path / "x.rrd"))
+    assert code == 5 and err.strip() == f"error: checkpoint {tmp_path / 'nope.pt'} does not exist; pass " \
+                                        "--checkpoint demo or a checkpoint file"
