@@ -175,6 +175,16 @@ def route_centerline(layout: Layout, ego_xy: np.ndarray, route_roadblock_ids: li
     return pl.concat(*[layout.lanes[i].centerline for i in chain])
 
 
+def pdm_path_interpolate(points: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """(n, 3) poses at arc lengths `s` (clipped) as PDMPath interpolates: x, y and the (unwrapped) vertex heading
+    linearly in progress, vertex headings pointing to the next vertex (nuPlan's discrete baseline path)."""
+    d = np.diff(points, axis=0)
+    heading = np.unwrap(np.append(np.arctan2(d[:, 1], d[:, 0]), np.arctan2(d[-1, 1], d[-1, 0])))
+    s = np.clip(s, 0.0, cum[-1])
+    return np.stack([np.interp(s, cum, points[:, 0]), np.interp(s, cum, points[:, 1]), np.interp(s, cum, heading)],
+                    axis=-1)
+
+
 def driving_command(layout: Layout, ego_pose: np.ndarray, route_roadblock_ids: list[int]) -> np.ndarray:
     """(4,) int64 one-hot (left, forward, right, unknown), as OpenScene's helpers/driving_command.py computes it:
     the route centerline pose 20 m ahead of the ego's projection, in the frame of the projected pose; left if its
@@ -184,7 +194,7 @@ def driving_command(layout: Layout, ego_pose: np.ndarray, route_roadblock_ids: l
         return DrivingCommand.UNKNOWN.one_hot()
     cum = pl.cumulative_length(centre)
     s_now, _ = pl.project(centre, cum, np.asarray(ego_pose[:2])[None])
-    poses = pl.interpolate_pose(centre, cum, np.array([s_now[0], s_now[0] + COMMAND_DISTANCE]))
+    poses = pdm_path_interpolate(centre, cum, np.array([s_now[0], s_now[0] + COMMAND_DISTANCE]))
     target = global_to_local(poses[1], poses[0])
     if target[1] >= COMMAND_LATERAL_THRESHOLD:
         return DrivingCommand.LEFT.one_hot()

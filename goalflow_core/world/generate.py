@@ -217,14 +217,14 @@ def setup_scenario(layout: Layout, spec: LogSpec) -> ScenarioState:
         speed0 = float(rng.uniform(9.0, 12.0))
     else:
         entries = [lane for lane in layout.entry_lanes() if lane.successors or lane.length > 300]
-        if spec.scenario == "curve":  # drive the bend in the layout's own direction (left or right)
+        if spec.scenario in ("curve", "nudge"):  # drive the bend in the layout's own direction (left or right)
             first_block = min(lane.roadblock_id for lane in entries)
             entries = [lane for lane in entries if lane.roadblock_id == first_block]
         if spec.scenario == "nudge":
             entries = [lane for lane in entries if lane.right_neighbor is None and lane.left_neighbor is not None]
         start = entries[int(rng.integers(len(entries)))]
         s0 = float(rng.uniform(85.0, 100.0)) if spec.scenario == "curve" else \
-            float(rng.uniform(40.0, 55.0)) if spec.scenario == "nudge" else float(rng.uniform(15.0, 30.0))
+            float(rng.uniform(60.0, 70.0)) if spec.scenario == "nudge" else float(rng.uniform(15.0, 30.0))
         speed0 = float(rng.uniform(9.0, 12.0))
         if spec.scenario in ("blocked_lane", "slow_leader"):
             sides = [side for side, n in (("left", start.left_neighbor), ("right", start.right_neighbor)) if n]
@@ -246,7 +246,7 @@ def setup_scenario(layout: Layout, spec: LogSpec) -> ScenarioState:
             mid = pl.interpolate_pose(target.centerline, target.cum, lane_change_s + 25.0)[:2]
             keep_clear.append((mid, 35.0))
         if spec.scenario == "nudge":
-            s_obs = s0 + float(rng.uniform(45.0, 55.0))
+            s_obs = s0 + float(rng.uniform(38.0, 45.0))
             van_width = 2.05
             van_offset = -(start.width / 2 - van_width / 2 - 0.1)  # 0.1 m inside the lane's right edge
             x, y, h = pl.interpolate_pose(pl.offset(start.centerline, van_offset), start.cum, s_obs)
@@ -317,7 +317,7 @@ def simulate(state: ScenarioState, n_frames: int) -> list[FrameSnapshot]:
         if len(snapshots) >= n_frames:
             break
         state.driver.step(obstacles_of(state.agents), state.signals, t, SIM_DT)
-        step_traffic(state.agents, state.driver.obstacle(), layout, state.signals, t, SIM_DT)
+        step_traffic(state.agents, state.driver.obstacle(), layout, state.signals, t, SIM_DT, step)
         t += SIM_DT
     return snapshots
 

@@ -5,7 +5,7 @@ GPKG stores (lanes, lane connectors, roadblocks, roadblock connectors, intersect
 stop lines, boundaries) and what only the sensors see (curbs, sidewalks, buildings, walls, railings, poles, trees,
 lane markings). Ids are integers unique across every layer of one map (nuPlan fids, written as strings).
 
-Kinds: "straight" (multi-lane arterial with a carpark), "curve" (left or right, radius 35-90 m), "cross" (4-way
+Kinds: "straight" (multi-lane arterial with a carpark), "curve" (left or right, radius 35-75 m), "cross" (4-way
 junction, dedicated left-turn lanes on the main road), "tee" (T-junction), "merge" (two lanes narrowing to one).
 """
 
@@ -554,7 +554,8 @@ def _lane_pairs(turn: str, n_in: int, n_out: int) -> list[tuple[int, int]]:
     if turn == "right":
         return [(n_in - 1, n_out - 1)]
     straight_lanes = list(range(n_in)) if n_in < 3 else list(range(1, n_in))
-    return [(lane, min(rank, n_out - 1)) for rank, lane in enumerate(straight_lanes)]
+    shift = max(n_out - len(straight_lanes), 0)  # through lanes line up with the outgoing lanes on the right
+    return [(lane, min(rank + shift, n_out - 1)) for rank, lane in enumerate(straight_lanes)]
 
 
 def _slice_strip(ref: np.ndarray, cum: np.ndarray, s0: float, s1: float, left: float, right: float) -> np.ndarray:
@@ -629,7 +630,7 @@ def build_layout(kind: str, name: str, origin: np.ndarray, heading: float, first
         road = b.add_road(ref, 3, 2, speed, railing=(False, bool(rng.random() < 0.6)))
         b.add_carpark(road, 170.0 + rng.uniform(0, 40), 52.0, 24.0)
     elif kind == "curve":
-        radius = float(rng.uniform(35.0, 90.0))
+        radius = float(rng.uniform(35.0, 75.0))
         angle = float(np.deg2rad(rng.uniform(70.0, 100.0))) * (1 if turn_side == "left" else -1)
         p0 = np.array([-60.0, 0.0])
         first = pl.straight(p0, 0.0, 130.0)
@@ -639,12 +640,14 @@ def build_layout(kind: str, name: str, origin: np.ndarray, heading: float, first
         b.add_road(ref, 2, 2, speed, railing=(bool(rng.random() < 0.5), bool(rng.random() < 0.5)))
     elif kind == "cross":
         skew = float(np.deg2rad(rng.uniform(-8.0, 8.0)))
-        arms = [(0.0, 2, 3, 12.5), (np.pi / 2 + skew, 2, 2, 15.0), (np.pi, 2, 3, 12.5),
+        arms = [(0.0, 3, 3, 12.5), (np.pi / 2 + skew, 2, 2, 15.0), (np.pi, 3, 3, 12.5),
                 (-np.pi / 2 + skew, 2, 2, 15.0)]
-        b.add_junction(np.zeros(2), arms, 120.0, 11.2, signalised=True, crosswalks=True)
+        roads = b.add_junction(np.zeros(2), arms, 120.0, 11.2, signalised=True, crosswalks=True)
+        b.add_carpark(roads[0], 38.0 + rng.uniform(0, 20), 40.0, 20.0)
     elif kind == "tee":
         arms = [(0.0, 2, 2, 12.0), (np.pi / 2, 2, 2, 11.5), (np.pi, 2, 2, 12.0)]
-        b.add_junction(np.zeros(2), arms, 120.0, 11.2, signalised=True, crosswalks=True)
+        roads = b.add_junction(np.zeros(2), arms, 120.0, 11.2, signalised=True, crosswalks=True)
+        b.add_carpark(roads[2], 40.0 + rng.uniform(0, 20), 36.0, 20.0, right_side=False)
     else:  # merge
         arms = [(0.0, 1, 2, 22.0), (np.pi, 2, 2, 22.0)]
         b.add_junction(np.zeros(2), arms, 170.0, speed, signalised=False, crosswalks=False)

@@ -105,21 +105,42 @@ def _with_z(ring: np.ndarray, z: float) -> np.ndarray:
     return np.concatenate([ring, np.full((len(ring), 1), z)], axis=1)
 
 
+def in_frustum(spheres: np.ndarray, calib: CameraCalibration, width: int, height: int) -> np.ndarray:
+    """(R,) bool: which bounding spheres (R, 4) (ego-frame centre, radius) may be seen by the camera."""
+    if not len(spheres):
+        return np.zeros(0, dtype=bool)
+    centre = camera_from_ego(spheres[:, :3], calib)
+    K = calib.intrinsics
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    planes = np.array([[0.0, 0.0, 1.0], [fx, 0.0, cx], [-fx, 0.0, width - cx], [0.0, fy, cy],
+                       [0.0, -fy, height - cy]])
+    planes /= np.linalg.norm(planes, axis=1, keepdims=True)
+    dist = centre @ planes.T  # (R, 5), inside >= 0
+    dist[:, 0] -= NEAR_PLANE
+    return (dist > -spheres[:, 3:4]).all(axis=1)
+
+
 def render_camera(geometry: FrameGeometry, calib: CameraCalibration, width: int, height: int) -> np.ndarray:
     """(height, width, 3) uint8 RGB image of `geometry` seen by `calib` (intrinsics for that image size)."""
     canvas = _Canvas(calib, width, height)
     cam_pos = np.asarray(calib.ego_from_camera_translation, dtype=np.float64)
     ground = np.array([[-600.0, -600.0], [600.0, -600.0], [600.0, 600.0], [-600.0, 600.0]])
     canvas.fill(_with_z(ground, 0.0), np.array(COLOR_GROUND))
-    for ring, z, color, layer in geometry.flats:
-        if layer < 2:
+    flats = geometry.flats
+    flat_seen = in_frustum(geometry.bounding_spheres([f[0] for f in flats]), calib, width, height)
+    for (ring, z, color, layer), seen in zip(flats, flat_seen, strict=True):
+        if layer < 2 and seen:
             canvas.fill(_with_z(ring, z), color)
-    for ring in geometry.walkways:
-        canvas.fill(_with_z(ring, CURB_HEIGHT), COLOR_SIDEWALK)
-    for curb in geometry.curbs:
-        _draw_curb(canvas, curb, cam_pos)
-    for ring, z, color, layer in geometry.flats:
-        if layer == 2:
+    walk_seen = in_frustum(geometry.bounding_spheres(geometry.walkways, CURB_HEIGHT), calib, width, height)
+    for ring, seen in zip(geometry.walkways, walk_seen, strict=True):
+        if seen:
+            canvas.fill(_with_z(ring, CURB_HEIGHT), COLOR_SIDEWALK)
+    curb_seen = in_frustum(geometry.bounding_spheres(geometry.curbs), calib, width, height)
+    for curb, seen in zip(geometry.curbs, curb_seen, strict=True):
+        if seen:
+            _draw_curb(canvas, curb, cam_pos)
+    for (ring, z, color, layer), seen in zip(flats, flat_seen, strict=True):
+        if layer == 2 and seen:
             canvas.fill(_with_z(ring, z), color, aa=True)
     _draw_prisms(canvas, geometry, cam_pos)
     return canvas.image

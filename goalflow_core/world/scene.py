@@ -73,6 +73,16 @@ class FrameGeometry:
     markings: list[np.ndarray]
     sun_dir: np.ndarray
 
+    def bounding_spheres(self, rings: list[np.ndarray], z: float = 0.0) -> np.ndarray:
+        """(R, 4) centre (x, y, z) and radius of each ring (for frustum culling)."""
+        out = np.zeros((len(rings), 4))
+        for i, ring in enumerate(rings):
+            lo, hi = ring.min(axis=0), ring.max(axis=0)
+            out[i, :2] = 0.5 * (lo + hi)
+            out[i, 2] = z
+            out[i, 3] = 0.5 * float(np.linalg.norm(hi - lo)) + 0.3
+        return out
+
 
 def pack_prisms(prisms: list[Prism], owners: list[int] | None = None) -> PackedPrisms:
     n = len(prisms)

@@ -128,6 +128,7 @@ class Agent:
     active: bool = True
     stops: list[tuple[float, int]] = field(default_factory=list)
     crossing: bool = False
+    leader: tuple[float, float] | None = None  # cached (gap, leader speed), refreshed every other step
 
     @property
     def is_static(self) -> bool:
@@ -270,19 +271,28 @@ def red_light_gap(stops: list[tuple[float, int]], s_front: float, speed: float, 
 
 
 def step_traffic(agents: list[Agent], ego: Obstacle, layout: Layout, signals: SignalPlan, t: float,
-                 dt: float) -> None:
-    """Advance every moving agent by `dt` seconds (in place): IDM behind leaders / red lights, pedestrians walk."""
+                 dt: float, tick: int = 0) -> None:
+    """Advance every moving agent by `dt` seconds (in place): IDM behind leaders / red lights, pedestrians walk.
+
+    Each vehicle looks for its leader on every other `tick` (alternating between agents) and dead-reckons the gap
+    in between, which halves the cost at 10 Hz without visible effect.
+    """
     everyone = obstacles_of(agents) + [ego]
     obstacles = ObstacleSet.of(everyone)
-    for agent in agents:
+    for k, agent in enumerate(agents):
         if not agent.active or agent.path is None:
             continue
         if agent.name == "pedestrian":
             _step_pedestrian(agent, everyone, t, dt)
             continue
         s_front = agent.s + agent.size[0] / 2
-        gap, lead_speed = leader_gap(agent.path, s_front, agent.lateral, agent.size[1] / 2, obstacles,
-                                     skip=agent.token)
+        if agent.leader is None or (tick + k) % 2 == 0:
+            gap, lead_speed = leader_gap(agent.path, s_front, agent.lateral, agent.size[1] / 2, obstacles,
+                                         skip=agent.token)
+        else:
+            gap, lead_speed = agent.leader
+            gap = max(gap - (agent.speed - lead_speed) * dt, 0.0)
+        agent.leader = (gap, lead_speed)
         red = red_light_gap(agent.stops, s_front, agent.speed, signals, t)
         if red < gap:
             gap, lead_speed = red, 0.0
