@@ -36,6 +36,8 @@ def register(app: typer.Typer) -> None:
         seed: Annotated[int | None, typer.Option(help="Noise seed.")] = None,
         denoise_steps: Annotated[bool, typer.Option(help="Log every x_t on a denoise_step timeline.")] = True,
         metrics: Annotated[bool, typer.Option(help="Score every trajectory (needs a map).")] = True,
+        trust_checkpoint: Annotated[bool, typer.Option(help="Allow pickled objects in official checkpoints.")]
+        = False,
     ) -> None:
         """Write one .rrd per scene for reviews; bad scenes are reported and skipped."""
         from goalflow_viz import record, session
@@ -60,10 +62,11 @@ def register(app: typer.Typer) -> None:
             data_root=data_root, maps_root=maps_root, split=split, filter_yaml=filter_yaml, checkpoint=checkpoint,
             navi_checkpoint=navi_checkpoint, vocabulary=vocabulary, plan_changes=tuple(changes.items()),
             out_dir=out, with_metrics=metrics, torch_threads=1 if workers > 1 else None,
+            trust_checkpoint=trust_checkpoint,
         )
         model = None
         if workers == 1:
-            model = session.load_planner(checkpoint, navi_checkpoint, vocabulary)
+            model = session.load_planner(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint)
             if model.random_weights:
                 typer.echo(loud_warning(session.RANDOM_WEIGHTS_WARNING), err=True)
         with typer.progressbar(length=len(todo), label=f"recording {len(todo)} scenes", file=None) as bar:

@@ -64,6 +64,7 @@ class RecordJob:
         out_dir: where `<token>.rrd` files go.
         with_metrics: score trajectories when a map exists.
         torch_threads: intra-op threads per worker (None: torch's default).
+        trust_checkpoint: allow pickled objects in official Lightning checkpoints.
     """
 
     data_root: Path | None
@@ -77,6 +78,7 @@ class RecordJob:
     out_dir: Path
     with_metrics: bool = True
     torch_threads: int | None = None
+    trust_checkpoint: bool = False
 
 
 @dataclass(frozen=True)
@@ -140,7 +142,7 @@ def _worker(job: RecordJob, tokens: Sequence[str], queue: mp.Queue) -> None:
         torch.set_num_threads(job.torch_threads)
     try:
         dataset = _open_dataset(job)
-        model = load_planner(job.checkpoint, job.navi_checkpoint, job.vocabulary)
+        model = load_planner(job.checkpoint, job.navi_checkpoint, job.vocabulary, job.trust_checkpoint)
     except Exception as exc:
         for token in tokens:
             queue.put(SceneOutcome(token, None, f"{type(exc).__name__}: {exc}", 0.0))
@@ -163,7 +165,8 @@ def record_scenes(
     job.out_dir.mkdir(parents=True, exist_ok=True)
     if workers <= 1 or len(tokens) <= 1:
         dataset = dataset if dataset is not None else _open_dataset(job)
-        model = model if model is not None else load_planner(job.checkpoint, job.navi_checkpoint, job.vocabulary)
+        if model is None:
+            model = load_planner(job.checkpoint, job.navi_checkpoint, job.vocabulary, job.trust_checkpoint)
         for token in tokens:
             outcome = _record_one(dataset, model, token, job)
             summary.outcomes.append(outcome)
