@@ -3,7 +3,7 @@
 Usage:
     .venv/bin/python benchmarks/bench_model.py                 # demo table + official (2 runs each)
     .venv/bin/python benchmarks/bench_model.py --official-runs 0   # demo only
-    .venv/bin/python benchmarks/bench_model.py --runs 20 --threads 1
+    .venv/bin/python benchmarks/bench_model.py --runs 0 --official-runs 1    # official only
 
 Demo: `plan` with 128 samples at T = 1, 5, 10, 20, shadow on and off, median of --runs; `encode` median of --runs.
 Official (D 1024, VoVNet-99 / ResNet-34, vocabulary 8192): encode and plan (T = 5, 128 samples, shadow on) for
@@ -55,7 +55,7 @@ def _median_ms(fn, runs: int, warmup: int = 2) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--runs", type=int, default=10, help="timed runs per demo row (median reported)")
+    parser.add_argument("--runs", type=int, default=10, help="timed runs per demo row (median reported); 0 skips")
     parser.add_argument("--official-runs", type=int, default=2, help="timed runs per official row; 0 skips")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
     args = parser.parse_args()
@@ -63,17 +63,18 @@ def main() -> None:
         torch.set_num_threads(args.threads)
 
     rows: list[tuple[str, str, float, float]] = []
-    demo = GoalFlowConfig.demo()
-    planner = _planner(demo)
-    inputs = _inputs(demo)
-    encoding = planner.encode(inputs)
-    med, best = _median_ms(lambda: planner.encode(inputs), args.runs)
-    rows.append(("demo", "encode (perception + goal scores, N=1024)", med, best))
-    for shadow in (False, True):
-        for steps in (1, 5, 10, 20):
-            params = replace(demo.plan, steps=steps, samples=128, shadow=shadow)
-            med, best = _median_ms(lambda p=params: planner.plan(encoding, p), args.runs)
-            rows.append(("demo", f"plan T={steps:<2d} M=128 shadow={'on ' if shadow else 'off'}", med, best))
+    if args.runs > 0:
+        demo = GoalFlowConfig.demo()
+        planner = _planner(demo)
+        inputs = _inputs(demo)
+        encoding = planner.encode(inputs)
+        med, best = _median_ms(lambda: planner.encode(inputs), args.runs)
+        rows.append(("demo", "encode (perception + goal scores, N=1024)", med, best))
+        for shadow in (False, True):
+            for steps in (1, 5, 10, 20):
+                params = replace(demo.plan, steps=steps, samples=128, shadow=shadow)
+                med, best = _median_ms(lambda p=params: planner.plan(encoding, p), args.runs)
+                rows.append(("demo", f"plan T={steps:<2d} M=128 shadow={'on ' if shadow else 'off'}", med, best))
 
     if args.official_runs > 0:
         official = GoalFlowConfig.official()
@@ -82,12 +83,16 @@ def main() -> None:
         build_ms = (time.perf_counter() - start) * 1e3
         rows.append(("official", "build both models (random init)", build_ms, build_ms))
         inputs = _inputs(official)
-        encoding = planner.encode(inputs)
-        med, best = _median_ms(lambda: planner.encode(inputs), args.official_runs, warmup=0)
+        encodings = []
+        med, best = _median_ms(lambda: encodings.append(planner.encode(inputs)), args.official_runs, warmup=0)
         rows.append(("official", "encode (perception + goal scores, N=8192)", med, best))
-        params = replace(official.plan, steps=5, samples=128, shadow=True)
-        med, best = _median_ms(lambda: planner.plan(encoding, params), args.official_runs, warmup=0)
-        rows.append(("official", "plan T=5  M=128 shadow=on ", med, best))
+        stages = encodings[-1].timings_ms
+        rows.append(("official", "  of which perception (traj trunk)", stages["perception"], stages["perception"]))
+        rows.append(("official", "  of which goal scores (navi model)", stages["goal_scores"], stages["goal_scores"]))
+        for shadow in (False, True):
+            params = replace(official.plan, steps=5, samples=128, shadow=shadow)
+            med, best = _median_ms(lambda p=params: planner.plan(encodings[-1], p), args.official_runs, warmup=0)
+            rows.append(("official", f"plan T=5  M=128 shadow={'on ' if shadow else 'off'}", med, best))
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, CPU float32, load average {load:.2f}")

@@ -32,7 +32,7 @@ from goalflow_core.model.flow.normalization import (
 )
 from goalflow_core.model.flow.path import source_noise
 from goalflow_core.model.flow.schedule import shifted_time_grid
-from goalflow_core.model.flow.solver import euler_solve
+from goalflow_core.model.flow.solver import SolverOutput, euler_solve
 from goalflow_core.model.goal import dac_log_score, distance_log_score, final_goal_score, select_goal
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.model.scorer import decide_shadow, select_trajectory, selection_scores
@@ -230,7 +230,7 @@ class GoalFlowPlanner:
     def _integrate(
         self, x_0: torch.Tensor, time_grid: torch.Tensor, conditions: torch.Tensor, dropout: ConditionDropout,
         keep_path: bool,
-    ):
+    ) -> SolverOutput:
         denoiser = self.traj_model.denoiser
 
         def velocity(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
