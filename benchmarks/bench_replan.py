@@ -12,6 +12,7 @@ with the other jobs, CPU time much less; on an idle 2-core machine the wall time
     .venv/bin/python benchmarks/bench_replan.py --runs 40                 # demo world (or --data-root DIR)
     .venv/bin/python benchmarks/bench_replan.py --runs 40 --no-metrics    # without the PDM metrics stage
     .venv/bin/python benchmarks/bench_replan.py --via-websocket           # slider moves sent as a browser does
+    .venv/bin/python benchmarks/bench_replan.py --samples 16              # how the plan stage scales
 """
 
 from __future__ import annotations
@@ -72,6 +73,8 @@ def main() -> None:
     parser.add_argument("--no-metrics", action="store_true")
     parser.add_argument("--via-websocket", action="store_true")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    parser.add_argument("--samples", type=int, default=None, help="override the demo config's 128 samples")
+    parser.add_argument("--steps", type=int, default=None, help="override the demo config's T = 5")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if args.threads:
@@ -83,6 +86,8 @@ def main() -> None:
     rec.serve_grpc(grpc_port=0)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     defaults = model.planner.config.plan  # 128 samples, T = 5, shadow on, sigma 0.1
+    changes = {k: v for k, v in (("samples", args.samples), ("steps", args.steps)) if v is not None}
+    defaults = model.planner.with_defaults(**changes) if changes else defaults
     app = InteractiveSession(server, dataset, model, lambda _token: rec, defaults=defaults,
                              metrics_fn=(lambda _s, _r: None) if args.no_metrics else None).start()
     assert app.wait_idle(300), "the first plan did not finish"
