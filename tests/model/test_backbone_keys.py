@@ -143,12 +143,12 @@ def test_official_backbone_forward_shapes(official_backbone: TransfuserBackbone)
 
 def test_vovnet_p6_fast_path_equals_full_pyramid(official_backbone: TransfuserBackbone) -> None:
     fpn = official_backbone.image_encoder
-    x = torch.randn(1, 3, 64, 256, generator=torch.Generator().manual_seed(2))
+    x = torch.randn(1, 3, 32, 128, generator=torch.Generator().manual_seed(2))  # small: p6 is 1 x 2
     with torch.no_grad():
         pyramid = fpn(x)
         fast = fpn.top_feature(x)
     sizes = {name: tuple(t.shape[2:]) for name, t in pyramid.items()}
-    assert sizes == {"p2": (16, 64), "p3": (8, 32), "p4": (4, 16), "p5": (2, 8), "p6": (1, 4)}
+    assert sizes == {"p2": (8, 32), "p3": (4, 16), "p4": (2, 8), "p5": (1, 4), "p6": (1, 2)}
     assert all(t.shape[1] == 256 for t in pyramid.values())
     torch.testing.assert_close(fast, pyramid["p6"], rtol=0, atol=0)
     # Training mode: the full pyramid runs, so BN statistics of the unused p2 output conv update like upstream.
