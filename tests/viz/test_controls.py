@@ -3,6 +3,7 @@ values are clamped or refused with a visible message; clicks and batches fold in
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 
 import numpy as np
@@ -181,3 +182,16 @@ def test_pure_validators() -> None:
     assert ray_ground_intersection((1, 2, 10), (0.6, 0.0, -0.8)) == pytest.approx((8.5, 2.0))
     index, xy = snap_to_vocabulary((9.0, 1.0), np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 5.0]]))
     assert index == 1 and xy == (10.0, 0.0)
+
+
+def test_a_batch_holds_back_only_its_own_thread() -> None:
+    reasons: list[str] = []
+    gate = RequestGate(reasons.append)
+    with gate.batch("click"):
+        gate.request("inside")  # folded into the batch
+        other = threading.Thread(target=lambda: gate.request("other client"))
+        other.start()
+        other.join()
+    with gate.suppressed():
+        gate.request("revert")
+    assert reasons == ["other client", "click"]
