@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
-from urllib.parse import quote
+from urllib.parse import quote, urlparse
 
 import typer
 
@@ -28,6 +28,7 @@ from goalflow_core.model.types import GoalSource
 DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
 DEFAULT_CONNECT_URL = f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
+FLUSH_TIMEOUT_S = 60.0  # a viewer that stops reading must not hang the command
 
 
 class ViewerMode(StrEnum):
@@ -101,6 +102,20 @@ def check_port_free(port: int, what: str, flag: str, host: str = "127.0.0.1") ->
             raise PortInUse(message) from None
 
 
+def check_viewer_reachable(url: str, timeout_s: float = 2.0) -> None:
+    """InvalidParameter (one line) when nothing listens at a `rerun+http://host:port/...` URL (the stream would
+    otherwise wait forever for a viewer)."""
+    parsed = urlparse(url.removeprefix("rerun+"))
+    if parsed.hostname is None or parsed.port is None:
+        raise InvalidParameter(f"--connect {url}: expected rerun+http://HOST:PORT/proxy")
+    try:
+        with socket.create_connection((parsed.hostname, parsed.port), timeout=timeout_s):
+            pass
+    except OSError:
+        raise InvalidParameter(f"no Rerun viewer listening at {url}; start one with `rerun`, or use --serve / "
+                               "--save FILE.rrd") from None
+
+
 def loud_warning(text: str) -> str:
     """A warning framed so it cannot be missed in a terminal."""
     bar = "!" * 100
@@ -154,6 +169,8 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     if options.mode is ViewerMode.SERVE:  # fail before minutes of loading, not after
         check_port_free(options.grpc_port, "Rerun gRPC", "--grpc-port")
         check_port_free(options.web_port, "Rerun web viewer", "--web-port")
+    if options.mode is ViewerMode.CONNECT:
+        check_viewer_reachable(options.connect_url)
     if options.mode is ViewerMode.SPAWN and not has_display():
         raise InvalidParameter("--spawn needs a display (none found: DISPLAY/WAYLAND_DISPLAY unset); use --serve "
                                "and open the printed URL, or --save FILE.rrd")
@@ -197,7 +214,7 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
         rec.connect_grpc(f"rerun+http://127.0.0.1:{options.grpc_port}/proxy")
     result = session.log_scene(rec, scene_session, params, command_line, options.metrics,
                                lidar_colour=options.lidar_colour)
-    rec.flush()
+    rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
     saved = None
     if options.save is not None:  # the same recording (id and plan) as the viewer got, written as a finished file
         saved = record.write_scene_recording(scene_session, params, options.save, command_line, options.metrics,

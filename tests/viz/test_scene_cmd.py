@@ -135,6 +135,15 @@ def test_busy_port_is_one_line(monkeypatch, capsys, small_split):
                           "process on it"
 
 
+def test_connect_without_a_viewer_is_one_line(monkeypatch, capsys, small_split):
+    data_root, split, _ = small_split
+    port = _free_port()  # nothing listens there
+    code, _, err = run_cli(monkeypatch, capsys, "scene", "--data-root", str(data_root), "--split", split,
+                           "--connect", f"rerun+http://127.0.0.1:{port}/proxy")
+    assert code == 9
+    assert err.strip().startswith(f"error: no Rerun viewer listening at rerun+http://127.0.0.1:{port}/proxy")
+
+
 def test_viewer_mode_follows_rerun_conventions(tmp_path):
     assert choose_mode(tmp_path / "a.rrd", False, None, False, display=True) is ViewerMode.SAVE
     assert choose_mode(None, False, None, False, display=False) is ViewerMode.SERVE  # headless: never spawn
