@@ -1,16 +1,20 @@
-"""A bird's-eye-view picture of a layout with agents and the ego trajectory (cv2; for docs and eyeballing).
+"""Bird's-eye-view pictures (cv2) of a map patch with agents, LiDAR and the ego trajectory: docs and eyeballing.
 
 Colours follow NAVSIM's visualization config (navsim_format.md §6): lanes #D3D3D3, walkways #d4d19e, carparks
 #b9d3b4, crosswalks #b07aa1, vehicles #699CDB, pedestrians #b07aa1, bicycles #E38C47, static objects #edc948,
-ego #DE7061, trajectory #59a14f.
+ego #DE7061, trajectory #59a14f. Ego forward is up and left is left (NAVSIM's axis swap).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import cv2
 import numpy as np
+from shapely.geometry.base import BaseGeometry
 
-from goalflow_core.geometry import box_corners_2d, ego_corners
+from goalflow_core.data.map_types import MapPatch
+from goalflow_core.geometry import box_corners_2d, ego_corners, points_global_to_local
 from goalflow_core.world.layouts import Layout
 
 
@@ -24,23 +28,70 @@ CLASS_COLORS = {"vehicle": _hex("#699CDB"), "pedestrian": _hex("#b07aa1"), "bicy
 STATIC_COLOR = _hex("#edc948")
 
 
-def draw_bev(layout: Layout, center_pose: np.ndarray, radius: float = 40.0, size_px: int = 640,
-             boxes_global: np.ndarray | None = None, names: list[str] | None = None,
-             trajectory_global: np.ndarray | None = None, lidar_global: np.ndarray | None = None) -> np.ndarray:
-    """(size, size, 3) uint8 RGB BEV around `center_pose` (x, y, heading), ego forward = up, left = left.
+@dataclass
+class BevLayers:
+    """Ego-frame (x forward, y left, metres) rings and lines to draw.
 
-    boxes_global: (N, 7) boxes [x, y, z, l, w, h, yaw] in the global frame; names: their classes.
-    trajectory_global: (T, 2+) global positions of the ego's future; lidar_global: (M, 2+) points.
+    Attributes:
+        drivable / walkways / carparks / crosswalks / buildings: (K, 2) rings.
+        centerlines: (N, 2) lane baselines.
+    """
+
+    drivable: list[np.ndarray] = field(default_factory=list)
+    walkways: list[np.ndarray] = field(default_factory=list)
+    carparks: list[np.ndarray] = field(default_factory=list)
+    crosswalks: list[np.ndarray] = field(default_factory=list)
+    buildings: list[np.ndarray] = field(default_factory=list)
+    centerlines: list[np.ndarray] = field(default_factory=list)
+
+
+def _rings(geometry: BaseGeometry) -> list[np.ndarray]:
+    parts = getattr(geometry, "geoms", [geometry])
+    return [np.asarray(p.exterior.coords) for p in parts if p.geom_type == "Polygon" and not p.is_empty]
+
+
+def layers_from_patch(patch: MapPatch) -> BevLayers:
+    """The layers of a reader MapPatch (already in the ego frame)."""
+    out = BevLayers()
+    for table, target in ((patch.roadblocks, out.drivable), (patch.intersections, out.drivable),
+                          (patch.walkways, out.walkways), (patch.carparks, out.carparks),
+                          (patch.crosswalks, out.crosswalks)):
+        for geom in table.values():
+            target.extend(_rings(geom))
+    out.centerlines = [np.asarray(lane.baseline.coords) for lane in patch.lanes]
+    return out
+
+
+def layers_from_layout(layout: Layout, pose: np.ndarray) -> BevLayers:
+    """The layers of a procedural Layout, moved into the ego frame of `pose` (global x, y, heading)."""
+
+    def local(ring: np.ndarray) -> np.ndarray:
+        return points_global_to_local(ring, pose)
+
+    out = BevLayers()
+    out.drivable = [local(rb.polygon) for rb in layout.roadblocks.values() if not rb.is_connector]
+    out.drivable += [local(r) for r in layout.intersections.values()]
+    out.walkways = [local(r) for r in layout.walkways.values()]
+    out.carparks = [local(r) for r, _ in layout.carparks.values()]
+    out.crosswalks = [local(r) for r in layout.crosswalks.values()]
+    out.buildings = [local(p.footprint) for p in layout.prisms if p.kind in ("building", "wall")]
+    out.centerlines = [local(lane.centerline) for lane in layout.lanes.values()]
+    return out
+
+
+def draw_bev(layers: BevLayers, radius: float = 40.0, size_px: int = 640, boxes: np.ndarray | None = None,
+             names: list[str] | None = None, trajectory: np.ndarray | None = None,
+             lidar: np.ndarray | None = None) -> np.ndarray:
+    """(size, size, 3) uint8 RGB picture of `layers` within +-radius of the ego (all inputs in the ego frame).
+
+    boxes: (N, 7) [x, y, z, l, w, h, yaw]; names: their classes; trajectory: (T, 2+) future positions;
+    lidar: (M, 3+) points, those above 0.2 m drawn dark, the rest light.
     """
     scale = size_px / (2 * radius)
-    cx, cy, ch = (float(v) for v in center_pose)
-    c, s = np.cos(ch), np.sin(ch)
 
     def to_px(xy: np.ndarray) -> np.ndarray:
-        d = np.asarray(xy, dtype=np.float64)[..., :2] - np.array([cx, cy])
-        fwd = c * d[..., 0] + s * d[..., 1]
-        left = -s * d[..., 0] + c * d[..., 1]
-        px = np.stack([size_px / 2 - left * scale, size_px / 2 - fwd * scale], axis=-1)
+        xy = np.asarray(xy, dtype=np.float64)[..., :2]
+        px = np.stack([size_px / 2 - xy[..., 1] * scale, size_px / 2 - xy[..., 0] * scale], axis=-1)
         return np.round(px * 4).astype(np.int32)  # 2 fractional bits (shift=2)
 
     img = np.full((size_px, size_px, 3), 255, np.uint8)
@@ -49,41 +100,38 @@ def draw_bev(layout: Layout, center_pose: np.ndarray, radius: float = 40.0, size
         if rings:
             cv2.fillPoly(img, [to_px(r) for r in rings], color, cv2.LINE_AA, shift=2)
 
-    fill([rb.polygon for rb in layout.roadblocks.values() if not rb.is_connector], _hex("#D3D3D3"))
-    fill(list(layout.intersections.values()), _hex("#D3D3D3"))
-    fill(list(layout.walkways.values()), _hex("#d4d19e"))
-    fill([r for r, _ in layout.carparks.values()], _hex("#b9d3b4"))
+    fill(layers.drivable, _hex("#D3D3D3"))
+    fill(layers.walkways, _hex("#d4d19e"))
+    fill(layers.carparks, _hex("#b9d3b4"))
     overlay = img.copy()
-    fill(list(layout.crosswalks.values()), _hex("#b07aa1"))
-    img = cv2.addWeighted(overlay, 0.6, img, 0.4, 0)
-    for p in layout.prisms:
-        if p.kind in ("building", "wall"):
-            cv2.fillPoly(img, [to_px(p.footprint)], (150, 150, 150), cv2.LINE_AA, shift=2)
-    for lane in layout.lanes.values():
-        pts = to_px(lane.centerline)
+    fill(layers.crosswalks, _hex("#b07aa1"))
+    img = cv2.addWeighted(img, 0.45, overlay, 0.55, 0)
+    fill(layers.buildings, (160, 160, 160))
+    for line in layers.centerlines:
+        pts = to_px(line)
         for a, b in zip(pts[:-1:2], pts[1::2], strict=False):
             cv2.line(img, tuple(a), tuple(b), (102, 102, 102), 1, cv2.LINE_AA, shift=2)
-    if lidar_global is not None and len(lidar_global):
-        pts = to_px(lidar_global) // 4
-        ok = (pts[:, 0] >= 0) & (pts[:, 0] < size_px) & (pts[:, 1] >= 0) & (pts[:, 1] < size_px)
-        for du, dv in ((0, 0), (1, 0), (0, 1), (1, 1)):
-            u, v = np.clip(pts[ok, 0] + du, 0, size_px - 1), np.clip(pts[ok, 1] + dv, 0, size_px - 1)
-            img[v, u] = (40, 40, 40)
-    if boxes_global is not None and len(boxes_global):
-        corners = box_corners_2d(np.asarray(boxes_global))
-        for box, ring, name in zip(boxes_global, corners, names or [""] * len(corners), strict=True):
-            color = CLASS_COLORS.get(name, STATIC_COLOR)
-            cv2.fillPoly(img, [to_px(ring)], color, cv2.LINE_AA, shift=2)
+    if lidar is not None and len(lidar):
+        high = lidar[:, 2] > 0.2
+        for mask, color in ((~high, (200, 200, 200)), (high, (50, 50, 50))):
+            pts = to_px(lidar[mask]) // 4
+            ok = (pts[:, 0] >= 0) & (pts[:, 0] < size_px - 1) & (pts[:, 1] >= 0) & (pts[:, 1] < size_px - 1)
+            for du, dv in ((0, 0), (1, 0), (0, 1), (1, 1)):
+                img[pts[ok, 1] + dv, pts[ok, 0] + du] = color
+    if boxes is not None and len(boxes):
+        corners = box_corners_2d(np.asarray(boxes))
+        for box, ring, name in zip(boxes, corners, names or [""] * len(corners), strict=True):
+            cv2.fillPoly(img, [to_px(ring)], CLASS_COLORS.get(name, STATIC_COLOR), cv2.LINE_AA, shift=2)
             cv2.polylines(img, [to_px(ring)], True, (0, 0, 0), 1, cv2.LINE_AA, shift=2)
             tip = box[:2] + (box[3] / 2 + 1.0) * np.array([np.cos(box[6]), np.sin(box[6])])
             cv2.line(img, tuple(to_px(box[:2])), tuple(to_px(tip)), (0, 0, 0), 1, cv2.LINE_AA, shift=2)
-    if trajectory_global is not None and len(trajectory_global):
-        pts = to_px(np.asarray(trajectory_global))
+    if trajectory is not None and len(trajectory):
+        pts = to_px(np.concatenate([np.zeros((1, 2)), np.asarray(trajectory)[:, :2]]))
         cv2.polylines(img, [pts], False, _hex("#59a14f"), 2, cv2.LINE_AA, shift=2)
-        for p in pts:
-            cv2.circle(img, tuple(p), 12, _hex("#59a14f"), -1, cv2.LINE_AA, shift=2)
-            cv2.circle(img, tuple(p), 12, (0, 0, 0), 1, cv2.LINE_AA, shift=2)
-    ego = ego_corners(np.asarray(center_pose, dtype=np.float64))
+        for p in pts[1:]:
+            cv2.circle(img, tuple(p), 14, _hex("#59a14f"), -1, cv2.LINE_AA, shift=2)
+            cv2.circle(img, tuple(p), 14, (0, 0, 0), 1, cv2.LINE_AA, shift=2)
+    ego = ego_corners(np.zeros(3))
     cv2.fillPoly(img, [to_px(ego)], _hex("#DE7061"), cv2.LINE_AA, shift=2)
     cv2.polylines(img, [to_px(ego)], True, (0, 0, 0), 1, cv2.LINE_AA, shift=2)
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
