@@ -8,6 +8,7 @@ scene, its sensors, its map patch and its encoding, and `log_scene` streams ever
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -18,7 +19,7 @@ import torch
 
 from goalflow_core.data.map_types import MapPatch
 from goalflow_core.data.types import Scene
-from goalflow_core.errors import CheckpointMismatch, GoalflowError, MissingFileError
+from goalflow_core.errors import CheckpointMismatch, MissingFileError
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult, SceneEncoding
 from goalflow_viz import blueprint, rerun_log
 
@@ -197,9 +198,9 @@ class SceneSession:
         self.timings_ms["plan"] = _ms(start)
         return result
 
-    def metrics(self, result: PlanResult) -> dict[str, object] | None:
-        """Per-trajectory PDM sub-metrics of the samples, chosen, shadow, output and human trajectories, or None
-        when the metrics module or the map is unavailable. Values: name -> TrajectoryMetrics row summary."""
+    def metrics(self, result: PlanResult) -> PlanMetrics | None:
+        """PDM sub-metrics of the samples and of the output, chosen, shadow and human trajectories, or None when
+        the metrics module or the map is unavailable. EP is normalised over all of them together."""
         if self.map_patch is None:
             return None
         try:
@@ -219,26 +220,52 @@ class SceneSession:
         scores = score_trajectories(batch, context)
         self.timings_ms["metrics"] = _ms(start)
         offset = len(result.samples)
-        return {"scores": scores, "named": {name: offset + i for i, name in enumerate(named)}}
+        return PlanMetrics(scores, offset, {name: offset + i for i, name in enumerate(named)})
 
 
-def _metrics_markdown(metrics: dict[str, object] | None) -> list[str]:
+@dataclass(frozen=True)
+class PlanMetrics:
+    """Metrics of one plan.
+
+    Attributes:
+        scores: `goalflow_core.metrics.pdm.TrajectoryMetrics` over the M samples, then the named trajectories.
+        num_samples: M; rows [0, M) are the samples.
+        named: "output" / "chosen" / "shadow" / "human" -> row index in `scores`.
+    """
+
+    scores: object
+    num_samples: int
+    named: dict[str, int]
+
+
+def _as_plan_metrics(metrics: PlanMetrics | Mapping[str, object] | None) -> PlanMetrics | None:
+    # The interactive session passes {"scores": ..., "named": ...} with only the named rows scored.
+    if metrics is None or isinstance(metrics, PlanMetrics):
+        return metrics
+    named = dict(metrics["named"])
+    return PlanMetrics(metrics["scores"], min(named.values(), default=0), named)
+
+
+def _metrics_markdown(metrics: PlanMetrics | Mapping[str, object] | None, failure: str | None = None) -> list[str]:
+    metrics = _as_plan_metrics(metrics)
     if metrics is None:
-        return ["*Metrics: not available for this scene (no map, or the metrics module is absent).*"]
-    scores = metrics["scores"]
+        why = failure or "no map, or the metrics module is absent"
+        return [f"*Metrics: not available for this scene ({why}).*"]
+    scores = metrics.scores
     lines = [f"| trajectory | NC | DAC | TTC | EP | C | PDMS {scores.version} |", "|---|---|---|---|---|---|---|"]
-    for name, i in metrics["named"].items():
+    for name, i in metrics.named.items():
         lines.append(f"| {name} | {scores.nc[i]:g} | {scores.dac[i]:g} | {scores.ttc[i]:g} | {scores.ep[i]:.3f} | "
                      f"{scores.comfort[i]:g} | {scores.pdms[i]:.3f} |")
-    output = metrics["named"]["output"]
-    lines += ["", f"**Why (output):** {scores.why_failed(output)}", ""]
-    outcomes, counts = np.unique(scores.outcome[: min(metrics["named"].values())], return_counts=True)
-    lines.append("Samples by outcome: " + ", ".join(f"{o} {c}" for o, c in zip(outcomes, counts, strict=True)))
+    lines += ["", f"**Why (output):** {scores.why_failed(metrics.named['output'])}", ""]
+    if metrics.num_samples:
+        outcomes, counts = np.unique(scores.outcome[: metrics.num_samples], return_counts=True)
+        lines.append("Samples by outcome: " + ", ".join(f"{o} {c}" for o, c in zip(outcomes, counts, strict=True)))
     return lines
 
 
 def summary_markdown(
-    session: SceneSession, result: PlanResult, command_line: str, metrics: dict[str, object] | None
+    session: SceneSession, result: PlanResult, command_line: str, metrics: PlanMetrics | Mapping[str, object] | None,
+    metrics_failure: str | None = None,
 ) -> str:
     """The recording's summary: scene and log, command and speed, checkpoint and config, parameters, goal source,
     timings per stage and metrics."""
@@ -266,7 +293,7 @@ def summary_markdown(
         f"alpha {params.alpha:g}, top-k {params.top_k}",
         f"- goal source: **{result.goal_source.value}**, goal {goal}",
         f"- output: **{'shadow' if result.used_shadow else 'chosen'}** — {result.output_reason}",
-        "", "## Metrics", "", *_metrics_markdown(metrics),
+        "", "## Metrics", "", *_metrics_markdown(metrics, metrics_failure),
         "", "## Timings (ms)", "", "| stage | ms |", "|---|---|",
     ]
     stage_times = {**session.timings_ms, **{f"encode/{k}": v for k, v in session.encoding.timings_ms.items()},
@@ -310,18 +337,22 @@ def log_scene(
     frame_index, timestamp_us = rerun_log.snapshot_time(scene)
     sensors, encoding = session.sensors, session.encoding
     result = session.plan(params) if result is None else result
-    metrics = None
+    metrics, metrics_failure = None, None
     if with_metrics:
         try:
             metrics = session.metrics(result)
-        except GoalflowError:
-            metrics = None
+        except Exception as exc:  # metrics are an add-on: a failure is reported, the recording still gets written
+            metrics_failure = f"metrics failed: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+    elif session.map_patch is not None:
+        metrics_failure = "turned off (--no-metrics)"
     start = time.perf_counter()
     blueprint.send_blueprint(rec, tuple(sensors.jpegs), samples_by_outcome=metrics is not None)
     rerun_log.log_properties(rec, recording_name(session, params), recording_properties(session, params))
     rerun_log.log_setup(rec)
     if session.model.random_weights:
         rerun_log.log_text(rec, RANDOM_WEIGHTS_WARNING, frame_index, timestamp_us, level="WARN")
+    if metrics_failure is not None and metrics_failure.startswith("metrics failed"):
+        rerun_log.log_text(rec, metrics_failure, frame_index, timestamp_us, level="WARN")
     if not scene.has_map:
         rerun_log.log_text(rec, f"map missing: {scene.map_missing_reason}", frame_index, timestamp_us, level="WARN")
     rerun_log.log_ego(rec, scene)
@@ -339,14 +370,14 @@ def log_scene(
     rerun_log.log_goal_markers(rec, result, vocabulary, encoding.ground_truth_goal, frame_index, timestamp_us)
     rerun_log.log_plan(rec, result, frame_index, timestamp_us)
     if metrics is not None:
-        scores, count = metrics["scores"], len(result.samples)
+        scores, count = metrics.scores, metrics.num_samples
         sub = {name: getattr(scores, name)[:count] for name in ("pdms", "nc", "dac", "ttc", "ep", "comfort")}
         rerun_log.log_sample_outcomes(rec, result.samples, scores.outcome[:count], sub, frame_index, timestamp_us)
     rerun_log.log_denoise_steps(rec, result, frame_index, timestamp_us)
     rerun_log.log_text(rec, f"output = {'shadow' if result.used_shadow else 'chosen'}: {result.output_reason}",
                        frame_index, timestamp_us)
     session.timings_ms["logging"] = _ms(start)
-    rerun_log.log_summary(rec, summary_markdown(session, result, command_line, metrics))
+    rerun_log.log_summary(rec, summary_markdown(session, result, command_line, metrics, metrics_failure))
     return result
 
 
