@@ -144,6 +144,15 @@ def test_connect_without_a_viewer_is_one_line(monkeypatch, capsys, small_split):
     assert err.strip().startswith(f"error: no Rerun viewer listening at rerun+http://127.0.0.1:{port}/proxy")
 
 
+def test_spawn_without_a_display_is_one_line_not_a_hang(monkeypatch, capsys, small_split):
+    data_root, split, _ = small_split
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    code, _, err = run_cli(monkeypatch, capsys, "scene", "--data-root", str(data_root), "--split", split, "--spawn")
+    assert code == 9 and err.startswith("error: --spawn needs a display") and len(err.strip().splitlines()) == 1
+
+
 def test_viewer_mode_follows_rerun_conventions(tmp_path):
     assert choose_mode(tmp_path / "a.rrd", False, None, False, display=True) is ViewerMode.SAVE
     assert choose_mode(None, False, None, False, display=False) is ViewerMode.SERVE  # headless: never spawn
