@@ -207,6 +207,9 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
         rec.set_sinks(server)
         rr.serve_web_viewer(web_port=options.web_port, open_browser=False, connect_to=server.uri)
         url = web_viewer_url(options.web_port, server.uri)
+        echo(f"Rerun web viewer: {url}")  # before logging: the page fills in as data streams
+        echo(f"  (remote machine: ssh -L {options.web_port}:localhost:{options.web_port} "
+             f"-L {options.grpc_port}:localhost:{options.grpc_port} HOST, then open the URL locally)")
     elif options.mode is ViewerMode.CONNECT:
         rec.connect_grpc(options.connect_url)
     else:
@@ -224,9 +227,6 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     if url is None:
         rec.disconnect()
         return saved
-    echo(f"Rerun web viewer: {url}")
-    echo(f"  (remote machine: ssh -L {options.web_port}:localhost:{options.web_port} "
-         f"-L {options.grpc_port}:localhost:{options.grpc_port} HOST, then open the URL locally)")
     echo("serving; press Ctrl-C to stop", err=True)
     try:
         while True:

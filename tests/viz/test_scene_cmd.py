@@ -189,6 +189,10 @@ def test_serve_prints_a_working_url_and_stops_on_ctrl_c(small_split, tmp_path):
         assert url is not None and url.startswith(f"http://127.0.0.1:{web}/?url=rerun%2Bhttp")
         page = urllib.request.urlopen(url, timeout=20).read()
         assert b"Rerun" in page
+        for line in proc.stdout:  # the URL comes first, then the scene streams and the file is written
+            if " logged in " in line:
+                break
+            assert time.time() < deadline
         assert out.is_file() and Recording(out).last(paths.PLAN_SAMPLES, "LineStrips3D:strips")
     finally:
         proc.send_signal(signal.SIGINT)
