@@ -17,7 +17,9 @@ tests/data_fixtures.py, 1920x1080 JPEGs and 20k LiDAR points per frame) to a tem
 from __future__ import annotations
 
 import argparse
+import os
 import re
+import resource
 import statistics
 import subprocess
 import sys
@@ -64,6 +66,18 @@ def entity_sizes(path: Path) -> dict[str, int]:
     return dict(sizes)
 
 
+def children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def run_timed(command: list[str]) -> tuple[float, float, subprocess.CompletedProcess]:
+    """(wall s, CPU s of the child and its workers, result). CPU time is robust to other load on the machine."""
+    cpu0, start = children_cpu_s(), time.perf_counter()
+    result = subprocess.run(command, check=True, capture_output=True, text=True)
+    return time.perf_counter() - start, children_cpu_s() - cpu0, result
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data-root", type=Path)
@@ -80,17 +94,18 @@ def main() -> None:
         flags, description = data_source(args, workdir)
         token = [args.token] if args.token else []
         print(f"data: {description}")
-        walls, stages_per_run = [], []
+        print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at start")
+        walls, cpus, stages_per_run = [], [], []
         out = workdir / "scene.rrd"
         command = [*GOALFLOW_VIZ, "scene", *token, *flags, "--save", str(out)]
         for _ in range(args.runs):
-            start = time.perf_counter()
-            subprocess.run(command, check=True, capture_output=True, text=True)
-            walls.append(time.perf_counter() - start)
+            wall, cpu, _ = run_timed(command)
+            walls.append(wall)
+            cpus.append(cpu)
             stages_per_run.append(stage_timings(Recording(out).last("/summary", "TextDocument:text")[0]))
         print(f"\n`goalflow-viz scene {' '.join(token) or '<first token>'} --save`: wall from process start "
               f"median {statistics.median(walls):.2f} s over {args.runs} runs (min {min(walls):.2f}, "
-              f"max {max(walls):.2f})")
+              f"max {max(walls):.2f}); CPU time median {statistics.median(cpus):.2f} s")
         print("| stage | median ms |\n|---|---|")
         for stage in stages_per_run[0]:
             print(f"| {stage} | {statistics.median(s.get(stage, float('nan')) for s in stages_per_run):.1f} |")
@@ -103,12 +118,11 @@ def main() -> None:
             out_dir = workdir / f"rec{workers}"
             listing = subprocess.run([*GOALFLOW_VIZ, "list", *flags], check=True, capture_output=True, text=True)
             tokens = re.findall(r"^([0-9a-f]{16})\s", listing.stdout, re.M)[: args.record_scenes]
-            start = time.perf_counter()
-            subprocess.run([*GOALFLOW_VIZ, "record", *tokens, *flags, "--out", str(out_dir), "--workers",
-                            str(workers)], check=True, capture_output=True, text=True)
-            seconds = time.perf_counter() - start
+            seconds, cpu, _ = run_timed([*GOALFLOW_VIZ, "record", *tokens, *flags, "--out", str(out_dir),
+                                         "--workers", str(workers)])
             print(f"\n`goalflow-viz record` {len(tokens)} scenes, --workers {workers}: {seconds:.1f} s wall "
-                  f"(process start included) = {len(tokens) / seconds:.2f} scenes/s")
+                  f"(process start included) = {len(tokens) / seconds:.2f} scenes/s; CPU {cpu:.1f} s "
+                  f"({cpu / len(tokens):.1f} s per scene); load average now {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":
