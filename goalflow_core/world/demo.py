@@ -20,7 +20,7 @@ from goalflow_core.world.generate import GenerationConfig, generate_dataset
 
 ENV_DEMO_DATA = "GOALFLOW_VIZ_DATA"
 DEMO_SPLIT = "demo"
-DEMO_FORMAT_VERSION = 1  # bump when the generator's output changes
+DEMO_FORMAT_VERSION = 2  # bump when the generator's output changes (a new folder is generated)
 COMPLETE_MARKER = "demo_complete.json"
 
 
@@ -60,6 +60,7 @@ def generate_into(root: Path, config: GenerationConfig,
         generate_dataset(tmp, config, progress)
         marker = {"format_version": DEMO_FORMAT_VERSION, "config": asdict(config)}
         (tmp / COMPLETE_MARKER).write_text(json.dumps(marker, indent=2, default=str))
+        tmp.chmod(0o755)  # mkdtemp makes it private; the data is not
         if root.exists():
             old = root.with_name(f".{root.name}.old-{os.getpid()}")
             root.rename(old)

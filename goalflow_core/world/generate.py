@@ -52,6 +52,7 @@ SIM_DT = 0.1
 STEPS_PER_FRAME = 5  # 10 Hz simulation, 2 Hz frames
 WARMUP_S = 1.0
 ANNOTATION_RANGE = 80.0
+FOCUS_RADIUS = 150.0  # traffic spawns this close to the ego's start (farther agents never come into range)
 DEFAULT_LOCATION = "us-nv-las-vegas-strip"
 # Around the Las Vegas Strip in UTM 11N (EPSG:32611): 36.10 N, 115.17 W.
 LOCATION_ANCHORS: dict[str, tuple[float, float]] = {
@@ -260,7 +261,7 @@ def setup_scenario(layout: Layout, spec: LogSpec) -> ScenarioState:
     route = plan_route(layout, start.id, turn, lane_change, lane_change_s if lane_change else 30.0, nudges)
     driver = ExpertDriver(layout, route, s0, speed0)
     keep_clear.append((driver.pose()[:2], 18.0))
-    agents = spawn_traffic(layout, rng, token, keep_clear)
+    agents = spawn_traffic(layout, rng, token, keep_clear, focus=(driver.pose()[:2], FOCUS_RADIUS))
     agents = [a for a in agents if all(np.hypot(*(a.pose[:2] - s.pose[:2])) > 8.0 for s in statics)]
     agents.extend(statics)
     signals = SignalPlan([])

@@ -513,7 +513,7 @@ class _Builder:
             total = float(cum[-1])
             curvy = np.abs(pl.curvature(ref)).max() > 1 / 200
             if self.rng.random() < 0.25:
-                off = edge + sign * 0.5
+                off = edge + sign * 0.9  # clear of the 0.4 m keep-out around the sidewalk
                 self._thin_wall(ref, cum, off, margin + 2.0, total - 1.0, 0.3, 1.6 + self.rng.random(), COLOR_WALL,
                                 "wall")
                 continue

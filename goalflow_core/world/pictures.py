@@ -3,8 +3,9 @@
     .venv/bin/python -m goalflow_core.world.pictures docs/          # docs/demo_bev.png, docs/demo_cam_f0.png
 
 Logs 0-1 of the default demo set (a 4-way junction with a left turn; a lane blocked by a parked car) are generated
-into a temp folder (the same bytes as in the full demo set) and read with NavsimDataset. The BEV shows a left-turn
-scene (map patch, boxes, LiDAR, the 4 s future); the camera picture is the busiest scene's CAM_F0 as written.
+into a temp folder (the same bytes as in the full demo set) and read with NavsimDataset. The BEV shows the
+left-turn scene that turns most (map patch, boxes, LiDAR, the 4 s future); the camera picture is the busiest
+scene's CAM_F0 as written.
 """
 
 from __future__ import annotations
@@ -26,8 +27,8 @@ from goalflow_core.world.generate import generate_dataset
 
 
 def doc_pictures(data_root: Path, split: str) -> tuple[np.ndarray, np.ndarray]:
-    """(BEV RGB of the left-turn scene with the most vehicles ahead, CAM_F0 RGB of the busiest scene)."""
-    dataset = NavsimDataset(data_root, split, scene_filter=SceneFilter(4, 10, frame_interval=1),
+    """(BEV RGB of the left-turn scene turning most within 4 s, CAM_F0 RGB of the busiest scene)."""
+    dataset = NavsimDataset(data_root, split, scene_filter=SceneFilter(4, 8, frame_interval=1),
                             use_index_cache=False)
 
     def vehicles_ahead(candidate, max_x: float) -> int:  # noqa: ANN001
@@ -37,7 +38,7 @@ def doc_pictures(data_root: Path, split: str) -> tuple[np.ndarray, np.ndarray]:
 
     scenes = [dataset.load_scene(token) for token in dataset.tokens()]
     left = [sc for sc in scenes if sc.current_frame.ego.command == DrivingCommand.LEFT] or scenes
-    scene = max(left, key=lambda sc: vehicles_ahead(sc, 60.0))
+    scene = max(left, key=lambda sc: float(np.abs(sc.future_trajectory(8)[-1, 2])))  # deepest into the turn
     camera_scene = max(scenes, key=lambda sc: vehicles_ahead(sc, 35.0))
     frame = scene.current_frame
     assert scene.map is not None, scene.map_missing_reason

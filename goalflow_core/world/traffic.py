@@ -393,14 +393,18 @@ def make_static(token: str, kind: str, pose: np.ndarray, rng: np.random.Generato
 
 
 def spawn_traffic(layout: Layout, rng: np.random.Generator, token_of: Callable[[int], str],
-                  keep_clear: list[tuple[np.ndarray, float]], density: float = 1.0) -> list[Agent]:
+                  keep_clear: list[tuple[np.ndarray, float]], density: float = 1.0,
+                  focus: tuple[np.ndarray, float] | None = None) -> list[Agent]:
     """Vehicles along every lane, a cyclist, pedestrians on sidewalks and crosswalks, parked cars in carparks.
 
-    `token_of(i)` makes the i-th track token; `keep_clear` is [(xy, radius)] where nothing may spawn (the ego).
+    `token_of(i)` makes the i-th track token; `keep_clear` is [(xy, radius)] where nothing may spawn (the ego);
+    `focus` = (xy, radius) limits spawning to what can reach the ego's surroundings during a log.
     """
     agents: list[Agent] = []
 
     def clear(xy: np.ndarray, radius: float = 0.0) -> bool:
+        if focus is not None and np.linalg.norm(xy - focus[0]) > focus[1]:
+            return False
         return all(np.linalg.norm(xy - c) > r + radius for c, r in keep_clear)
 
     for lane in sorted(layout.lanes.values(), key=lambda lane: lane.id):
@@ -427,7 +431,8 @@ def spawn_traffic(layout: Layout, rng: np.random.Generator, token_of: Callable[[
         for s in np.arange(rng.uniform(5.0, 30.0), cum[-1] - 5.0, rng.uniform(25.0, 60.0) / density):
             pts = path if rng.random() < 0.5 else path[::-1].copy()
             s_start = float(s) if pts is path else float(cum[-1] - s)
-            agents.append(make_pedestrian(token_of(len(agents)), pts, rng, crossing=False, s=s_start))
+            if clear(pl.interpolate_pose(pts, pl.cumulative_length(pts), s_start)[:2]):
+                agents.append(make_pedestrian(token_of(len(agents)), pts, rng, crossing=False, s=s_start))
     for crossing in layout.ped_crossings:
         if rng.random() < 0.55:
             pts = crossing if rng.random() < 0.5 else crossing[::-1].copy()

@@ -23,7 +23,7 @@ def test_demo_root_follows_the_environment(tmp_path: Path, monkeypatch: pytest.M
 
 
 def test_an_interrupted_generation_leaves_nothing_behind(tmp_path: Path) -> None:
-    root = tmp_path / "demo-v1"
+    root = tmp_path / "demo-v2"
 
     def interrupt(done: int, total: int) -> None:
         if done >= 1:
@@ -43,3 +43,20 @@ def test_generate_into_writes_a_complete_marked_root(tmp_path: Path) -> None:
 
 def test_progress_line() -> None:
     assert progress_line(6, 11, 12.34, width=10) == "[#####.....] 5/10 logs  12.3 s"
+
+
+def test_demo_data_command_writes_a_readable_split(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from goalflow_core.data.openscene import NavsimDataset
+    from goalflow_viz.cli import app
+
+    out = tmp_path / "root"
+    result = CliRunner().invoke(app, ["demo-data", "--out", str(out), "--logs", "1", "--frames", "16",
+                                      "--width", "64", "--split", "mysplit", "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    assert "wrote 1 logs x 16 frames" in result.output
+    dataset = NavsimDataset(out, "mysplit", use_index_cache=False)
+    assert len(dataset) == 1
+    image = dataset.load_scene(dataset.tokens()[0]).current_frame.cameras["CAM_B0"].load_image()
+    assert image.shape == (36, 64, 3)
