@@ -47,11 +47,12 @@ def is_complete(root: Path) -> bool:
     return (Path(root) / COMPLETE_MARKER).is_file()
 
 
-def generate_into(root: Path, config: GenerationConfig,
-                  progress: Callable[[int, int], None] | None = None) -> Path:
+def generate_into(root: Path, config: GenerationConfig, progress: Callable[[int, int], None] | None = None,
+                  replace_existing: bool = True) -> Path:
     """Generate `config` into `root` atomically: a temp sibling folder, renamed to `root` when complete.
 
-    If `root` already exists it is replaced. Returns `root`.
+    An existing `root` is replaced, unless `replace_existing` is False and it is complete (another process won the
+    race; readers of it keep working). Returns `root`.
     """
     root = Path(root)
     root.parent.mkdir(parents=True, exist_ok=True)
@@ -61,7 +62,9 @@ def generate_into(root: Path, config: GenerationConfig,
         marker = {"format_version": DEMO_FORMAT_VERSION, "config": asdict(config)}
         (tmp / COMPLETE_MARKER).write_text(json.dumps(marker, indent=2, default=str))
         tmp.chmod(0o755)  # mkdtemp makes it private; the data is not
-        if root.exists():
+        if root.exists() and not replace_existing and is_complete(root):
+            shutil.rmtree(tmp, ignore_errors=True)
+        elif root.exists():
             old = root.with_name(f".{root.name}.old-{os.getpid()}")
             root.rename(old)
             tmp.rename(root)
@@ -80,8 +83,8 @@ def ensure_default_demo_data(progress: Callable[[int, int], None] | None = None)
     if is_complete(root):
         return root
     try:
-        return generate_into(root, default_demo_config(), progress)
-    except FileExistsError:  # another process finished first
+        return generate_into(root, default_demo_config(), progress, replace_existing=False)
+    except OSError:  # another process renamed its copy into place between our check and our rename
         if is_complete(root):
             return root
         raise

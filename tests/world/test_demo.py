@@ -35,10 +35,18 @@ def test_an_interrupted_generation_leaves_nothing_behind(tmp_path: Path) -> None
 
 
 def test_generate_into_writes_a_complete_marked_root(tmp_path: Path) -> None:
-    root = demo.generate_into(tmp_path / "d", small_config(frames_per_log=2, image_width=64))
+    config = small_config(frames_per_log=2, image_width=64)
+    root = demo.generate_into(tmp_path / "d", config)
     assert demo.is_complete(root)
     assert (root / "navsim_logs" / "demo").is_dir() and (root / "maps" / "nuplan-maps-v1.0.json").is_file()
     assert [p.name for p in tmp_path.iterdir()] == ["d"]
+    # A second generation that loses the race keeps the first, complete copy in place (readers keep working).
+    marker = root / demo.COMPLETE_MARKER
+    inode = marker.stat().st_ino
+    demo.generate_into(root, config, replace_existing=False)
+    assert marker.stat().st_ino == inode and [p.name for p in tmp_path.iterdir()] == ["d"]
+    demo.generate_into(root, config)  # the CLI regenerates in place
+    assert marker.stat().st_ino != inode and [p.name for p in tmp_path.iterdir()] == ["d"]
 
 
 def test_progress_line() -> None:
