@@ -4,13 +4,14 @@ the time to generate the default demo set.
     .venv/bin/python benchmarks/bench_world.py            # per-frame figures + one default log (about a minute)
     .venv/bin/python benchmarks/bench_world.py --full     # + the whole default demo set (2 workers)
 
-Figures are medians over `--repeats` runs; the machine load is printed because shared CPUs skew wall times.
+Figures are CPU seconds (medians over `--repeats` runs) because shared CPUs skew wall times; the load is printed.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import tempfile
 import time
@@ -34,12 +35,24 @@ from goalflow_core.world.scene import StaticScenery, frame_geometry
 
 
 def median_time(fn, repeats: int) -> float:  # noqa: ANN001
-    times = []
+    """Median CPU seconds of `fn` (process time: robust to other jobs on a shared machine); wall in CPU_WALL."""
+    cpu, wall = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start_wall, start_cpu = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        cpu.append(time.process_time() - start_cpu)
+        wall.append(time.perf_counter() - start_wall)
+    CPU_WALL.append(statistics.median(wall))
+    return statistics.median(cpu)
+
+
+CPU_WALL: list[float] = []
+
+
+def cpu_seconds_with_children() -> float:
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def folder_bytes(root: Path, pattern: str) -> int:
@@ -58,14 +71,14 @@ def main() -> None:
     spec = logs[0]  # 4-way junction, the busiest layout
     layout = spec.layout.build()
     sim_s = median_time(lambda: simulate(setup_scenario(layout, spec), config.frames_per_log), args.repeats)
-    print(f"simulation ({config.frames_per_log} frames, 10 Hz, ~90 agents): {sim_s:.2f} s per log")
+    print(f"simulation ({config.frames_per_log} frames, 10 Hz, 4-way junction): CPU {sim_s:.2f} s per log")
 
     snapshots = simulate(setup_scenario(layout, spec), 12)
     scenery = StaticScenery.of(layout)
     snap = snapshots[10]
     geom_s = median_time(lambda: frame_geometry(scenery, snap.agents, snap.ego_pose), args.repeats)
     geometry = frame_geometry(scenery, snap.agents, snap.ego_pose)
-    print(f"frame geometry (ego-frame prisms/polygons): {1000 * geom_s:.1f} ms per frame")
+    print(f"frame geometry (ego-frame prisms/polygons): CPU {1000 * geom_s:.1f} ms per frame")
     for width in (640, 960, 1920):
         rig = camera_rig(width)
         w, h = image_size_for_width(width)
@@ -79,36 +92,38 @@ def main() -> None:
         jpeg_s = median_time(lambda images=images: [encode_jpeg(im, config.jpeg_quality) for im in images.values()],
                              args.repeats)
         jpeg_bytes = sum(len(encode_jpeg(im, config.jpeg_quality)) for im in images.values())
-        print(f"cameras {w}x{h}: render 8 = {1000 * render_s:.0f} ms, JPEG encode 8 = {1000 * jpeg_s:.0f} ms, "
+        print(f"cameras {w}x{h}: CPU render 8 = {1000 * render_s:.0f} ms, JPEG encode 8 = {1000 * jpeg_s:.0f} ms, "
               f"{jpeg_bytes / 1e3:.0f} kB per frame")
     for lidar in (config.lidar, LidarConfig(beams=64, azimuth_steps=1024)):
         rng = np.random.default_rng(0)
         lidar_s = median_time(lambda lidar=lidar, rng=rng: cast_lidar(geometry, lidar, rng), args.repeats)
         n = len(cast_lidar(geometry, lidar, rng))
-        print(f"LiDAR {lidar.beams}x{lidar.azimuth_steps}: {1000 * lidar_s:.0f} ms per sweep, {n} points "
+        print(f"LiDAR {lidar.beams}x{lidar.azimuth_steps}: CPU {1000 * lidar_s:.0f} ms per sweep, {n} points "
               f"({n * 24 / 1e3:.0f} kB PCD)")
 
     with tempfile.TemporaryDirectory() as tmp:
         one = GenerationConfig(**{**config.__dict__, "n_logs": 1, "workers": 1})
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), cpu_seconds_with_children()
         generate_dataset(Path(tmp), one)
-        total = time.perf_counter() - start
+        total, total_cpu = time.perf_counter() - start, cpu_seconds_with_children() - start_cpu
         root = Path(tmp)
         frames = one.frames_per_log
-        print(f"one default log ({frames} frames at {one.image_width} px, incl. map): {total:.1f} s, "
-              f"{total / frames:.2f} s per frame")
+        print(f"one default log ({frames} frames at {one.image_width} px, incl. map): CPU {total_cpu:.1f} s "
+              f"({total_cpu / frames:.2f} s per frame), wall {total:.1f} s")
         print(f"size per frame: JPEG {folder_bytes(root, '*.jpg') / frames / 1e3:.0f} kB, "
               f"PCD {folder_bytes(root, '*.pcd') / frames / 1e3:.0f} kB, "
               f"pickle {folder_bytes(root, '*.pkl') / frames / 1e3:.1f} kB; "
               f"map {folder_bytes(root, '*.gpkg') / 1e6:.2f} MB")
     if args.full:
         with tempfile.TemporaryDirectory() as tmp:
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), cpu_seconds_with_children()
             generate_dataset(Path(tmp), config)
-            total = time.perf_counter() - start
+            total, total_cpu = time.perf_counter() - start, cpu_seconds_with_children() - start_cpu
             size = folder_bytes(Path(tmp), "*")
+            workers = config.workers or min(2, os.cpu_count() or 1)
             print(f"default demo set ({config.n_logs} logs x {config.frames_per_log} frames, {config.image_width} px, "
-                  f"{config.workers or min(2, os.cpu_count() or 1)} workers): {total:.1f} s, {size / 1e6:.0f} MB")
+                  f"{workers} workers): wall {total:.1f} s, CPU {total_cpu:.1f} s "
+                  f"(= {total_cpu / workers:.0f} s on {workers} idle cores), {size / 1e6:.0f} MB")
     print(f"load average at the end {os.getloadavg()[0]:.1f}")
 
 

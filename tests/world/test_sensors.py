@@ -112,3 +112,38 @@ def test_cyrus_beck_and_near_clipping_are_exact() -> None:
     tri = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 1.0], [-1.0, 0.0, 1.0]])
     clipped = clip_near(tri, 0.5)
     assert clipped[:, 2].min() == pytest.approx(0.5) and len(clipped) == 4
+
+
+def test_written_boxes_project_onto_their_colour_in_the_written_jpeg(world_split) -> None:  # noqa: ANN001
+    """Read back through the reader: the nearest vehicles' box centres land on pixels of their body colour."""
+    from goalflow_core.data.openscene import NavsimDataset
+    from goalflow_core.data.scene_filter import SceneFilter
+    from goalflow_core.world.generate import setup_scenario
+
+    spec = world_split.logs[0]
+    colours = {a.token: np.array(a.color, float) for a in setup_scenario(spec.layout.build(), spec).agents}
+    dataset = NavsimDataset(world_split.root, "demo", scene_filter=SceneFilter(1, 0, frame_interval=1),
+                            use_index_cache=False)
+    checked = 0
+    for token in dataset.tokens()[::3]:
+        frame = dataset.load_scene(token, with_map=False).current_frame
+        cam = frame.cameras["CAM_F0"]
+        image = cam.load_image().astype(float)
+        h, w = image.shape[:2]
+        ann = frame.annotations
+        centres = ann.boxes_ego[:, :3]
+        p_cam = (centres - cam.ego_from_camera_translation) @ cam.ego_from_camera_rotation
+        uv = (p_cam @ cam.intrinsics.T)[:, :2] / np.maximum(p_cam[:, 2:3], 1e-3)
+        visible = (p_cam[:, 2] > 3.0) & (uv[:, 0] > 2) & (uv[:, 0] < w - 3) & (uv[:, 1] > 2) & (uv[:, 1] < h - 3)
+        order = [i for i in np.argsort(p_cam[:, 2]) if visible[i]]
+        if not order or ann.names[order[0]] != "vehicle" or p_cam[order[0], 2] > 40.0:
+            continue
+        i = order[0]  # the nearest object in view cannot be hidden by another agent
+        u, v = int(round(uv[i, 0])), int(round(uv[i, 1]))
+        patch = np.median(image[v - 1 : v + 2, u - 1 : u + 2].reshape(-1, 3), axis=0)
+        colour = colours[ann.track_tokens[i]]
+        cosine = patch @ colour / (np.linalg.norm(patch) * np.linalg.norm(colour) + 1e-9)
+        brightness = np.linalg.norm(patch) / np.linalg.norm(colour)  # shading keeps 0.55-1.0 of the paint
+        assert cosine > 0.97 and 0.45 < brightness < 1.15, (token, patch, colour)
+        checked += 1
+    assert checked >= 2
