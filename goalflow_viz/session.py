@@ -175,7 +175,10 @@ class SceneSession:
     @cached_property
     def encoding(self) -> SceneEncoding:
         start = time.perf_counter()
-        encoding = self.model.planner.encode(self.scene, goal_scores_dir=self.goal_scores_dir)
+        if self.goal_scores_dir is None:  # keep the plain `encode(scene)` protocol for planners without score files
+            encoding = self.model.planner.encode(self.scene)
+        else:
+            encoding = self.model.planner.encode(self.scene, goal_scores_dir=self.goal_scores_dir)
         self.timings_ms["encode"] = _ms(start)
         return encoding
 
