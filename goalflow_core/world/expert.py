@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 
 from goalflow_core.data.types import DrivingCommand
 from goalflow_core.geometry import EGO_FRONT_LENGTH, EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, EGO_WIDTH, global_to_local
@@ -108,16 +109,13 @@ def _lane_change_path(layout: Layout, start_lane: int, rest: list[int], s0: floa
     head = pl.interpolate_pose(src.centerline, src.cum, np.arange(0.0, s0, 0.5))[:, :2]
     tail_dst = pl.interpolate_pose(dst.centerline, dst.cum, np.arange(s_dst[-1] + 0.5, dst.length, 0.5))[:, :2]
     parts = [head, blend, tail_dst, dst.centerline[-1:]]
-    spans = [(start_lane, 0.0, 0.0)]
     for lane_id in rest[1:]:
         parts.append(layout.lanes[lane_id].centerline[1:])
     points = pl.resample(np.concatenate([p for p in parts if len(p)]), 0.5)
     cum = pl.cumulative_length(points)
     # Lane spans by projecting each lane's end onto the path (the lane change hands over at mid-blend).
-    spans, s_prev = [], 0.0
-    s_mid = 0.5 * (s0 + s1)
-    spans.append((start_lane, 0.0, s_mid))
-    s_prev = s_mid
+    s_prev = 0.5 * (s0 + s1)
+    spans = [(start_lane, 0.0, s_prev)]
     for lane_id in rest:
         end = layout.lanes[lane_id].centerline[-1]
         s_end = float(pl.project(points, cum, end[None], (s_prev, s_prev + layout.lanes[lane_id].length + 60))[0][0])
@@ -144,8 +142,6 @@ def route_centerline(layout: Layout, ego_xy: np.ndarray, route_roadblock_ids: li
     lanes = [lane for lane in layout.lanes.values() if lane.roadblock_id in route]
     if not lanes:
         return None
-    import shapely
-
     point = shapely.Point(float(ego_xy[0]), float(ego_xy[1]))
     current = None
     best = np.inf

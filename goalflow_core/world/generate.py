@@ -34,7 +34,7 @@ from goalflow_core.world import polyline as pl
 from goalflow_core.world.expert import EGO_TOKEN, ExpertDriver, driving_command, plan_route
 from goalflow_core.world.layouts import Layout, build_layout
 from goalflow_core.world.lidar import cast_lidar
-from goalflow_core.world.map_export import map_layers
+from goalflow_core.world.map_export import map_layers, max_id
 from goalflow_core.world.render import render_camera
 from goalflow_core.world.rig import LidarConfig, camera_rig, image_size_for_width
 from goalflow_core.world.scene import StaticScenery, frame_geometry
@@ -175,8 +175,6 @@ def plan_dataset(config: GenerationConfig) -> tuple[list[LayoutSpec], list[LogSp
 
 
 def max_layout_id(layout: Layout) -> int:
-    from goalflow_core.world.map_export import max_id
-
     return max_id([layout])
 
 

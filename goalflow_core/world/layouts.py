@@ -324,7 +324,7 @@ class _Builder:
             sidewalk_centre = pl.offset(ref, edge + sign * SIDEWALK_WIDTH * 0.6)
             lay.sidewalk_paths.append(sidewalk_centre if side == 0 else sidewalk_centre[::-1].copy())
             lay.curbs.append(pl.offset(ref, inner) if sign > 0 else pl.offset(ref, inner)[::-1].copy())
-            coarse = _resample_keep(ref, 4.0)
+            coarse = pl.resample(ref, 4.0)
             a, b = pl.offset(coarse, inner), pl.offset(coarse, outer)
             for i in range(len(coarse) - 1):
                 quad = np.array([a[i], a[i + 1], b[i + 1], b[i]])
@@ -569,10 +569,6 @@ def _slice_strip(ref: np.ndarray, cum: np.ndarray, s0: float, s1: float, left: f
     if len(pts) > 2:
         normals[1:-1] = pl.left_normals(pts)[1:-1]
     return np.concatenate([pts + right * normals, (pts + left * normals)[::-1]], axis=0)
-
-
-def _resample_keep(points: np.ndarray, step: float) -> np.ndarray:
-    return pl.resample(points, step)
 
 
 def _ccw(ring: np.ndarray) -> np.ndarray:
