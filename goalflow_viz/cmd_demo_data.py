@@ -1,4 +1,8 @@
-"""`goalflow-viz demo-data`: generate the procedural demo world as a real NAVSIM/OpenScene split (+ nuPlan map)."""
+"""`goalflow-viz demo-data`: generate the procedural demo world as a real NAVSIM/OpenScene split (+ nuPlan map).
+
+The defaults are the default demo set's (goalflow_core.world.demo.default_demo_config); without --out it
+regenerates the per-user demo folder that the other commands use when no data root is given.
+"""
 
 from __future__ import annotations
 
@@ -23,7 +27,7 @@ def register(app: typer.Typer) -> None:
             help="Data root to write (navsim_logs/<split>, sensor_blobs/<split>, maps/); "
                  "default: the per-user demo folder used when no data root is given.")] = None,
         logs: Annotated[int, typer.Option(min=1, max=500, help="Number of logs (scenarios cycle).")] = 10,
-        frames: Annotated[int, typer.Option(min=16, max=400, help="2 Hz frames per log (>= 16 for 4+12).")] = 20,
+        frames: Annotated[int, typer.Option(min=16, max=400, help="2 Hz frames per log (>= 16 for 4+12).")] = 28,
         seed: Annotated[int, typer.Option(help="Master seed; the same seed gives byte-identical logs.")] = 0,
         split: Annotated[str, typer.Option(help="Split folder name.")] = "demo",
         width: Annotated[int, typer.Option(min=64, max=3840, help="Camera width in pixels (16:9).")] = 640,

@@ -23,7 +23,7 @@ def test_demo_root_follows_the_environment(tmp_path: Path, monkeypatch: pytest.M
 
 
 def test_an_interrupted_generation_leaves_nothing_behind(tmp_path: Path) -> None:
-    root = tmp_path / "demo-v2"
+    root = tmp_path / "demo-v3"
 
     def interrupt(done: int, total: int) -> None:
         if done >= 1:
@@ -68,3 +68,16 @@ def test_demo_data_command_writes_a_readable_split(tmp_path: Path) -> None:
     assert len(dataset) == 1
     image = dataset.load_scene(dataset.tokens()[0]).current_frame.cameras["CAM_B0"].load_image()
     assert image.shape == (36, 64, 3)
+
+
+def test_cli_defaults_are_the_default_demo_config() -> None:
+    import inspect
+
+    from goalflow_viz.cli import app
+
+    command = next(c for c in app.registered_commands if c.name == "demo-data")
+    params = inspect.signature(command.callback).parameters
+    config = demo.default_demo_config()
+    assert params["logs"].default == config.n_logs and params["frames"].default == config.frames_per_log
+    assert params["width"].default == config.image_width and params["seed"].default == config.seed
+    assert params["split"].default == config.split == demo.DEMO_SPLIT
