@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sys
+import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -18,10 +21,33 @@ def resolve_root_or_demo(data_root: Path | None) -> tuple[Path, bool]:
     if root is not None:
         return root, False
     try:
-        from goalflow_core.world.demo import ensure_default_demo_data
+        from goalflow_core.world.demo import default_demo_root, ensure_default_demo_data, is_complete
     except ImportError as exc:
         raise DataRootError("no NAVSIM data root: pass --data-root or set OPENSCENE_DATA_ROOT") from exc
-    return Path(ensure_default_demo_data()), True
+    if is_complete(default_demo_root()):
+        return default_demo_root(), True
+    return Path(ensure_default_demo_data(progress=_demo_progress_printer())), True
+
+
+def _demo_progress_printer() -> Callable[[int, int], None]:
+    """A progress callback for the first-use demo generation, so the first start never looks hung."""
+    from goalflow_viz.cmd_demo_data import progress_line
+
+    start = time.monotonic()
+    sys.stderr.write(f"no NAVSIM data root given: generating the embedded demo world once into {_demo_dir()}\n")
+
+    def report(done: int, total: int) -> None:
+        end = "\n" if done >= total else ""
+        sys.stderr.write("\r" + progress_line(done, total, time.monotonic() - start) + end)
+        sys.stderr.flush()
+
+    return report
+
+
+def _demo_dir() -> Path:
+    from goalflow_core.world.demo import default_demo_root
+
+    return default_demo_root()
 
 
 def resolve_split(data_root: Path, split: str | None) -> str:
@@ -47,7 +73,9 @@ def open_dataset(
 
     Maps: --maps-root > $NUPLAN_MAPS_ROOT > <data_root>/maps. Raises DataRootError on a bad root, split or log.
     """
-    root, _ = resolve_root_or_demo(data_root)
+    root, is_demo = resolve_root_or_demo(data_root)
+    if is_demo and maps_root is None:  # the demo's own map, even when $NUPLAN_MAPS_ROOT points at real maps
+        maps_root = root / "maps"
     split_name = resolve_split(root, split)
     scene_filter = SceneFilter.from_yaml(filter_yaml) if filter_yaml is not None else SceneFilter()
     if log_names:
