@@ -68,6 +68,7 @@ class StageSettings:
         lr_step_epochs / lr_gamma: StepLR (release 20 / 0.8), stepped per epoch.
         save_every_steps / save_every_s: training-state save interval (whichever comes first).
         seed: epoch permutations, noise, t and condition-dropout draws.
+        max_steps: stop the stage after this many optimisation steps (None: run every epoch).
     """
 
     epochs: int
@@ -78,6 +79,7 @@ class StageSettings:
     save_every_steps: int = 50
     save_every_s: float = 120.0
     seed: int = 0
+    max_steps: int | None = None
 
     def __post_init__(self) -> None:
         if self.epochs < 0 or self.batch_size < 1:
@@ -166,8 +168,9 @@ def run_stage(
         state_path: the training-state file.
         resume: continue from `state_path` when it exists (a finished stage returns immediately).
         on_progress: called after every step.
-        max_steps: stop after this many global steps (tests; the state is saved first).
+        max_steps: stop after this many global steps (default `settings.max_steps`; the state is saved first).
     """
+    max_steps = settings.max_steps if max_steps is None else max_steps
     params = [p for p in parameters if p.requires_grad]
     if not params:
         raise InvalidParameter(f"stage {stage}: nothing to train")

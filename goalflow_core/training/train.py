@@ -10,6 +10,8 @@ Outputs under `out_dir`:
     training_log.json / .png      per-step losses of every stage, and their curves (drawn with cv2)
 
 Every stage reads its predecessor from the predecessor's state file, so `stages=("goal",)` continues a run.
+When the perception stage trains new steps (a fresh run, or `resume` with more epochs), the encodings and the flow
+and goal states built on the old perception are deleted, so they are retrained.
 """
 
 from __future__ import annotations
@@ -65,7 +67,10 @@ class TrainPlan:
 
     Attributes:
         config: the model configuration (GoalFlowConfig.demo() for the shipped checkpoint).
-        perception / flow / goal / ego_mlp: per-stage settings.
+        perception / flow / goal / ego_mlp: per-stage settings. The demo defaults fit the 60-minute budget on a
+            shared 2-core machine: perception 160 steps of batch 8 (~1.2 epochs of 1040 scenes) at lr 1e-3
+            (release 1e-4 over ~18k steps; 10x is needed to learn anything in 160), 40 flow epochs and 4 goal
+            epochs at 1e-3, StepLR(20, 0.8) as released; the ego-status MLP keeps NAVSIM's 1e-4, 150 epochs.
         num_history_frames / num_future_frames / frame_interval: how scenes are cut from the logs (frame_interval 1:
             every frame with enough history and future is a training scene).
         heading_scale: vocabulary k-means feature scaling (metres per radian).
@@ -75,10 +80,10 @@ class TrainPlan:
     """
 
     config: GoalFlowConfig = field(default_factory=GoalFlowConfig.demo)
-    perception: StageSettings = StageSettings(epochs=4, batch_size=16)
-    flow: StageSettings = StageSettings(epochs=60, batch_size=64)
-    goal: StageSettings = StageSettings(epochs=15, batch_size=16)
-    ego_mlp: StageSettings = StageSettings(epochs=60, batch_size=64)
+    perception: StageSettings = StageSettings(epochs=2, batch_size=8, lr=1e-3, max_steps=160)
+    flow: StageSettings = StageSettings(epochs=40, batch_size=64, lr=1e-3)
+    goal: StageSettings = StageSettings(epochs=4, batch_size=16, lr=1e-3)
+    ego_mlp: StageSettings = StageSettings(epochs=150, batch_size=64, lr=1e-4)
     num_history_frames: int = 4
     num_future_frames: int = 11
     frame_interval: int | None = 1
@@ -225,6 +230,10 @@ def train_goalflow(
 
     if "perception" in stages:
         run("perception", {"traj": traj}, perception_parameters(traj), perception_step_fn(traj, data))
+        done = results["perception"]
+        if len(done.history) > done.resumed_from:  # perception changed: what was built on it is stale
+            for stale in ("encodings.pt", "state_flow.pt", "state_goal.pt"):
+                (out_dir / stale).unlink(missing_ok=True)
     encodings: SceneEncodings | None = None
     if "flow" in stages or "goal" in stages:
         traj.load_state_dict(stage_model_state(out_dir, "perception", "traj"))

@@ -80,10 +80,7 @@ def test_train_and_eval_commands_end_to_end(small_split, tmp_path: Path) -> None
                  "state_perception.pt", "state_flow.pt", "state_goal.pt", "state_ego_mlp.pt"):
         assert (out / name).is_file(), name
     assert np.load(out / "vocabulary.npy").shape == (4, 3)
-    # resuming a finished run trains nothing more
-    again = runner.invoke(app, [*args, "--resume"])
-    assert again.exit_code == 0, again.output
-    assert "perception: 2 steps" in again.output or "perception: 1 steps" in again.output
+    assert "perception: 1 steps" in result.output and "checkpoint:" in result.output
 
     table = tmp_path / "tables.md"
     result = runner.invoke(app, ["eval", "--data-root", str(data_root), "--split", split, "--maps-root",

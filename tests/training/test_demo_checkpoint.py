@@ -1,0 +1,60 @@
+"""Guards the shipped demo checkpoint on procedural scenes generated with a seed training never saw (777).
+
+The demo checkpoint was trained on seed 1000 (see the README model card). Two logs x 16 frames are generated here
+(~10-20 s on 2 cores); scenes are cut 4 history + 8 future frames every 2 frames. Checks:
+- the predicted goal (release goal selection, top-15 mean) lies within GOAL_RADIUS_M of the human 4-s endpoint for
+  at least MIN_GOAL_FRACTION of the scenes;
+- the planner's output trajectory keeps the Pacifica footprint on the drivable area at all 8 poses in at least
+  MIN_ON_ROAD_FRACTION of the scenes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from goalflow_core.data.openscene import NavsimDataset
+from goalflow_core.data.scene_filter import SceneFilter
+from goalflow_core.metrics import goal_dac_labels
+from goalflow_core.training.dataset import scene_map_patch
+
+ASSET = Path(__file__).resolve().parents[2] / "goalflow_core" / "assets" / "demo_checkpoint.pt"
+HELD_OUT_SEED = 777
+GOAL_RADIUS_M = 5.0
+MIN_GOAL_FRACTION = 0.6
+MIN_ON_ROAD_FRACTION = 0.8
+
+pytestmark = pytest.mark.skipif(not ASSET.is_file(), reason="no shipped demo checkpoint")
+
+
+@pytest.fixture(scope="module")
+def held_out(tmp_path_factory: pytest.TempPathFactory) -> NavsimDataset:
+    from goalflow_core.world.generate import GenerationConfig, generate_dataset
+
+    root = tmp_path_factory.mktemp("held_out")
+    generate_dataset(root, GenerationConfig(split="heldout", n_logs=2, frames_per_log=16, image_width=480,
+                                            seed=HELD_OUT_SEED, workers=1))
+    return NavsimDataset(root, "heldout", scene_filter=SceneFilter(num_history_frames=4, num_future_frames=8,
+                                                                   frame_interval=2))
+
+
+def test_shipped_checkpoint_predicts_goals_and_stays_on_the_road(held_out: NavsimDataset) -> None:
+    from goalflow_core.model.planner import GoalFlowPlanner
+
+    planner = GoalFlowPlanner.from_checkpoint(ASSET)
+    assert planner.config.name == "demo" and planner.navi_model is not None
+    tokens = held_out.tokens()
+    assert len(tokens) >= 4
+    goal_errors, on_road = [], []
+    for token in tokens:
+        scene = held_out.load_scene(token)
+        result = planner.plan(planner.encode(scene))
+        gt_end = scene.future_trajectory(8)[7, :2]
+        goal_errors.append(float(np.linalg.norm(result.goal_xy - gt_end)))
+        labels = goal_dac_labels(result.output.astype(np.float64), scene_map_patch(scene, 80.0))
+        on_road.append(bool(labels.all()))
+    goal_ok = np.mean(np.asarray(goal_errors) <= GOAL_RADIUS_M)
+    assert goal_ok >= MIN_GOAL_FRACTION, f"goal errors (m): {np.round(goal_errors, 1)}"
+    assert np.mean(on_road) >= MIN_ON_ROAD_FRACTION, f"on-road per scene: {on_road}"
