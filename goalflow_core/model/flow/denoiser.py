@@ -139,9 +139,19 @@ class CustomSelfAttention(nn.Module):
         logits = torch.bmm(q, k.transpose(1, 2)) * (1.0 / math.sqrt(Dh))  # (BH, L, L)
         if bias is not None:
             logits = logits + bias.to(logits.dtype)
-        weights = F.dropout(torch.softmax(logits, dim=-1), self.dropout, self.training)
+        weights = F.dropout(_softmax_last_dim(logits), self.dropout, self.training)
         out = torch.bmm(weights, v).reshape(B, H, L, Dh).transpose(1, 2).reshape(B, L, D)  # (B, L, D)
         return self.out_proj(out)
+
+
+def _softmax_last_dim(logits: torch.Tensor) -> torch.Tensor:
+    """Numerically stable softmax over the last dim, written out.
+
+    Same values as torch.softmax (to float rounding), but CPU torch's softmax kernel is ~5x slower than these three
+    elementwise/reduction ops for rows of 14 logits, and this is the hottest op of a re-plan.
+    """
+    e = (logits - logits.amax(dim=-1, keepdim=True)).exp()
+    return e / e.sum(dim=-1, keepdim=True)
 
 
 class ParallelAttentionLayer(nn.Module):
@@ -238,8 +248,7 @@ class FlowDenoiser(nn.Module):
             type_embedding = type_embedding * keep  # (B, 14, D), goal row zeroed
 
         t = t.reshape(-1).float()
-        t = t.expand(B) if t.numel() == 1 else t  # (B,)
-        time = self.sigma_encoder(t)  # (B, D)
+        time = self.sigma_encoder(t)  # (B, D), or (1, D) for one shared time: broadcast below, not recomputed B times
         L = tokens.shape[1]
         # Linear(2D -> D) on cat(token, time) for every token = W_tok token + (W_time time + b): the time half is
         # computed once per row instead of L times (same maths, summed in a different order)
