@@ -4,6 +4,10 @@ Viewer flags follow Rerun's script conventions (`rr.script_add_args`): `--save F
 exits; `--serve` hosts the web viewer and a gRPC stream on localhost and prints the URL; `--connect URL` streams to
 a running viewer; `--spawn` starts the native viewer. With no viewer flag the native viewer is spawned only where a
 display exists; otherwise the command serves (never hangs trying to spawn a viewer that cannot start).
+
+`--interactive` opens the Viser control page next to the served Rerun viewer instead (the `goalflow-viz serve`
+session started on TOKEN, with the plan flags as the widgets' starting values); both URLs are printed and Ctrl-C
+stops both servers.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import typer
 
 from goalflow_core.errors import InvalidParameter, PortInUse
 from goalflow_core.model.types import GoalSource
+from goalflow_viz.cmd_serve import DEFAULT_VISER_PORT
 
 DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
@@ -151,11 +156,42 @@ class SceneOptions:
     connect_url: str
     web_port: int
     grpc_port: int
-    denoise_steps: bool
+    denoise_steps: bool | None  # None: on for a recording, off for --interactive (see `register`)
     metrics: bool
     lidar_colour: str = "height"
     trust_checkpoint: bool = False
     goal_scores: Path | None = None
+    interactive: bool = False
+    viser_port: int = DEFAULT_VISER_PORT
+
+    def plan_changes(self) -> dict[str, object]:
+        """The plan flags that were given, as PlanParams field -> value."""
+        from goalflow_viz.session import plan_changes_from_flags
+
+        return plan_changes_from_flags(sigma=self.sigma, steps=self.steps, samples=self.samples, seed=self.seed,
+                                       goal_xy=self.goal, goal_source=self.goal_source,
+                                       keep_denoise_steps=self.denoise_steps)
+
+
+def check_interactive_flags(save: Path | None, connect: str | None, spawn: bool, goal_scores: Path | None) -> None:
+    """InvalidParameter for viewer flags that contradict `--interactive` (it serves; `--serve` is implied)."""
+    clashes = [flag for flag, on in (("--save", save is not None), ("--connect", connect is not None),
+                                     ("--spawn", spawn), ("--goal-scores", goal_scores is not None)) if on]
+    if clashes:
+        raise InvalidParameter(f"--interactive serves its own viewer; drop {' and '.join(clashes)} (the page's "
+                               "save button downloads the current state as an .rrd)")
+
+
+def run_interactive(options: SceneOptions, echo=typer.echo) -> None:
+    """`scene TOKEN --interactive`: the interactive session of `goalflow-viz serve`, started on TOKEN with the
+    plan flags as the widgets' starting values; blocks until Ctrl-C."""
+    from goalflow_viz.cmd_serve import serve_split
+
+    serve_split(token=options.token, data_root=options.data_root, maps_root=options.maps_root, split=options.split,
+                checkpoint=options.checkpoint, navi_checkpoint=options.navi_checkpoint,
+                vocabulary=options.vocabulary, host="127.0.0.1", port=options.viser_port,
+                grpc_port=options.grpc_port, web_port=options.web_port, metrics=options.metrics,
+                initial_changes=options.plan_changes(), echo=echo, trust_checkpoint=options.trust_checkpoint)
 
 
 def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path | None:
@@ -166,6 +202,9 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     from goalflow_viz import paths, record, session
     from goalflow_viz.data_source import open_dataset
 
+    if options.interactive:
+        run_interactive(options, echo)
+        return None
     if options.mode is ViewerMode.SERVE:  # fail before minutes of loading, not after
         check_port_free(options.grpc_port, "Rerun gRPC", "--grpc-port")
         check_port_free(options.web_port, "Rerun web viewer", "--web-port")
@@ -187,10 +226,9 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     scene_session = session.open_scene_session(dataset, options.token, model, is_demo)
     scene_session.timings_ms = {"model_load": model.load_ms, "index": index_ms, **scene_session.timings_ms}
     scene_session.goal_scores_dir = options.goal_scores
-    params = session.plan_params_from_flags(
-        scene_session, sigma=options.sigma, steps=options.steps, samples=options.samples, seed=options.seed,
-        goal_xy=options.goal, goal_source=options.goal_source, keep_denoise_steps=options.denoise_steps,
-    )
+    changes = options.plan_changes()
+    changes.setdefault("keep_denoise_steps", True)  # a recording is scrubbed at leisure: keep every x_t
+    params = scene_session.default_params(**changes)
     token = scene_session.scene.token
     if options.mode is ViewerMode.SAVE:
         assert options.save is not None
@@ -267,7 +305,9 @@ def register(app: typer.Typer) -> None:
         spawn: Annotated[bool, typer.Option(help="Start the native Rerun viewer (needs a display).")] = False,
         web_port: Annotated[int, typer.Option(help="Web viewer port for --serve.")] = DEFAULT_WEB_PORT,
         grpc_port: Annotated[int, typer.Option(help="gRPC port for --serve / --spawn.")] = DEFAULT_GRPC_PORT,
-        denoise_steps: Annotated[bool, typer.Option(help="Log every x_t on a denoise_step timeline.")] = True,
+        denoise_steps: Annotated[bool | None, typer.Option(
+            help="Log every x_t on a denoise_step timeline (default: on; off with --interactive, where every "
+                 "re-plan would log them).")] = None,
         metrics: Annotated[bool, typer.Option(help="Score every trajectory (needs a map).")] = True,
         lidar_colour: Annotated[LidarColour, typer.Option(help="Colour the LiDAR cloud by height or intensity.")]
         = LidarColour.HEIGHT,
@@ -275,6 +315,10 @@ def register(app: typer.Typer) -> None:
                                                            "checkpoints (only for files you trust).")] = False,
         goal_scores: Annotated[Path | None, typer.Option(help="The release's goal_point_scores folder (im/, dac/ "
                                                               "per-token .npy) instead of the navi model.")] = None,
+        interactive: Annotated[bool, typer.Option(help="Open the Viser control page (sliders re-plan live into "
+                                                       "the served Rerun viewer); Ctrl-C stops.")] = False,
+        viser_port: Annotated[int, typer.Option(help="Viser control page port for --interactive (next free one "
+                                                     "if taken; 0 = any).")] = DEFAULT_VISER_PORT,
     ) -> None:
         """Stream everything GoalFlow saw and decided for one scene to Rerun (and/or save an .rrd)."""
         goal_xy = parse_goal(goal)
@@ -284,13 +328,16 @@ def register(app: typer.Typer) -> None:
             raise InvalidParameter("--goal-source override needs --goal X,Y")
         if save is not None and save.suffix != ".rrd":
             raise InvalidParameter(f"--save {save}: the file name must end in .rrd")
-        mode = choose_mode(save, serve, connect, spawn, has_display())
+        if interactive:
+            check_interactive_flags(save, connect, spawn, goal_scores)
+        mode = ViewerMode.SERVE if interactive else choose_mode(save, serve, connect, spawn, has_display())
         options = SceneOptions(
             token=token, data_root=data_root, maps_root=maps_root, split=split, checkpoint=checkpoint,
             navi_checkpoint=navi_checkpoint, vocabulary=vocabulary, sigma=sigma, steps=steps, samples=samples,
             seed=seed, goal=goal_xy, goal_source=goal_source, save=save, mode=mode,
             connect_url=connect or DEFAULT_CONNECT_URL, web_port=web_port, grpc_port=grpc_port,
             denoise_steps=denoise_steps, metrics=metrics, lidar_colour=lidar_colour.value,
-            trust_checkpoint=trust_checkpoint, goal_scores=goal_scores,
+            trust_checkpoint=trust_checkpoint, goal_scores=goal_scores, interactive=interactive,
+            viser_port=viser_port,
         )
         run_scene(options, "goalflow-viz " + shlex.join(sys.argv[1:]))

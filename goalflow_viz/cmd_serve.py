@@ -25,6 +25,7 @@ def serve_split(
     *, token: str | None, data_root: Path | None, maps_root: Path | None, split: str | None, checkpoint: str,
     navi_checkpoint: Path | None, vocabulary: Path | None, host: str, port: int, grpc_port: int, web_port: int,
     metrics: bool, initial_changes: Mapping[str, object] | None = None, echo: Callable[..., None] = typer.echo,
+    trust_checkpoint: bool = False,
 ) -> None:
     """Load the planner and the split, then serve the interactive session until Ctrl-C.
 
@@ -36,7 +37,7 @@ def serve_split(
     from goalflow_viz.data_source import open_dataset
     from goalflow_viz.interactive_serve import ServeConfig, serve_interactive
 
-    model = session.load_planner(checkpoint, navi_checkpoint, vocabulary)
+    model = session.load_planner(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint)
     if model.random_weights:
         echo(f"WARNING: {session.RANDOM_WEIGHTS_WARNING}", err=True)
     is_demo = resolve_data_root(data_root) is None
@@ -75,8 +76,10 @@ def register(app: typer.Typer) -> None:
         = DEFAULT_WEB_PORT,
         metrics: Annotated[bool, typer.Option(help="Score the output trajectory on every re-plan (needs a map).")]
         = True,
+        trust_checkpoint: Annotated[bool, typer.Option(help="Allow pickled objects in official Lightning "
+                                                           "checkpoints (only for files you trust).")] = False,
     ) -> None:
         """Serve the interactive debugger: Viser sliders re-plan live into the Rerun web viewer."""
         serve_split(token=token, data_root=data_root, maps_root=maps_root, split=split, checkpoint=checkpoint,
                     navi_checkpoint=navi_checkpoint, vocabulary=vocabulary, host=host, port=port,
-                    grpc_port=grpc_port, web_port=web_port, metrics=metrics)
+                    grpc_port=grpc_port, web_port=web_port, metrics=metrics, trust_checkpoint=trust_checkpoint)

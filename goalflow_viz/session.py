@@ -384,12 +384,15 @@ def log_scene(
     return result
 
 
-def plan_params_from_flags(
-    session: SceneSession, *, sigma: float | None, steps: int | None, samples: int | None, seed: int | None,
-    goal_xy: tuple[float, float] | None, goal_source: GoalSource | None, keep_denoise_steps: bool,
-) -> PlanParams:
-    """PlanParams from CLI flags: unset flags keep the model config's defaults; `--goal X,Y` means override."""
-    changes: dict[str, object] = {"keep_denoise_steps": keep_denoise_steps}
+def plan_changes_from_flags(
+    *, sigma: float | None, steps: int | None, samples: int | None, seed: int | None,
+    goal_xy: tuple[float, float] | None, goal_source: GoalSource | None, keep_denoise_steps: bool | None,
+) -> dict[str, object]:
+    """PlanParams field -> value for the CLI flags that were given (None = keep the config default);
+    `--goal X,Y` means an override goal."""
+    changes: dict[str, object] = {}
+    if keep_denoise_steps is not None:
+        changes["keep_denoise_steps"] = keep_denoise_steps
     for name, value in (("sigma", sigma), ("steps", steps), ("samples", samples), ("seed", seed)):
         if value is not None:
             changes[name] = value
@@ -398,7 +401,17 @@ def plan_params_from_flags(
         changes["goal_override_xy"] = (float(goal_xy[0]), float(goal_xy[1]))
     elif goal_source is not None:
         changes["goal_source"] = goal_source
-    return session.default_params(**changes)
+    return changes
+
+
+def plan_params_from_flags(
+    session: SceneSession, *, sigma: float | None, steps: int | None, samples: int | None, seed: int | None,
+    goal_xy: tuple[float, float] | None, goal_source: GoalSource | None, keep_denoise_steps: bool,
+) -> PlanParams:
+    """PlanParams from CLI flags: unset flags keep the model config's defaults; `--goal X,Y` means override."""
+    return session.default_params(**plan_changes_from_flags(
+        sigma=sigma, steps=steps, samples=samples, seed=seed, goal_xy=goal_xy, goal_source=goal_source,
+        keep_denoise_steps=keep_denoise_steps))
 
 
 def describe_dataset(dataset: object, is_demo: bool) -> str:

@@ -228,3 +228,50 @@ def test_missing_checkpoint_is_one_line(monkeypatch, capsys, small_split, tmp_pa
                            "--checkpoint", str(tmp_path / "nope.pt"), "--save", str(tmp_path / "x.rrd"))
     assert code == 5 and err.strip() == f"error: checkpoint {tmp_path / 'nope.pt'} does not exist; pass " \
                                         "--checkpoint demo or a checkpoint file"
+
+
+def test_interactive_serves_both_pages_with_the_flags_and_stops_on_ctrl_c(small_split):
+    """`scene TOKEN --interactive`: both URLs printed, the Viser page starts at the plan flags, SIGINT stops it."""
+    from goalflow_core.data.openscene import NavsimDataset
+    from goalflow_viz.viser_probe import probe
+
+    data_root, split, maps_root = small_split
+    token = NavsimDataset(data_root, split, maps_root=maps_root).tokens()[1]
+    started = time.monotonic()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "goalflow_viz", "scene", token, "--interactive", "--data-root", str(data_root),
+         "--maps-root", str(maps_root), "--split", split, "--samples", "8", "--steps", "1", "--sigma", "0.3",
+         "--no-metrics", "--viser-port", "0", "--grpc-port", "0", "--web-port", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        urls: dict[str, str] = {}
+        for line in proc.stdout:
+            for prefix in ("Viser controls:", "Rerun viewer:"):
+                if line.startswith(prefix):
+                    urls[prefix] = line.split(":", 1)[1].strip()
+            if len(urls) == 2 or time.monotonic() - started > 60:
+                break
+        assert set(urls) == {"Viser controls:", "Rerun viewer:"}, urls
+        assert b"Rerun" in urllib.request.urlopen(urls["Rerun viewer:"], timeout=10).read()
+        with probe(urls["Viser controls:"]) as client:
+            assert client.receive_until(lambda s: "noise sigma" in s.components(), 10)
+            client.drain(0.2)
+            assert client.state.value_of("noise sigma") == pytest.approx(0.3)
+            assert client.state.value_of("samples M") == 8 and client.state.value_of("steps T") == 1
+            assert client.state.value_of("token") == token
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    port = int(urls["Viser controls:"].rsplit(":", 1)[1])
+    with socket.socket() as sock:
+        assert sock.connect_ex(("127.0.0.1", port)) != 0  # the Viser port is closed again
+
+
+def test_interactive_refuses_contradicting_viewer_flags(monkeypatch, capsys, small_split, tmp_path):
+    data_root, split, _ = small_split
+    code, _, err = run_cli(monkeypatch, capsys, "scene", "--interactive", "--data-root", str(data_root), "--split",
+                           split, "--save", str(tmp_path / "x.rrd"))
+    assert code != 0 and "--interactive serves its own viewer; drop --save" in err
+    assert not (tmp_path / "x.rrd").exists()
