@@ -23,6 +23,7 @@ import numpy as np
 import viser
 
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult
+from goalflow_viz import paths
 
 GOAL_OVERRIDE_LIMIT_M = 100.0  # |x|, |y| of a user goal; the vocabulary spans well inside this
 
@@ -221,7 +222,7 @@ class PlanControls:
                 "keep raw click", False, hint="off: a click snaps to the nearest vocabulary point"
             )
         self.goal_handle = server.scene.add_transform_controls(
-            "/controls/goal_handle", scale=2.0, disable_rotations=True, active_axes=(True, True, False),
+            paths.VISER_GOAL_HANDLE, scale=2.0, disable_rotations=True, active_axes=(True, True, False),
             position=(float(initial_xy[0]), float(initial_xy[1]), 0.0),
         )
         self.goal_handle.on_update(self._on_goal_handle_moved)

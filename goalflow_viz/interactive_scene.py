@@ -16,7 +16,7 @@ import rerun.blueprint as rrb
 
 from goalflow_core.errors import GoalflowError
 from goalflow_core.model.types import PlanParams, PlanResult
-from goalflow_viz import blueprint, paths, replan_log, rerun_log
+from goalflow_viz import blueprint, paths, rerun_log
 from goalflow_viz.preview import PreviewContext, drivable_triangles
 from goalflow_viz.session import (
     RANDOM_WEIGHTS_WARNING,
@@ -48,10 +48,10 @@ def interactive_blueprint(camera_names: tuple[str, ...]) -> rrb.Blueprint:
     base = blueprint.build_blueprint(camera_names)
     replans = rrb.Horizontal(
         rrb.Vertical(
-            rrb.TimeSeriesView(name="Parameters", origin=replan_log.REPLAN_PARAMS),
-            rrb.TimeSeriesView(name="Latency (ms)", origin=replan_log.REPLAN_LATENCY),
+            rrb.TimeSeriesView(name="Parameters", origin=paths.REPLAN_PARAMS),
+            rrb.TimeSeriesView(name="Latency (ms)", origin=paths.REPLAN_LATENCY),
         ),
-        rrb.TextDocumentView(name="Re-plan", origin=replan_log.REPLAN_SUMMARY),
+        rrb.TextDocumentView(name="Re-plan", origin=paths.REPLAN_SUMMARY),
         column_shares=[3, 2], name="Re-plans",
     )
     return rrb.Blueprint(

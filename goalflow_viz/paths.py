@@ -39,9 +39,18 @@ z up, metres; `ViewCoordinates.RIGHT_HAND_Z_UP`). Nothing else in the package sp
 /legend/{distance,dac,final}/bar        a colour bar image per score map
 /legend/{distance,dac,final}/range      the colour map and value range as markdown
 /plan_decision                          which trajectory was output and why (markdown)
+/metrics/<trajectory>/<metric>          Scalars: nc, dac, ttc, ep, comfort, pdms of the output, chosen, shadow and
+                                        human trajectories (when metrics exist)
+/metrics/why_failed                     one line: the output's first failing sub-metric and its time step
 /summary                                the scene summary (markdown)
 /log                                    TextLog: warnings (e.g. random weights) and notes
+/replan/params/<field>                  interactive only: every numeric PlanParams field as Scalars per re-plan
+/replan/latency_ms/<stage>              interactive only: each stage's milliseconds per re-plan
+/replan/summary                         interactive only: the re-plan's parameters, decision and metrics
 ```
+
+The Viser control page has its own scene tree (not Rerun entities), also spelled here: `/controls/goal_handle`
+(the draggable goal-override handle) and `/preview/<layer>` (the light 3D preview's layers).
 
 Timelines: `frame` (sequence, index into the scene's frames), `timestamp` (NAVSIM microseconds as a timestamp),
 `denoise_step` (sequence, 0 = noise x_0 .. S = plan) and `replan` (sequence, one per interactive re-plan).
@@ -113,6 +122,20 @@ PLAN_DECISION = "/plan_decision"
 SUMMARY = "/summary"
 LOG = "/log"
 
+METRICS = "/metrics"
+METRIC_TRAJECTORIES: tuple[str, ...] = ("output", "chosen", "shadow", "human")
+METRICS_WHY_FAILED = f"{METRICS}/why_failed"
+
+# Interactive-only entities (goalflow_viz.replan_log), under one root.
+REPLAN_ROOT = "/replan"
+REPLAN_PARAMS = f"{REPLAN_ROOT}/params"
+REPLAN_LATENCY = f"{REPLAN_ROOT}/latency_ms"
+REPLAN_SUMMARY = f"{REPLAN_ROOT}/summary"
+
+# Viser scene nodes of the control page (a separate tree from Rerun's).
+VISER_GOAL_HANDLE = "/controls/goal_handle"
+VISER_PREVIEW = "/preview"
+
 
 def camera(name: str) -> str:
     """The entity of one camera (Transform3D + Pinhole + image), e.g. `/world/ego/cameras/CAM_F0`."""
@@ -126,6 +149,28 @@ def plan_outcome(outcome: str) -> str:
     if outcome not in OUTCOMES:
         raise ValueError(f"unknown outcome {outcome!r}; expected one of {', '.join(OUTCOMES)}")
     return f"{PLAN_OUTCOMES}/{outcome}"
+
+
+def trajectory_metric(trajectory: str, metric: str) -> str:
+    """The scalar series of one sub-metric of one named trajectory, e.g. `/metrics/chosen/nc`."""
+    if trajectory not in METRIC_TRAJECTORIES:
+        raise ValueError(f"unknown trajectory {trajectory!r}; expected one of {', '.join(METRIC_TRAJECTORIES)}")
+    return f"{METRICS}/{trajectory}/{metric}"
+
+
+def replan_param(name: str) -> str:
+    """The scalar series of one PlanParams field over the re-plans."""
+    return f"{REPLAN_PARAMS}/{name}"
+
+
+def replan_latency(stage: str) -> str:
+    """The scalar series of one stage's milliseconds over the re-plans."""
+    return f"{REPLAN_LATENCY}/{stage}"
+
+
+def preview_node(layer: str) -> str:
+    """The Viser scene node of one preview layer, e.g. `/preview/samples`."""
+    return f"{VISER_PREVIEW}/{layer}"
 
 
 def score_map(kind: str) -> str:

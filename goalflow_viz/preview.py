@@ -22,6 +22,7 @@ from shapely.geometry.base import BaseGeometry
 
 from goalflow_core.geometry import box_corners_2d, ego_corners
 from goalflow_core.model.types import GoalScores, PlanParams, PlanResult
+from goalflow_viz import paths
 
 # 5-stop viridis, enough for a preview; Rerun gets its own colours from rerun_log.
 _VIRIDIS = np.array(
@@ -154,7 +155,7 @@ class DrivableAreaElement(PreviewElement):
         vertices = np.concatenate([tris.reshape(-1, 2), np.full((tris.size // 2, 1), -0.05)], axis=1)
         faces = np.arange(len(vertices), dtype=np.uint32).reshape(-1, 3)
         self.handle = server.scene.add_mesh_simple(
-            f"/preview/{self.name}", vertices.astype(np.float32), faces, color=DRIVABLE_COLOR, side="double",
+            paths.preview_node(self.name), vertices.astype(np.float32), faces, color=DRIVABLE_COLOR, side="double",
             flat_shading=True,
         )
 
@@ -176,14 +177,15 @@ class AgentsElement(PreviewElement):
         ego = ego_corners(np.zeros((1, 3)))  # (1, 4, 2)
         self.handles.append(
             server.scene.add_line_segments(
-                "/preview/ego", outline_segments(ego, 0.05), colors=EGO_COLOR, thickness=3.0, thickness_units="screen"
+                paths.preview_node("ego"), outline_segments(ego, 0.05), colors=EGO_COLOR, thickness=3.0,
+                thickness_units="screen",
             )
         )
         if len(context.agent_boxes):
             corners = box_corners_2d(context.agent_boxes)  # (A, 4, 2)
             self.handles.append(
                 server.scene.add_line_segments(
-                    f"/preview/{self.name}", outline_segments(corners, 0.05), colors=AGENT_COLOR, thickness=2.0,
+                    paths.preview_node(self.name), outline_segments(corners, 0.05), colors=AGENT_COLOR, thickness=2.0,
                     thickness_units="screen",
                 )
             )
@@ -214,7 +216,7 @@ class VocabularyElement(PreviewElement):
         vocab = self.scores.vocabulary
         points = np.concatenate([vocab[:, :2], np.zeros((len(vocab), 1))], axis=1).astype(np.float32)
         self.handle = server.scene.add_point_cloud(
-            f"/preview/{self.name}", points, score_colors(self.scores.final_score), point_size=0.25,
+            paths.preview_node(self.name), points, score_colors(self.scores.final_score), point_size=0.25,
             precision="float32", point_shape="circle",
         )
 
@@ -260,7 +262,7 @@ class TrajectoriesElement(PreviewElement):
         )
 
     def update(self, result: PlanResult, params: PlanParams) -> None:
-        base = f"/preview/{self.name}"
+        base = paths.preview_node(self.name)
         self.samples = self._lines(self.samples, f"{base}/samples", trajectory_segments(result.samples, 0.1),
                                    SAMPLE_COLOR, 1.0)
         self.chosen = self._lines(self.chosen, f"{base}/chosen", trajectory_segments(result.chosen, 0.2),

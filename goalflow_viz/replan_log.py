@@ -19,12 +19,6 @@ import rerun as rr
 from goalflow_core.model.types import GoalScores, PlanParams, PlanResult
 from goalflow_viz import colormaps, paths, rerun_log
 
-# Interactive-only entities. They extend `paths` (which lists the batch logger's scheme) under one root.
-REPLAN_ROOT = "/replan"
-REPLAN_PARAMS = f"{REPLAN_ROOT}/params"
-REPLAN_LATENCY = f"{REPLAN_ROOT}/latency_ms"
-REPLAN_SUMMARY = f"{REPLAN_ROOT}/summary"
-
 # `types.py` uses postponed annotations, so field types are the strings as written.
 SCALAR_PARAM_FIELDS: tuple[str, ...] = tuple(
     f.name for f in dataclasses.fields(PlanParams) if f.type in ("float", "int", "bool")
@@ -86,9 +80,9 @@ def log_replan(
         rerun_log.log_denoise_steps(rec, result, frame_index, timestamp_us)
     rerun_log.set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     for name, value in param_scalars(result.params).items():
-        rec.log(f"{REPLAN_PARAMS}/{name}", rr.Scalars(value))
+        rec.log(paths.replan_param(name), rr.Scalars(value))
     markdown = replan_summary_markdown(replan, token, reason, result, latency_ms, metrics)
-    rec.log(REPLAN_SUMMARY, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN))
+    rec.log(paths.REPLAN_SUMMARY, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN))
 
 
 def log_latency(
@@ -97,4 +91,4 @@ def log_latency(
     """Each stage's milliseconds (plan, rerun, viser, total ...) as scalars at this re-plan."""
     rerun_log.set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     for stage, ms in latency_ms.items():
-        rec.log(f"{REPLAN_LATENCY}/{stage}", rr.Scalars(float(ms)))
+        rec.log(paths.replan_latency(stage), rr.Scalars(float(ms)))

@@ -24,7 +24,7 @@ from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.model.planner import GoalFlowPlanner
 from goalflow_core.model.types import GoalSource, PlanParams
 from goalflow_core.model.vocabulary import synthetic_vocabulary
-from goalflow_viz import paths, replan_log
+from goalflow_viz import paths
 from goalflow_viz.cli import app
 from goalflow_viz.cmd_serve import serve_split
 from goalflow_viz.interactive import InteractiveSession
@@ -112,9 +112,9 @@ def test_initial_plan_encodes_once_and_logs_replan_one(session: InteractiveSessi
     assert {"plan", "selection", "rerun", "viser", "total"} <= set(first.latency_ms)
     rec = recordings.read(token)
     assert rec.timeline_values(paths.TIMELINE_REPLAN) == {0, 1}
-    assert rec.last(f"{replan_log.REPLAN_PARAMS}/sigma", "Scalars:scalars") == pytest.approx([0.1])
+    assert rec.last(paths.replan_param("sigma"), "Scalars:scalars") == pytest.approx([0.1])
     assert len(rec.last(paths.PLAN_SAMPLES, "LineStrips3D:strips")) == 8
-    assert "Re-plan #1" in rec.last(replan_log.REPLAN_SUMMARY, "TextDocument:text")[0]
+    assert "Re-plan #1" in rec.last(paths.REPLAN_SUMMARY, "TextDocument:text")[0]
     assert "re-plan #1" in session.status.latency.content
     assert session.status.output.content.startswith("output: **")
     # the split has a map, so the output trajectory gets PDM metrics, shown on the page and in the summary
@@ -165,7 +165,7 @@ def test_each_control_triggers_exactly_one_replan_with_its_value(session: Intera
     assert rec.timeline_values(paths.TIMELINE_REPLAN) == set(range(0, len(session.history) + 1))
     assert rec.timeline_values(paths.TIMELINE_DENOISE_STEP) == {0, 1, 2, 3}  # "keep x_t steps" with T = 3
     for field, value in CONTROL_VALUES:
-        logged = rec.last(f"{replan_log.REPLAN_PARAMS}/{field}", "Scalars:scalars")[0]
+        logged = rec.last(paths.replan_param(field), "Scalars:scalars")[0]
         assert logged == pytest.approx(float(value)), field
     assert session.encode_count == 1  # slider moves never re-encode
 
@@ -267,7 +267,7 @@ def test_save_button_sends_a_readable_snapshot(session: InteractiveSession, tmp_
     filename, data = session.last_saved
     assert filename == f"goalflow_{session.loaded_token}_replan1.rrd"
     rec = Recording(data, tmp_path)
-    assert {paths.PLAN_SAMPLES, paths.PLAN_OUTPUT, replan_log.REPLAN_SUMMARY, paths.EGO_BOX} <= rec.entity_paths
+    assert {paths.PLAN_SAMPLES, paths.PLAN_OUTPUT, paths.REPLAN_SUMMARY, paths.EGO_BOX} <= rec.entity_paths
     assert rec.timeline_values(paths.TIMELINE_REPLAN) == {0, 1}
     assert len(rec.reader.blueprints()) == 1  # the interactive layout (Scene + Re-plans tabs) travels with it
     assert session.messages.last_message.startswith(f"saved {filename}")
