@@ -31,6 +31,7 @@ from goalflow_viz.interactive_scene import (
     OutputMetricsScorer,
     SceneLogger,
     as_loaded_planner,
+    log_output_metrics,
     log_scene_context,
     log_scene_summary,
     metrics_line,
@@ -268,6 +269,8 @@ class InteractiveSession:
             vocabulary=None if loaded.encoding.goal_scores is None else loaded.encoding.goal_scores.vocabulary,
             ground_truth_goal=loaded.encoding.ground_truth_goal, metrics=metrics_line(metrics),
         )
+        if metrics is not None:
+            log_output_metrics(loaded.recording, metrics, result, frame_index, timestamp_us, index)
         log_scene_summary(loaded.recording, loaded.session, result, metrics)
         scores = loaded.encoding.goal_scores
         if scores is not None and _weights_changed(request.params, self.defaults):

@@ -20,16 +20,19 @@ from goalflow_viz import blueprint, paths, rerun_log
 from goalflow_viz.preview import PreviewContext, drivable_triangles
 from goalflow_viz.session import (
     RANDOM_WEIGHTS_WARNING,
+    TRAJECTORY_METRIC_NAMES,
     LoadedPlanner,
     SceneSession,
+    metric_rows,
     recording_name,
     recording_properties,
     summary_markdown,
+    why_failed_line,
 )
 
 SceneLogger = Callable[[rr.RecordingStream, SceneSession, PlanParams], None]
 MetricsFn = Callable[[SceneSession, PlanResult], "OutputMetrics | None"]
-METRIC_NAMES: tuple[str, ...] = ("nc", "dac", "ttc", "ep", "comfort", "pdms")
+METRIC_NAMES: tuple[str, ...] = TRAJECTORY_METRIC_NAMES
 
 
 def as_loaded_planner(planner: object) -> LoadedPlanner:
@@ -50,6 +53,7 @@ def interactive_blueprint(camera_names: tuple[str, ...]) -> rrb.Blueprint:
         rrb.Vertical(
             rrb.TimeSeriesView(name="Parameters", origin=paths.REPLAN_PARAMS),
             rrb.TimeSeriesView(name="Latency (ms)", origin=paths.REPLAN_LATENCY),
+            rrb.TimeSeriesView(name="Output metrics", origin=f"{paths.METRICS}/output"),
         ),
         rrb.TextDocumentView(name="Re-plan", origin=paths.REPLAN_SUMMARY),
         column_shares=[3, 2], name="Re-plans",
@@ -126,7 +130,7 @@ class OutputMetrics:
 
     Attributes:
         scores: `goalflow_core.metrics.pdm.TrajectoryMetrics` over the rows of `named`.
-        named: trajectory name ("output", "chosen", "shadow") -> row.
+        named: trajectory name ("output", "chosen", "shadow", "human") -> row.
     """
 
     scores: Any
@@ -158,15 +162,23 @@ class OutputMetricsScorer:
         named = {"output": result.output, "chosen": result.chosen}
         if result.shadow is not None:
             named["shadow"] = result.shadow
-        human = None
-        if scene_session.scene.metadata.num_future_frames >= 8:
-            human = scene_session.scene.future_trajectory(8).astype(np.float32)
+        if scene_session.scene.metadata.num_future_frames >= 8:  # scored too, and part of EP's normalisation
+            named["human"] = scene_session.scene.future_trajectory(8).astype(np.float32)
         try:
-            scores = score_trajectories(np.stack(list(named.values())), self._contexts[token],
-                                        human_trajectory=human)
+            scores = score_trajectories(np.stack(list(named.values())), self._contexts[token])
         except GoalflowError:
             return None
         return OutputMetrics(scores, {name: i for i, name in enumerate(named)})
+
+
+def log_output_metrics(
+    rec: rr.RecordingStream, metrics: OutputMetrics, result: PlanResult, frame_index: int, timestamp_us: int,
+    replan: int,
+) -> None:
+    """The named trajectories' sub-metrics as scalars and the "why did it fail" line, at this re-plan."""
+    rerun_log.log_trajectory_metrics(rec, metric_rows(metrics.scores, metrics.named),
+                                     why_failed_line(metrics.scores, metrics.named, result.used_shadow), frame_index,
+                                     timestamp_us, replan=replan)
 
 
 def metrics_line(metrics: OutputMetrics | None) -> Mapping[str, float] | None:

@@ -11,7 +11,7 @@ z-fight with the map.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import rerun as rr
@@ -351,13 +351,16 @@ def log_plan(
 
 def log_sample_outcomes(
     rec: rr.RecordingStream, samples: np.ndarray, outcome: np.ndarray, sub_metrics: Mapping[str, np.ndarray],
-    frame_index: int, timestamp_us: int, replan: int | None = None,
+    frame_index: int, timestamp_us: int, replan: int | None = None, labels: Sequence[str] | None = None,
 ) -> None:
-    """The samples (M, 8, 3) split into one entity per PDM outcome, each strip carrying its sub-metrics.
+    """The samples (M, 8, 3) split into one entity per PDM outcome (one parent, each group toggleable), each strip
+    carrying its sub-metrics, so hovering a strip shows them.
 
     Args:
         outcome: (M,) str, one of paths.OUTCOMES per sample.
-        sub_metrics: name -> (M,) values (e.g. pdms, nc, dac, ttc, ep, comfort), attached per strip.
+        sub_metrics: name -> (M,) values (e.g. pdms, nc, dac, ttc, ep, comfort, first-failure steps), attached
+            per strip as AnyValues.
+        labels: (M,) one line per sample (e.g. why it failed), attached as hidden labels (shown on hover).
     """
     set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     outcome = np.asarray(outcome).astype(str)
@@ -367,10 +370,29 @@ def log_sample_outcomes(
             rec.log(paths.plan_outcome(group), rr.Clear(recursive=False))
             continue
         values = {name: np.asarray(v, dtype=np.float32)[index] for name, v in sub_metrics.items()}
+        group_labels = None if labels is None else [str(labels[i]) for i in index]
         rec.log(paths.plan_outcome(group),
                 rr.LineStrips3D(poses_to_points(samples[index], TRAJECTORY_Z + 0.005), colors=[OUTCOME_COLOURS[group]],
-                                radii=rr.Radius.ui_points(1.2)),
+                                radii=rr.Radius.ui_points(1.2), labels=group_labels, show_labels=False),
                 rr.AnyValues(sample_index=index.astype(np.int32), **values))
+
+
+def log_trajectory_metrics(
+    rec: rr.RecordingStream, rows: Mapping[str, Mapping[str, float]], why_failed: str, frame_index: int,
+    timestamp_us: int, replan: int | None = None,
+) -> None:
+    """The named trajectories' sub-metrics as scalar series (`paths.trajectory_metric`) and the scene's "why did
+    it fail" line (`paths.METRICS_WHY_FAILED`).
+
+    Args:
+        rows: trajectory name (paths.METRIC_TRAJECTORIES) -> metric name -> value.
+        why_failed: one line: the output's first failing sub-metric and its time step.
+    """
+    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    for trajectory, row in rows.items():
+        for metric, value in row.items():
+            rec.log(paths.trajectory_metric(trajectory, metric), rr.Scalars(float(value)))
+    rec.log(paths.METRICS_WHY_FAILED, rr.TextDocument(why_failed, media_type=rr.MediaType.MARKDOWN))
 
 
 def log_denoise_steps(rec: rr.RecordingStream, result: PlanResult, frame_index: int, timestamp_us: int) -> None:

@@ -24,6 +24,10 @@ from goalflow_core.model.types import GoalSource, PlanParams, PlanResult, SceneE
 from goalflow_viz import blueprint, rerun_log
 
 DEMO_CHECKPOINT = "demo"
+TRAJECTORY_METRIC_NAMES: tuple[str, ...] = ("nc", "dac", "ttc", "ep", "comfort", "pdms")
+SAMPLE_METRIC_NAMES: tuple[str, ...] = (
+    "pdms", "nc", "dac", "ttc", "ep", "comfort", "nc_step", "dac_step", "ttc_step", "comfort_step",
+)  # attached to every sample strip; steps index the 41 scored states (0.1 s), -1 = never failed
 MAP_RADIUS_M = 64.0  # NAVSIM's BEV plots and GoalFlow's map queries use +-32..64 m around the ego
 RANDOM_WEIGHTS_WARNING = (
     "RANDOM WEIGHTS: no demo checkpoint is installed yet, so a randomly initialised demo-size GoalFlow is running. "
@@ -241,6 +245,21 @@ class PlanMetrics:
     named: dict[str, int]
 
 
+def metric_rows(scores: object, named: Mapping[str, int]) -> dict[str, dict[str, float]]:
+    """Trajectory name -> {nc, dac, ttc, ep, comfort, pdms} of the named rows of a TrajectoryMetrics."""
+    return {name: {m: float(getattr(scores, m)[i]) for m in TRAJECTORY_METRIC_NAMES} for name, i in named.items()}
+
+
+def why_failed_line(scores: object, named: Mapping[str, int], used_shadow: bool) -> str:
+    """The scene's "why did it fail" line: the output trajectory's first failing sub-metric and its time step
+    (and the scorer's chosen trajectory's, when the shadow was output instead)."""
+    which = "shadow" if used_shadow else "chosen"
+    line = f"Why (output = {which}): {scores.why_failed(named['output'])}"
+    if used_shadow and "chosen" in named:
+        line += f" | chosen: {scores.why_failed(named['chosen'])}"
+    return line
+
+
 def _as_plan_metrics(metrics: PlanMetrics | Mapping[str, object] | None) -> PlanMetrics | None:
     # The interactive session passes {"scores": ..., "named": ...} with only the named rows scored.
     if metrics is None or isinstance(metrics, PlanMetrics):
@@ -249,7 +268,8 @@ def _as_plan_metrics(metrics: PlanMetrics | Mapping[str, object] | None) -> Plan
     return PlanMetrics(metrics["scores"], min(named.values(), default=0), named)
 
 
-def _metrics_markdown(metrics: PlanMetrics | Mapping[str, object] | None, failure: str | None = None) -> list[str]:
+def _metrics_markdown(metrics: PlanMetrics | Mapping[str, object] | None, failure: str | None = None,
+                      used_shadow: bool = False) -> list[str]:
     metrics = _as_plan_metrics(metrics)
     if metrics is None:
         why = failure or "no map, or the metrics module is absent"
@@ -259,7 +279,7 @@ def _metrics_markdown(metrics: PlanMetrics | Mapping[str, object] | None, failur
     for name, i in metrics.named.items():
         lines.append(f"| {name} | {scores.nc[i]:g} | {scores.dac[i]:g} | {scores.ttc[i]:g} | {scores.ep[i]:.3f} | "
                      f"{scores.comfort[i]:g} | {scores.pdms[i]:.3f} |")
-    lines += ["", f"**Why (output):** {scores.why_failed(metrics.named['output'])}", ""]
+    lines += ["", f"**{why_failed_line(scores, metrics.named, used_shadow)}**", ""]
     if metrics.num_samples:
         outcomes, counts = np.unique(scores.outcome[: metrics.num_samples], return_counts=True)
         lines.append("Samples by outcome: " + ", ".join(f"{o} {c}" for o, c in zip(outcomes, counts, strict=True)))
@@ -296,7 +316,7 @@ def summary_markdown(
         f"alpha {params.alpha:g}, top-k {params.top_k}",
         f"- goal source: **{result.goal_source.value}**, goal {goal}",
         f"- output: **{'shadow' if result.used_shadow else 'chosen'}** — {result.output_reason}",
-        "", "## Metrics", "", *_metrics_markdown(metrics, metrics_failure),
+        "", "## Metrics", "", *_metrics_markdown(metrics, metrics_failure, result.used_shadow),
         "", "## Timings (ms)", "", "| stage | ms |", "|---|---|",
     ]
     stage_times = {**session.timings_ms, **{f"encode/{k}": v for k, v in session.encoding.timings_ms.items()},
@@ -374,8 +394,13 @@ def log_scene(
     rerun_log.log_plan(rec, result, frame_index, timestamp_us)
     if metrics is not None:
         scores, count = metrics.scores, metrics.num_samples
-        sub = {name: getattr(scores, name)[:count] for name in ("pdms", "nc", "dac", "ttc", "ep", "comfort")}
-        rerun_log.log_sample_outcomes(rec, result.samples, scores.outcome[:count], sub, frame_index, timestamp_us)
+        sub = {name: getattr(scores, name)[:count] for name in SAMPLE_METRIC_NAMES}
+        labels = [f"sample {i}: {scores.why_failed(i)}" for i in range(count)]
+        rerun_log.log_sample_outcomes(rec, result.samples, scores.outcome[:count], sub, frame_index, timestamp_us,
+                                      labels=labels)
+        rerun_log.log_trajectory_metrics(rec, metric_rows(scores, metrics.named),
+                                         why_failed_line(scores, metrics.named, result.used_shadow), frame_index,
+                                         timestamp_us)
     rerun_log.log_denoise_steps(rec, result, frame_index, timestamp_us)
     rerun_log.log_text(rec, f"output = {'shadow' if result.used_shadow else 'chosen'}: {result.output_reason}",
                        frame_index, timestamp_us)

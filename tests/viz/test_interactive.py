@@ -404,3 +404,25 @@ def test_pick_port_takes_the_next_free_port() -> None:
         chosen = pick_port(taken)
         assert chosen != taken and taken < chosen <= taken + 100
     assert pick_port(0) > 0
+
+
+def test_output_scores_update_on_every_replan(session: InteractiveSession, recordings: MemoryRecordings) -> None:
+    for seed in (21, 22, 23):
+        session.plan_controls.numeric["seed"].value = seed
+        assert session.wait_idle(60) and session.history[-1].params.seed == seed
+        shown = session.history[-1].metrics
+        assert shown is not None and f"output: nc {shown['nc']:.3f}, dac {shown['dac']:.3f}" in \
+            session.status.metrics.content
+    token = session.loaded_token
+    rec = recordings.read(token)
+    by_replan: dict[int, float] = {}
+    for batch in rec.batches[paths.trajectory_metric("output", "pdms")]:
+        for replan, value in zip(batch.column(paths.TIMELINE_REPLAN).to_pylist(),
+                                 batch.column("Scalars:scalars").to_pylist(), strict=True):
+            assert replan not in by_replan
+            by_replan[replan] = value[0]
+    assert sorted(by_replan) == [r.index for r in session.history]  # one value per re-plan, at its index
+    for record in session.history:
+        assert by_replan[record.index] == pytest.approx(record.metrics["pdms"])
+    assert rec.column(paths.trajectory_metric("human", "dac"), "Scalars:scalars")
+    assert rec.last(paths.METRICS_WHY_FAILED, "TextDocument:text")[0].startswith("Why (output = ")

@@ -275,3 +275,11 @@ def test_interactive_refuses_contradicting_viewer_flags(monkeypatch, capsys, sma
                            split, "--save", str(tmp_path / "x.rrd"))
     assert code != 0 and "--interactive serves its own viewer; drop --save" in err
     assert not (tmp_path / "x.rrd").exists()
+
+
+def test_metrics_are_on_by_default_with_a_map(saved):
+    rec, _ = saved  # recorded without --metrics/--no-metrics, on a split with a GPKG map
+    for trajectory in ("output", "chosen", "shadow", "human"):
+        pdms = rec.last(paths.trajectory_metric(trajectory, "pdms"), "Scalars:scalars")
+        assert len(pdms) == 1 and 0.0 <= pdms[0] <= 1.0
+    assert rec.last(paths.METRICS_WHY_FAILED, "TextDocument:text")[0].startswith("Why (output = ")
