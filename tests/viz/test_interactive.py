@@ -426,3 +426,33 @@ def test_output_scores_update_on_every_replan(session: InteractiveSession, recor
         assert by_replan[record.index] == pytest.approx(record.metrics["pdms"])
     assert rec.column(paths.trajectory_metric("human", "dac"), "Scalars:scalars")
     assert rec.last(paths.METRICS_WHY_FAILED, "TextDocument:text")[0].startswith("Why (output = ")
+
+
+def test_snapshot_streams_use_the_batch_scene_time_convention(session: InteractiveSession, dataset: NavsimDataset,
+                                                              planner: GoalFlowPlanner, recordings: MemoryRecordings,
+                                                              tmp_path: Path) -> None:
+    """Interactive and batch `scene` log the current frame's sensors and the model's outputs at the same `frame` /
+    `timestamp` (`rerun_log.snapshot_time`: the scene's first frame, so they show on open); interactive adds
+    replan 0 (snapshot) or the re-plan index (plans)."""
+    from goalflow_viz.interactive_scene import as_loaded_planner
+    from goalflow_viz.session import SceneSession, log_scene
+
+    token = session.loaded_token
+    interactive = recordings.read(token)
+    batch_rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="batch-time", send_properties=False)
+    stream = batch_rec.binary_stream()
+    batch_session = SceneSession(dataset.load_scene(token), as_loaded_planner(planner), "test")
+    log_scene(batch_rec, batch_session, TEST_DEFAULTS, with_metrics=False)
+    batch = Recording(stream.read(flush=True) or b"", tmp_path)
+
+    def times(rec: Recording, entity: str) -> set[tuple[int, object]]:
+        return {(f, t) for b in rec.batches[entity] if paths.TIMELINE_FRAME in b.schema.names
+                for f, t in zip(b.column(paths.TIMELINE_FRAME).to_pylist(),
+                                b.column(paths.TIMELINE_TIMESTAMP).to_pylist(), strict=True)}
+
+    first = times(batch, paths.LIDAR)
+    assert len(first) == 1 and next(iter(first))[0] == 0 != batch_session.scene.current_index
+    for entity in (paths.camera("CAM_F0"), paths.LIDAR, paths.LIDAR_HISTOGRAM, paths.BEV_SEMANTIC, paths.BEV_FEATURE,
+                   paths.score_map("final"), paths.PLAN_SAMPLES, paths.PLAN_OUTPUT, paths.GOAL_SELECTED):
+        assert times(batch, entity) == first, entity
+        assert times(interactive, entity) == first, entity
