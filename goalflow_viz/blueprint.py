@@ -129,7 +129,8 @@ def build_blueprint(
     """The default layout: large 3D/BEV + score/BEV tabs on the left; camera grid and summary on the right.
 
     `active_tab` picks the left tab shown first: 0 scene, 1-3 the final/distance/DAC score maps, 4 BEV features.
-    `samples_by_outcome`: the recording has per-outcome sample groups, shown instead of the plain sample batch.
+    `samples_by_outcome`: the recording has metrics: per-outcome sample groups, shown instead of the plain sample
+    batch, and the "why did it fail" line as a tab next to the summary.
     """
     left = rrb.Tabs(
         _main_view(samples_by_outcome),
@@ -142,6 +143,8 @@ def build_blueprint(
         rrb.Tabs(
             rrb.TextDocumentView(name="Summary", origin=paths.SUMMARY),
             rrb.TextDocumentView(name="Decision", origin=paths.PLAN_DECISION),
+            *([rrb.TextDocumentView(name="Why it failed", origin=paths.METRICS_WHY_FAILED)]
+              if samples_by_outcome else []),
             rrb.TextLogView(name="Log", origin=paths.LOG),
         ),
         row_shares=[3, 2],

@@ -55,7 +55,11 @@ def interactive_blueprint(camera_names: tuple[str, ...]) -> rrb.Blueprint:
             rrb.TimeSeriesView(name="Latency (ms)", origin=paths.REPLAN_LATENCY),
             rrb.TimeSeriesView(name="Output metrics", origin=f"{paths.METRICS}/output"),
         ),
-        rrb.TextDocumentView(name="Re-plan", origin=paths.REPLAN_SUMMARY),
+        rrb.Vertical(
+            rrb.TextDocumentView(name="Re-plan", origin=paths.REPLAN_SUMMARY),
+            rrb.TextDocumentView(name="Why it failed", origin=paths.METRICS_WHY_FAILED),
+            row_shares=[4, 1],
+        ),
         column_shares=[3, 2], name="Re-plans",
     )
     return rrb.Blueprint(

@@ -90,6 +90,7 @@ def test_summary_decision_and_log_views(layout):
     assert origins["Summary"] == paths.SUMMARY
     assert origins["Decision"] == paths.PLAN_DECISION
     assert origins["Log"] == paths.LOG
+    assert "Why it failed" not in origins  # no metrics in this recording
 
 
 def test_absent_cameras_leave_a_placeholder_cell(tmp_path):
@@ -108,3 +109,18 @@ def test_outcome_groups_replace_the_plain_samples_in_the_main_view(tmp_path):
     main_id = next(i for i, v in views.items() if _name(v) == "Scene 3D / BEV")
     assert paths.PLAN_SAMPLES in overrides[main_id]
     assert not any(paths.PLAN_OUTCOMES in o for o in overrides[main_id])
+    origins = {_name(v): v["ViewBlueprint:space_origin"][0] for v in views.values()}
+    assert origins["Why it failed"] == paths.METRICS_WHY_FAILED
+
+
+def test_interactive_layout_adds_the_replan_views(tmp_path):
+    from goalflow_viz.interactive_scene import interactive_blueprint
+
+    path = tmp_path / "interactive.rbl"
+    interactive_blueprint(("CAM_F0",)).save(paths.APPLICATION_ID, str(path))
+    views, _, _ = _read_blueprint(path)
+    origins = {_name(v): v["ViewBlueprint:space_origin"][0] for v in views.values()}
+    assert origins["Parameters"] == paths.REPLAN_PARAMS and origins["Latency (ms)"] == paths.REPLAN_LATENCY
+    assert origins["Re-plan"] == paths.REPLAN_SUMMARY and origins["Why it failed"] == paths.METRICS_WHY_FAILED
+    assert origins["Output metrics"] == paths.trajectory_metric("output", "pdms").rsplit("/", 1)[0]
+    assert origins["Summary"] == paths.SUMMARY  # the batch layout is the first tab
