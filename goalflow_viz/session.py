@@ -429,16 +429,6 @@ def plan_changes_from_flags(
     return changes
 
 
-def plan_params_from_flags(
-    session: SceneSession, *, sigma: float | None, steps: int | None, samples: int | None, seed: int | None,
-    goal_xy: tuple[float, float] | None, goal_source: GoalSource | None, keep_denoise_steps: bool,
-) -> PlanParams:
-    """PlanParams from CLI flags: unset flags keep the model config's defaults; `--goal X,Y` means override."""
-    return session.default_params(**plan_changes_from_flags(
-        sigma=sigma, steps=steps, samples=samples, seed=seed, goal_xy=goal_xy, goal_source=goal_source,
-        keep_denoise_steps=keep_denoise_steps))
-
-
 def describe_dataset(dataset: object, is_demo: bool) -> str:
     """One line: where scenes come from."""
     kind = "embedded demo world" if is_demo else "NAVSIM data"
