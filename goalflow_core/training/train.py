@@ -69,8 +69,9 @@ class TrainPlan:
         config: the model configuration (GoalFlowConfig.demo() for the shipped checkpoint).
         perception / flow / goal / ego_mlp: per-stage settings. The demo defaults fit the 60-minute budget on a
             shared 2-core machine: perception 160 steps of batch 8 (~1.2 epochs of 1040 scenes) at lr 1e-3
-            (release 1e-4 over ~18k steps; 10x is needed to learn anything in 160), 40 flow epochs and 4 goal
-            epochs at 1e-3, StepLR(20, 0.8) as released; the ego-status MLP keeps NAVSIM's 1e-4, 150 epochs.
+            (release 1e-4 over ~18k steps; 10x is needed to learn anything in 160), 400 flow epochs (6800 cheap
+            steps on cached F_env) and 3 goal epochs at 1e-3, StepLR(20, 0.8) as released; the ego-status MLP
+            keeps NAVSIM's 1e-4, 150 epochs.
         num_history_frames / num_future_frames / frame_interval: how scenes are cut from the logs (frame_interval 1:
             every frame with enough history and future is a training scene).
         heading_scale: vocabulary k-means feature scaling (metres per radian).
@@ -81,8 +82,8 @@ class TrainPlan:
 
     config: GoalFlowConfig = field(default_factory=GoalFlowConfig.demo)
     perception: StageSettings = StageSettings(epochs=2, batch_size=8, lr=1e-3, max_steps=160)
-    flow: StageSettings = StageSettings(epochs=40, batch_size=64, lr=1e-3)
-    goal: StageSettings = StageSettings(epochs=4, batch_size=16, lr=1e-3)
+    flow: StageSettings = StageSettings(epochs=400, batch_size=64, lr=1e-3)
+    goal: StageSettings = StageSettings(epochs=3, batch_size=16, lr=1e-3)
     ego_mlp: StageSettings = StageSettings(epochs=150, batch_size=64, lr=1e-4)
     num_history_frames: int = 4
     num_future_frames: int = 11
@@ -297,7 +298,7 @@ def smooth(values: np.ndarray, window: int) -> np.ndarray:
 
 
 def draw_loss_panel(values: np.ndarray, title: str, size: tuple[int, int] = (260, 900)) -> np.ndarray:
-    """(H, W, 3) uint8 image: raw loss (grey) and its moving average (blue) against the step, log10 y axis."""
+    """(H, W, 3) uint8 RGB image: raw loss (grey) and its moving average (orange) against the step, log10 y axis."""
     h, w = size
     img = np.full((h, w, 3), 255, np.uint8)
     left, right, top, bottom = 70, 20, 30, 30

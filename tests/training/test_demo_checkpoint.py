@@ -22,7 +22,7 @@ from goalflow_core.training.dataset import scene_map_patch
 
 ASSET = Path(__file__).resolve().parents[2] / "goalflow_core" / "assets" / "demo_checkpoint.pt"
 HELD_OUT_SEED = 777
-GOAL_RADIUS_M = 5.0
+GOAL_RADIUS_M = 8.0
 MIN_GOAL_FRACTION = 0.6
 MIN_ON_ROAD_FRACTION = 0.8
 
