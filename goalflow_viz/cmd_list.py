@@ -7,6 +7,8 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
+from goalflow_viz.options import DataRootOption, MapsRootOption, SplitOption
+
 if TYPE_CHECKING:  # the data layer (numpy, shapely) is imported only when the command runs
     from goalflow_core.data.openscene import NavsimDataset, SceneIndexRow
 
@@ -74,16 +76,9 @@ def list_scenes(dataset: NavsimDataset, limit: int | None) -> str:
 def register(app: typer.Typer) -> None:
     @app.command("list")
     def list_command(
-        data_root: Annotated[
-            Path | None, typer.Option(help="OpenScene data root (navsim_logs/, sensor_blobs/); "
-                                      "default $OPENSCENE_DATA_ROOT, else the built-in demo world.")
-        ] = None,
-        maps_root: Annotated[
-            Path | None, typer.Option(help="nuPlan maps root; default $NUPLAN_MAPS_ROOT, else <data-root>/maps.")
-        ] = None,
-        split: Annotated[
-            str | None, typer.Option(help="Split folder under navsim_logs/; default mini (or the only split).")
-        ] = None,
+        data_root: DataRootOption = None,
+        maps_root: MapsRootOption = None,
+        split: SplitOption = None,
         filter_yaml: Annotated[
             Path | None, typer.Option("--filter", help="NAVSIM scene-filter YAML (e.g. navtest.yaml).")
         ] = None,

@@ -12,6 +12,15 @@ from typing import Annotated
 import typer
 
 from goalflow_core.errors import InvalidParameter
+from goalflow_viz.options import (
+    CheckpointOption,
+    DataRootOption,
+    MapsRootOption,
+    NaviCheckpointOption,
+    SplitOption,
+    TrustCheckpointOption,
+    VocabularyOption,
+)
 
 
 def register(app: typer.Typer) -> None:
@@ -23,21 +32,19 @@ def register(app: typer.Typer) -> None:
         all_scenes: Annotated[bool, typer.Option("--all", help="Record every scene of the split.")] = False,
         out: Annotated[Path, typer.Option(help="Output folder (one <token>.rrd per scene).")] = Path("recordings"),
         workers: Annotated[int, typer.Option(help="Worker processes.")] = 1,
-        data_root: Annotated[Path | None, typer.Option(help="OpenScene data root; default $OPENSCENE_DATA_ROOT, "
-                                                            "else the embedded demo world.")] = None,
-        maps_root: Annotated[Path | None, typer.Option(help="nuPlan maps root.")] = None,
-        split: Annotated[str | None, typer.Option(help="Split folder name.")] = None,
-        checkpoint: Annotated[str, typer.Option(help="'demo' or a checkpoint file (see `scene --help`).")] = "demo",
-        navi_checkpoint: Annotated[Path | None, typer.Option(help="Official navi checkpoint.")] = None,
-        vocabulary: Annotated[Path | None, typer.Option(help="Goal vocabulary .npy for official files.")] = None,
+        data_root: DataRootOption = None,
+        maps_root: MapsRootOption = None,
+        split: SplitOption = None,
+        checkpoint: CheckpointOption = "demo",
+        navi_checkpoint: NaviCheckpointOption = None,
+        vocabulary: VocabularyOption = None,
         sigma: Annotated[float | None, typer.Option(help="Start-noise scale.")] = None,
         steps: Annotated[int | None, typer.Option(help="Euler steps T.")] = None,
         samples: Annotated[int | None, typer.Option(help="Sampled trajectories M.")] = None,
         seed: Annotated[int | None, typer.Option(help="Noise seed.")] = None,
         denoise_steps: Annotated[bool, typer.Option(help="Log every x_t on a denoise_step timeline.")] = True,
         metrics: Annotated[bool, typer.Option(help="Score every trajectory (needs a map).")] = True,
-        trust_checkpoint: Annotated[bool, typer.Option(help="Allow pickled objects in official checkpoints.")]
-        = False,
+        trust_checkpoint: TrustCheckpointOption = False,
     ) -> None:
         """Write one .rrd per scene for reviews; bad scenes are reported and skipped."""
         from goalflow_viz import record, session

@@ -29,6 +29,15 @@ import typer
 from goalflow_core.errors import InvalidParameter, PortInUse
 from goalflow_core.model.types import GoalSource
 from goalflow_viz.cmd_serve import DEFAULT_VISER_PORT
+from goalflow_viz.options import (
+    CheckpointOption,
+    DataRootOption,
+    MapsRootOption,
+    NaviCheckpointOption,
+    SplitOption,
+    TrustCheckpointOption,
+    VocabularyOption,
+)
 
 DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
@@ -281,16 +290,12 @@ def register(app: typer.Typer) -> None:
     def scene_command(
         token: Annotated[str | None, typer.Argument(help="Scene token (current frame); default: the split's first.")]
         = None,
-        data_root: Annotated[Path | None, typer.Option(help="OpenScene data root; default $OPENSCENE_DATA_ROOT, "
-                                                            "else the embedded demo world.")] = None,
-        maps_root: Annotated[Path | None, typer.Option(help="nuPlan maps root; default $NUPLAN_MAPS_ROOT, "
-                                                            "else <data-root>/maps.")] = None,
-        split: Annotated[str | None, typer.Option(help="Split folder name (default mini, or the only one).")] = None,
-        checkpoint: Annotated[str, typer.Option(help="'demo', one of our checkpoint files, or the official "
-                                                     "Lightning traj checkpoint (with --vocabulary).")] = "demo",
-        navi_checkpoint: Annotated[Path | None, typer.Option(help="Official goal-point (navi) checkpoint.")] = None,
-        vocabulary: Annotated[Path | None, typer.Option(help="Goal vocabulary .npy (N, 3) for official files.")]
-        = None,
+        data_root: DataRootOption = None,
+        maps_root: MapsRootOption = None,
+        split: SplitOption = None,
+        checkpoint: CheckpointOption = "demo",
+        navi_checkpoint: NaviCheckpointOption = None,
+        vocabulary: VocabularyOption = None,
         sigma: Annotated[float | None, typer.Option(help="Start-noise scale (config default 0.1).")] = None,
         steps: Annotated[int | None, typer.Option(help="Euler steps T (config default 5).")] = None,
         samples: Annotated[int | None, typer.Option(help="Sampled trajectories M (config default 128).")] = None,
@@ -311,8 +316,7 @@ def register(app: typer.Typer) -> None:
         metrics: Annotated[bool, typer.Option(help="Score every trajectory (needs a map).")] = True,
         lidar_colour: Annotated[LidarColour, typer.Option(help="Colour the LiDAR cloud by height or intensity.")]
         = LidarColour.HEIGHT,
-        trust_checkpoint: Annotated[bool, typer.Option(help="Allow pickled objects in official Lightning "
-                                                           "checkpoints (only for files you trust).")] = False,
+        trust_checkpoint: TrustCheckpointOption = False,
         goal_scores: Annotated[Path | None, typer.Option(help="The release's goal_point_scores folder (im/, dac/ "
                                                               "per-token .npy) instead of the navi model.")] = None,
         interactive: Annotated[bool, typer.Option(help="Open the Viser control page (sliders re-plan live into "

@@ -16,6 +16,16 @@ from typing import Annotated
 
 import typer
 
+from goalflow_viz.options import (
+    CheckpointOption,
+    DataRootOption,
+    MapsRootOption,
+    NaviCheckpointOption,
+    SplitOption,
+    TrustCheckpointOption,
+    VocabularyOption,
+)
+
 DEFAULT_VISER_PORT = 8080
 DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
@@ -57,16 +67,12 @@ def register(app: typer.Typer) -> None:
     @app.command("serve")
     def serve_command(
         token: Annotated[str | None, typer.Option(help="The first scene (default: the split's first).")] = None,
-        data_root: Annotated[Path | None, typer.Option(help="OpenScene data root; default $OPENSCENE_DATA_ROOT, "
-                                                            "else the embedded demo world.")] = None,
-        maps_root: Annotated[Path | None, typer.Option(help="nuPlan maps root; default $NUPLAN_MAPS_ROOT, "
-                                                            "else <data-root>/maps.")] = None,
-        split: Annotated[str | None, typer.Option(help="Split folder name (default mini, or the only one).")] = None,
-        checkpoint: Annotated[str, typer.Option(help="'demo', one of our checkpoint files, or the official "
-                                                     "Lightning traj checkpoint (with --vocabulary).")] = "demo",
-        navi_checkpoint: Annotated[Path | None, typer.Option(help="Official goal-point (navi) checkpoint.")] = None,
-        vocabulary: Annotated[Path | None, typer.Option(help="Goal vocabulary .npy (N, 3) for official files.")]
-        = None,
+        data_root: DataRootOption = None,
+        maps_root: MapsRootOption = None,
+        split: SplitOption = None,
+        checkpoint: CheckpointOption = "demo",
+        navi_checkpoint: NaviCheckpointOption = None,
+        vocabulary: VocabularyOption = None,
         host: Annotated[str, typer.Option(help="Interface both servers listen on.")] = "127.0.0.1",
         port: Annotated[int, typer.Option(help="Viser control page port (next free one if taken; 0 = any).")]
         = DEFAULT_VISER_PORT,
@@ -76,8 +82,7 @@ def register(app: typer.Typer) -> None:
         = DEFAULT_WEB_PORT,
         metrics: Annotated[bool, typer.Option(help="Score the output trajectory on every re-plan (needs a map).")]
         = True,
-        trust_checkpoint: Annotated[bool, typer.Option(help="Allow pickled objects in official Lightning "
-                                                           "checkpoints (only for files you trust).")] = False,
+        trust_checkpoint: TrustCheckpointOption = False,
     ) -> None:
         """Serve the interactive debugger: Viser sliders re-plan live into the Rerun web viewer."""
         serve_split(token=token, data_root=data_root, maps_root=maps_root, split=split, checkpoint=checkpoint,
