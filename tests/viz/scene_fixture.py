@@ -199,3 +199,19 @@ class Recording:
                 value = batch.column("RecordingInfo:name").to_pylist()[0]
                 return value[0] if isinstance(value, list) else value
         return None
+
+
+def run_cli(monkeypatch, capsys, *args: str) -> tuple[int, str, str]:
+    """Run the real console entry point with `args`; (exit code, stdout, stderr)."""
+    import sys
+
+    from goalflow_viz import cli
+
+    monkeypatch.setattr(sys, "argv", ["goalflow-viz", *args])
+    code = 0
+    try:
+        cli.main()
+    except SystemExit as exc:
+        code = int(exc.code or 0)
+    out = capsys.readouterr()
+    return code, out.out, out.err

@@ -3,15 +3,13 @@ skipped without aborting the batch."""
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 import pytest
 
-from goalflow_viz import cli, paths
+from goalflow_viz import paths
 from goalflow_viz.data_source import open_dataset
 from tests.data_fixtures import build_small_split
-from tests.viz.scene_fixture import Recording
+from tests.viz.scene_fixture import Recording, run_cli
 
 
 @pytest.fixture(scope="module")
@@ -25,16 +23,6 @@ def split_with_a_corrupt_scene(tmp_path_factory):
     jpeg.write_bytes(b"\xff\xd8 this is not a JPEG any more")
     return info, tokens, bad
 
-
-def run_cli(monkeypatch, capsys, *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["goalflow-viz", *args])
-    code = 0
-    try:
-        cli.main()
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def test_record_all_writes_one_file_per_scene_and_skips_the_corrupt_one(

@@ -16,20 +16,10 @@ import pytest
 from goalflow_core.data.types import CAMERA_NAMES
 from goalflow_viz import cli, paths, session
 from goalflow_viz.cmd_scene import ViewerMode, choose_mode, has_display, parse_goal
-from tests.viz.scene_fixture import Recording
+from tests.viz.scene_fixture import Recording, run_cli
 
 SAMPLES, STEPS = 16, 2
 
-
-def run_cli(monkeypatch, capsys, *args: str) -> tuple[int, str, str]:
-    monkeypatch.setattr(sys, "argv", ["goalflow-viz", *args])
-    code = 0
-    try:
-        cli.main()
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.fixture(scope="module")
