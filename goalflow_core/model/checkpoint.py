@@ -11,9 +11,7 @@ dict, navi: state dict or None, vocabulary: (N, 3) float32 tensor}, written to a
 
 from __future__ import annotations
 
-import os
 import pickle
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +20,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from goalflow_core.data.fileio import atomic_write
 from goalflow_core.errors import CheckpointMismatch, MissingFileError
 from goalflow_core.model.config import GoalFlowConfig
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
@@ -163,15 +162,7 @@ def save_checkpoint(
         "navi": None if navi_model is None else {k: v.detach().cpu() for k, v in navi_model.state_dict().items()},
         "vocabulary": torch.from_numpy(points),
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(blob, f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, lambda handle: torch.save(blob, handle))
 
 
 def load_checkpoint(path: str | Path) -> LoadedCheckpoint:

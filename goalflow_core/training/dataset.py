@@ -17,8 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -26,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from goalflow_core.data.fileio import atomic_write
 from goalflow_core.data.map_types import MapPatch
 from goalflow_core.data.types import Scene
 from goalflow_core.errors import CorruptLogError, InvalidParameter, MapError
@@ -81,15 +80,7 @@ def sample_arrays(scene: Scene, cfg: FeatureConfig, map_patch: MapPatch) -> dict
 
 
 def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda handle: np.savez(handle, **arrays))
 
 
 def _load_npz(path: Path) -> dict[str, np.ndarray]:

@@ -13,12 +13,11 @@ Cache: `{root}/{token}.gz.npz` with key `array1` = (N,) float64, exactly the rel
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from goalflow_core.data.fileio import atomic_write
 from goalflow_core.data.map_types import MapPatch
 from goalflow_core.errors import CorruptLogError, InvalidParameter
 from goalflow_core.metrics.goal_dac import goal_dac_labels
@@ -56,16 +55,8 @@ def dac_label_path(root: str | Path, token: str) -> Path:
 def save_dac_labels(root: str | Path, token: str, labels: np.ndarray) -> Path:
     """Write the release's `.gz.npz` (key array1, float64) atomically."""
     path = dac_label_path(root, token)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{token}.", suffix=".npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **{DAC_LABEL_KEY: np.asarray(labels, dtype=np.float64)})
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    arrays = {DAC_LABEL_KEY: np.asarray(labels, dtype=np.float64)}
+    return atomic_write(path, lambda handle: np.savez_compressed(handle, **arrays))
 
 
 def load_dac_labels(root: str | Path, token: str, size: int | None = None) -> np.ndarray | None:

@@ -25,9 +25,7 @@ The epoch order is a permutation seeded by (seed, epoch), so a resumed run visit
 from __future__ import annotations
 
 import math
-import os
 import random
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -36,6 +34,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from goalflow_core.data.fileio import atomic_write
 from goalflow_core.errors import CheckpointMismatch, InvalidParameter
 from goalflow_core.model.encodings import pos2posemb2d
 from goalflow_core.model.flow.denoiser import ConditionDropout
@@ -115,15 +114,7 @@ StepFn = Callable[[torch.Tensor, random.Random, torch.Generator], tuple[torch.Te
 
 
 def _atomic_torch_save(obj: object, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, lambda handle: torch.save(obj, handle))
 
 
 def load_state(path: Path) -> dict | None:

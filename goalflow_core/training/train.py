@@ -17,8 +17,6 @@ and goal states built on the old perception are deleted, so they are retrained.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -27,6 +25,7 @@ import cv2
 import numpy as np
 import torch
 
+from goalflow_core.data.fileio import atomic_write_bytes
 from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.data.scene_filter import SceneFilter
 from goalflow_core.errors import InvalidParameter, MissingFileError
@@ -279,11 +278,7 @@ def _plan_dict(plan: TrainPlan) -> dict:
 
 
 def _write_json(path: Path, content: dict) -> Path:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(content, f, default=str)
-    os.replace(tmp, path)
-    return path
+    return atomic_write_bytes(path, json.dumps(content, default=str).encode())
 
 
 # ---------------------------------------------------------------------------------------------------- loss plot
@@ -333,8 +328,4 @@ def write_loss_curves(path: Path, histories: dict[str, list[dict[str, float]]]) 
     ok, encoded = cv2.imencode(".png", image[..., ::-1])
     if not ok:
         raise InvalidParameter(f"could not encode the loss plot for {path}")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "wb") as f:
-        f.write(encoded.tobytes())
-    os.replace(tmp, path)
-    return path
+    return atomic_write_bytes(path, encoded.tobytes())

@@ -18,12 +18,11 @@ The output file is an `.npy` of shape (N, 3) float32, loadable by `np.load` exac
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from goalflow_core.data.fileio import atomic_write
 from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.vocabulary import validate_vocabulary
 
@@ -98,13 +97,4 @@ def save_vocabulary(path: str | Path, vocabulary: np.ndarray) -> Path:
     """Write (N, 3) float32 with `np.save` atomically (temp file + rename)."""
     path = Path(path)
     points = validate_vocabulary(vocabulary, str(path))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npy", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.save(f, points, allow_pickle=False)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(path, lambda handle: np.save(handle, points, allow_pickle=False))
