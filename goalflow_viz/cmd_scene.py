@@ -33,8 +33,13 @@ from goalflow_viz.options import (
     CheckpointOption,
     DataRootOption,
     MapsRootOption,
+    MetricsOption,
     NaviCheckpointOption,
+    SamplesOption,
+    SeedOption,
+    SigmaOption,
     SplitOption,
+    StepsOption,
     TrustCheckpointOption,
     VocabularyOption,
 )
@@ -296,10 +301,10 @@ def register(app: typer.Typer) -> None:
         checkpoint: CheckpointOption = "demo",
         navi_checkpoint: NaviCheckpointOption = None,
         vocabulary: VocabularyOption = None,
-        sigma: Annotated[float | None, typer.Option(help="Start-noise scale (config default 0.1).")] = None,
-        steps: Annotated[int | None, typer.Option(help="Euler steps T (config default 5).")] = None,
-        samples: Annotated[int | None, typer.Option(help="Sampled trajectories M (config default 128).")] = None,
-        seed: Annotated[int | None, typer.Option(help="Noise seed (config default 0).")] = None,
+        sigma: SigmaOption = None,
+        steps: StepsOption = None,
+        samples: SamplesOption = None,
+        seed: SeedOption = None,
         goal: Annotated[str | None, typer.Option(help="Goal override X,Y in metres (current ego frame).")] = None,
         goal_source: Annotated[GoalSource | None, typer.Option(help="Where the goal comes from.")] = None,
         save: Annotated[Path | None, typer.Option(help="Write the recording to FILE.rrd (alone: write and exit).")]
@@ -313,7 +318,7 @@ def register(app: typer.Typer) -> None:
         denoise_steps: Annotated[bool | None, typer.Option(
             help="Log every x_t on a denoise_step timeline (default: on; off with --interactive, where every "
                  "re-plan would log them).")] = None,
-        metrics: Annotated[bool, typer.Option(help="Score every trajectory (needs a map).")] = True,
+        metrics: MetricsOption = True,
         lidar_colour: Annotated[LidarColour, typer.Option(help="Colour the LiDAR cloud by height or intensity.")]
         = LidarColour.HEIGHT,
         trust_checkpoint: TrustCheckpointOption = False,

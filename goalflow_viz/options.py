@@ -28,3 +28,8 @@ VocabularyOption = Annotated[Path | None, typer.Option(help="Goal vocabulary .np
 TrustCheckpointOption = Annotated[
     bool, typer.Option(help="Allow pickled objects in official Lightning checkpoints (only for files you trust).")
 ]
+SigmaOption = Annotated[float | None, typer.Option(help="Start-noise scale sigma (config default 0.1).")]
+StepsOption = Annotated[int | None, typer.Option(help="Euler steps T (config default 5).")]
+SamplesOption = Annotated[int | None, typer.Option(help="Sampled trajectories M (config default 128).")]
+SeedOption = Annotated[int | None, typer.Option(help="Noise seed (config default 0).")]
+MetricsOption = Annotated[bool, typer.Option(help="Score every trajectory with the PDM-style metrics (needs a map).")]
