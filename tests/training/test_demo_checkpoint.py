@@ -58,3 +58,30 @@ def test_shipped_checkpoint_predicts_goals_and_stays_on_the_road(held_out: Navsi
     goal_ok = np.mean(np.asarray(goal_errors) <= GOAL_RADIUS_M)
     assert goal_ok >= MIN_GOAL_FRACTION, f"goal errors (m): {np.round(goal_errors, 1)}"
     assert np.mean(on_road) >= MIN_ON_ROAD_FRACTION, f"on-road per scene: {on_road}"
+
+
+def test_shipped_checkpoint_follows_a_goal_override(held_out: NavsimDataset) -> None:
+    """A goal override pulls the samples' 4-s endpoints toward it: an override one lane to the left of the human
+    endpoint ends the samples more than a lane further left than the same override one lane to the right (same
+    noise, same scene; the overrides are 2 lanes apart)."""
+    from dataclasses import replace
+
+    from goalflow_core.model.planner import GoalFlowPlanner
+    from goalflow_core.model.types import GoalSource
+
+    planner = GoalFlowPlanner.from_checkpoint(ASSET)
+    lane_m = 3.5
+    pulled = []
+    for token in held_out.tokens()[:4]:
+        scene = held_out.load_scene(token)
+        encoding = planner.encode(scene)
+        gt_x, gt_y = scene.future_trajectory(8)[7, :2]
+        params = replace(planner.config.plan, goal_source=GoalSource.OVERRIDE, shadow=False, samples=32)
+        ends_y = {}
+        for side in (-1.0, 1.0):
+            goal = (float(gt_x), float(gt_y + side * lane_m))
+            result = planner.plan(encoding, replace(params, goal_override_xy=goal))
+            assert np.allclose(result.goal_xy, goal)
+            ends_y[side] = float(result.samples[:, 7, 1].mean())
+        pulled.append(ends_y[1.0] - ends_y[-1.0])
+    assert min(pulled) > lane_m, f"left-minus-right mean 4-s endpoint y per scene (m): {np.round(pulled, 2)}"
