@@ -60,8 +60,9 @@ def test_attention_applies_rotary_on_full_width_before_head_split() -> None:
         s = slice(8 * h, 8 * h + 8)
         heads.append(torch.softmax(q[:, s] @ k[:, s].T + bias, dim=-1) @ v[:, s])
     expected = attn.out_proj(torch.cat(heads, dim=-1))
+    phases = RotaryPositionEncoding(D).phases(torch.arange(5))
     with torch.no_grad():
-        torch.testing.assert_close(attn(x, x, rotary, bias)[0], expected, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(attn(x, x, phases, bias)[0], expected, atol=1e-5, rtol=1e-5)
 
 
 def test_type_embedding_reaches_value_only_when_asked() -> None:
@@ -71,7 +72,7 @@ def test_type_embedding_reaches_value_only_when_asked() -> None:
         layer.sa1.in_proj_weight[: 2 * D] = 0
         layer.sa1.in_proj_bias[: 2 * D] = 0
     seq = torch.randn(1, 6, D)
-    rotary = RotaryPositionEncoding(D)(torch.arange(6))
+    rotary = RotaryPositionEncoding(D).phases(torch.arange(6))
     types_a, types_b = torch.randn(1, 6, D), torch.randn(1, 6, D)
     with torch.no_grad():
         torch.testing.assert_close(layer(seq, types_a, rotary, None), layer(seq, types_b, rotary, None))

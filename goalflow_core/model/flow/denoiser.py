@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from goalflow_core.model.encodings import RotaryPositionEncoding, SinusoidalPosEmb, apply_rotary
+from goalflow_core.model.encodings import RotaryPositionEncoding, SinusoidalPosEmb, rotate_pairs
 from goalflow_core.model.flow.normalization import NUM_TRAJECTORY_TOKENS, TOKEN_DIM
 
 SCENE_TYPE_ID = 0
@@ -115,32 +115,33 @@ class CustomSelfAttention(nn.Module):
         self,
         query_key: torch.Tensor,
         value: torch.Tensor,
-        rotary: tuple[torch.Tensor, torch.Tensor],
+        rotary_phases: torch.Tensor,
         bias: torch.Tensor | None,
     ) -> torch.Tensor:
         """Self-attention with query = key = `query_key` (B, L, D), values from `value` (B, L, D).
 
-        rotary: cos/sin (L, D); bias: (L, L) additive float logits bias or None -> (B, L, D).
+        rotary_phases: (L, D/2) complex, `RotaryPositionEncoding.phases`; bias: (L, L) additive float logits bias or
+        None -> (B, L, D).
         """
         B, L, D = query_key.shape
         H, Dh = self.num_heads, D // self.num_heads
-        qk = F.linear(query_key, self.in_proj_weight[: 2 * D], self.in_proj_bias[: 2 * D])  # (B, L, 2D)
-        q, k = qk.chunk(2, dim=-1)  # (B, L, D) each
+        qk = F.linear(query_key, self.in_proj_weight[: 2 * D], self.in_proj_bias[: 2 * D])  # (B, L, 2D) = [q | k]
         v = F.linear(value, self.in_proj_weight[2 * D :], self.in_proj_bias[2 * D :])  # (B, L, D)
-        cos, sin = rotary
-        if self.rotary_full_width:
-            q, k = apply_rotary(q, cos, sin), apply_rotary(k, cos, sin)
-        q = q.reshape(B, L, H, Dh).transpose(1, 2).reshape(B * H, L, Dh)  # (BH, L, Dh)
-        k = k.reshape(B, L, H, Dh).transpose(1, 2).reshape(B * H, L, Dh)
-        v = v.reshape(B, L, H, Dh).transpose(1, 2).reshape(B * H, L, Dh)
-        if not self.rotary_full_width:
-            q, k = apply_rotary(q, cos[:, :Dh], sin[:, :Dh]), apply_rotary(k, cos[:, :Dh], sin[:, :Dh])
-        # explicit softmax: for 14 tokens bmm beats the fused CPU kernels, and the release adds its bias here too
-        logits = torch.bmm(q, k.transpose(1, 2)) * (1.0 / math.sqrt(Dh))  # (BH, L, L)
-        if bias is not None:
-            logits = logits + bias.to(logits.dtype)
+        rotary_width = D if self.rotary_full_width else Dh
+        rotated = rotate_pairs(  # q and k in one op, rotated over all D (release) or per head on Dh
+            qk.view(B, L, 2 * D // rotary_width, rotary_width), rotary_phases[:, None, : rotary_width // 2]
+        )
+        # head split: one copy for q and k together; (2, B H, L, Dh)
+        qk = rotated.view(B, L, 2, H, Dh).permute(2, 0, 3, 1, 4).reshape(2, B * H, L, Dh)
+        v = v.view(B, L, H, Dh).transpose(1, 2).reshape(B * H, L, Dh)  # (BH, L, Dh)
+        # 1/sqrt(Dh) after the rotation (a rotation commutes with scaling); the release adds its bias here too
+        scale = 1.0 / math.sqrt(Dh)
+        if bias is None:
+            logits = torch.bmm(qk[0], qk[1].transpose(1, 2)) * scale  # (BH, L, L)
+        else:
+            logits = torch.baddbmm(bias.to(qk.dtype), qk[0], qk[1].transpose(1, 2), alpha=scale)
         weights = F.dropout(_softmax_last_dim(logits), self.dropout, self.training)
-        out = torch.bmm(weights, v).reshape(B, H, L, Dh).transpose(1, 2).reshape(B, L, D)  # (B, L, D)
+        out = torch.bmm(weights, v).view(B, H, L, Dh).transpose(1, 2).reshape(B, L, D)  # (B, L, D)
         return self.out_proj(out)
 
 
@@ -173,13 +174,13 @@ class ParallelAttentionLayer(nn.Module):
         self,
         seq: torch.Tensor,
         type_embedding: torch.Tensor,
-        rotary: tuple[torch.Tensor, torch.Tensor],
+        rotary_phases: torch.Tensor,
         mask: torch.Tensor | None,
     ) -> torch.Tensor:
-        """seq, type_embedding: (B, L, D) -> (B, L, D)."""
+        """seq, type_embedding: (B, L, D); rotary_phases: (L, D/2) complex -> (B, L, D)."""
         qk = seq + type_embedding
         value = qk if self.type_embedding_on_value else seq
-        seq = self.norm_1(seq + self.dropout_1(self.sa1(qk, value, rotary, mask)))
+        seq = self.norm_1(seq + self.dropout_1(self.sa1(qk, value, rotary_phases, mask)))
         return self.norm_122(seq + self.ffn_12(seq))
 
 
@@ -259,8 +260,8 @@ class FlowDenoiser(nn.Module):
             time_term = F.linear(time.to(tokens.dtype), w[:, self.d_model :], self.sigma_proj_layer.bias)  # (B, D)
             seq = F.linear(tokens, w[:, : self.d_model]) + time_term[:, None]  # (B, L, D)
 
-        rotary = self.trajectory_time_embeddings(torch.arange(L, device=device))  # cos/sin (L, D)
+        phases = self.trajectory_time_embeddings.phases(torch.arange(L, device=device))  # (L, D/2) complex
         mask = attention_bias(L, self.cfg.attention_mask, device)
         for layer in self.global_attention_layers:
-            seq = layer(seq, type_embedding, rotary, mask)
+            seq = layer(seq, type_embedding, phases, mask)
         return self.decoder_mlp(seq[:, -NUM_TRAJECTORY_TOKENS:])  # (B, 12, 30)
