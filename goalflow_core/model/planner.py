@@ -256,7 +256,7 @@ class GoalFlowPlanner:
         time_grid = shifted_time_grid(params.steps, params.alpha).to(self.device)
         env = encoding.env_token.to(self.device, torch.float32)[None]  # (1, D)
         goal_t = None if goal_xy is None else torch.as_tensor(goal_xy, device=self.device)[None]  # (1, 2)
-        conditions = self.traj_model.conditions(env, goal_t).expand(M, -1, -1)  # (M, 2, D)
+        conditions = self.traj_model.conditions(env, goal_t)  # (1, 2, D): shared by the M rows
         main_dropout = ConditionDropout.GOAL if goal_xy is None else ConditionDropout.NONE
 
         t0 = time.perf_counter()

@@ -11,7 +11,7 @@ The release's quirks are reproduced by default, each behind a named `DenoiserCon
   [h Dh/2, (h+1) Dh/2)); it is applied after the 1/sqrt(Dh) scaling, which commutes with a rotation;
 - `type_embedding_on_value`: the type ("semantic position") embedding is added to q and k only;
 - time: SinusoidalPosEmb(t) on t in [0, 1] -> MLP, concatenated to every token, then Linear(2D -> D)
-  (`sigma_proj_layer`; computed as two half products, see `FlowDenoiser.forward`);
+  (`sigma_proj_layer`; folded into the first layer's projection, see `FlowDenoiser._first_layer_input`);
 - `force_dropout_zeroes_trajectory`: force dropout zeroes all 14 tokens, x_t included (MT:460-462);
 - `goal_dropout_zeroes_type_embedding`: goal dropout ("navi dropout") zeroes the goal token only and keeps its type
   embedding;
@@ -111,6 +111,45 @@ class CustomSelfAttention(nn.Module):
         nn.init.zeros_(self.in_proj_bias)
         nn.init.zeros_(self.out_proj.bias)
 
+    def project(self, query_key: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
+        """The in-projection: (B, L, D) query/key input and value input -> (B, L, 3D) = [q | k | v]."""
+        D = query_key.shape[-1]
+        w, b = self.in_proj_weight, self.in_proj_bias
+        if value is query_key:
+            return F.linear(query_key, w, b)
+        return torch.cat((F.linear(query_key, w[: 2 * D], b[: 2 * D]), F.linear(value, w[2 * D :], b[2 * D :])), -1)
+
+    def attend(
+        self, qkv: torch.Tensor, rotary_phases: torch.Tensor, bias: torch.Tensor | None, query_start: int = 0
+    ) -> torch.Tensor:
+        """Attention from projected (B, L, 3D) [q | k | v] -> (B, L - query_start, D).
+
+        rotary_phases: (L, D/2) complex, `RotaryPositionEncoding.phases`; bias: (L, L) additive float logits bias or
+        None; query_start: only queries query_start.. are computed (keys and values are all L tokens).
+        """
+        B, L, D3 = qkv.shape
+        D = D3 // 3
+        H, Dh = self.num_heads, D // self.num_heads
+        rotary_width = D if self.rotary_full_width else Dh
+        rotated = rotate_pairs(  # q and k in one op, rotated over all D (release) or per head on Dh
+            qkv[..., : 2 * D].reshape(B, L, 2 * D // rotary_width, rotary_width),
+            rotary_phases[:, None, : rotary_width // 2],
+        )
+        # head split: one copy for q and k together; (2, B H, L, Dh)
+        qk = rotated.view(B, L, 2, H, Dh).permute(2, 0, 3, 1, 4).reshape(2, B * H, L, Dh)
+        v = qkv[..., 2 * D :].reshape(B, L, H, Dh).transpose(1, 2).reshape(B * H, L, Dh)  # (BH, L, Dh)
+        q = qk[0, :, query_start:]  # (BH, Lq, Dh)
+        Lq = L - query_start
+        # 1/sqrt(Dh) after the rotation (a rotation commutes with scaling); the release adds its bias here too
+        scale = 1.0 / math.sqrt(Dh)
+        if bias is None:
+            logits = torch.bmm(q, qk[1].transpose(1, 2)) * scale  # (BH, Lq, L)
+        else:
+            logits = torch.baddbmm(bias[query_start:].to(qk.dtype), q, qk[1].transpose(1, 2), alpha=scale)
+        weights = F.dropout(_softmax_last_dim(logits), self.dropout, self.training)
+        out = torch.bmm(weights, v).view(B, H, Lq, Dh).transpose(1, 2).reshape(B, Lq, D)  # (B, Lq, D)
+        return self.out_proj(out)
+
     def forward(
         self,
         query_key: torch.Tensor,
@@ -118,31 +157,8 @@ class CustomSelfAttention(nn.Module):
         rotary_phases: torch.Tensor,
         bias: torch.Tensor | None,
     ) -> torch.Tensor:
-        """Self-attention with query = key = `query_key` (B, L, D), values from `value` (B, L, D).
-
-        rotary_phases: (L, D/2) complex, `RotaryPositionEncoding.phases`; bias: (L, L) additive float logits bias or
-        None -> (B, L, D).
-        """
-        B, L, D = query_key.shape
-        H, Dh = self.num_heads, D // self.num_heads
-        qk = F.linear(query_key, self.in_proj_weight[: 2 * D], self.in_proj_bias[: 2 * D])  # (B, L, 2D) = [q | k]
-        v = F.linear(value, self.in_proj_weight[2 * D :], self.in_proj_bias[2 * D :])  # (B, L, D)
-        rotary_width = D if self.rotary_full_width else Dh
-        rotated = rotate_pairs(  # q and k in one op, rotated over all D (release) or per head on Dh
-            qk.view(B, L, 2 * D // rotary_width, rotary_width), rotary_phases[:, None, : rotary_width // 2]
-        )
-        # head split: one copy for q and k together; (2, B H, L, Dh)
-        qk = rotated.view(B, L, 2, H, Dh).permute(2, 0, 3, 1, 4).reshape(2, B * H, L, Dh)
-        v = v.view(B, L, H, Dh).transpose(1, 2).reshape(B * H, L, Dh)  # (BH, L, Dh)
-        # 1/sqrt(Dh) after the rotation (a rotation commutes with scaling); the release adds its bias here too
-        scale = 1.0 / math.sqrt(Dh)
-        if bias is None:
-            logits = torch.bmm(qk[0], qk[1].transpose(1, 2)) * scale  # (BH, L, L)
-        else:
-            logits = torch.baddbmm(bias.to(qk.dtype), qk[0], qk[1].transpose(1, 2), alpha=scale)
-        weights = F.dropout(_softmax_last_dim(logits), self.dropout, self.training)
-        out = torch.bmm(weights, v).view(B, H, L, Dh).transpose(1, 2).reshape(B, L, D)  # (B, L, D)
-        return self.out_proj(out)
+        """Self-attention with query = key = `query_key` (B, L, D), values from `value` (B, L, D) -> (B, L, D)."""
+        return self.attend(self.project(query_key, value), rotary_phases, bias)
 
 
 def _softmax_last_dim(logits: torch.Tensor) -> torch.Tensor:
@@ -176,11 +192,19 @@ class ParallelAttentionLayer(nn.Module):
         type_embedding: torch.Tensor,
         rotary_phases: torch.Tensor,
         mask: torch.Tensor | None,
+        projected: torch.Tensor | None = None,
+        query_start: int = 0,
     ) -> torch.Tensor:
-        """seq, type_embedding: (B, L, D); rotary_phases: (L, D/2) complex -> (B, L, D)."""
-        qk = seq + type_embedding
-        value = qk if self.type_embedding_on_value else seq
-        seq = self.norm_1(seq + self.dropout_1(self.sa1(qk, value, rotary_phases, mask)))
+        """seq, type_embedding: (B, L, D); rotary_phases: (L, D/2) complex -> (B, L - query_start, D).
+
+        projected: the (B, L, 3D) in-projection when the caller already has it (the denoiser's first layer);
+        query_start: skip the outputs of tokens before it (the last layer: only the trajectory tokens are decoded).
+        """
+        if projected is None:
+            qk = seq + type_embedding
+            projected = self.sa1.project(qk, qk if self.type_embedding_on_value else seq)
+        attended = self.sa1.attend(projected, rotary_phases, mask, query_start)
+        seq = self.norm_1(seq[:, query_start:] + self.dropout_1(attended))
         return self.norm_122(seq + self.ffn_12(seq))
 
 
@@ -219,7 +243,8 @@ class FlowDenoiser(nn.Module):
         Args:
             x_t: (B, 12, 30) current state.
             t: () or (B,) time in [0, 1] (the release divides its step index by infer_steps to get this).
-            conditions: (B, 2, D) [F_env, F_goal]; F_goal = pos2posemb2d(goal_xy, D/2).
+            conditions: (B, 2, D) [F_env, F_goal], or (1, 2, D) shared by all rows (computed once);
+                F_goal = pos2posemb2d(goal_xy, D/2).
             dropout: which conditions to hide.
 
         Returns:
@@ -227,41 +252,92 @@ class FlowDenoiser(nn.Module):
         """
         B, P, C = x_t.shape
         dropout = ConditionDropout(dropout)
-        if (P, C) != (NUM_TRAJECTORY_TOKENS, TOKEN_DIM) or conditions.shape[1:] != (NUM_CONDITION_TOKENS, self.d_model):
+        if (
+            (P, C) != (NUM_TRAJECTORY_TOKENS, TOKEN_DIM)
+            or conditions.shape[1:] != (NUM_CONDITION_TOKENS, self.d_model)
+            or conditions.shape[0] not in (1, B)
+        ):
             raise ValueError(f"denoiser got x_t {tuple(x_t.shape)} and conditions {tuple(conditions.shape)}")
         device = x_t.device
-        trajectory = self.trajectory_encoder(x_t)  # (B, 12, D)
         if dropout is ConditionDropout.GOAL:
             conditions = torch.cat((conditions[:, :1], torch.zeros_like(conditions[:, 1:])), dim=1)
-        tokens = torch.cat((conditions.to(trajectory.dtype), trajectory), dim=1)  # (B, 14, D)
-        if dropout is ConditionDropout.FORCE:
-            if self.cfg.force_dropout_zeroes_trajectory:
-                tokens = tokens * 0
-            else:
-                tokens = torch.cat((tokens[:, :NUM_CONDITION_TOKENS] * 0, tokens[:, NUM_CONDITION_TOKENS:]), dim=1)
+        elif dropout is ConditionDropout.FORCE:
+            conditions = conditions * 0
         type_ids = torch.tensor(
             [SCENE_TYPE_ID, GOAL_TYPE_ID] + [TRAJECTORY_TYPE_ID] * NUM_TRAJECTORY_TOKENS, device=device
         )
-        type_embedding = self.type_embedding(type_ids)[None].expand(B, -1, -1)  # (B, 14, D)
+        type_embedding = self.type_embedding(type_ids)  # (14, D)
         if dropout is ConditionDropout.GOAL and self.cfg.goal_dropout_zeroes_type_embedding:
             keep = torch.ones(type_ids.shape[0], 1, device=device)
             keep[1] = 0.0
-            type_embedding = type_embedding * keep  # (B, 14, D), goal row zeroed
+            type_embedding = type_embedding * keep  # goal row zeroed
+        time = self.sigma_encoder(t.reshape(-1).float())  # (B, D), or (1, D) for one shared time
 
-        t = t.reshape(-1).float()
-        time = self.sigma_encoder(t)  # (B, D), or (1, D) for one shared time: broadcast below, not recomputed B times
-        L = tokens.shape[1]
-        # Linear(2D -> D) on cat(token, time) for every token = W_tok token + (W_time time + b): the time half is
-        # computed once per row instead of L times (same maths, summed in a different order)
-        if self.cfg.time_conditioning is TimeConditioning.ADD:
-            seq = tokens + time.to(tokens.dtype)[:, None]  # (B, L, D)
-        else:
-            w = self.sigma_proj_layer.weight
-            time_term = F.linear(time.to(tokens.dtype), w[:, self.d_model :], self.sigma_proj_layer.bias)  # (B, D)
-            seq = F.linear(tokens, w[:, : self.d_model]) + time_term[:, None]  # (B, L, D)
-
+        cond_seq, traj_weight, traj_const = self._first_layer_input(conditions, time, dropout)
+        traj_seq = F.linear(x_t, traj_weight) + traj_const[:, None]  # (B, 12, D)
+        seq = torch.cat((cond_seq.expand(B, -1, -1), traj_seq), dim=1)  # (B, 14, D)
+        L = seq.shape[1]
         phases = self.trajectory_time_embeddings.phases(torch.arange(L, device=device))  # (L, D/2) complex
         mask = attention_bias(L, self.cfg.attention_mask, device)
-        for layer in self.global_attention_layers:
-            seq = layer(seq, type_embedding, phases, mask)
+        layers = list(self.global_attention_layers)
+        for index, layer in enumerate(layers):
+            projected = None
+            if index == 0:
+                projected = self._first_layer_projection(layer, x_t, cond_seq, traj_weight, traj_const, type_embedding)
+            last = index == len(layers) - 1
+            seq = layer(seq, type_embedding, phases, mask, projected, NUM_CONDITION_TOKENS if last else 0)
         return self.decoder_mlp(seq[:, -NUM_TRAJECTORY_TOKENS:])  # (B, 12, 30)
+
+    def _first_layer_input(
+        self, conditions: torch.Tensor, time: torch.Tensor, dropout: ConditionDropout
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The first layer's input sequence, with its trajectory rows kept as an affine map of x_t.
+
+        The release builds tokens = [conditions, trajectory_encoder(x_t)] and, per token, sigma_proj_layer(cat(token,
+        time)) = W_tok token + (W_time time + b). Both maps are linear, so the trajectory rows are
+        (W_tok W_enc) x_t + (W_tok b_enc + W_time time + b): same maths, summed in a different order.
+
+        Args:
+            conditions: (1 or B, 2, D) after condition dropout.
+            time: (1 or B, D) sigma_encoder(t).
+
+        Returns:
+            cond_seq (1 or B, 2, D), traj_weight (D, 30), traj_const (1 or B, D): trajectory rows are
+            x_t @ traj_weight.T + traj_const.
+        """
+        w_enc, b_enc = self.trajectory_encoder.weight, self.trajectory_encoder.bias
+        if dropout is ConditionDropout.FORCE and self.cfg.force_dropout_zeroes_trajectory:
+            w_enc, b_enc = w_enc * 0, b_enc * 0  # release: force dropout zeroes x_t's tokens too
+        if self.cfg.time_conditioning is TimeConditioning.ADD:
+            return conditions + time[:, None], w_enc, b_enc + time
+        w = self.sigma_proj_layer.weight
+        w_tok = w[:, : self.d_model]
+        time_term = F.linear(time, w[:, self.d_model :], self.sigma_proj_layer.bias)  # (1 or B, D)
+        cond_seq = F.linear(conditions, w_tok) + time_term[:, None]
+        return cond_seq, w_tok @ w_enc, F.linear(b_enc, w_tok) + time_term
+
+    def _first_layer_projection(
+        self,
+        layer: ParallelAttentionLayer,
+        x_t: torch.Tensor,
+        cond_seq: torch.Tensor,
+        traj_weight: torch.Tensor,
+        traj_const: torch.Tensor,
+        type_embedding: torch.Tensor,
+    ) -> torch.Tensor:
+        """The first layer's (B, 14, 3D) in-projection [q | k | v] straight from x_t (see `_first_layer_input`).
+
+        W_qkv (seq + type) + b on affine trajectory rows is one (3D x 30) product of x_t plus constants, instead of
+        two D-wide products per token; the condition rows are projected once when they are shared by all B rows.
+        """
+        sa = layer.sa1
+        D = self.d_model
+        type_qkv = F.linear(type_embedding, sa.in_proj_weight)  # (14, 3D)
+        if not layer.type_embedding_on_value:
+            type_qkv = torch.cat((type_qkv[:, : 2 * D], torch.zeros_like(type_qkv[:, 2 * D :])), dim=-1)
+        cond_qkv = F.linear(cond_seq, sa.in_proj_weight, sa.in_proj_bias) + type_qkv[:NUM_CONDITION_TOKENS]
+        traj_qkv = F.linear(x_t, sa.in_proj_weight @ traj_weight)  # (B, 12, 3D)
+        traj_qkv = traj_qkv + (
+            F.linear(traj_const, sa.in_proj_weight, sa.in_proj_bias)[:, None] + type_qkv[NUM_CONDITION_TOKENS:]
+        )
+        return torch.cat((cond_qkv.expand(x_t.shape[0], -1, -1), traj_qkv), dim=1)
