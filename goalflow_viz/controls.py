@@ -421,7 +421,9 @@ class StatusPanel:
 
     def show_plan(self, replan_index: int, result: PlanResult, latency_ms: Mapping[str, float]) -> None:
         parts = ", ".join(f"{name} {ms:.1f}" for name, ms in latency_ms.items() if name != "total")
-        self.latency.content = f"re-plan #{replan_index}: **{latency_ms.get('total', 0.0):.1f} ms** ({parts})"
+        reused = f"; reused unchanged: {', '.join(result.reused_flows)}" if result.reused_flows else ""
+        total = latency_ms.get("total", 0.0)
+        self.latency.content = f"re-plan #{replan_index}: **{total:.1f} ms** ({parts}{reused})"
         which = "shadow" if result.used_shadow else f"chosen (sample {result.chosen_index})"
         self.output.content = f"output: **{which}**, {result.output_reason}"
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import rerun as rr
@@ -23,6 +23,7 @@ import viser
 
 from goalflow_core.data.types import Scene
 from goalflow_core.errors import GoalflowError, SceneNotFound
+from goalflow_core.model.flow_cache import FlowCache
 from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
 from goalflow_viz import paths, replan_log, rerun_log
 from goalflow_viz.controls import ActionButtons, MessageBoard, PlanControls, RequestGate, SceneNavigator, StatusPanel
@@ -48,7 +49,7 @@ class ScenePlanner(Protocol):
 
     def encode(self, scene: Scene) -> SceneEncoding: ...
 
-    def plan(self, encoding: SceneEncoding, params: PlanParams) -> PlanResult: ...
+    def plan(self, encoding: SceneEncoding, params: PlanParams, cache: FlowCache | None = None) -> PlanResult: ...
 
 
 class SceneSource(Protocol):
@@ -125,6 +126,7 @@ class _LoadedScene:
     session: SceneSession
     recording: rr.RecordingStream
     last: ReplanRecord | None = None
+    flows: FlowCache = field(default_factory=FlowCache)  # slider moves that leave a flow's inputs reuse it
 
     @property
     def scene(self) -> Scene:
@@ -216,6 +218,10 @@ class InteractiveSession:
     def loaded_token(self) -> str | None:
         return None if self._loaded is None else self._loaded.scene.token
 
+    @property
+    def loaded_encoding(self) -> SceneEncoding | None:
+        return None if self._loaded is None else self._loaded.encoding
+
     def recording(self, token: str) -> rr.RecordingStream | None:
         return self._recordings.get(token)
 
@@ -252,7 +258,7 @@ class InteractiveSession:
             self._loaded = self._load(request.token, request.params)
         loaded = self._loaded
         t_plan = time.perf_counter()
-        result = self.planner.plan(loaded.encoding, request.params)
+        result = self.planner.plan(loaded.encoding, request.params, cache=loaded.flows)
         t_planned = time.perf_counter()
         metrics = self._metrics_fn(loaded.session, result)
         t_scored = time.perf_counter()

@@ -5,7 +5,8 @@ Dimension letters: M samples, N vocabulary, S steps, P = 12 tokens, D width.
 encode: Scene | ModelInputs -> perception (traj model) + goal logits (navi model, or official per-token .npy
 files) -> SceneEncoding. plan: goal from the chosen source -> M noises from a seeded CPU generator -> shifted
 schedule -> S Euler steps of the denoiser -> decode -> trajectory scorer -> shadow pass from the SAME noise with the
-goal token zeroed -> the shadow rule -> PlanResult. Everything runs float32 on the CPU; on CUDA `fp16=True` runs
+goal token zeroed -> the shadow rule -> PlanResult. An optional `FlowCache` reuses either flow when its inputs did not
+change since an earlier call (interactive re-plans). Everything runs float32 on the CPU; on CUDA `fp16=True` runs
 the networks under fp16 autocast as the release did.
 """
 
@@ -32,7 +33,8 @@ from goalflow_core.model.flow.normalization import (
 )
 from goalflow_core.model.flow.path import source_noise
 from goalflow_core.model.flow.schedule import shifted_time_grid
-from goalflow_core.model.flow.solver import SolverOutput, euler_solve
+from goalflow_core.model.flow.solver import euler_solve
+from goalflow_core.model.flow_cache import FlowCache, FlowKey, FlowRun
 from goalflow_core.model.goal import dac_log_score, distance_log_score, final_goal_score, select_goal
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.model.scorer import decide_shadow, select_trajectory, selection_scores
@@ -227,45 +229,72 @@ class GoalFlowPlanner:
         goal, indices = select_goal(final, torch.as_tensor(scores.vocabulary), params.top_k)
         return goal.numpy().astype(np.float32), indices.numpy().astype(np.int64)
 
-    def _integrate(
-        self, x_0: torch.Tensor, time_grid: torch.Tensor, conditions: torch.Tensor, dropout: ConditionDropout,
-        keep_path: bool,
-    ) -> SolverOutput:
+    def _flow(
+        self, encoding: SceneEncoding, params: PlanParams, goal_xy: np.ndarray | None, keep_path: bool,
+        cache: FlowCache | None,
+    ) -> tuple[FlowRun, bool]:
+        """(the flow conditioned on `goal_xy`, whether it came from `cache`).
+
+        goal_xy None is the goal-free flow: the goal token dropped, as the release's shadow pass does. Both flows
+        start from the same seeded noise.
+        """
+        goal_key = None if goal_xy is None else (float(goal_xy[0]), float(goal_xy[1]))
+        key = FlowKey(params.samples, params.sigma, params.seed, params.steps, params.alpha, goal_key)
+        if cache is not None and (cached := cache.get(encoding, key, keep_path)) is not None:
+            return cached, True
+        generator = torch.Generator().manual_seed(params.seed)
+        shape = (params.samples, NUM_TRAJECTORY_TOKENS, TOKEN_DIM)
+        x_0 = source_noise(shape, params.sigma, generator).to(self.device)
+        time_grid = shifted_time_grid(params.steps, params.alpha).to(self.device)
+        env = encoding.env_token.to(self.device, torch.float32)[None]  # (1, D)
+        goal_t = None if goal_xy is None else torch.as_tensor(goal_xy, device=self.device)[None]  # (1, 2)
+        conditions = self.traj_model.conditions(env, goal_t)  # (1, 2, D): shared by the M rows
+        dropout = ConditionDropout.GOAL if goal_xy is None else ConditionDropout.NONE
         denoiser = self.traj_model.denoiser
 
         def velocity(x_t: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             with self._autocast():
                 return denoiser(x_t, t, conditions, dropout).float()
 
-        return euler_solve(velocity, x_0, time_grid, keep_path=keep_path)
+        solved = euler_solve(velocity, x_0, time_grid, keep_path=keep_path)
+        steps = None
+        if keep_path:
+            path = torch.stack(solved.path)  # (S + 1, M, 12, 30)
+            steps = denormalize_trajectory(path)[:, :, OUTPUT_POSES].cpu().numpy()  # (S + 1, M, 8, 3)
+        decoded = denormalize_trajectory(solved.x_1).cpu().numpy()  # (M, 12, 3)
+        for array in (decoded, steps):
+            if array is not None:
+                array.flags.writeable = False  # shared with the cache and later results
+        run = FlowRun(decoded=decoded, steps=steps)
+        if cache is not None:
+            cache.put(encoding, key, run)
+        return run, False
 
     @torch.inference_mode()
-    def plan(self, encoding: SceneEncoding, params: PlanParams | None = None) -> PlanResult:
-        """Sample, score and choose a trajectory for an encoded scene (see the module docstring)."""
+    def plan(
+        self, encoding: SceneEncoding, params: PlanParams | None = None, cache: FlowCache | None = None
+    ) -> PlanResult:
+        """Sample, score and choose a trajectory for an encoded scene (see the module docstring).
+
+        cache: reuse flows from earlier calls on this encoding whose inputs are unchanged (see `flow_cache`);
+        the result is the same as without it.
+        """
         params = self.config.plan if params is None else params
         validate_plan_params(params, self.vocabulary.shape[0])
         start = time.perf_counter()
         timings: dict[str, float] = {}
+        reused: list[str] = []
 
         goal_xy, top_k = self._goal(encoding, params)
         timings["goal"] = _ms(start)
 
         M = params.samples
-        generator = torch.Generator().manual_seed(params.seed)
-        x_0 = source_noise((M, NUM_TRAJECTORY_TOKENS, TOKEN_DIM), params.sigma, generator).to(self.device)
-        time_grid = shifted_time_grid(params.steps, params.alpha).to(self.device)
-        env = encoding.env_token.to(self.device, torch.float32)[None]  # (1, D)
-        goal_t = None if goal_xy is None else torch.as_tensor(goal_xy, device=self.device)[None]  # (1, 2)
-        conditions = self.traj_model.conditions(env, goal_t)  # (1, 2, D): shared by the M rows
-        main_dropout = ConditionDropout.GOAL if goal_xy is None else ConditionDropout.NONE
-
+        time_grid = shifted_time_grid(params.steps, params.alpha)
         t0 = time.perf_counter()
-        main = self._integrate(x_0, time_grid, conditions, main_dropout, params.keep_denoise_steps)
-        decoded = denormalize_trajectory(main.x_1).cpu().numpy()  # (M, 12, 3)
-        steps = None
-        if params.keep_denoise_steps:
-            path = torch.stack(main.path)  # (S + 1, M, 12, 30)
-            steps = denormalize_trajectory(path)[:, :, OUTPUT_POSES].cpu().numpy()  # (S + 1, M, 8, 3)
+        main, main_reused = self._flow(encoding, params, goal_xy, params.keep_denoise_steps, cache)
+        decoded, steps = main.decoded, main.steps
+        if main_reused:
+            reused.append("flow")
         timings["flow"] = _ms(t0)
 
         t0 = time.perf_counter()
@@ -287,8 +316,10 @@ class GoalFlowPlanner:
             reason = f"scorer pick #{chosen_index} (shadow off)"
         else:
             t0 = time.perf_counter()
-            shadow_run = self._integrate(x_0, time_grid, conditions, ConditionDropout.GOAL, False)
-            shadow_decoded = denormalize_trajectory(shadow_run.x_1).cpu().numpy()  # (M, 12, 3)
+            shadow_run, shadow_reused = self._flow(encoding, params, None, False, cache)
+            shadow_decoded = shadow_run.decoded  # (M, 12, 3)
+            if shadow_reused:
+                reused.append("shadow_flow")
             timings["shadow_flow"] = _ms(t0)
             shadow_full = shadow_decoded.mean(0)  # (12, 3)
             shadow_samples = shadow_decoded[:, OUTPUT_POSES]
@@ -309,7 +340,7 @@ class GoalFlowPlanner:
             shadow_samples=None if shadow_samples is None else shadow_samples.astype(np.float32),
             used_shadow=used_shadow,
             shadow_deviation=deviation,
-            output=np.asarray(output_full[OUTPUT_POSES], np.float32),
+            output=np.array(output_full[OUTPUT_POSES], np.float32),
             output_reason=reason,
             goal_xy=goal_xy,
             goal_source=params.goal_source,
@@ -319,6 +350,7 @@ class GoalFlowPlanner:
             time_grid=time_grid.cpu().numpy(),
             params=params,
             timings_ms=timings,
+            reused_flows=tuple(reused),
         )
 
     def with_defaults(self, **changes: object) -> PlanParams:

@@ -155,6 +155,7 @@ class PlanResult:
         time_grid: (S+1,) float32 the shifted schedule tau_0..tau_S.
         params: the parameters that produced this result.
         timings_ms: stage name -> milliseconds (goal, flow, score, shadow_flow when run, total).
+        reused_flows: the flows ("flow", "shadow_flow") taken from a FlowCache instead of integrated.
     """
 
     samples: np.ndarray
@@ -174,3 +175,4 @@ class PlanResult:
     time_grid: np.ndarray
     params: PlanParams
     timings_ms: dict[str, float] = field(default_factory=dict)
+    reused_flows: tuple[str, ...] = ()

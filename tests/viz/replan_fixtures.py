@@ -75,7 +75,7 @@ class TinyPlanner:
         top = np.argsort(-final)[: params.top_k].astype(np.int64)
         return encoding.goal_scores.vocabulary[top, :2].mean(axis=0).astype(np.float32), top
 
-    def plan(self, encoding: SceneEncoding, params: PlanParams) -> PlanResult:
+    def plan(self, encoding: SceneEncoding, params: PlanParams, cache: object | None = None) -> PlanResult:
         with self._lock:
             self.concurrent_calls += 1
             self.max_concurrent_calls = max(self.max_concurrent_calls, self.concurrent_calls)

@@ -170,6 +170,26 @@ def test_each_control_triggers_exactly_one_replan_with_its_value(session: Intera
     assert session.encode_count == 1  # slider moves never re-encode
 
 
+def test_slider_moves_reuse_the_flows_they_leave_unchanged(session: InteractiveSession) -> None:
+    controls = session.plan_controls
+    controls.numeric["scorer_lambda"].value = 0.55  # selection only: both flows come from the scene's cache
+    assert session.wait_idle(60)
+    assert session.history[-1].result.reused_flows == ("flow", "shadow_flow")
+    assert "reused unchanged: flow, shadow_flow" in session.status.latency.content
+    controls.goal_source.value = GoalSource.OVERRIDE.value
+    assert session.wait_idle(60)
+    controls.goal_xy.value = (9.0, 1.5)  # a new goal token: the conditioned flow runs, the goal-free one is reused
+    assert session.wait_idle(60)
+    record = session.history[-1]
+    assert record.params.goal_source is GoalSource.OVERRIDE and record.result.reused_flows == ("shadow_flow",)
+    fresh = session.planner.plan(session.loaded_encoding, record.params)
+    np.testing.assert_array_equal(record.result.samples, fresh.samples)  # reuse never changes the answer
+    controls.numeric["sigma"].value = 0.25  # new start noise: everything runs
+    assert session.wait_idle(60)
+    assert session.history[-1].result.reused_flows == ()
+    assert "reused" not in session.status.latency.content
+
+
 def test_burst_of_fifty_browser_slider_updates_ends_in_the_last_value(session: InteractiveSession) -> None:
     before = len(session.history)
     values = [round(0.01 * i, 2) for i in range(1, 51)]
