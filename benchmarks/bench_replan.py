@@ -2,17 +2,25 @@
 
 A real `InteractiveSession`: a Viser server on a free port, the demo planner (`session.load_planner("demo")`: the
 shipped demo checkpoint, else random demo weights, which cost the same), a Rerun recording streaming to a gRPC
-server sink, and the scene's metrics. Each run moves the sigma slider to a new value (the callback runs as a
-browser's would, then the worker plans) and waits for the page update. Figures per stage: queue (slider -> worker),
-plan (the planner call; its own flow / shadow flow / selection timings beside it), metrics, Rerun logging, Viser
-update, and total (slider -> page updated; the Rerun log is complete before the Viser update starts). `cpu` is the
-process CPU time of one re-plan over all threads (torch's included): on a shared, loaded machine wall times grow
-with the other jobs, CPU time much less; on an idle 2-core machine the wall time is at least cpu / 2.
+server sink, and the scene's metrics. Each run moves one slider to a new value (the callback runs as a browser's
+would, then the worker plans) and waits for the page update. Three sliders, three costs (`--sliders`):
+- sigma: new start noise, so both flows run (also steps, samples, seed, alpha): the worst case;
+- goal: the goal override moves, so the conditioned flow runs and the goal-free shadow flow is reused;
+- lambda: the trajectory scorer's lambda, so both flows are reused (also the shadow threshold and toggle).
+Figures per stage: queue (slider -> worker), plan (the planner call; its own flow / shadow flow / selection timings
+beside it), metrics, Rerun logging, Viser update, and total (slider -> page updated; the Rerun log is complete before
+the Viser update starts). `cpu` is the process CPU time of one re-plan over all threads (torch's included): on a
+shared, loaded machine wall times grow with the other jobs, CPU time much less; on an idle 2-core machine the wall
+time is at least cpu / 2.
 
     .venv/bin/python benchmarks/bench_replan.py --runs 40                 # demo world (or --data-root DIR)
     .venv/bin/python benchmarks/bench_replan.py --runs 40 --no-metrics    # without the PDM metrics stage
     .venv/bin/python benchmarks/bench_replan.py --via-websocket           # slider moves sent as a browser does
     .venv/bin/python benchmarks/bench_replan.py --samples 16              # how the plan stage scales
+    .venv/bin/python benchmarks/bench_replan.py --sliders sigma           # only the full re-plan
+
+`steal %` is the share of CPU time the hypervisor gave to other guests while the runs went (from /proc/stat): on a
+shared host the wall times grow with it.
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ import viser
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from goalflow_core.model.types import GoalSource  # noqa: E402
 from goalflow_viz import paths, session  # noqa: E402
 from goalflow_viz.data_source import open_dataset  # noqa: E402
 from goalflow_viz.interactive import InteractiveSession  # noqa: E402
@@ -64,6 +73,69 @@ def percentile_table(records: list[dict[str, float]]) -> dict[str, dict[str, flo
     return out
 
 
+SLIDER_NOTES = {
+    "sigma": "new start noise: both flows run",
+    "goal": "goal override: the conditioned flow runs, the shadow flow is reused",
+    "lambda": "scorer lambda: both flows reused",
+}
+
+
+def slider_value(slider: str, run: int) -> object:
+    """A new value for every run (never the current one, so every move re-plans)."""
+    if slider == "sigma":
+        return round(0.05 + 0.01 * (run % 40) + 0.0001 * (run // 40), 4)
+    if slider == "goal":
+        return (round(8.0 + 0.25 * (run % 80), 2), round(-2.0 + 0.05 * (run % 80) + 0.001 * (run // 80), 3))
+    return round(0.05 + 0.01 * (run % 90) + 0.0001 * (run // 90), 4)
+
+
+def measure(app: InteractiveSession, client: object | None, slider: str, warmup: int, runs: int) -> list[dict]:
+    controls = app.plan_controls
+    handle = {"sigma": controls.numeric["sigma"], "goal": controls.goal_xy,
+              "lambda": controls.numeric["scorer_lambda"]}[slider]
+    label = {"sigma": "noise sigma", "goal": "goal override", "lambda": "scorer lambda"}[slider]
+    field = {"sigma": "sigma", "goal": "goal_override_xy", "lambda": "scorer_lambda"}[slider]
+    records: list[dict[str, float]] = []
+    for run in range(warmup + runs):
+        value = slider_value(slider, run)
+        before = len(app.history)
+        cpu_start = time.process_time()
+        if client is not None:
+            client.set_value(label, list(value) if isinstance(value, tuple) else value)
+            while len(app.history) == before:
+                time.sleep(0.0005)
+        else:
+            handle.value = value
+        assert app.wait_idle(120)
+        cpu_ms = (time.process_time() - cpu_start) * 1e3
+        record = app.history[-1]
+        logged = getattr(record.params, field)
+        assert len(app.history) == before + 1 and np.allclose(logged, value), (slider, logged, value)
+        if run >= warmup:
+            row = dict(record.latency_ms)
+            row["cpu"] = cpu_ms
+            for name in ("flow", "shadow_flow"):
+                if name in record.result.timings_ms:
+                    row[f"plan/{name}"] = record.result.timings_ms[name]
+            records.append(row)
+        time.sleep(0.02)  # a human-paced slider: measure latency, not throughput
+    return records
+
+
+def cpu_steal_ticks() -> tuple[int, int]:
+    """(steal, total) jiffies of all CPUs from /proc/stat; (0, 0) where there is none."""
+    try:
+        fields = [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    except (OSError, ValueError, IndexError):
+        return 0, 0
+    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
+
+
+def steal_percent(start: tuple[int, int], end: tuple[int, int]) -> float:
+    total = end[1] - start[1]
+    return float("nan") if total <= 0 else 100.0 * (end[0] - start[0]) / total
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=40)
@@ -75,6 +147,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     parser.add_argument("--samples", type=int, default=None, help="override the demo config's 128 samples")
     parser.add_argument("--steps", type=int, default=None, help="override the demo config's T = 5")
+    parser.add_argument("--sliders", type=lambda v: v.split(","), default=["sigma", "goal", "lambda"],
+                        help="comma-separated, from sigma, goal, lambda")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if args.threads:
@@ -91,56 +165,42 @@ def main() -> None:
     app = InteractiveSession(server, dataset, model, lambda _token: rec, defaults=defaults,
                              metrics_fn=(lambda _s, _r: None) if args.no_metrics else None).start()
     assert app.wait_idle(300), "the first plan did not finish"
-    sigma = app.plan_controls.numeric["sigma"]
     client = None
     if args.via_websocket:
         from goalflow_viz.viser_probe import ViserProbe
 
         client = ViserProbe(f"http://127.0.0.1:{server.get_port()}").connect()
 
-    records: list[dict[str, float]] = []
-    for run in range(args.warmup + args.runs):
-        value = round(0.05 + 0.01 * (run % 40), 2)
-        if value == sigma.value:
-            value = round(value + 0.005, 3)
-        before = len(app.history)
-        cpu_start = time.process_time()
-        if client is not None:
-            client.set_value("noise sigma", value)
-            while len(app.history) == before:
-                time.sleep(0.0005)
-        else:
-            sigma.value = value
+    tables: dict[str, dict[str, dict[str, float]]] = {}
+    for slider in args.sliders:
+        if slider == "goal":  # the override needs its goal source first (one re-plan, not measured)
+            app.plan_controls.goal_source.value = GoalSource.OVERRIDE.value
+            assert app.wait_idle(120)
+        steal_start = cpu_steal_ticks()
+        records = measure(app, client, slider, args.warmup, args.runs)
+        tables[slider] = percentile_table(records)
+        tables[slider]["steal %"] = {"median": steal_percent(steal_start, cpu_steal_ticks()), "p90": float("nan")}
+        app.plan_controls.goal_source.value = GoalSource.PREDICTED.value
         assert app.wait_idle(120)
-        cpu_ms = (time.process_time() - cpu_start) * 1e3
-        record = app.history[-1]
-        assert record.params.sigma == value and len(app.history) == before + 1
-        if run >= args.warmup:
-            row = dict(record.latency_ms)
-            row["cpu"] = cpu_ms
-            for name in ("flow", "shadow_flow"):
-                if name in record.result.timings_ms:
-                    row[f"plan/{name}"] = record.result.timings_ms[name]
-            records.append(row)
-        time.sleep(0.02)  # a human-paced slider: measure latency, not throughput
 
     if client is not None:
         client.close()
     app.close()
     server.stop()
-    table = percentile_table(records)
     params = defaults
-    print(f"re-plan latency over {len(records)} runs: samples {params.samples}, T {params.steps}, "
+    print(f"re-plan latency, {args.runs} runs per slider: samples {params.samples}, T {params.steps}, "
           f"shadow {params.shadow}, metrics {'off' if args.no_metrics else 'on'}, torch threads "
           f"{torch.get_num_threads()}, planner {model.checkpoint}, via {'websocket' if client else 'handle.value'}")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"machine: {os.cpu_count()} CPUs, load average {load:.1f} at the end")
-    print(f"{'stage':<18}{'median ms':>12}{'p90 ms':>12}")
-    for stage, row in table.items():
-        print(f"{stage:<18}{row['median']:>12.1f}{row['p90']:>12.1f}")
+    for slider, table in tables.items():
+        print(f"\nslider {slider} ({SLIDER_NOTES[slider]})")
+        print(f"{'stage':<18}{'median ms':>12}{'p90 ms':>12}")
+        for stage, row in table.items():
+            p90 = "" if np.isnan(row["p90"]) else f"{row['p90']:>12.1f}"
+            print(f"{stage:<18}{row['median']:>12.1f}{p90}")
     if args.json:
-        args.json.write_text(json.dumps({"runs": len(records), "stages": table}, indent=2))
-
+        args.json.write_text(json.dumps({"runs": args.runs, "sliders": tables}, indent=2))
 
 if __name__ == "__main__":
     main()

@@ -62,7 +62,7 @@ def test_attention_applies_rotary_on_full_width_before_head_split() -> None:
     expected = attn.out_proj(torch.cat(heads, dim=-1))
     phases = RotaryPositionEncoding(D).phases(torch.arange(5))
     with torch.no_grad():
-        torch.testing.assert_close(attn(x, x, phases, bias)[0], expected, atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(attn(x, phases, bias)[0], expected, atol=1e-5, rtol=1e-5)
 
 
 def test_type_embedding_reaches_value_only_when_asked() -> None:

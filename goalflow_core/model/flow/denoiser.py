@@ -111,33 +111,52 @@ class CustomSelfAttention(nn.Module):
         nn.init.zeros_(self.in_proj_bias)
         nn.init.zeros_(self.out_proj.bias)
 
-    def project(self, query_key: torch.Tensor, value: torch.Tensor) -> torch.Tensor:
-        """The in-projection: (B, L, D) query/key input and value input -> (B, L, 3D) = [q | k | v]."""
-        D = query_key.shape[-1]
-        w, b = self.in_proj_weight, self.in_proj_bias
-        if value is query_key:
-            return F.linear(query_key, w, b)
-        return torch.cat((F.linear(query_key, w[: 2 * D], b[: 2 * D]), F.linear(value, w[2 * D :], b[2 * D :])), -1)
+    def type_projection(self, type_embedding: torch.Tensor, on_value: bool) -> torch.Tensor:
+        """(..., L, D) type embedding -> (..., L, 3D) its share of [q | k | v] (no bias).
 
-    def attend(
-        self, qkv: torch.Tensor, rotary_phases: torch.Tensor, bias: torch.Tensor | None, query_start: int = 0
-    ) -> torch.Tensor:
-        """Attention from projected (B, L, 3D) [q | k | v] -> (B, L - query_start, D).
-
-        rotary_phases: (L, D/2) complex, `RotaryPositionEncoding.phases`; bias: (L, L) additive float logits bias or
-        None; query_start: only queries query_start.. are computed (keys and values are all L tokens).
+        The release projects q, k from seq + type and v from seq (from seq + type when `on_value`). The type term
+        depends on the position only, so it is projected for the L positions instead of added to all B L tokens.
         """
-        B, L, D3 = qkv.shape
+        terms = F.linear(type_embedding, self.in_proj_weight)
+        if on_value:
+            return terms
+        D = type_embedding.shape[-1]
+        return torch.cat((terms[..., : 2 * D], torch.zeros_like(terms[..., 2 * D :])), dim=-1)
+
+    def forward(
+        self,
+        seq: torch.Tensor,
+        rotary_phases: torch.Tensor,
+        bias: torch.Tensor | None,
+        type_qkv: torch.Tensor | None = None,
+        query_start: int = 0,
+        projected: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Self-attention over (B, L, D) tokens -> (B, L - query_start, D).
+
+        Args:
+            seq: (B, L, D) the layer input.
+            rotary_phases: (L, D/2) complex, `RotaryPositionEncoding.phases`.
+            bias: (L, L) additive float logits bias, or None.
+            type_qkv: (..., L, 3D) `type_projection`, added to the projection; None: no type term.
+            query_start: only queries query_start.. are computed (keys and values are all L tokens).
+            projected: (B, L, 3D) the in-projection [q | k | v] when the caller already has it (seq is then unused).
+        """
+        if projected is None:
+            projected = F.linear(seq, self.in_proj_weight, self.in_proj_bias)
+            if type_qkv is not None:
+                projected = projected.add_(type_qkv)
+        B, L, D3 = projected.shape
         D = D3 // 3
         H, Dh = self.num_heads, D // self.num_heads
         rotary_width = D if self.rotary_full_width else Dh
         rotated = rotate_pairs(  # q and k in one op, rotated over all D (release) or per head on Dh
-            qkv[..., : 2 * D].reshape(B, L, 2 * D // rotary_width, rotary_width),
+            projected[..., : 2 * D].reshape(B, L, 2 * D // rotary_width, rotary_width),
             rotary_phases[:, None, : rotary_width // 2],
         )
         # head split: one copy for q and k together; (2, B H, L, Dh)
         qk = rotated.view(B, L, 2, H, Dh).permute(2, 0, 3, 1, 4).reshape(2, B * H, L, Dh)
-        v = qkv[..., 2 * D :].reshape(B, L, H, Dh).transpose(1, 2).reshape(B * H, L, Dh)  # (BH, L, Dh)
+        v = projected[..., 2 * D :].reshape(B, L, H, Dh).transpose(1, 2).reshape(B * H, L, Dh)  # (BH, L, Dh)
         q = qk[0, :, query_start:]  # (BH, Lq, Dh)
         Lq = L - query_start
         # 1/sqrt(Dh) after the rotation (a rotation commutes with scaling); the release adds its bias here too
@@ -149,16 +168,6 @@ class CustomSelfAttention(nn.Module):
         weights = F.dropout(_softmax_last_dim(logits), self.dropout, self.training)
         out = torch.bmm(weights, v).view(B, H, Lq, Dh).transpose(1, 2).reshape(B, Lq, D)  # (B, Lq, D)
         return self.out_proj(out)
-
-    def forward(
-        self,
-        query_key: torch.Tensor,
-        value: torch.Tensor,
-        rotary_phases: torch.Tensor,
-        bias: torch.Tensor | None,
-    ) -> torch.Tensor:
-        """Self-attention with query = key = `query_key` (B, L, D), values from `value` (B, L, D) -> (B, L, D)."""
-        return self.attend(self.project(query_key, value), rotary_phases, bias)
 
 
 def _softmax_last_dim(logits: torch.Tensor) -> torch.Tensor:
@@ -195,15 +204,18 @@ class ParallelAttentionLayer(nn.Module):
         projected: torch.Tensor | None = None,
         query_start: int = 0,
     ) -> torch.Tensor:
-        """seq, type_embedding: (B, L, D); rotary_phases: (L, D/2) complex -> (B, L - query_start, D).
+        """seq: (B, L, D); type_embedding: (L, D) or (B, L, D); rotary_phases: (L, D/2) complex.
 
         projected: the (B, L, 3D) in-projection when the caller already has it (the denoiser's first layer);
         query_start: skip the outputs of tokens before it (the last layer: only the trajectory tokens are decoded).
+
+        Returns:
+            (B, L - query_start, D).
         """
+        type_qkv = None
         if projected is None:
-            qk = seq + type_embedding
-            projected = self.sa1.project(qk, qk if self.type_embedding_on_value else seq)
-        attended = self.sa1.attend(projected, rotary_phases, mask, query_start)
+            type_qkv = self.sa1.type_projection(type_embedding, self.type_embedding_on_value)
+        attended = self.sa1(seq, rotary_phases, mask, type_qkv, query_start, projected)
         seq = self.norm_1(seq[:, query_start:] + self.dropout_1(attended))
         return self.norm_122(seq + self.ffn_12(seq))
 
@@ -273,9 +285,10 @@ class FlowDenoiser(nn.Module):
             type_embedding = type_embedding * keep  # goal row zeroed
         time = self.sigma_encoder(t.reshape(-1).float())  # (B, D), or (1, D) for one shared time
 
-        cond_seq, traj_weight, traj_const = self._first_layer_input(conditions, time, dropout)
-        traj_seq = F.linear(x_t, traj_weight) + traj_const[:, None]  # (B, 12, D)
-        seq = torch.cat((cond_seq.expand(B, -1, -1), traj_seq), dim=1)  # (B, 14, D)
+        # x_t with two zero rows where the condition tokens go: the first layer's input is then one affine map of it
+        x_padded = F.pad(x_t, (0, 0, NUM_CONDITION_TOKENS, 0))  # (B, 14, 30)
+        input_weight, input_const = self._first_layer_input(conditions, time, dropout)
+        seq = F.linear(x_padded, input_weight).add_(input_const)  # (B, 14, D)
         L = seq.shape[1]
         phases = self.trajectory_time_embeddings.phases(torch.arange(L, device=device))  # (L, D/2) complex
         mask = attention_bias(L, self.cfg.attention_mask, device)
@@ -283,61 +296,58 @@ class FlowDenoiser(nn.Module):
         for index, layer in enumerate(layers):
             projected = None
             if index == 0:
-                projected = self._first_layer_projection(layer, x_t, cond_seq, traj_weight, traj_const, type_embedding)
+                projected = self._first_layer_projection(layer, x_padded, input_weight, input_const, type_embedding)
             last = index == len(layers) - 1
             seq = layer(seq, type_embedding, phases, mask, projected, NUM_CONDITION_TOKENS if last else 0)
         return self.decoder_mlp(seq[:, -NUM_TRAJECTORY_TOKENS:])  # (B, 12, 30)
 
     def _first_layer_input(
         self, conditions: torch.Tensor, time: torch.Tensor, dropout: ConditionDropout
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The first layer's input sequence, with its trajectory rows kept as an affine map of x_t.
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The first layer's input sequence as an affine map of the padded x_t: seq = x_padded W^T + const.
 
         The release builds tokens = [conditions, trajectory_encoder(x_t)] and, per token, sigma_proj_layer(cat(token,
         time)) = W_tok token + (W_time time + b). Both maps are linear, so the trajectory rows are
-        (W_tok W_enc) x_t + (W_tok b_enc + W_time time + b): same maths, summed in a different order.
+        (W_tok W_enc) x_t + (W_tok b_enc + W_time time + b) and the condition rows (x_padded's zero rows) are constants:
+        same maths, summed in a different order.
 
         Args:
             conditions: (1 or B, 2, D) after condition dropout.
             time: (1 or B, D) sigma_encoder(t).
 
         Returns:
-            cond_seq (1 or B, 2, D), traj_weight (D, 30), traj_const (1 or B, D): trajectory rows are
-            x_t @ traj_weight.T + traj_const.
+            weight (D, 30) and const (1 or B, 14, D).
         """
         w_enc, b_enc = self.trajectory_encoder.weight, self.trajectory_encoder.bias
         if dropout is ConditionDropout.FORCE and self.cfg.force_dropout_zeroes_trajectory:
             w_enc, b_enc = w_enc * 0, b_enc * 0  # release: force dropout zeroes x_t's tokens too
         if self.cfg.time_conditioning is TimeConditioning.ADD:
-            return conditions + time[:, None], w_enc, b_enc + time
-        w = self.sigma_proj_layer.weight
-        w_tok = w[:, : self.d_model]
-        time_term = F.linear(time, w[:, self.d_model :], self.sigma_proj_layer.bias)  # (1 or B, D)
-        cond_seq = F.linear(conditions, w_tok) + time_term[:, None]
-        return cond_seq, w_tok @ w_enc, F.linear(b_enc, w_tok) + time_term
+            weight, cond_rows, traj_row = w_enc, conditions + time[:, None], b_enc + time
+        else:
+            w = self.sigma_proj_layer.weight
+            w_tok = w[:, : self.d_model]
+            time_term = F.linear(time, w[:, self.d_model :], self.sigma_proj_layer.bias)  # (1 or B, D)
+            weight = w_tok @ w_enc
+            cond_rows = F.linear(conditions, w_tok) + time_term[:, None]  # (1 or B, 2, D)
+            traj_row = F.linear(b_enc, w_tok) + time_term  # (1 or B, D)
+        rows = max(cond_rows.shape[0], traj_row.shape[0])
+        traj_rows = traj_row[:, None].expand(rows, NUM_TRAJECTORY_TOKENS, -1)
+        return weight, torch.cat((cond_rows.expand(rows, -1, -1), traj_rows), dim=1)
 
     def _first_layer_projection(
         self,
         layer: ParallelAttentionLayer,
-        x_t: torch.Tensor,
-        cond_seq: torch.Tensor,
-        traj_weight: torch.Tensor,
-        traj_const: torch.Tensor,
+        x_padded: torch.Tensor,
+        input_weight: torch.Tensor,
+        input_const: torch.Tensor,
         type_embedding: torch.Tensor,
     ) -> torch.Tensor:
-        """The first layer's (B, 14, 3D) in-projection [q | k | v] straight from x_t (see `_first_layer_input`).
+        """The first layer's (B, 14, 3D) in-projection [q | k | v] straight from the padded x_t.
 
-        W_qkv (seq + type) + b on affine trajectory rows is one (3D x 30) product of x_t plus constants, instead of
-        two D-wide products per token; the condition rows are projected once when they are shared by all B rows.
+        W_qkv (seq + type) + b of an affine seq is affine too: one (3D x 30) product of x_t plus a (1 or B, 14, 3D)
+        constant, instead of two D-wide products per token.
         """
         sa = layer.sa1
-        D = self.d_model
-        type_qkv = F.linear(type_embedding, sa.in_proj_weight)  # (14, 3D)
-        if not layer.type_embedding_on_value:
-            type_qkv = torch.cat((type_qkv[:, : 2 * D], torch.zeros_like(type_qkv[:, 2 * D :])), dim=-1)
-        cond_qkv = F.linear(cond_seq, sa.in_proj_weight, sa.in_proj_bias) + type_qkv[:NUM_CONDITION_TOKENS]
-        traj_qkv = F.linear(x_t, sa.in_proj_weight @ traj_weight)  # (B, 12, 3D)
-        traj_qkv = traj_qkv + (
-            F.linear(traj_const, sa.in_proj_weight, sa.in_proj_bias)[:, None] + type_qkv[NUM_CONDITION_TOKENS:]
-        )
-        return torch.cat((cond_qkv.expand(x_t.shape[0], -1, -1), traj_qkv), dim=1)
+        type_qkv = sa.type_projection(type_embedding, layer.type_embedding_on_value)  # (14, 3D)
+        const = F.linear(input_const, sa.in_proj_weight, sa.in_proj_bias) + type_qkv  # (1 or B, 14, 3D)
+        return F.linear(x_padded, sa.in_proj_weight @ input_weight).add_(const)
