@@ -6,6 +6,8 @@ Usage:
     .venv/bin/python benchmarks/bench_model.py --runs 0 --official-runs 1    # official only
 
 Demo: `plan` with 128 samples at T = 1, 5, 10, 20, shadow on and off, median of --runs; `encode` median of --runs.
+Denoiser pass (demo, 128 samples x 14 tokens): our forward against the release's forward written out
+(`tests/model/literal_denoiser.py`, the baseline), interleaved in one loop, with the ratio.
 Official (D 1024, VoVNet-99 / ResNet-34, vocabulary 8192): encode and plan (T = 5, 128 samples, shadow on) for
 --official-runs runs each. Prints one table; all numbers are milliseconds.
 """
@@ -15,16 +17,22 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import torch
 
 from goalflow_core.model.config import GoalFlowConfig
+from goalflow_core.model.flow.denoiser import ConditionDropout
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.model.planner import GoalFlowPlanner
 from goalflow_core.model.types import ModelInputs
 from goalflow_core.model.vocabulary import synthetic_vocabulary
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.model.literal_denoiser import literal_release_forward  # noqa: E402
 
 
 def _planner(config: GoalFlowConfig) -> GoalFlowPlanner:
@@ -53,6 +61,35 @@ def _median_ms(fn, runs: int, warmup: int = 2) -> tuple[float, float]:
     return statistics.median(times), min(times)
 
 
+def _denoiser_rows(planner: GoalFlowPlanner, runs: int) -> list[tuple[str, str, float, float]]:
+    """One denoiser pass, ours vs the literal release forward, timed alternately (same machine state)."""
+    denoiser = planner.traj_model.denoiser
+    gen = torch.Generator().manual_seed(1)
+    x_t = torch.randn(128, 12, 30, generator=gen)
+    conditions = torch.randn(1, 2, denoiser.d_model, generator=gen)
+    t = torch.tensor(0.4)
+    calls = {
+        "release, written out (baseline)": lambda: literal_release_forward(denoiser, x_t, t, conditions,
+                                                                                   ConditionDropout.NONE),
+        "ours": lambda: denoiser(x_t, t, conditions),
+    }
+    times: dict[str, list[float]] = {name: [] for name in calls}
+    with torch.inference_mode():
+        for _ in range(3):
+            for call in calls.values():
+                call()
+        for _ in range(max(runs, 1) * 5):
+            for name, call in calls.items():
+                start = time.perf_counter()
+                call()
+                times[name].append((time.perf_counter() - start) * 1e3)
+    medians = {name: statistics.median(ts) for name, ts in times.items()}
+    rows = [("demo", f"denoiser pass M=128: {name}", medians[name], min(ts)) for name, ts in times.items()]
+    ratio = medians["release, written out (baseline)"] / medians["ours"]
+    rows.append(("demo", f"  speed-up vs baseline: {ratio:.2f}x", float("nan"), float("nan")))
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=10, help="timed runs per demo row (median reported); 0 skips")
@@ -70,6 +107,7 @@ def main() -> None:
         encoding = planner.encode(inputs)
         med, best = _median_ms(lambda: planner.encode(inputs), args.runs)
         rows.append(("demo", "encode (perception + goal scores, N=1024)", med, best))
+        rows.extend(_denoiser_rows(planner, args.runs))
         for shadow in (False, True):
             for steps in (1, 5, 10, 20):
                 params = replace(demo.plan, steps=steps, samples=128, shadow=shadow)
@@ -98,7 +136,8 @@ def main() -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, CPU float32, load average {load:.2f}")
     print(f"{'config':<9} {'stage':<46} {'median ms':>10} {'min ms':>9}")
     for config_name, stage, med, best in rows:
-        print(f"{config_name:<9} {stage:<46} {med:>10.1f} {best:>9.1f}")
+        figures = "" if med != med else f"{med:>10.1f} {best:>9.1f}"  # NaN: a text-only row
+        print(f"{config_name:<9} {stage:<46} {figures}")
 
 
 if __name__ == "__main__":
