@@ -81,7 +81,7 @@ class RotaryPositionEncoding(nn.Module):
         return cos, sin
 
     def phases(self, positions: torch.Tensor) -> torch.Tensor:
-        """positions: (L,) or (B, L) -> (..., L, D/2) complex e^(i angle), one per pair (what `rotate_pairs` takes)."""
+        """positions: (L,) or (B, L) -> (..., L, D/2) complex e^(i angle), one per pair (pair = x0 + i x1)."""
         k2 = torch.arange(0, self.feature_dim, 2, dtype=torch.float32, device=positions.device)  # (D/2,)
         angles = positions.float()[..., None] * torch.exp(k2 * (-math.log(10000.0) / self.feature_dim))
         return torch.polar(torch.ones_like(angles), angles)
@@ -97,15 +97,3 @@ def apply_rotary(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch
     """x: (..., L, D); cos/sin broadcastable to it -> x cos + rot(x) sin."""
     return x * cos + rotate_every_two(x) * sin
 
-
-def rotate_pairs(x: torch.Tensor, phases: torch.Tensor) -> torch.Tensor:
-    """`apply_rotary` as one complex product: pair (x0, x1) is x0 + i x1, times e^(i angle) = (cos, sin).
-
-    x: (..., W) real with W even, last dim contiguous; phases: complex, broadcastable to (..., W/2) -> (..., W) with
-    x's dtype. Same values as `apply_rotary` with the pair-duplicated cos/sin (to float rounding), in one kernel
-    instead of five (slices, neg, stack, two products), which is most of a 14-token attention's CPU time.
-    """
-    dtype = x.dtype
-    pairs = x.float().reshape(*x.shape[:-1], x.shape[-1] // 2, 2)  # complex views need float32/64
-    rotated = torch.view_as_complex(pairs) * phases
-    return torch.view_as_real(rotated).flatten(-2).to(dtype)

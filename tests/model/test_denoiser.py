@@ -18,6 +18,7 @@ from goalflow_core.model.flow.denoiser import (
     ParallelAttentionLayer,
     TimeConditioning,
     attention_bias,
+    rotate_qk_into_heads,
 )
 from tests.model.literal_denoiser import literal_release_forward
 
@@ -179,3 +180,26 @@ def test_training_gradients_reach_every_parameter_through_the_folded_first_layer
     assert missing == []
     assert float(net.trajectory_encoder.weight.grad.abs().sum()) > 0
     assert float(net.global_attention_layers[0].sa1.in_proj_weight.grad.abs().sum()) > 0
+
+
+@pytest.mark.parametrize("full_width", [True, False])
+def test_rotation_into_heads_equals_the_release_rotation_then_head_split(full_width: bool) -> None:
+    gen = torch.Generator().manual_seed(7)
+    B, L, H = 3, 6, 2
+    qk = torch.randn(B, L, 3 * D, generator=gen)[..., : 2 * D]  # a slice, as the attention passes it
+    encoding = RotaryPositionEncoding(D)
+    cos, sin = encoding(torch.arange(L))
+    q, k = qk[..., :D], qk[..., D:]
+    if full_width:
+        q, k = apply_rotary(q, cos, sin), apply_rotary(k, cos, sin)
+    heads = []
+    for x in (q, k):
+        x = x.reshape(B, L, H, D // H).transpose(1, 2)  # (B, H, L, Dh)
+        if not full_width:
+            x = apply_rotary(x, cos[:, : D // H], sin[:, : D // H])
+        heads.append(x.reshape(B * H, L, D // H))
+    expected = torch.stack(heads)  # (2, BH, L, Dh)
+    got = rotate_qk_into_heads(qk, encoding.phases(torch.arange(L)), H, full_width)
+    torch.testing.assert_close(got, expected)
+    trainable = qk.clone().requires_grad_(True)  # the autograd path gives the same values
+    torch.testing.assert_close(rotate_qk_into_heads(trainable, encoding.phases(torch.arange(L)), H, full_width), got)

@@ -13,7 +13,6 @@ from goalflow_core.model.encodings import (
     apply_rotary,
     pos2posemb2d,
     rotate_every_two,
-    rotate_pairs,
 )
 
 
@@ -56,18 +55,6 @@ def test_rotary_pairs_frequencies_and_rotates_pairs() -> None:
     c0, s0, c1, s1 = math.cos(p), math.sin(p), math.cos(0.01 * p), math.sin(0.01 * p)
     expected = torch.tensor([1 * c0 - 2 * s0, 2 * c0 + 1 * s0, 3 * c1 - 4 * s1, 4 * c1 + 3 * s1])
     torch.testing.assert_close(rotated, expected)
-
-
-def test_complex_rotation_equals_the_release_rotation() -> None:
-    gen = torch.Generator().manual_seed(3)
-    x = torch.randn(5, 7, 16, generator=gen)  # (B, L, D)
-    encoding = RotaryPositionEncoding(16)
-    cos, sin = encoding(torch.arange(7))
-    torch.testing.assert_close(rotate_pairs(x, encoding.phases(torch.arange(7))), apply_rotary(x, cos, sin))
-    halves = x.view(5, 7, 2, 8)  # per-block rotation (the per-head RoPE variant) with the first 4 frequencies
-    per_block = rotate_pairs(halves, encoding.phases(torch.arange(7))[:, None, :4])
-    torch.testing.assert_close(per_block, apply_rotary(halves, cos[:, None, :8], sin[:, None, :8]))
-    assert rotate_pairs(x.to(torch.bfloat16), encoding.phases(torch.arange(7))).dtype == torch.bfloat16
 
 
 def test_rotary_dot_product_depends_only_on_relative_position() -> None:

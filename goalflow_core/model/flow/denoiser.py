@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from goalflow_core.model.encodings import RotaryPositionEncoding, SinusoidalPosEmb, rotate_pairs
+from goalflow_core.model.encodings import RotaryPositionEncoding, SinusoidalPosEmb
 from goalflow_core.model.flow.normalization import NUM_TRAJECTORY_TOKENS, TOKEN_DIM
 
 SCENE_TYPE_ID = 0
@@ -149,13 +149,7 @@ class CustomSelfAttention(nn.Module):
         B, L, D3 = projected.shape
         D = D3 // 3
         H, Dh = self.num_heads, D // self.num_heads
-        rotary_width = D if self.rotary_full_width else Dh
-        rotated = rotate_pairs(  # q and k in one op, rotated over all D (release) or per head on Dh
-            projected[..., : 2 * D].reshape(B, L, 2 * D // rotary_width, rotary_width),
-            rotary_phases[:, None, : rotary_width // 2],
-        )
-        # head split: one copy for q and k together; (2, B H, L, Dh)
-        qk = rotated.view(B, L, 2, H, Dh).permute(2, 0, 3, 1, 4).reshape(2, B * H, L, Dh)
+        qk = rotate_qk_into_heads(projected[..., : 2 * D], rotary_phases, H, self.rotary_full_width)  # (2, BH, L, Dh)
         v = projected[..., 2 * D :].reshape(B, L, H, Dh).transpose(1, 2).reshape(B * H, L, Dh)  # (BH, L, Dh)
         q = qk[0, :, query_start:]  # (BH, Lq, Dh)
         Lq = L - query_start
@@ -168,6 +162,39 @@ class CustomSelfAttention(nn.Module):
         weights = F.dropout(_softmax_last_dim(logits), self.dropout, self.training)
         out = torch.bmm(weights, v).view(B, H, Lq, Dh).transpose(1, 2).reshape(B, Lq, D)  # (B, Lq, D)
         return self.out_proj(out)
+
+
+def rotate_qk_into_heads(
+    qk: torch.Tensor, rotary_phases: torch.Tensor, num_heads: int, full_width: bool
+) -> torch.Tensor:
+    """Rotary PE on q and k, written straight into the head-split layout the attention products need.
+
+    Args:
+        qk: (B, L, 2D) [q | k], last dim contiguous.
+        rotary_phases: (L, D/2) complex e^(i angle) per pair (`RotaryPositionEncoding.phases`).
+        num_heads: H.
+        full_width: rotate over all D before the head split (release), else per head on Dh with its first Dh/2
+            frequencies (standard RoPE).
+
+    Returns:
+        (2, B H, L, Dh): q then k, each head's (L, Dh) block contiguous.
+
+    Pair (x0, x1) is the complex x0 + i x1, so `apply_rotary` (x cos + rot(x) sin) is one complex product; writing it
+    into a head-major buffer saves the copy a transpose would make (this runs twice per layer per denoiser pass).
+    """
+    B, L, D2 = qk.shape
+    D, H = D2 // 2, num_heads
+    Dh = D // H
+    real = qk.to(torch.promote_types(qk.dtype, torch.float32))  # complex views need float32/64
+    pairs = torch.view_as_complex(real.reshape(B, L, 2, H, Dh // 2, 2))  # (B, L, 2, H, Dh/2)
+    phases = rotary_phases.view(L, 1, H, Dh // 2) if full_width else rotary_phases[:, None, None, : Dh // 2]
+    phases = phases.to(pairs.dtype)
+    if torch.is_grad_enabled() and qk.requires_grad:  # out= has no autograd: same values, one more copy
+        heads = (pairs * phases).permute(2, 0, 3, 1, 4).contiguous()
+    else:
+        heads = torch.empty(2, B, H, L, Dh // 2, dtype=pairs.dtype, device=qk.device)
+        torch.mul(pairs, phases, out=heads.permute(1, 3, 0, 2, 4))
+    return torch.view_as_real(heads).view(2, B * H, L, Dh).to(qk.dtype)
 
 
 def _softmax_last_dim(logits: torch.Tensor) -> torch.Tensor:
