@@ -18,6 +18,7 @@ time is at least cpu / 2.
     .venv/bin/python benchmarks/bench_replan.py --via-websocket           # slider moves sent as a browser does
     .venv/bin/python benchmarks/bench_replan.py --samples 16              # how the plan stage scales
     .venv/bin/python benchmarks/bench_replan.py --sliders sigma           # only the full re-plan
+    .venv/bin/python benchmarks/bench_replan.py --main-thread-team        # load with 2 threads (see torch_threads.py)
 
 `steal %` is the share of CPU time the hypervisor gave to other guests while the runs went (from /proc/stat): on a
 shared host the wall times grow with it.
@@ -44,6 +45,7 @@ from goalflow_core.model.types import GoalSource  # noqa: E402
 from goalflow_viz import paths, session  # noqa: E402
 from goalflow_viz.data_source import open_dataset  # noqa: E402
 from goalflow_viz.interactive import InteractiveSession  # noqa: E402
+from goalflow_viz.torch_threads import single_threaded_torch  # noqa: E402
 
 STAGES = ("queue", "plan", "plan/flow", "plan/shadow_flow", "selection", "metrics", "rerun", "viser", "total",
           "cpu")
@@ -149,13 +151,19 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help="override the demo config's T = 5")
     parser.add_argument("--sliders", type=lambda v: v.split(","), default=["sigma", "goal", "lambda"],
                         help="comma-separated, from sigma, goal, lambda")
+    parser.add_argument("--main-thread-team", action="store_true",
+                        help="load the planner with torch's threads on the main thread, as the CLI does not")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
 
     dataset = open_scenes(args.data_root, args.maps_root)
-    model = session.load_planner("demo")
+    if args.main_thread_team:
+        model = session.load_planner("demo")
+    else:
+        with single_threaded_torch():  # as `goalflow-viz serve` loads it
+            model = session.load_planner("demo")
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="bench-replan", send_properties=False)
     rec.serve_grpc(grpc_port=0)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
@@ -192,7 +200,8 @@ def main() -> None:
           f"shadow {params.shadow}, metrics {'off' if args.no_metrics else 'on'}, torch threads "
           f"{torch.get_num_threads()}, planner {model.checkpoint}, via {'websocket' if client else 'handle.value'}")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"machine: {os.cpu_count()} CPUs, load average {load:.1f} at the end")
+    print(f"machine: {os.cpu_count()} CPUs, load average {load:.1f} at the end; planner loaded "
+          f"{'with torch threads on the main thread' if args.main_thread_team else 'single-threaded (as the CLI)'}")
     for slider, table in tables.items():
         print(f"\nslider {slider} ({SLIDER_NOTES[slider]})")
         print(f"{'stage':<18}{'median ms':>12}{'p90 ms':>12}")

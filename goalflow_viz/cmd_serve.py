@@ -46,8 +46,10 @@ def serve_split(
     from goalflow_viz import session
     from goalflow_viz.data_source import open_dataset
     from goalflow_viz.interactive_serve import ServeConfig, serve_interactive
+    from goalflow_viz.torch_threads import single_threaded_torch
 
-    model = session.load_planner(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint)
+    with single_threaded_torch():  # the re-plan worker is to be the only thread with an OpenMP team
+        model = session.load_planner(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint)
     if model.random_weights:
         echo(f"WARNING: {session.RANDOM_WEIGHTS_WARNING}", err=True)
     is_demo = resolve_data_root(data_root) is None
