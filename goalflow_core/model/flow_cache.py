@@ -88,7 +88,3 @@ class FlowCache:
         self._runs.move_to_end(key)
         while len(self._runs) > self.capacity:
             self._runs.popitem(last=False)
-
-    def clear(self) -> None:
-        self._encoding = None
-        self._runs.clear()

@@ -4,7 +4,6 @@ values are clamped or refused with a visible message; clicks and batches fold in
 from __future__ import annotations
 
 import threading
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -41,13 +40,6 @@ class Harness:
 
     def _record(self, reason: str) -> None:
         self.requests.append((reason, self.plan.params(), self.nav.token))
-
-
-@pytest.fixture
-def server() -> Iterator[viser.ViserServer]:
-    srv = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    yield srv
-    srv.stop()
 
 
 @pytest.fixture
