@@ -122,8 +122,9 @@ def map_layers() -> dict[str, list[tuple[object, dict]]]:
                                                        "to_lane_group_fid": None, "intersection_fid": 1})],
         "lanes_polygons": lanes,
         "baseline_paths": baselines,
-        "lane_connectors": [(LineString(), {"fid": connector_fid, "entry_lane_fid": lane_fid - 2,
-                                            "exit_lane_fid": None, "lane_group_connector_fid": 900,
+        # nuPlan's convention: exit_lane_fid = the lane the connector is entered from (here the last right lane).
+        "lane_connectors": [(LineString(), {"fid": connector_fid, "exit_lane_fid": lane_fid - 2,
+                                            "entry_lane_fid": None, "lane_group_connector_fid": 900,
                                             "speed_limit_mps": 8.0})],
         "gen_lane_connectors_scaled_width_polygons": [(connector_polygon, {"fid": 1,
                                                                            "lane_connector_fid": connector_fid})],

@@ -46,7 +46,13 @@ class LaneElement:
         polygon: the lane area (connectors: `gen_lane_connectors_scaled_width_polygons`).
         baseline: the centerline from `baseline_paths`, in driving direction.
         is_connector: True for lane connectors (inside junctions).
-        entry_lane_id / exit_lane_id: for connectors, the lanes they join ("" for lanes).
+        incoming_lane_id: for connectors, the lane driven *from* into the connector ("" for lanes). nuPlan stores it in
+            `lane_connectors.exit_lane_fid` (the lane the vehicle exits to enter the connector): nuplan-devkit's
+            NuPlanLaneConnector.incoming_edges reads `exit_lane_fid`.
+        outgoing_lane_id: for connectors, the lane driven *into* after the connector ("" for lanes); nuPlan's
+            `lane_connectors.entry_lane_fid` (NuPlanLaneConnector.outgoing_edges). Consistently, a lane's outgoing
+            edges are the connectors whose `exit_lane_fid` is the lane, its incoming ones those whose
+            `entry_lane_fid` is the lane (nuplan_map/lane.py).
         speed_limit_mps: may be NaN.
     """
 
@@ -55,8 +61,8 @@ class LaneElement:
     polygon: Polygon
     baseline: LineString
     is_connector: bool = False
-    entry_lane_id: str = ""
-    exit_lane_id: str = ""
+    incoming_lane_id: str = ""
+    outgoing_lane_id: str = ""
     speed_limit_mps: float = float("nan")
 
 
@@ -73,6 +79,12 @@ class MapPatch:
         lanes: the lanes and lane connectors, with baselines.
         drivable_area: PDM's drivable area = union(roadblocks, intersections, carparks) (not roadblock connectors).
         route_roadblock_ids: the ids asked for as route, in route order, that are present in this patch.
+        roadblock_edges: roadblock or roadblock-connector fid -> (incoming ids, outgoing ids), for every roadblock
+            and roadblock connector in the patch, as nuplan-devkit builds the roadblock graph: a roadblock's
+            incoming edges are the lane_group_connectors whose `to_lane_group_fid` is it and its outgoing edges those
+            whose `from_lane_group_fid` is it (nuplan_map/roadblock.py); a roadblock connector's incoming edge is its
+            `from_lane_group_fid`, its outgoing edge its `to_lane_group_fid` (roadblock_connector.py). Ids are
+            searched over the whole map, so a neighbour may lie outside the patch. Sorted by fid (numeric first).
     """
 
     location: str
@@ -86,6 +98,7 @@ class MapPatch:
     lanes: tuple[LaneElement, ...] = ()
     drivable_area: BaseGeometry | None = None
     route_roadblock_ids: tuple[str, ...] = ()
+    roadblock_edges: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = field(default_factory=dict)
 
     def route_lanes(self) -> list[LaneElement]:
         """Lanes and connectors whose roadblock is on the route."""

@@ -34,6 +34,7 @@ from goalflow_core.errors import GoalflowError, MapError, MissingFileError
 from goalflow_core.geometry import points_global_to_local
 
 MAPS_JSON_NAME = "nuplan-maps-v1.0.json"
+Edges = tuple[tuple[str, ...], tuple[str, ...]]  # (incoming ids, outgoing ids) of a roadblock-graph node
 _EMPTY_LINE = LineString()
 
 
@@ -55,6 +56,14 @@ def normalize_fid(value: Any) -> str | None:
     except ValueError:
         return text
     return str(int(as_float)) if as_float.is_integer() and "." in text else text
+
+
+def _fid_key(fid: str) -> tuple[int, float, str]:
+    """Sort key for fids: numeric ones in numeric order first, then the rest as text."""
+    try:
+        return (0, float(fid), fid)
+    except ValueError:
+        return (1, 0.0, fid)
 
 
 def _float_or_nan(value: Any) -> float:
@@ -142,6 +151,7 @@ class CityMap:
         }
         self._baselines: tuple[dict[str, int], dict[str, int]] | None = None
         self._connector_polygons: dict[str, int] | None = None
+        self._roadblock_graph: tuple[dict[str, Edges], dict[str, Edges]] | None = None
 
     @staticmethod
     def _table_exists(conn: Any, table: str) -> bool:
@@ -212,6 +222,31 @@ class CityMap:
             self._connector_polygons = rows
         return self._connector_polygons
 
+    def roadblock_graph(self) -> tuple[dict[str, Edges], dict[str, Edges]]:
+        """(roadblock fid -> edges, roadblock-connector fid -> edges) over the whole map, built once.
+
+        Edges are (incoming ids, outgoing ids) as nuplan-devkit reads them: a roadblock's incoming edges are the
+        lane_group_connectors with `to_lane_group_fid` == it, its outgoing edges those with `from_lane_group_fid`
+        == it; a connector's incoming edge is its `from_lane_group_fid`, its outgoing edge its `to_lane_group_fid`.
+        """
+        if self._roadblock_graph is None:
+            incoming: dict[str, list[str]] = {fid: [] for fid in self.layer(mt.LAYER_ROADBLOCKS).fids}
+            outgoing: dict[str, list[str]] = {fid: [] for fid in incoming}
+            connector_edges: dict[str, Edges] = {}
+            connectors = self.layer(mt.LAYER_ROADBLOCK_CONNECTORS)
+            for row, fid in enumerate(connectors.fids):
+                source = normalize_fid(connectors.value("from_lane_group_fid", row))
+                target = normalize_fid(connectors.value("to_lane_group_fid", row))
+                connector_edges[fid] = ((source,) if source else (), (target,) if target else ())
+                if target in incoming:
+                    incoming[target].append(fid)
+                if source in outgoing:
+                    outgoing[source].append(fid)
+            roadblock_edges = {fid: (tuple(sorted(incoming[fid], key=_fid_key)),
+                                     tuple(sorted(outgoing[fid], key=_fid_key))) for fid in incoming}
+            self._roadblock_graph = (roadblock_edges, connector_edges)
+        return self._roadblock_graph
+
     def polygons_global(self, layer_name: str, fids: Sequence[str]) -> dict[str, BaseGeometry]:
         """fid -> geometry (projected CRS) of the listed fids that exist in `layer_name`."""
         layer = self.layer(layer_name)
@@ -246,6 +281,10 @@ class CityMap:
         drivable = shapely.union_all(drivable_parts) if drivable_parts else None
         present = set(roadblocks) | set(roadblock_connectors)
         route = tuple(str(r) for r in route_roadblock_ids if str(r) in present)
+        roadblock_graph, connector_graph = self.roadblock_graph()
+        # One dict for both kinds: the two tables' fids are taken to be distinct (on a clash the connector wins).
+        edges = {fid: roadblock_graph.get(fid, ((), ())) for fid in sorted(roadblocks, key=_fid_key)}
+        edges.update({fid: connector_graph.get(fid, ((), ())) for fid in sorted(roadblock_connectors, key=_fid_key)})
         return mt.MapPatch(
             location=self.location,
             radius=float(radius),
@@ -258,6 +297,7 @@ class CityMap:
             lanes=tuple(self._lanes_in(box, to_ego)),
             drivable_area=drivable,
             route_roadblock_ids=route,
+            roadblock_edges=edges,
         )
 
     def _lanes_in(self, box: Polygon, to_ego: Any) -> list[mt.LaneElement]:
@@ -303,8 +343,10 @@ class CityMap:
                     polygon=to_ego(polygons_layer.geometries[poly_row]) if poly_row is not None else Polygon(),
                     baseline=baseline(connector_baseline, fid),
                     is_connector=True,
-                    entry_lane_id=normalize_fid(attrs.get("entry_lane_fid")) or "",
-                    exit_lane_id=normalize_fid(attrs.get("exit_lane_fid")) or "",
+                    # nuPlan's naming is from the lane's side: the incoming lane is the one the connector is
+                    # entered from, stored as `exit_lane_fid`; the outgoing one is `entry_lane_fid`.
+                    incoming_lane_id=normalize_fid(attrs.get("exit_lane_fid")) or "",
+                    outgoing_lane_id=normalize_fid(attrs.get("entry_lane_fid")) or "",
                     speed_limit_mps=_float_or_nan(attrs.get("speed_limit_mps")),
                 )
             )

@@ -89,8 +89,8 @@ def build_route_centerline(map_patch: MapPatch, max_length_m: float = 300.0) -> 
     by_id = {lane.id: lane for lane in map_patch.lanes if not lane.is_connector}
     connectors_from: dict[str, list[LaneElement]] = {}
     for lane in map_patch.lanes:
-        if lane.is_connector and lane.entry_lane_id:
-            connectors_from.setdefault(lane.entry_lane_id, []).append(lane)
+        if lane.is_connector and lane.incoming_lane_id:
+            connectors_from.setdefault(lane.incoming_lane_id, []).append(lane)
 
     chain = [start]
     length = start.baseline.length
@@ -98,7 +98,7 @@ def build_route_centerline(map_patch: MapPatch, max_length_m: float = 300.0) -> 
     current = start
     while length < max_length_m:
         if current.is_connector:
-            successors = [by_id[current.exit_lane_id]] if current.exit_lane_id in by_id else []
+            successors = [by_id[current.outgoing_lane_id]] if current.outgoing_lane_id in by_id else []
         else:
             successors = connectors_from.get(current.id, [])
         successors = [s for s in successors if s.id not in visited and s.baseline is not None

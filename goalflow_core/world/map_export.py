@@ -1,9 +1,10 @@
 """Layouts -> nuPlan GPKG layers (geometry in the projected CRS + the columns nuPlan's map API reads).
 
 Column names follow nuPlan (navsim_format.md §4.1): lanes_polygons.lane_group_fid / lane_index / speed_limit_mps,
-lane_connectors.entry_lane_fid / exit_lane_fid / lane_group_connector_fid, baseline_paths.lane_fid or
-lane_connector_fid (floats, None for the other kind), lane_group_connectors.from/to_lane_group_fid /
-intersection_fid, gen_lane_connectors_scaled_width_polygons.lane_connector_fid, carpark_areas.heading.
+lane_connectors.exit_lane_fid (incoming lane) / entry_lane_fid (outgoing lane) / lane_group_connector_fid,
+baseline_paths.lane_fid or lane_connector_fid (floats, None for the other kind),
+lane_group_connectors.from/to_lane_group_fid / intersection_fid,
+gen_lane_connectors_scaled_width_polygons.lane_connector_fid, carpark_areas.heading.
 """
 
 from __future__ import annotations
@@ -80,7 +81,9 @@ def map_layers(layouts: list[Layout]) -> Features:
                 entry = lay.lanes[lane.entry_lane_id] if lane.entry_lane_id is not None else None
                 stop_fid = stop_by_lane.get(entry.id) if entry is not None else None
                 out[LAYER_LANE_CONNECTORS].append((LineString(lane.centerline), {
-                    "fid": lane.id, "entry_lane_fid": lane.entry_lane_id, "exit_lane_fid": lane.exit_lane_id,
+                    # nuPlan names the columns from the lanes' side: exit_lane_fid is the lane the connector is
+                    # driven from (the world's entry_lane_id), entry_lane_fid the lane it leads into.
+                    "fid": lane.id, "exit_lane_fid": lane.entry_lane_id, "entry_lane_fid": lane.exit_lane_id,
                     "lane_group_connector_fid": lane.roadblock_id, "speed_limit_mps": lane.speed_limit_mps,
                     "traffic_light_stop_line_fids": "" if stop_fid is None else str(stop_fid), "turn_type": lane.turn}))
                 out[LAYER_LANE_CONNECTOR_POLYGONS].append((lane.polygon, {

@@ -67,7 +67,7 @@ def test_lane_connectors_join_attributes_polygons_and_baselines(repository: MapR
     connectors = [lane for lane in patch.lanes if lane.is_connector]
     assert len(connectors) == 1
     conn = connectors[0]
-    assert (conn.id, conn.roadblock_id, conn.entry_lane_id, conn.exit_lane_id) == ("500", "900", "122", "")
+    assert (conn.id, conn.roadblock_id, conn.incoming_lane_id, conn.outgoing_lane_id) == ("500", "900", "122", "")
     assert conn.speed_limit_mps == pytest.approx(8.0)
     assert conn.polygon.area == pytest.approx(15.0 * LANE_WIDTH, rel=1e-6)
     np.testing.assert_allclose(np.asarray(conn.baseline.coords), [[-5.0, 0.0], [10.0, 0.0]], atol=1e-6)

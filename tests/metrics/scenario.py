@@ -69,8 +69,9 @@ def map_layers_ego() -> dict[str, list[tuple[object, dict]]]:
     lane(301, 3, 60, 160, -1.75, 1.75, True)
     lane(302, 3, 60, 160, -5.25, -1.75, True)
     connectors, connector_polygons = [], []
-    for cid, (entry, exit_, y0, y1) in {500: (101, 301, -1.75, 1.75), 501: (102, 302, -5.25, -1.75)}.items():
-        connectors.append((LineString(), {"fid": cid, "entry_lane_fid": entry, "exit_lane_fid": exit_,
+    for cid, (source, target, y0, y1) in {500: (101, 301, -1.75, 1.75), 501: (102, 302, -5.25, -1.75)}.items():
+        # nuPlan's convention: exit_lane_fid = the lane driven from, entry_lane_fid = the lane driven into.
+        connectors.append((LineString(), {"fid": cid, "exit_lane_fid": source, "entry_lane_fid": target,
                                           "lane_group_connector_fid": 900, "speed_limit_mps": 8.0}))
         connector_polygons.append((_box(40, 60, y0, y1), {"fid": cid, "lane_connector_fid": cid}))
         yc = (y0 + y1) / 2

@@ -29,8 +29,11 @@ def _command_from_map(patch, ego_xy_local: np.ndarray) -> DrivingCommand:  # noq
     order = {rb: i for i, rb in enumerate(patch.route_roadblock_ids)}
     chain = [current]
     while True:
-        nxt = [c for c in lanes.values() if c.is_connector and c.entry_lane_id == chain[-1].id] if not \
-            chain[-1].is_connector else [lanes[chain[-1].exit_lane_id]] if chain[-1].exit_lane_id in lanes else []
+        last = chain[-1]
+        if last.is_connector:
+            nxt = [lanes[last.outgoing_lane_id]] if last.outgoing_lane_id in lanes else []
+        else:
+            nxt = [c for c in lanes.values() if c.is_connector and c.incoming_lane_id == last.id]
         nxt = [n for n in nxt if order[n.roadblock_id] >= order[chain[-1].roadblock_id]]
         if not nxt:
             break
