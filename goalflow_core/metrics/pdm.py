@@ -10,7 +10,9 @@ states at 0.1 s in the current ego frame:
 - DDC: oncoming distance over any 1 s window (v1.1's fixed window) < 2 m -> 1, < 6 m -> 0.5, else 0;
 - TTC: the ego polygon pushed 0, 0.3, 0.6, 0.9 s ahead at its speed meets a box ahead (or, in multiple lanes /
   off road / an intersection, a box not behind);
-- EP: progress along the route centerline, normalised by the best candidate's progress x multipliers;
+- EP: progress along the route centerline x multipliers, normalised per trajectory by max(own, reference), the
+  reference being PDM-Closed's progress x multipliers (NAVSIM scores each trajectory beside PDM-Closed's; see
+  metrics.scoring); without a reference a trajectory is normalised by its own progress;
 - comfort: the six NAVSIM bounds on Savitzky-Golay derivatives.
 PDMS v1.1 (default) = NC * DAC * (5 TTC + 5 EP + 2 C) / 12; v1.0 (GoalFlow's NAVSIM) also multiplies DDC.
 
@@ -36,7 +38,7 @@ from goalflow_core.geometry import EGO_LENGTH, EGO_WIDTH, wrap_angle
 from goalflow_core.metrics.comfort import COMFORT_CHECK_NAMES, comfort_checks
 from goalflow_core.metrics.observation import AgentObservation, observation_from_scene
 from goalflow_core.metrics.route import CENTERLINE_GIVEN, RouteCenterline, build_route_centerline, progress_along
-from goalflow_core.metrics.states import STATE_MODE_INTERPOLATED, STATE_MODES, EgoStates, compute_states
+from goalflow_core.metrics.states import STATE_MODE_LQR, STATE_MODES, EgoStates, compute_states
 
 VERSION_V1_1 = "v1.1"
 VERSION_V1_0 = "v1.0"
@@ -67,12 +69,13 @@ class MetricsConfig:
 
     Attributes:
         version: "v1.1" (PDMS without DDC) or "v1.0" (GoalFlow's NAVSIM: DDC is a multiplier).
-        state_mode: "interpolated" (unsimulated) or "lqr_bicycle" (NAVSIM's tracker + bicycle model).
+        state_mode: "lqr_bicycle" (default: NAVSIM's LQR tracker + kinematic bicycle at 10 Hz) or "interpolated"
+            (a named fast deviation: the poses interpolated, unsimulated).
         ddc_variant: "fixed_window" (v1.1's 1 s window) or "goalflow_v1.0_bug" (the window slices candidates).
     """
 
     version: str = VERSION_V1_1
-    state_mode: str = STATE_MODE_INTERPOLATED
+    state_mode: str = STATE_MODE_LQR
     progress_weight: float = 5.0
     ttc_weight: float = 5.0
     comfort_weight: float = 2.0
@@ -128,8 +131,13 @@ class SceneContext:
 
 
 def build_scene_context(map_patch: MapPatch, observation: AgentObservation, ego_velocity: np.ndarray,
-                        ego_acceleration: np.ndarray, centerline: RouteCenterline | None = None) -> SceneContext:
-    """Index a map patch and observation once for repeated scoring."""
+                        ego_acceleration: np.ndarray, centerline: RouteCenterline | None = None,
+                        route_lane_ids: frozenset[str] | None = None) -> SceneContext:
+    """Index a map patch and observation once for repeated scoring.
+
+    `centerline` / `route_lane_ids` default to the patch's own (the stand-in centerline of metrics.route and the
+    lanes of `map_patch.route_roadblock_ids`); metrics.scoring passes PDM-Closed's (corrected route, Dijkstra).
+    """
     if map_patch is None:
         raise MapError("metrics need a map patch around the ego; load the scene's GPKG map (or use the demo world)")
     drivable = map_patch.drivable_area
@@ -141,8 +149,9 @@ def build_scene_context(map_patch: MapPatch, observation: AgentObservation, ego_
         else shapely.Polygon()
     shapely.prepare(intersections)
     lanes = [lane for lane in map_patch.lanes if lane.polygon is not None and not lane.polygon.is_empty]
-    route = set(map_patch.route_roadblock_ids)
-    route_lane_ids = frozenset(lane.id for lane in map_patch.lanes if lane.roadblock_id in route)
+    if route_lane_ids is None:
+        route = set(map_patch.route_roadblock_ids)
+        route_lane_ids = frozenset(lane.id for lane in map_patch.lanes if lane.roadblock_id in route)
     lane_on_route = np.array([lane.id in route_lane_ids for lane in lanes], dtype=bool)
     lane_polygons = tuple(lane.polygon for lane in lanes)
     for polygon in lane_polygons:
@@ -523,9 +532,23 @@ def _driving_direction(states: EgoStates, areas: EgoAreas, config: MetricsConfig
     return scores, np.where(scores < 1.0, worst_step, -1)
 
 
+def normalised_progress(weighted_progress: np.ndarray, multiplier: np.ndarray, reference_progress_m: float,
+                        threshold_m: float) -> np.ndarray:
+    """EP (M,) of trajectories each scored beside one reference (PDMScorer._aggregate_scores on the pair).
+
+    weighted_progress: (M,) raw progress x multipliers; reference_progress_m: the reference's raw progress x its
+    multipliers (0 without a reference). Each row is normalised by max(reference, own); when that is at most
+    `threshold_m`, EP is 1 where the multiplier is non-zero and 0 elsewhere.
+    """
+    best = np.maximum(weighted_progress, float(reference_progress_m))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(best > 0, weighted_progress / np.where(best > 0, best, 1.0), 0.0)
+    return np.where(best > threshold_m, ratio, np.where(multiplier == 0.0, 0.0, 1.0))
+
+
 def score_states(states: EgoStates, context: SceneContext, config: MetricsConfig | None = None,
-                 num_human: int = 0) -> TrajectoryMetrics:
-    """Score precomputed states; the last `num_human` rows only enter EP normalisation and are dropped."""
+                 reference_progress_m: float | None = None, reference_name: str = "PDM-Closed") -> TrajectoryMetrics:
+    """Score precomputed states. Each row is independent of the others: EP pairs it with the reference only."""
     config = config or MetricsConfig()
     m, t = states.poses.shape[:2]
     areas = compute_ego_areas(states, context)
@@ -542,11 +565,8 @@ def score_states(states: EgoStates, context: SceneContext, config: MetricsConfig
     ep_raw = progress_along(context.centerline.line, centers[:, 0], centers[:, -1])
     multiplier = nc * dac * (ddc if config.version == VERSION_V1_0 else 1.0)
     weighted_progress = ep_raw * multiplier
-    best = float(weighted_progress.max()) if m else 0.0
-    if best > config.progress_distance_threshold:
-        ep = weighted_progress / best
-    else:
-        ep = np.where(multiplier == 0.0, 0.0, 1.0)
+    reference = 0.0 if reference_progress_m is None else float(reference_progress_m)
+    ep = normalised_progress(weighted_progress, multiplier, reference, config.progress_distance_threshold)
 
     checks, check_steps = comfort_checks(states.acceleration, states.poses[..., 2], float(states.times_s[1]))
     comfort = checks.all(axis=1).astype(np.float64)
@@ -560,36 +580,35 @@ def score_states(states: EgoStates, context: SceneContext, config: MetricsConfig
     outcome = np.select([nc < 1.0, dac < 1.0, other], [OUTCOME_COLLISION, OUTCOME_OFF_ROAD, OUTCOME_OTHER],
                         default=OUTCOME_SAFE).astype(object)
 
-    n = m - num_human
     multipliers = "NC*DAC*DDC" if config.version == VERSION_V1_0 else "NC*DAC"
-    reference = f"max over the {n} candidates" + (" and the human trajectory" if num_human else "")
-    ep_reference = (f"{reference} of raw progress x {multipliers} (PDM normalisation; "
-                    f"<= {config.progress_distance_threshold:g} m -> 1)")
-    keep = slice(0, n)
-    kept_states = EgoStates(states.poses[keep], states.velocity[keep], states.acceleration[keep],
-                            states.steering_angle[keep], states.times_s, states.state_mode)
+    if reference_progress_m is None:
+        ep_reference = (f"own raw progress x {multipliers} (no reference trajectory; "
+                        f"<= {config.progress_distance_threshold:g} m -> 1)")
+    else:
+        ep_reference = (f"max(own, {reference_name} = {reference:.2f} m) of raw progress x {multipliers} "
+                        f"(NAVSIM's pairwise normalisation; <= {config.progress_distance_threshold:g} m -> 1)")
     return TrajectoryMetrics(
-        nc=nc[keep], nc_step=nc_step[keep], nc_track=nc_track[keep], nc_collision_type=nc_type[keep],
-        dac=dac[keep], dac_step=dac_step[keep], dac_last_point=dac_last[keep], ddc=ddc[keep],
-        ddc_step=ddc_step[keep], ttc=ttc[keep], ttc_step=ttc_step[keep], ttc_track=ttc_track[keep], ep=ep[keep],
-        ep_raw_m=ep_raw[keep], comfort=comfort[keep], comfort_checks=checks[keep], comfort_step=comfort_step[keep],
-        pdms=pdms[keep], multiple_lanes=areas.multiple_lanes[keep], non_drivable=areas.non_drivable[keep],
-        oncoming=areas.oncoming[keep], outcome=outcome[keep], version=config.version,
+        nc=nc, nc_step=nc_step, nc_track=nc_track, nc_collision_type=nc_type,
+        dac=dac, dac_step=dac_step, dac_last_point=dac_last, ddc=ddc,
+        ddc_step=ddc_step, ttc=ttc, ttc_step=ttc_step, ttc_track=ttc_track, ep=ep,
+        ep_raw_m=ep_raw, comfort=comfort, comfort_checks=checks, comfort_step=comfort_step,
+        pdms=pdms, multiple_lanes=areas.multiple_lanes, non_drivable=areas.non_drivable,
+        oncoming=areas.oncoming, outcome=outcome, version=config.version,
         state_mode=states.state_mode, ep_reference=ep_reference, centerline=context.centerline.description,
-        states=kept_states, dt=float(states.times_s[1]),
+        states=states, dt=float(states.times_s[1]),
     )
 
 
 def score_trajectories(trajectories: np.ndarray, scene_context: SceneContext, config: MetricsConfig | None = None,
-                       human_trajectory: np.ndarray | None = None) -> TrajectoryMetrics:
-    """PDM sub-metrics of candidate trajectories.
+                       reference_progress_m: float | None = None) -> TrajectoryMetrics:
+    """PDM sub-metrics of candidate trajectories, each scored on its own beside the EP reference.
 
     Args:
         trajectories: (M, 8, 3) float rear-axle poses (x, y, heading) at 0.5 s .. 4.0 s in the current ego frame.
         scene_context: from `build_scene_context` / `scene_context_from_scene`.
-        config: version ("v1.1" default / "v1.0") and state mode ("interpolated" default / "lqr_bicycle").
-        human_trajectory: optional (8, 3) logged future; it joins the EP normalisation (as PDM-Closed does in
-            NAVSIM) but is not returned.
+        config: version ("v1.1" default / "v1.0") and state mode ("lqr_bicycle" default / "interpolated").
+        reference_progress_m: the EP reference's raw progress x multipliers (metrics.scoring computes PDM-Closed's
+            once per scene); None normalises each trajectory by its own progress.
     Returns:
         TrajectoryMetrics with (M,) arrays.
     """
@@ -597,12 +616,5 @@ def score_trajectories(trajectories: np.ndarray, scene_context: SceneContext, co
     traj = np.asarray(trajectories, dtype=np.float64)
     if traj.ndim != 3 or traj.shape[-1] != 3:
         raise InvalidParameter(f"trajectories must be (M, N, 3) poses, got shape {traj.shape}")
-    num_human = 0
-    if human_trajectory is not None:
-        human = np.asarray(human_trajectory, dtype=np.float64).reshape(1, -1, 3)
-        if human.shape[1] != traj.shape[1]:
-            raise InvalidParameter(f"human trajectory has {human.shape[1]} poses, candidates have {traj.shape[1]}")
-        traj = np.concatenate([traj, human], axis=0)
-        num_human = 1
     states = compute_states(traj, scene_context.ego_velocity, scene_context.ego_acceleration, config.state_mode)
-    return score_states(states, scene_context, config, num_human)
+    return score_states(states, scene_context, config, reference_progress_m)

@@ -19,12 +19,19 @@ from goalflow_core.metrics import (
     OUTCOME_SAFE,
     MetricsConfig,
     SceneContext,
+    TrajectoryMetrics,
     scene_context_from_scene,
     score_trajectories,
 )
 from goalflow_core.metrics.pdm import rectangles_intersect
 from goalflow_core.metrics.route import CENTERLINE_ROUTE_LANES
 from tests.metrics.scenario import Agent, make_scene, straight
+
+INTERPOLATED = MetricsConfig(state_mode="interpolated")  # the hand-computed geometry below is of unsimulated poses
+
+
+def _score(trajectories: np.ndarray, ctx: SceneContext, **kwargs: float) -> TrajectoryMetrics:
+    return score_trajectories(trajectories, ctx, INTERPOLATED, **kwargs)
 
 
 def _context(patch: MapPatch, agents: list[Agent], ego_speed: float) -> SceneContext:
@@ -49,7 +56,7 @@ def test_straight_on_the_road_scores_one_everywhere(scenario_patch: MapPatch, st
 
 def test_drift_off_the_road_fails_dac_at_the_step_the_corner_leaves(scenario_patch: MapPatch) -> None:
     # y = -1.5 t: the right corners (y - 1.1485) pass the edge -5.25 after t = 2.734 s -> step 28.
-    m = score_trajectories(straight(10.0, lateral_speed=-1.5)[None], _context(scenario_patch, [], 10.0))
+    m = _score(straight(10.0, lateral_speed=-1.5)[None], _context(scenario_patch, [], 10.0))
     assert m.dac.tolist() == [0.0] and m.dac_step.tolist() == [28]
     assert m.dac_last_point.tolist() == [0.0]
     assert m.nc.tolist() == [1.0] and m.pdms.tolist() == [0.0]
@@ -65,7 +72,7 @@ def test_corner_cut_off_road_and_back_fails_dac_but_not_goalflows_last_point_dac
     # Between 1.5 s (y = -4) and 2.0 s (y = -4.5) the right corners pass -5.25 once y < -4.1015: t > 1.6015 -> 17.
     traj = straight(10.0)
     traj[:, 1] = [-1.0, -2.5, -4.0, -4.5, -4.0, -2.5, -1.0, 0.0]
-    m = score_trajectories(traj[None], _context(scenario_patch, [], 10.0))
+    m = _score(traj[None], _context(scenario_patch, [], 10.0))
     assert m.dac.tolist() == [0.0] and m.dac_step.tolist() == [17]
     assert m.dac_last_point.tolist() == [1.0]
     assert m.pdms.tolist() == [0.0] and m.outcome.tolist() == [OUTCOME_OFF_ROAD]
@@ -74,7 +81,7 @@ def test_corner_cut_off_road_and_back_fails_dac_but_not_goalflows_last_point_dac
 def test_running_into_a_stopped_car_is_an_at_fault_collision(scenario_patch: MapPatch) -> None:
     # Car rear at 20 - 2.25 = 17.75; ego front 4.049 + 10 t reaches it after 1.37 s -> step 14. TTC sees it at
     # step 5 already: pushed 0.9 s ahead the front is at 4.049 + 5 + 9 = 18.05.
-    m = score_trajectories(straight(10.0)[None], _context(scenario_patch, [Agent("parked", 20.0, 0.0)], 10.0))
+    m = _score(straight(10.0)[None], _context(scenario_patch, [Agent("parked", 20.0, 0.0)], 10.0))
     assert m.nc.tolist() == [0.0] and m.nc_step.tolist() == [14]
     assert m.nc_collision_type.tolist() == ["stopped_track"] and m.nc_track.tolist() == ["parked"]
     assert m.ttc.tolist() == [0.0] and m.ttc_step.tolist() == [5]
@@ -85,7 +92,7 @@ def test_running_into_a_stopped_car_is_an_at_fault_collision(scenario_patch: Map
 
 def test_static_object_collision_scores_half(scenario_patch: MapPatch) -> None:
     cone = Agent("cone", 20.0, 0.0, length=0.5, width=0.5, name="traffic_cone")
-    m = score_trajectories(straight(10.0)[None], _context(scenario_patch, [cone], 10.0))
+    m = _score(straight(10.0)[None], _context(scenario_patch, [cone], 10.0))
     # Cone rear at 19.75: the ego front (4.049 + 10 t) reaches it after 1.57 s -> step 16; value 0.5.
     assert m.nc.tolist() == [0.5] and m.nc_step.tolist() == [16]
     assert m.nc_collision_type.tolist() == ["stopped_track"]
@@ -96,7 +103,7 @@ def test_static_object_collision_scores_half(scenario_patch: MapPatch) -> None:
 
 def test_catching_up_with_a_slower_car_is_an_active_front_collision(scenario_patch: MapPatch) -> None:
     # Car rear at 9.75 + 2 t, ego front 4.049 + 10 t: contact after 0.713 s -> step 8.
-    m = score_trajectories(straight(10.0)[None], _context(scenario_patch, [Agent("slow", 12.0, 0.0, vx=2.0)], 10.0))
+    m = _score(straight(10.0)[None], _context(scenario_patch, [Agent("slow", 12.0, 0.0, vx=2.0)], 10.0))
     assert m.nc.tolist() == [0.0] and m.nc_step.tolist() == [8]
     assert m.nc_collision_type.tolist() == ["active_front"]
 
@@ -106,7 +113,7 @@ def test_rear_ended_by_a_faster_car_is_not_at_fault(scenario_patch: MapPatch) ->
     # the rear axle (bearing 180 deg): ACTIVE_REAR, not at fault, NC 1.
     # NAVSIM's TTC compares the *future* car centre with the *current* rear axle: at step 1 the ego pushed 0.9 s
     # ahead (rear at 3.873) meets the car at 1.0 s (front 4.25, centre 2.0 ahead of the rear axle at 0.5) -> TTC 0.
-    m = score_trajectories(straight(5.0)[None], _context(scenario_patch, [Agent("fast", -8.0, 0.0, vx=10.0)], 5.0))
+    m = _score(straight(5.0)[None], _context(scenario_patch, [Agent("fast", -8.0, 0.0, vx=10.0)], 5.0))
     assert m.nc.tolist() == [1.0] and m.nc_step.tolist() == [-1]
     assert m.ttc.tolist() == [0.0] and m.ttc_step.tolist() == [1]
     assert m.ep.tolist() == [1.0] and m.comfort.tolist() == [1.0]
@@ -118,17 +125,15 @@ def test_standing_ego_has_no_progress_but_is_comfortable(scenario_patch: MapPatc
     # A car runs into the standing ego from behind at step 8: STOPPED_EGO, not at fault.
     ctx = _context(scenario_patch, [Agent("rear", -7.0, 0.0, vx=5.0)], 0.0)
     standing = np.zeros((8, 3))
-    m = score_trajectories(np.stack([standing, straight(8.0)]), ctx)
+    m = _score(np.stack([standing, straight(8.0)]), ctx, reference_progress_m=32.0)
     assert m.ep[0] == 0.0 and m.ep_raw_m[0] == 0.0
     assert m.comfort[0] == 1.0 and m.nc[0] == 1.0 and m.ttc[0] == 1.0 and m.dac[0] == 1.0
     assert m.pdms[0] == pytest.approx(7 / 12)
     assert m.outcome[0] == OUTCOME_SAFE
-    # Alone, PDM's normalisation gives EP 1 (best progress <= 5 m); the human trajectory as reference gives 0.
-    alone = score_trajectories(standing[None], ctx)
+    # Without a reference, PDM's normalisation gives EP 1 (the best progress, its own, is <= 5 m).
+    alone = _score(standing[None], ctx)
     assert alone.ep.tolist() == [1.0]
-    with_human = score_trajectories(standing[None], ctx, human_trajectory=straight(8.0))
-    assert with_human.ep.tolist() == [0.0] and len(with_human) == 1
-    assert "human trajectory" in with_human.ep_reference and "human" not in alone.ep_reference
+    assert "PDM-Closed" in m.ep_reference and "no reference" in alone.ep_reference
 
 
 def test_zig_zag_fails_comfort_on_yaw(scenario_patch: MapPatch) -> None:
@@ -137,7 +142,7 @@ def test_zig_zag_fails_comfort_on_yaw(scenario_patch: MapPatch) -> None:
     traj = straight(10.0)
     traj[:, 1] = 0.5 * np.array([1, -1, 1, -1, 1, -1, 1, -1])
     traj[:, 2] = 0.4 * np.array([1, -1, 1, -1, 1, -1, 1, -1])
-    m = score_trajectories(traj[None], _context(scenario_patch, [], 10.0))
+    m = _score(traj[None], _context(scenario_patch, [], 10.0))
     checks = dict(zip(("lon_acceleration", "lat_acceleration", "jerk", "lon_jerk", "yaw_acceleration", "yaw_rate"),
                       m.comfort_checks[0].tolist(), strict=True))
     assert checks["yaw_rate"] is False and checks["yaw_acceleration"] is False
@@ -151,7 +156,7 @@ def test_zig_zag_fails_comfort_on_yaw(scenario_patch: MapPatch) -> None:
 def test_near_miss_fails_ttc_only(scenario_patch: MapPatch) -> None:
     # Lead car at 15 m doing 8 m/s; ego 10 m/s. The gap closes at 2 m/s and would reach 0 after 4.35 s: no
     # collision within 4 s, but pushed 0.9 s ahead the ego meets it from step 35 (t + 0.9 >= 4.35).
-    m = score_trajectories(straight(10.0)[None], _context(scenario_patch, [Agent("lead", 15.0, 0.0, vx=8.0)], 10.0))
+    m = _score(straight(10.0)[None], _context(scenario_patch, [Agent("lead", 15.0, 0.0, vx=8.0)], 10.0))
     assert m.nc.tolist() == [1.0]
     assert m.ttc.tolist() == [0.0] and m.ttc_step.tolist() == [35] and m.ttc_track.tolist() == ["lead"]
     assert m.pdms.tolist() == [pytest.approx(7 / 12)]
@@ -163,39 +168,54 @@ def test_driving_against_traffic_scores_ddc_and_only_v1_0_multiplies_it(scenario
     # 1 s window (11 steps) holds 11.1 m >= 6 m -> DDC 0. The footprint stays on the drivable oncoming roadblock.
     ctx = _context(scenario_patch, [], 10.0)
     traj = straight(10.0, lateral_speed=1.5)[None]
-    v11 = score_trajectories(traj, ctx)
+    v11 = _score(traj, ctx)
     assert v11.ddc.tolist() == [0.0] and v11.dac.tolist() == [1.0]
     assert not v11.oncoming[0, 11] and v11.oncoming[0, 12]
     assert v11.pdms.tolist() == [1.0] and v11.version == "v1.1"
-    v10 = score_trajectories(traj, ctx, MetricsConfig(version="v1.0"))
+    v10 = score_trajectories(traj, ctx, MetricsConfig(version="v1.0", state_mode="interpolated"))
     assert v10.pdms.tolist() == [0.0] and v10.outcome.tolist() == [OUTCOME_OTHER]
     assert v10.why_failed(0).startswith("DDC=0")
     # GoalFlow's v1.0 window slices the candidate axis: alone, a candidate only sums single 0.1 s steps (1.01 m).
-    bug = score_trajectories(traj, ctx, MetricsConfig(version="v1.0", ddc_variant="goalflow_v1.0_bug"))
+    bug = score_trajectories(traj, ctx, MetricsConfig(version="v1.0", ddc_variant="goalflow_v1.0_bug",
+                                                      state_mode="interpolated"))
     assert bug.ddc.tolist() == [1.0]
 
 
 def test_slow_oncoming_drift_scores_ddc_half(scenario_patch: MapPatch) -> None:
     # 4 m/s with y = t: 0.412 m per step, 11 steps = 4.5 m in a 1 s window -> 0.5.
-    m = score_trajectories(straight(4.0, lateral_speed=1.0)[None], _context(scenario_patch, [], 4.0))
+    m = _score(straight(4.0, lateral_speed=1.0)[None], _context(scenario_patch, [], 4.0))
     assert m.ddc.tolist() == [0.5]
 
 
-def test_progress_is_normalised_by_the_best_candidate(scenario_patch: MapPatch) -> None:
+def test_progress_is_normalised_pairwise_by_the_reference(scenario_patch: MapPatch) -> None:
     ctx = _context(scenario_patch, [], 10.0)
-    m = score_trajectories(np.stack([straight(10.0), straight(5.0), straight(10.0, lateral_speed=-1.5)]), ctx)
-    # Raw progress 40, 20, 40 m; the off-road one has multiplier 0 and cannot be the reference.
+    batch = np.stack([straight(10.0), straight(5.0), straight(10.0, lateral_speed=-1.5)])
+    m = _score(batch, ctx, reference_progress_m=40.0)
+    # Raw progress 40, 20, 40 m; the off-road one has multiplier 0 and gets EP 0.
     np.testing.assert_allclose(m.ep_raw_m, [40.0, 20.0, 40.0], atol=1e-6)
-    np.testing.assert_allclose(m.ep, [1.0, 0.5, 0.0])
+    np.testing.assert_allclose(m.ep, [1.0, 0.5, 0.0], atol=1e-6)
+    # A reference ahead of every row scales them all; a trajectory beyond the reference is its own normaliser.
+    np.testing.assert_allclose(_score(batch, ctx, reference_progress_m=80.0).ep, [0.5, 0.25, 0.0],
+                               atol=1e-6)
+    np.testing.assert_allclose(_score(batch, ctx, reference_progress_m=10.0).ep, [1.0, 1.0, 0.0])
+    # Rows are independent: each scored alone gets the numbers it got in the batch (NAVSIM scores one at a time).
+    for i in range(len(batch)):
+        alone = _score(batch[i:i + 1], ctx, reference_progress_m=40.0)
+        assert alone.row(0) == m.row(i)
     # Halving the logged 10 m/s at once breaks the longitudinal acceleration bound.
     assert m.comfort.tolist() == [1.0, 0.0, 1.0]
     assert m.outcome.tolist() == [OUTCOME_SAFE, OUTCOME_OTHER, OUTCOME_OFF_ROAD]
 
 
+def test_navsim_v1_1_with_simulated_states_is_the_default() -> None:
+    config = MetricsConfig()
+    assert (config.version, config.state_mode, config.progress_distance_threshold) == ("v1.1", "lqr_bicycle", 5.0)
+
+
 def test_bad_inputs_raise_clear_errors(scenario_patch: MapPatch) -> None:
     ctx = _context(scenario_patch, [], 10.0)
     with pytest.raises(InvalidParameter, match="trajectories must be"):
-        score_trajectories(np.zeros((4, 8)), ctx)
+        _score(np.zeros((4, 8)), ctx)
     with pytest.raises(InvalidParameter, match="version"):
         MetricsConfig(version="v2")
     with pytest.raises(InvalidParameter, match="state_mode"):
@@ -231,7 +251,7 @@ def test_map_without_lanes_scores_with_the_ego_axis_as_ep_reference() -> None:
                      drivable_area=box(-10, -20, 60, 20))
     ctx = build_scene_context(patch, build_observation(np.zeros(1), [Annotations.empty()]), np.array([10.0, 0.0]),
                               np.zeros(2))
-    m = score_trajectories(straight(10.0)[None], ctx)
+    m = _score(straight(10.0)[None], ctx)
     assert m.centerline == CENTERLINE_EGO_AXIS
     np.testing.assert_allclose(m.ep_raw_m, [40.0])
     # No lane polygons: every state counts as oncoming (as in NAVSIM), which only DDC reads.
