@@ -219,22 +219,27 @@ def _lqr_commands(state: dict[str, np.ndarray], reference: np.ndarray, index: in
     # Lateral: roll the linear time-varying error dynamics over the horizon at the commanded velocity.
     velocities = v0[:, None] + np.concatenate([np.zeros((batch, 1)), np.cumsum(
         np.repeat(accel[:, None] * dt, horizon, axis=1), axis=1)[:, :-1]], axis=1)  # (B, horizon)
-    a_mat = np.tile(np.eye(3), (batch, 1, 1))
-    b_vec = np.zeros((batch, 3))
-    g_vec = np.zeros((batch, 3))
-    input_vec = np.array([0.0, 0.0, dt])
-    for k in range(horizon):
-        step = np.tile(np.eye(3), (batch, 1, 1))
-        step[:, 0, 1] = velocities[:, k] * dt
-        step[:, 1, 2] = velocities[:, k] * dt / params.wheel_base
-        affine = np.zeros((batch, 3))
-        affine[:, 1] = -velocities[:, k] * curvatures[:, k] * dt
-        a_mat = step @ a_mat
-        b_vec = np.einsum("bij,bj->bi", step, b_vec) + input_vec
-        g_vec = np.einsum("bij,bj->bi", step, g_vec) + affine
-    x0 = np.stack([lateral_error, heading_error, state["steering"]], axis=-1)
-    error = np.einsum("bij,bj->bi", a_mat, x0) + g_vec
-    error[:, 1:] = np.arctan2(np.sin(error[:, 1:]), np.cos(error[:, 1:]))
+    # Each step matrix is [[1, v dt, 0], [0, 1, v dt / L], [0, 0, 1]] and the input is (0, 0, dt), so the rolled-out
+    # dynamics have closed forms in exclusive prefix sums over the horizon (the heading-error row of the affine term
+    # is the only one fed, and the steering row of A stays (0, 0, 1)). Same recurrences as the matrix products.
+    p = velocities * dt  # (B, horizon)
+    q = p / params.wheel_base
+    affine = -velocities * curvatures * dt
+
+    def before(values: np.ndarray) -> np.ndarray:  # sum over j < k, per k
+        out = np.zeros_like(values)
+        np.cumsum(values[:, :-1], axis=1, out=out[:, 1:])
+        return out
+
+    steps_dt = np.arange(horizon, dtype=np.float64) * dt  # B's steering entry before step k
+    a12 = before(q)
+    b1 = before(q * steps_dt)
+    g1 = before(affine)
+    steering = state["steering"]
+    e0 = lateral_error + p.sum(1) * heading_error + (p * a12).sum(1) * steering + (p * g1).sum(1)
+    e1 = heading_error + q.sum(1) * steering + affine.sum(1)
+    error = np.stack([e0, e1, steering], axis=-1)
+    b_vec = np.stack([(p * b1).sum(1), (q * steps_dt).sum(1), np.full(batch, horizon * dt)], axis=-1)
     q = np.asarray(params.q_lateral, dtype=np.float64)
     bq = b_vec * q
     steering_rate = -(bq * error).sum(-1) / ((bq * b_vec).sum(-1) + params.r_lateral)

@@ -120,3 +120,21 @@ def test_bicycle_states_have_no_lateral_velocity_or_acceleration() -> None:
     np.testing.assert_allclose(states.velocity[0, 0], [8.0, 0.3])  # state 0 is the logged ego
     np.testing.assert_allclose(states.acceleration[0, 0], [0.4, 0.6])
     assert np.all(states.velocity[0, 1:, 1] == 0.0) and np.all(states.acceleration[0, 1:, 1] == 0.0)
+
+
+def test_closed_form_lateral_rollout_equals_the_matrix_products(monkeypatch) -> None:
+    from goalflow_core.metrics import states
+    from tests.metrics.literal_lqr import matrix_lqr_commands
+
+    rng = np.random.default_rng(7)
+    t = np.arange(1, 9) * 0.5
+    speed, curvature = rng.uniform(0.5, 15, (64, 1)), rng.uniform(-0.08, 0.08, (64, 1))
+    heading = curvature * speed * t[None] + rng.normal(0, 0.05, (64, 8))
+    poses = np.stack([np.cumsum(speed * 0.5 * np.cos(heading), 1), np.cumsum(speed * 0.5 * np.sin(heading), 1),
+                      heading], axis=-1)
+    fast = states.simulate_lqr_bicycle(poses, np.array([6.0, 0.3]), np.array([0.5, 0.1]))
+    monkeypatch.setattr(states, "_lqr_commands", matrix_lqr_commands)
+    literal = states.simulate_lqr_bicycle(poses, np.array([6.0, 0.3]), np.array([0.5, 0.1]))
+    assert np.abs(literal.poses[:, -1, :2] - literal.poses[:, 0, :2]).max() > 10  # the plans do go somewhere
+    np.testing.assert_allclose(fast.poses, literal.poses, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast.steering_angle, literal.steering_angle, rtol=0, atol=1e-9)
