@@ -14,6 +14,7 @@ Two state modes (every score reports which one produced its states):
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,6 +144,31 @@ def _solve_batched(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         return np.linalg.pinv(lhs) @ rhs
 
 
+def _velocity_design_scale(m: int, dt: float) -> np.ndarray:
+    """(m,) the velocity fit's design coefficients: dt for v0, dt^2 for each acceleration."""
+    scale = np.full(m, dt**2)
+    scale[0] = dt
+    return scale
+
+
+@functools.lru_cache(maxsize=8)
+def _velocity_normal_matrix(m: int, dt: float, jerk_penalty: float) -> np.ndarray:
+    """(m, m) D^T D + penalty R^T R of the velocity fit (D: the design of `fit_velocity_curvature_profiles`)."""
+    scale = _velocity_design_scale(m, dt)
+    index = np.arange(m)
+    rows_using_both = m - np.maximum(index[:, None], index[None, :])  # steps i >= max(j, l) use both columns
+    # NAVSIM's _make_banded_difference_matrix assigns [:, 1:] = I and then [:, :-1] = -I, so the second write
+    # erases all but the last +1: the "jerk" penalty acts on the accelerations themselves (nuPlan's original is a
+    # true difference matrix). Reproduced on purpose: it changes the fitted profiles by up to ~0.5 m/s.
+    banded = np.zeros((m - 2, m - 1))
+    banded[:, 1:] = np.eye(m - 2)
+    banded[:, :-1] = -np.eye(m - 2)
+    reg = np.concatenate([np.zeros((m - 2, 1)), banded], axis=1)  # (m-2, m)
+    normal = scale[:, None] * scale[None, :] * rows_using_both + jerk_penalty * (reg.T @ reg)
+    normal.setflags(write=False)
+    return normal
+
+
 def fit_velocity_curvature_profiles(poses: np.ndarray, params: LQRParams) -> tuple[np.ndarray, np.ndarray]:
     """Velocity (M, T-1) and curvature (M, T-1) profiles fitted to poses (M, T, 3) by regularised least squares.
 
@@ -156,24 +182,13 @@ def fit_velocity_curvature_profiles(poses: np.ndarray, params: LQRParams) -> tup
     dheading = wrap_angle(displacements[..., 2])
     batch, m = dheading.shape
     headings = poses[:, :-1, 2]
-    y = xy.reshape(batch, -1)
-    column = np.zeros_like(y)
-    column[:, 0::2] = np.cos(headings)
-    column[:, 1::2] = np.sin(headings)
-    design = np.repeat(column[..., None] * dt**2, m, axis=2)  # (B, 2m, m)
-    design[..., 0] = column * dt
-    upper = np.repeat(np.triu(np.ones((m, m), dtype=bool), k=1), 2, axis=0)
-    design[:, upper] = 0.0
-    # NAVSIM's _make_banded_difference_matrix assigns [:, 1:] = I and then [:, :-1] = -I, so the second write
-    # erases all but the last +1: the "jerk" penalty acts on the accelerations themselves (nuPlan's original is a
-    # true difference matrix). Reproduced on purpose: it changes the fitted profiles by up to ~0.5 m/s.
-    banded = np.zeros((m - 2, m - 1))
-    banded[:, 1:] = np.eye(m - 2)
-    banded[:, :-1] = -np.eye(m - 2)
-    reg = np.concatenate([np.zeros((m - 2, 1)), banded], axis=1)  # (m-2, m)
-    design_t = design.transpose(0, 2, 1)
-    normal = design_t @ design + params.jerk_penalty * (reg.T @ reg)[None]
-    solution = _solve_batched(normal, (design_t @ y[..., None]))[..., 0]
+    # The design row pair of step i is (cos h_i, sin h_i) x (dt, dt^2, ..., dt^2, 0, ...) (v0 and the accelerations
+    # up to i). As cos^2 + sin^2 = 1, its normal matrix does not depend on the poses: one solve serves the batch.
+    # The right-hand side is each coefficient times the suffix sum of the displacements along the headings.
+    along = xy[..., 0] * np.cos(headings) + xy[..., 1] * np.sin(headings)  # (B, m)
+    suffix = np.cumsum(along[:, ::-1], axis=1)[:, ::-1]
+    rhs = suffix * _velocity_design_scale(m, dt)[None]
+    solution = np.linalg.solve(_velocity_normal_matrix(m, dt, params.jerk_penalty), rhs.T).T
     velocity = solution[:, :1] + np.concatenate([np.zeros((batch, 1)), np.cumsum(solution[:, 1:] * dt, axis=1)],
                                                 axis=1)  # (B, m)
 

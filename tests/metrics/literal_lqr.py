@@ -1,13 +1,15 @@
-"""The LQR tracker's command step written as the batched 3x3 matrix products of NAVSIM's BatchLQRTracker
-(`_compute_lateral_command` rolls A, B and the affine term step by step), kept as the reference that
-`goalflow_core.metrics.states._lqr_commands`'s closed form is tested against."""
+"""NAVSIM's LQR pieces written as its matrices, the references that goalflow_core.metrics.states is tested against:
+- `matrix_lqr_commands`: the command step with the batched 3x3 products of BatchLQRTracker (`_compute_lateral_command`
+  rolls A, B and the affine term step by step); states.py uses closed-form prefix sums;
+- `design_matrix_profiles`: the velocity / curvature fit with the full (B, 2m, m) design matrix of
+  batch_lqr_utils; states.py uses the pose-independent normal matrix of the velocity fit."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from goalflow_core.geometry import wrap_angle
-from goalflow_core.metrics.states import LQRParams
+from goalflow_core.metrics.states import LQRParams, _solve_batched
 
 
 def matrix_lqr_commands(state: dict[str, np.ndarray], reference: np.ndarray, index: int, velocity_profile: np.ndarray,
@@ -60,3 +62,49 @@ def matrix_lqr_commands(state: dict[str, np.ndarray], reference: np.ndarray, ind
     bq = b_vec * q
     steering_rate = -(bq * error).sum(-1) / ((bq * b_vec).sum(-1) + params.r_lateral)
     return accel, np.where(stop, 0.0, steering_rate)
+
+
+def design_matrix_profiles(poses: np.ndarray, params: LQRParams) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity (M, T-1) and curvature (M, T-1) profiles fitted to poses (M, T, 3) by regularised least squares.
+
+    batch_lqr_utils.get_velocity_curvature_profiles_with_derivatives_from_poses: v0 and accelerations explain the
+    xy displacements along the headings with a jerk penalty; then curvature_0 and curvature rates explain the
+    heading displacements given that velocity, with a curvature-rate penalty.
+    """
+    dt = params.discretization_time
+    displacements = np.diff(poses, axis=1)
+    xy = displacements[..., :2]
+    dheading = wrap_angle(displacements[..., 2])
+    batch, m = dheading.shape
+    headings = poses[:, :-1, 2]
+    y = xy.reshape(batch, -1)
+    column = np.zeros_like(y)
+    column[:, 0::2] = np.cos(headings)
+    column[:, 1::2] = np.sin(headings)
+    design = np.repeat(column[..., None] * dt**2, m, axis=2)  # (B, 2m, m)
+    design[..., 0] = column * dt
+    upper = np.repeat(np.triu(np.ones((m, m), dtype=bool), k=1), 2, axis=0)
+    design[:, upper] = 0.0
+    # NAVSIM's _make_banded_difference_matrix assigns [:, 1:] = I and then [:, :-1] = -I, so the second write
+    # erases all but the last +1: the "jerk" penalty acts on the accelerations themselves (nuPlan's original is a
+    # true difference matrix). Reproduced on purpose: it changes the fitted profiles by up to ~0.5 m/s.
+    banded = np.zeros((m - 2, m - 1))
+    banded[:, 1:] = np.eye(m - 2)
+    banded[:, :-1] = -np.eye(m - 2)
+    reg = np.concatenate([np.zeros((m - 2, 1)), banded], axis=1)  # (m-2, m)
+    design_t = design.transpose(0, 2, 1)
+    normal = design_t @ design + params.jerk_penalty * (reg.T @ reg)[None]
+    solution = _solve_batched(normal, (design_t @ y[..., None]))[..., 0]
+    velocity = solution[:, :1] + np.concatenate([np.zeros((batch, 1)), np.cumsum(solution[:, 1:] * dt, axis=1)],
+                                                axis=1)  # (B, m)
+
+    design_k = np.repeat(np.tri(m)[None], batch, axis=0)
+    design_k[:, :, 0] = velocity * dt
+    design_k[:, 1:, 1:] *= (velocity * dt**2)[:, 1:, None]
+    penalty = params.curvature_rate_penalty * np.eye(m)
+    penalty[0, 0] = params.initial_curvature_penalty
+    design_k_t = design_k.transpose(0, 2, 1)
+    solution_k = _solve_batched(design_k_t @ design_k + penalty[None], design_k_t @ dheading[..., None])[..., 0]
+    curvature = solution_k[:, :1] + np.concatenate(
+        [np.zeros((batch, 1)), np.cumsum(solution_k[:, 1:] * dt, axis=1)], axis=1)
+    return velocity, curvature

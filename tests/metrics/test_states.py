@@ -138,3 +138,21 @@ def test_closed_form_lateral_rollout_equals_the_matrix_products(monkeypatch) -> 
     assert np.abs(literal.poses[:, -1, :2] - literal.poses[:, 0, :2]).max() > 10  # the plans do go somewhere
     np.testing.assert_allclose(fast.poses, literal.poses, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast.steering_angle, literal.steering_angle, rtol=0, atol=1e-9)
+
+
+def test_velocity_fit_with_a_shared_normal_matrix_equals_the_design_matrix_fit() -> None:
+    from goalflow_core.metrics.states import LQRParams, fit_velocity_curvature_profiles, interpolate_poses
+    from tests.metrics.literal_lqr import design_matrix_profiles
+
+    rng = np.random.default_rng(1)
+    t = np.arange(1, 9) * 0.5
+    speed, curvature = rng.uniform(0, 15, (50, 1)), rng.uniform(-0.08, 0.08, (50, 1))
+    heading = curvature * speed * t + rng.normal(0, 0.05, (50, 8))
+    poses = np.stack([np.cumsum(speed * 0.5 * np.cos(heading), 1), np.cumsum(speed * 0.5 * np.sin(heading), 1),
+                      heading], axis=-1)
+    reference = interpolate_poses(poses)
+    velocity, curvature_profile = fit_velocity_curvature_profiles(reference, LQRParams())
+    literal_velocity, literal_curvature = design_matrix_profiles(reference, LQRParams())
+    assert np.ptp(literal_velocity) > 5.0
+    np.testing.assert_allclose(velocity, literal_velocity, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(curvature_profile, literal_curvature, rtol=0, atol=1e-9)
