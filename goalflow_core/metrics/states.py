@@ -192,13 +192,17 @@ def fit_velocity_curvature_profiles(poses: np.ndarray, params: LQRParams) -> tup
     velocity = solution[:, :1] + np.concatenate([np.zeros((batch, 1)), np.cumsum(solution[:, 1:] * dt, axis=1)],
                                                 axis=1)  # (B, m)
 
-    design_k = np.repeat(np.tri(m)[None], batch, axis=0)
-    design_k[:, :, 0] = velocity * dt
-    design_k[:, 1:, 1:] *= (velocity * dt**2)[:, 1:, None]
+    # The curvature design is K[i, j] = v_i c_j for j <= i (c = the velocity fit's coefficients), so its normal
+    # matrix is c_j c_l times the suffix sum of v^2 from max(j, l): built by indexing, not by (B, m, m) products.
+    scale = _velocity_design_scale(m, dt)
+    index = np.arange(m)
+    first_common = np.maximum(index[:, None], index[None, :])
+    speed_sq_suffix = np.cumsum((velocity**2)[:, ::-1], axis=1)[:, ::-1]  # (B, m)
+    normal_k = speed_sq_suffix[:, first_common] * (scale[:, None] * scale[None, :])[None]
     penalty = params.curvature_rate_penalty * np.eye(m)
     penalty[0, 0] = params.initial_curvature_penalty
-    design_k_t = design_k.transpose(0, 2, 1)
-    solution_k = _solve_batched(design_k_t @ design_k + penalty[None], design_k_t @ dheading[..., None])[..., 0]
+    rhs_k = np.cumsum((velocity * dheading)[:, ::-1], axis=1)[:, ::-1] * scale[None]
+    solution_k = _solve_batched(normal_k + penalty[None], rhs_k[..., None])[..., 0]
     curvature = solution_k[:, :1] + np.concatenate(
         [np.zeros((batch, 1)), np.cumsum(solution_k[:, 1:] * dt, axis=1)], axis=1)
     return velocity, curvature
