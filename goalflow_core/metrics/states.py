@@ -235,13 +235,13 @@ def _lqr_commands(state: dict[str, np.ndarray], reference: np.ndarray, index: in
                                                                       + params.r_longitudinal)
     accel = np.where(stop, accel, lqr_accel)
 
-    # Lateral: roll the linear time-varying error dynamics over the horizon at the commanded velocity.
-    velocities = v0[:, None] + np.concatenate([np.zeros((batch, 1)), np.cumsum(
-        np.repeat(accel[:, None] * dt, horizon, axis=1), axis=1)[:, :-1]], axis=1)  # (B, horizon)
-    # Each step matrix is [[1, v dt, 0], [0, 1, v dt / L], [0, 0, 1]] and the input is (0, 0, dt), so the rolled-out
-    # dynamics have closed forms in exclusive prefix sums over the horizon (the heading-error row of the affine term
-    # is the only one fed, and the steering row of A stays (0, 0, 1)). Same recurrences as the matrix products.
-    p = velocities * dt  # (B, horizon)
+    # Lateral: roll the linear time-varying error dynamics over the horizon at the commanded velocity. Each step
+    # matrix is [[1, v dt, 0], [0, 1, v dt / L], [0, 0, 1]] and the input is (0, 0, dt), so the rolled-out A, B and
+    # affine term have closed forms in prefix sums over the horizon (only the heading row of the affine term is fed;
+    # the steering row of A stays (0, 0, 1)): the same recurrences as BatchLQRTracker's matrix products.
+    steps = np.arange(horizon, dtype=np.float64)
+    velocities = v0[:, None] + accel[:, None] * dt * steps  # (B, horizon)
+    p = velocities * dt
     q = p / params.wheel_base
     affine = -velocities * curvatures * dt
 
@@ -250,18 +250,20 @@ def _lqr_commands(state: dict[str, np.ndarray], reference: np.ndarray, index: in
         np.cumsum(values[:, :-1], axis=1, out=out[:, 1:])
         return out
 
-    steps_dt = np.arange(horizon, dtype=np.float64) * dt  # B's steering entry before step k
-    a12 = before(q)
-    b1 = before(q * steps_dt)
-    g1 = before(affine)
     steering = state["steering"]
-    e0 = lateral_error + p.sum(1) * heading_error + (p * a12).sum(1) * steering + (p * g1).sum(1)
-    e1 = heading_error + q.sum(1) * steering + affine.sum(1)
-    error = np.stack([e0, e1, steering], axis=-1)
-    b_vec = np.stack([(p * b1).sum(1), (q * steps_dt).sum(1), np.full(batch, horizon * dt)], axis=-1)
-    q = np.asarray(params.q_lateral, dtype=np.float64)
-    bq = b_vec * q
-    steering_rate = -(bq * error).sum(-1) / ((bq * b_vec).sum(-1) + params.r_lateral)
+    b_lateral = (p * before(q * steps * dt)).sum(1)
+    b_heading = (q * steps * dt).sum(1)
+    b_steering = horizon * dt
+    error_lateral = lateral_error + p.sum(1) * heading_error + (p * before(q)).sum(1) * steering \
+        + (p * before(affine)).sum(1)
+    # The tracker normalises the heading and steering error angles; the steering angle is clipped to +-pi/3, so
+    # only the heading term can need it.
+    error_heading = wrap_angle(heading_error + q.sum(1) * steering + affine.sum(1))
+    q_lat, q_head, q_steer = params.q_lateral
+    weighted_error = q_lat * b_lateral * error_lateral + q_head * b_heading * error_heading \
+        + q_steer * b_steering * steering
+    weighted_gain = q_lat * b_lateral**2 + q_head * b_heading**2 + q_steer * b_steering**2
+    steering_rate = -weighted_error / (weighted_gain + params.r_lateral)
     return accel, np.where(stop, 0.0, steering_rate)
 
 
