@@ -1,25 +1,36 @@
-"""Scoring time of goalflow_core.metrics: 128 / 512 candidates against 50 agents, interpolated and LQR-simulated.
+"""Scoring time of goalflow_core.metrics: 128 samples + the human (129) / 512 candidates against 50 agents.
 
 Usage: .venv/bin/python benchmarks/bench_metrics.py [--runs 7]
 Builds the metrics test scenario (a real GPKG map written and read back) in a temp dir, 50 GT agents (40 moving
 vehicles, 5 pedestrians, 5 static objects spread over the road), and random smooth candidate trajectories.
-Prints the median wall time of `score_trajectories` per configuration, plus goal-DAC labelling of 8192 poses.
+Prints the median wall time of `score_trajectories` per configuration: the default (NAVSIM's LQR tracker + bicycle),
+the same with the LQR written as NAVSIM's matrices (tests/metrics/literal_lqr.py, the baseline of the closed
+forms, with its ratio), and the interpolated deviation; plus goal-DAC labelling of 8192 poses.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from goalflow_core.metrics import MetricsConfig, goal_dac_labels, scene_context_from_scene, score_trajectories  # noqa: E402
+from goalflow_core.metrics import (  # noqa: E402
+    MetricsConfig,
+    goal_dac_labels,
+    scene_context_from_scene,
+    score_trajectories,
+    states,  # noqa: E402
+)
+from tests.metrics.literal_lqr import design_matrix_profiles, matrix_lqr_commands  # noqa: E402
 from tests.metrics.scenario import Agent, load_patch, make_scene, write_map  # noqa: E402
 
 
@@ -60,6 +71,20 @@ def _median_ms(fn, runs: int) -> tuple[float, float]:
     return statistics.median(wall), statistics.median(cpu)
 
 
+@contextlib.contextmanager
+def _literal_lqr(enabled: bool) -> Iterator[None]:
+    """Swap in NAVSIM's matrix form of the LQR command step and profile fit (the baseline) while enabled."""
+    if not enabled:
+        yield
+        return
+    saved = states._lqr_commands, states.fit_velocity_curvature_profiles
+    states._lqr_commands, states.fit_velocity_curvature_profiles = matrix_lqr_commands, design_matrix_profiles
+    try:
+        yield
+    finally:
+        states._lqr_commands, states.fit_velocity_curvature_profiles = saved
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=7)
@@ -71,13 +96,21 @@ def main() -> None:
     context = scene_context_from_scene(scene, patch)
     print(f"scene: {context.observation.num_tracks} tracks x {context.observation.num_times} times, "
           f"{len(context.lane_ids)} lane polygons")
-    for mode in ("interpolated", "lqr_bicycle"):
-        config = MetricsConfig(state_mode=mode)
-        for count in (128, 512):
-            candidates = _candidates(rng, count)
-            wall, cpu = _median_ms(lambda c=candidates, cfg=config: score_trajectories(c, context, cfg), args.runs)
-            print(f"score_trajectories  {mode:12s} M={count:4d}: {wall:8.1f} ms wall, {cpu:8.1f} ms CPU "
+    for count in (129, 512):
+        candidates = _candidates(rng, count)
+        timed = {}
+        for label, mode, literal in (("lqr_bicycle (default)", "lqr_bicycle", False),
+                                     ("lqr_bicycle, matrix LQR", "lqr_bicycle", True),
+                                     ("interpolated", "interpolated", False)):
+            config = MetricsConfig(state_mode=mode)
+            with _literal_lqr(literal):
+                timed[label] = _median_ms(lambda c=candidates, cfg=config: score_trajectories(c, context, cfg),
+                                          args.runs)
+            wall, cpu = timed[label]
+            print(f"score_trajectories  {label:24s} M={count:4d}: {wall:8.1f} ms wall, {cpu:8.1f} ms CPU "
                   f"(median of {args.runs})")
+        ratio = timed["lqr_bicycle, matrix LQR"][0] / timed["lqr_bicycle (default)"][0]
+        print(f"  closed-form LQR vs matrix LQR, M={count}: {ratio:.2f}x faster")
     goals = np.column_stack([rng.uniform(-20, 80, 8192), rng.uniform(-15, 15, 8192), rng.uniform(-np.pi, np.pi, 8192)])
     wall, cpu = _median_ms(lambda: goal_dac_labels(goals, patch), args.runs)
     print(f"goal_dac_labels     N=8192:              {wall:8.1f} ms wall, {cpu:8.1f} ms CPU (median of {args.runs})")
