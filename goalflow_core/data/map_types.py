@@ -76,8 +76,14 @@ class MapPatch:
         roadblocks: fid -> roadblock polygon (`lane_groups_polygons`).
         roadblock_connectors: fid -> polygon (`lane_group_connectors`).
         intersections / carparks / crosswalks / walkways: fid -> polygon.
-        lanes: the lanes and lane connectors, with baselines.
-        drivable_area: PDM's drivable area = union(roadblocks, intersections, carparks) (not roadblock connectors).
+        lanes: the lanes and lane connectors, with baselines: the interior edges of `roadblocks` (lanes with that
+            `lane_group_fid`) and of `roadblock_connectors` (connectors with that `lane_group_connector_fid`), which
+            is what NAVSIM's PDMDrivableMap stores as LANE / LANE_CONNECTOR polygons.
+        drivable_area: PDM's drivable area = union(roadblocks, intersections, carparks). NAVSIM's DAC calls a
+            corner off-road when it lies in none of the ROADBLOCK, INTERSECTION, CARPARK_AREA polygons
+            (pdm_scorer._calculate_ego_area); roadblock connectors, lanes, road_segments and
+            generic_drivable_areas do not count (nuPlan's own DRIVABLE_AREA layer is not used by PDM). The union
+            differs from "in one of them" only for points exactly on a shared edge.
         route_roadblock_ids: the ids asked for as route, in route order, that are present in this patch.
         roadblock_edges: roadblock or roadblock-connector fid -> (incoming ids, outgoing ids), for every roadblock
             and roadblock connector in the patch, as nuplan-devkit builds the roadblock graph: a roadblock's
@@ -99,6 +105,33 @@ class MapPatch:
     drivable_area: BaseGeometry | None = None
     route_roadblock_ids: tuple[str, ...] = ()
     roadblock_edges: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = field(default_factory=dict)
+
+    def outgoing_edges(self, lane_id: str) -> list[LaneElement]:
+        """The lane-graph successors of lane or connector `lane_id` that are in the patch (nuplan-devkit's rule).
+
+        A lane continues into the connectors whose incoming lane (`exit_lane_fid`) is it; a connector into its
+        outgoing lane (`entry_lane_fid`).
+        """
+        by_id = {lane.id: lane for lane in self.lanes}
+        lane = by_id.get(lane_id)
+        if lane is None:
+            return []
+        if lane.is_connector:
+            target = by_id.get(lane.outgoing_lane_id)
+            return [target] if target is not None and not target.is_connector else []
+        return [c for c in self.lanes if c.is_connector and c.incoming_lane_id == lane_id]
+
+    def incoming_edges(self, lane_id: str) -> list[LaneElement]:
+        """The lane-graph predecessors of `lane_id` in the patch: connectors whose outgoing lane is it, or a
+        connector's incoming lane."""
+        by_id = {lane.id: lane for lane in self.lanes}
+        lane = by_id.get(lane_id)
+        if lane is None:
+            return []
+        if lane.is_connector:
+            source = by_id.get(lane.incoming_lane_id)
+            return [source] if source is not None and not source.is_connector else []
+        return [c for c in self.lanes if c.is_connector and c.outgoing_lane_id == lane_id]
 
     def route_lanes(self) -> list[LaneElement]:
         """Lanes and connectors whose roadblock is on the route."""

@@ -152,6 +152,7 @@ class CityMap:
         self._baselines: tuple[dict[str, int], dict[str, int]] | None = None
         self._connector_polygons: dict[str, int] | None = None
         self._roadblock_graph: tuple[dict[str, Edges], dict[str, Edges]] | None = None
+        self._interior: tuple[dict[str, list[int]], dict[str, list[str]]] | None = None
 
     @staticmethod
     def _table_exists(conn: Any, table: str) -> bool:
@@ -261,7 +262,14 @@ class CityMap:
     def query(
         self, pose_global: np.ndarray, radius: float = 64.0, route_roadblock_ids: Sequence[str] = ()
     ) -> MapPatch:
-        """Map objects intersecting the axis-aligned box pose ± radius, in the ego frame of `pose_global` (3,)."""
+        """Map objects intersecting the axis-aligned box pose ± radius, in the ego frame of `pose_global` (3,).
+
+        As nuplan-devkit's get_proximal_map_objects and NAVSIM's PDMDrivableMap.from_simulation: roadblocks,
+        roadblock connectors, intersections, car parks, crosswalks and walkways whose geometry intersects the box;
+        `lanes` are the interior edges of those roadblocks and roadblock connectors (not the lanes that touch the
+        box themselves); the drivable area is union(roadblocks, intersections, car parks). NAVSIM queries around the
+        ego *centre* (100 m in the metric cache); the caller picks pose and radius.
+        """
         pose = np.asarray(pose_global, dtype=np.float64).reshape(3)
         x, y = float(pose[0]), float(pose[1])
         box = shapely.box(x - radius, y - radius, x + radius, y + radius)
@@ -294,62 +302,78 @@ class CityMap:
             carparks=carparks,
             crosswalks=polygons(mt.LAYER_CROSSWALKS),
             walkways=polygons(mt.LAYER_WALKWAYS),
-            lanes=tuple(self._lanes_in(box, to_ego)),
+            lanes=tuple(self._lanes_of(list(roadblocks), list(roadblock_connectors), to_ego)),
             drivable_area=drivable,
             route_roadblock_ids=route,
             roadblock_edges=edges,
         )
 
-    def _lanes_in(self, box: Polygon, to_ego: Any) -> list[mt.LaneElement]:
+    def _interior_edges(self) -> tuple[dict[str, list[int]], dict[str, list[str]]]:
+        """(roadblock fid -> lanes_polygons rows, roadblock-connector fid -> lane-connector fids), built once.
+
+        nuplan-devkit: a roadblock's interior edges are the lanes with `lane_group_fid` == it, a roadblock
+        connector's those lane connectors with `lane_group_connector_fid` == it (in table order).
+        """
+        if self._interior is None:
+            lanes = self.layer(mt.LAYER_LANES)
+            lanes_of: dict[str, list[int]] = {}
+            for row, value in enumerate(lanes.attributes.get("lane_group_fid", [None] * len(lanes))):
+                if (group := normalize_fid(value)) is not None:
+                    lanes_of.setdefault(group, []).append(row)
+            connectors_of: dict[str, list[str]] = {}
+            for fid in sorted(self._lane_connectors, key=_fid_key):
+                group = normalize_fid(self._lane_connectors[fid].get("lane_group_connector_fid"))
+                if group is not None:
+                    connectors_of.setdefault(group, []).append(fid)
+            self._interior = (lanes_of, connectors_of)
+        return self._interior
+
+    def _lanes_of(self, roadblock_ids: Sequence[str], connector_ids: Sequence[str],
+                  to_ego: Any) -> list[mt.LaneElement]:
+        """The interior edges of the given roadblocks and roadblock connectors (PDMDrivableMap.from_simulation)."""
         lanes_layer = self.layer(mt.LAYER_LANES)
         baselines = self.layer(mt.LAYER_BASELINE_PATHS)
         lane_baseline, connector_baseline = self._baseline_rows()
+        lanes_of, connectors_of = self._interior_edges()
 
         def baseline(rows: dict[str, int], fid: str) -> LineString:
             row = rows.get(fid)
             return to_ego(baselines.geometries[row]) if row is not None else _EMPTY_LINE
 
         out: list[mt.LaneElement] = []
-        for i in lanes_layer.query_box(box):
-            lane_id = normalize_fid(lanes_layer.value("lane_fid", i)) or lanes_layer.fids[i]
-            out.append(
-                mt.LaneElement(
-                    id=lane_id,
-                    roadblock_id=normalize_fid(lanes_layer.value("lane_group_fid", i)) or "",
-                    polygon=to_ego(lanes_layer.geometries[i]),
-                    baseline=baseline(lane_baseline, lane_id),
-                    speed_limit_mps=_float_or_nan(lanes_layer.value("speed_limit_mps", i)),
+        for roadblock_id in roadblock_ids:
+            for i in lanes_of.get(roadblock_id, []):
+                lane_id = lanes_layer.fids[i]  # devkit's lane id is the fid (lane_fid only mirrors it)
+                out.append(
+                    mt.LaneElement(
+                        id=lane_id,
+                        roadblock_id=roadblock_id,
+                        polygon=to_ego(lanes_layer.geometries[i]),
+                        baseline=baseline(lane_baseline, lane_id),
+                        speed_limit_mps=_float_or_nan(lanes_layer.value("speed_limit_mps", i)),
+                    )
                 )
-            )
 
         polygons_layer = self.layer(mt.LAYER_LANE_CONNECTOR_POLYGONS)
         connector_polygon = self._connector_polygon_rows()
-        hit_connectors: list[str] = []
-        for i in polygons_layer.query_box(box):
-            fid = normalize_fid(polygons_layer.value("lane_connector_fid", i))
-            if fid is not None and fid not in hit_connectors:
-                hit_connectors.append(fid)
-        for i in baselines.query_box(box):  # connectors without a polygon row are still found by their baseline
-            fid = normalize_fid(baselines.value("lane_connector_fid", i))
-            if fid is not None and fid not in hit_connectors:
-                hit_connectors.append(fid)
-        for fid in hit_connectors:
-            attrs = self._lane_connectors.get(fid, {})
-            poly_row = connector_polygon.get(fid)
-            out.append(
-                mt.LaneElement(
-                    id=fid,
-                    roadblock_id=normalize_fid(attrs.get("lane_group_connector_fid")) or "",
-                    polygon=to_ego(polygons_layer.geometries[poly_row]) if poly_row is not None else Polygon(),
-                    baseline=baseline(connector_baseline, fid),
-                    is_connector=True,
-                    # nuPlan's naming is from the lane's side: the incoming lane is the one the connector is
-                    # entered from, stored as `exit_lane_fid`; the outgoing one is `entry_lane_fid`.
-                    incoming_lane_id=normalize_fid(attrs.get("exit_lane_fid")) or "",
-                    outgoing_lane_id=normalize_fid(attrs.get("entry_lane_fid")) or "",
-                    speed_limit_mps=_float_or_nan(attrs.get("speed_limit_mps")),
+        for connector_group in connector_ids:
+            for fid in connectors_of.get(connector_group, []):
+                attrs = self._lane_connectors[fid]
+                poly_row = connector_polygon.get(fid)
+                out.append(
+                    mt.LaneElement(
+                        id=fid,
+                        roadblock_id=connector_group,
+                        polygon=to_ego(polygons_layer.geometries[poly_row]) if poly_row is not None else Polygon(),
+                        baseline=baseline(connector_baseline, fid),
+                        is_connector=True,
+                        # nuPlan's naming is from the lane's side: the incoming lane is the one the connector is
+                        # entered from, stored as `exit_lane_fid`; the outgoing one is `entry_lane_fid`.
+                        incoming_lane_id=normalize_fid(attrs.get("exit_lane_fid")) or "",
+                        outgoing_lane_id=normalize_fid(attrs.get("entry_lane_fid")) or "",
+                        speed_limit_mps=_float_or_nan(attrs.get("speed_limit_mps")),
+                    )
                 )
-            )
         return out
 
 
