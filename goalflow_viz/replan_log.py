@@ -3,7 +3,9 @@
 The plan itself goes through `rerun_log.log_plan` / `log_goal_markers` (same entities as the batch `scene` command,
 plus the `replan` index); this module adds what only an interactive session has: every parameter as a scalar
 series, the latency of each stage, the final-score cloud re-coloured when a score weight changes, and a markdown
-summary of the parameters and the decision, so a reviewer can scrub back through what they tried.
+summary of the parameters and the decision, so a reviewer can scrub back through what they tried. Every trajectory
+of a re-plan carries its poses at that `replan` index (`goalflow_viz.trajectory_poses`), so any re-plan a reviewer
+saw can be re-scored from the recording.
 
 Must run on the thread that logs (the re-plan worker): Rerun's time context is thread-local.
 """

@@ -6,7 +6,9 @@ annotation contexts and scene facts that never change are static; everything a r
 the current frame (and optionally a `replan` index) so a later re-plan can supersede it.
 
 All 3D data is in the current ego frame, Z up; trajectories are lifted slightly above the ground so they do not
-z-fight with the map.
+z-fight with the map. Every ego trajectory drawn (samples, chosen, shadow, output, human future, history, x_t) also
+carries its full (x, y, heading) poses as `goalflow.TrajectoryPoses` components on the same entity
+(`goalflow_viz.trajectory_poses`), so a recording can be re-scored with NAVSIM's code.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from goalflow_core.geometry import EGO_HEIGHT, EGO_LENGTH, EGO_REAR_AXLE_TO_CENT
 from goalflow_core.model.types import GoalScores, PlanResult, SceneEncoding
 from goalflow_viz import colormaps, paths
 from goalflow_viz.draw import bev_image, jpeg_size, outlines, polygons_of, poses_to_points, triangulate, yaw_quaternions
+from goalflow_viz.trajectory_poses import PLAN_POSE_TIMES_S, frame_times_s, pose_components
 
 # NAVSIM's visualisation palette (navsim_format.md §6).
 AGENT_COLOURS: dict[str, tuple[int, int, int]] = {
@@ -113,21 +116,33 @@ def log_properties(rec: rr.RecordingStream, name: str, properties: Mapping[str, 
 
 
 def log_ego(rec: rr.RecordingStream, scene: Scene) -> None:
-    """The ego box (static, at the rear-axle origin), its history and human future, and its box at every frame."""
+    """The ego box (static, at the rear-axle origin), its history and human future, and its box at every frame.
+
+    The history (frames 0..current, times <= 0) and the human future (frames current+1.., 0.5 s apart; its first
+    8 poses are the human trajectory NAVSIM scores) carry their poses; the future strip's extra first point is
+    the current pose (0, 0), which is not a pose row.
+    """
     ego_centre = [EGO_REAR_AXLE_TO_CENTER, 0.0, EGO_HEIGHT / 2]
     half = [EGO_LENGTH / 2, EGO_WIDTH / 2, EGO_HEIGHT / 2]
     rec.log(paths.EGO_BOX, rr.Boxes3D(centers=[ego_centre], half_sizes=[half], colors=[EGO_COLOUR],
                                       fill_mode="solid", labels=["ego"]), static=True)
-    history = poses_to_points(scene.history_trajectory(), TRAJECTORY_Z)
+    now_us = scene.current_frame.timestamp_us
+    history_poses = scene.history_trajectory()
+    history = poses_to_points(history_poses, TRAJECTORY_Z)
+    history_times = frame_times_s([f.timestamp_us for f in scene.frames[: scene.current_index + 1]], now_us)
     rec.log(paths.EGO_HISTORY, rr.LineStrips3D([history], colors=[(200, 200, 200)], radii=rr.Radius.ui_points(2.0)),
-            rr.Points3D(history, colors=[(200, 200, 200)], radii=rr.Radius.ui_points(4.0)), static=True)
+            rr.Points3D(history, colors=[(200, 200, 200)], radii=rr.Radius.ui_points(4.0)),
+            pose_components(history_poses, history_times), static=True)
     n_future = len(scene.frames) - scene.current_index - 1
     if n_future > 0:
-        future = poses_to_points(scene.future_trajectory(n_future), TRAJECTORY_Z)
+        future_poses = scene.future_trajectory(n_future)
+        future_times = frame_times_s([f.timestamp_us for f in scene.frames[scene.current_index + 1 :]], now_us)
+        future = poses_to_points(future_poses, TRAJECTORY_Z)
         future = np.concatenate([np.array([[0.0, 0.0, TRAJECTORY_Z]], dtype=np.float32), future])
         rec.log(paths.EGO_HUMAN_FUTURE,
                 rr.LineStrips3D([future], colors=[HUMAN_COLOUR], radii=rr.Radius.ui_points(3.0), labels=["human"]),
-                rr.Points3D(future[1:], colors=[HUMAN_COLOUR], radii=rr.Radius.ui_points(5.0)), static=True)
+                rr.Points3D(future[1:], colors=[HUMAN_COLOUR], radii=rr.Radius.ui_points(5.0)),
+                pose_components(future_poses, future_times), static=True)
     poses = global_to_local(np.stack([f.ego.pose_global for f in scene.frames]), scene.current_frame.ego.pose_global)
     for index, (frame, pose) in enumerate(zip(scene.frames, poses, strict=True)):
         set_frame_time(rec, index, frame.timestamp_us)
@@ -321,31 +336,40 @@ def decision_markdown(result: PlanResult) -> str:
 def log_plan(
     rec: rr.RecordingStream, result: PlanResult, frame_index: int, timestamp_us: int, replan: int | None = None
 ) -> None:
-    """All samples as one batched (M, 8, 3) strip entity, the chosen, shadow and output trajectories, and why."""
+    """All samples as one batched (M, 8, 3) strip entity, the chosen, shadow and output trajectories, and why.
+
+    Each strip entity carries its poses (`pose_components`, times 0.5..4.0 s); the sample batches also carry
+    `sample_index`. A trajectory that does not exist (shadow off) is cleared, poses included.
+    """
     set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     samples = poses_to_points(result.samples, TRAJECTORY_Z)  # (M, 8, 3)
+    sample_rows = np.arange(len(result.samples))
     rec.log(paths.PLAN_SAMPLES, rr.LineStrips3D(samples, colors=[SAMPLE_COLOUR], radii=rr.Radius.ui_points(1.0)),
-            rr.AnyValues(selection_score=np.asarray(result.selection_scores, dtype=np.float32)))
+            rr.AnyValues(selection_score=np.asarray(result.selection_scores, dtype=np.float32)),
+            pose_components(result.samples, PLAN_POSE_TIMES_S, sample_rows))
     chosen = poses_to_points(result.chosen, TRAJECTORY_Z + 0.01)[None]
     label = "chosen (mean of samples)" if result.chosen_index is None else f"chosen #{result.chosen_index}"
     rec.log(paths.PLAN_CHOSEN, rr.LineStrips3D(chosen, colors=[CHOSEN_COLOUR], radii=rr.Radius.ui_points(3.0),
-                                               labels=[label]))
+                                               labels=[label]), pose_components(result.chosen, PLAN_POSE_TIMES_S))
     if result.shadow is not None:
         shadow = poses_to_points(result.shadow, TRAJECTORY_Z + 0.02)[None]
         rec.log(paths.PLAN_SHADOW, rr.LineStrips3D(shadow, colors=[SHADOW_COLOUR], radii=rr.Radius.ui_points(3.0),
-                                                   labels=["shadow"]))
+                                                   labels=["shadow"]),
+                pose_components(result.shadow, PLAN_POSE_TIMES_S))
     else:
         rec.log(paths.PLAN_SHADOW, rr.Clear(recursive=False))
     shadow_samples = getattr(result, "shadow_samples", None)
     if shadow_samples is not None:
         rec.log(paths.PLAN_SHADOW_SAMPLES, rr.LineStrips3D(poses_to_points(shadow_samples, TRAJECTORY_Z),
-                                                           colors=[(200, 80, 230, 50)], radii=rr.Radius.ui_points(0.8)))
+                                                           colors=[(200, 80, 230, 50)], radii=rr.Radius.ui_points(0.8)),
+                pose_components(shadow_samples, PLAN_POSE_TIMES_S, np.arange(len(shadow_samples))))
     else:
         rec.log(paths.PLAN_SHADOW_SAMPLES, rr.Clear(recursive=False))
     which = "shadow" if result.used_shadow else "chosen"
     output = poses_to_points(result.output, TRAJECTORY_Z + 0.03)[None]
     rec.log(paths.PLAN_OUTPUT, rr.LineStrips3D(output, colors=[OUTPUT_COLOUR], radii=rr.Radius.ui_points(4.0),
-                                               labels=[f"output = {which}"]))
+                                               labels=[f"output = {which}"]),
+            pose_components(result.output, PLAN_POSE_TIMES_S))
     rec.log(paths.PLAN_DECISION, rr.TextDocument(decision_markdown(result), media_type=rr.MediaType.MARKDOWN))
 
 
@@ -354,7 +378,7 @@ def log_sample_outcomes(
     frame_index: int, timestamp_us: int, replan: int | None = None, labels: Sequence[str] | None = None,
 ) -> None:
     """The samples (M, 8, 3) split into one entity per PDM outcome (one parent, each group toggleable), each strip
-    carrying its sub-metrics, so hovering a strip shows them.
+    carrying its sub-metrics, so hovering a strip shows them, and its poses with its row in `samples`.
 
     Args:
         outcome: (M,) str, one of paths.OUTCOMES per sample.
@@ -374,7 +398,8 @@ def log_sample_outcomes(
         rec.log(paths.plan_outcome(group),
                 rr.LineStrips3D(poses_to_points(samples[index], TRAJECTORY_Z + 0.005), colors=[OUTCOME_COLOURS[group]],
                                 radii=rr.Radius.ui_points(1.2), labels=group_labels, show_labels=False),
-                rr.AnyValues(sample_index=index.astype(np.int32), **values))
+                rr.AnyValues(sample_index=index.astype(np.int32), **values),
+                pose_components(np.asarray(samples)[index], PLAN_POSE_TIMES_S, index))
 
 
 def log_trajectory_metrics(
@@ -396,7 +421,8 @@ def log_trajectory_metrics(
 
 
 def log_denoise_steps(rec: rr.RecordingStream, result: PlanResult, frame_index: int, timestamp_us: int) -> None:
-    """Every sample's decoded x_t at each flow step on the `denoise_step` timeline (0 = noise .. S = plan)."""
+    """Every sample's decoded x_t at each flow step on the `denoise_step` timeline (0 = noise .. S = plan), with
+    its poses (x_t decoded like the plan, times 0.5..4.0 s)."""
     if result.denoise_steps is None:
         return
     steps = poses_to_points(result.denoise_steps, TRAJECTORY_Z)  # (S+1, M, 8, 3)
@@ -404,7 +430,8 @@ def log_denoise_steps(rec: rr.RecordingStream, result: PlanResult, frame_index: 
         set_frame_time(rec, frame_index, timestamp_us, denoise_step=step)
         tau = float(result.time_grid[step]) if step < len(result.time_grid) else float("nan")
         rec.log(paths.PLAN_DENOISE, rr.LineStrips3D(x_t, colors=[(120, 220, 255, 90)], radii=rr.Radius.ui_points(1.0)),
-                rr.AnyValues(tau=np.float32(tau)))
+                rr.AnyValues(tau=np.float32(tau)),
+                pose_components(result.denoise_steps[step], PLAN_POSE_TIMES_S, np.arange(len(x_t))))
 
 
 def log_summary(rec: rr.RecordingStream, markdown: str) -> None:

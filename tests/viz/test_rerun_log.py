@@ -176,3 +176,23 @@ def test_colour_maps_bars_and_pca():
     image = colormaps.pca_false_colour(feature)
     assert image.shape == (2, 3, 3) and sorted(image[..., 0].ravel().tolist()) in ([0, 51, 102, 153, 204, 255],)
     assert not image[..., 1].any() and not image[..., 2].any()
+
+
+def test_every_ego_trajectory_strip_carries_one_pose_row_per_strip(recording):
+    """Re-scoring needs the headings the strips drop: each ego trajectory entity carries (x, y, heading, time)
+    poses, one instance per strip, the planner's arrays as given (rerun_log.log_plan / log_ego)."""
+    rec, scene, _, result, _ = recording
+    drawn = {paths.PLAN_SAMPLES: result.samples, paths.PLAN_CHOSEN: result.chosen[None],
+             paths.PLAN_SHADOW: result.shadow[None], paths.PLAN_SHADOW_SAMPLES: result.shadow_samples,
+             paths.PLAN_OUTPUT: result.output[None], paths.PLAN_DENOISE: result.denoise_steps[-1],
+             paths.EGO_HUMAN_FUTURE: scene.future_trajectory()[None],
+             paths.EGO_HISTORY: scene.history_trajectory()[None]}
+    strip_entities = {e for e in rec.entity_paths if e.startswith((paths.PLAN, paths.EGO_TRACK))
+                      and rec.column(e, "LineStrips3D:strips")}
+    assert strip_entities == set(drawn)  # a new trajectory entity must carry poses too
+    for entity, poses in drawn.items():
+        columns = [np.array(rec.last(entity, f"goalflow.TrajectoryPoses:{name}")) for name in ("x", "y", "heading")]
+        assert len(columns[0]) == len(rec.last(entity, "LineStrips3D:strips")), entity
+        np.testing.assert_array_equal(np.stack(columns, axis=-1), poses.astype(np.float32), err_msg=entity)
+        times = np.array(rec.last(entity, "goalflow.TrajectoryPoses:time_s"))
+        assert times.shape == poses.shape[:2], entity
