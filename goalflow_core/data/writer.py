@@ -22,6 +22,7 @@ Typical use:
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import pickle
 from collections.abc import Mapping, Sequence
@@ -296,9 +297,65 @@ def build_frame_dict(
     }
 
 
+_NUMPY2_CORE, _NUMPY1_CORE = "numpy._core", "numpy.core"
+
+
+class NumpyPortablePickler(pickle._Pickler):
+    """A pickler whose numpy references load under numpy 1.x and 2.x alike (NAVSIM pins numpy 1.x).
+
+    Under numpy 2 the stdlib pickler names `numpy._core.multiarray._reconstruct` / `.scalar` and, at protocol 5,
+    `numpy._core.numeric._frombuffer`; numpy 1.x has no `numpy._core` and fails with ModuleNotFoundError. This one
+    (1) reduces every exact ndarray through `ndarray.__reduce__` (numpy's own protocol-2 form: `_reconstruct`, then
+    `__setstate__` with shape, dtype, order and the raw bytes), so no `_frombuffer` / PickleBuffer is written, and
+    (2) writes any global from `numpy._core.<sub>` under `numpy.core.<sub>`, the name numpy 1.x defines and numpy 2
+    keeps as a shim (`numpy.core.multiarray` exports `_reconstruct` and `scalar` without a warning, for old
+    pickles). Numpy scalars reduce to `numpy.core.multiarray.scalar`, dtypes to `numpy.dtype`. (numpy 1.x's own
+    protocol-5 pickles, like OpenScene's, name `numpy.core.numeric._frombuffer`, which numpy 2 loads with a
+    DeprecationWarning; the `_reconstruct` form loads silently under both.)
+
+    It subclasses the pure-Python `pickle._Pickler`, because the C pickler offers no hook on how a global is named
+    (its save_global requires `obj.__module__` to be the module written). Log pickles hold small arrays only, so
+    the slower pickler costs little.
+    """
+
+    def reducer_override(self, obj: Any) -> Any:
+        if type(obj) is np.ndarray:
+            return obj.__reduce__()
+        return NotImplemented
+
+    def save_global(self, obj: Any, name: str | None = None) -> None:
+        module = getattr(obj, "__module__", None) or ""
+        if module != _NUMPY2_CORE and not module.startswith(_NUMPY2_CORE + "."):
+            super().save_global(obj, name)
+            return
+        module = _NUMPY1_CORE + module[len(_NUMPY2_CORE):]
+        qualname = name or obj.__qualname__
+        if self.proto >= 4:
+            self.save(module)
+            self.save(qualname)
+            self.write(pickle.STACK_GLOBAL)
+        else:
+            self.write(pickle.GLOBAL + f"{module}\n{qualname}\n".encode())
+        self.memoize(obj)
+
+
+def dumps_numpy_portable(obj: Any, protocol: int = pickle.HIGHEST_PROTOCOL) -> bytes:
+    """`pickle.dumps` with NumpyPortablePickler; the bytes reference no `numpy._core` module."""
+    buffer = io.BytesIO()
+    NumpyPortablePickler(buffer, protocol=protocol).dump(obj)
+    data = buffer.getvalue()
+    if _NUMPY2_CORE.encode() in data:  # a numpy object reduced through a path this pickler does not rename
+        raise pickle.PicklingError(f"pickle still references {_NUMPY2_CORE}; numpy 1.x could not load it")
+    return data
+
+
 def write_log_pickle(path: Path, frames: Sequence[Mapping[str, Any]]) -> Path:
-    """Pickle `frames` (list of frame dicts) atomically with OpenScene's protocol (HIGHEST_PROTOCOL)."""
-    return atomic_write_bytes(Path(path), pickle.dumps(list(frames), protocol=pickle.HIGHEST_PROTOCOL))
+    """Pickle `frames` (list of frame dicts) atomically with OpenScene's protocol (HIGHEST_PROTOCOL).
+
+    Numpy objects are written under names numpy 1.x and 2.x both load (see NumpyPortablePickler), as in the real
+    OpenScene logs, which were written under numpy 1.x.
+    """
+    return atomic_write_bytes(Path(path), dumps_numpy_portable(list(frames)))
 
 
 class LogWriter:
