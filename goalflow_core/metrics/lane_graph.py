@@ -93,8 +93,8 @@ class DiscretePath:
         out = np.stack([np.interp(d, self.progress, self.states[:, 0]),
                         np.interp(d, self.progress, self.states[:, 1]),
                         np.interp(d, self.progress, self.headings_unwrapped)], axis=-1)
-        out[..., 2] = wrap_angle(out[..., 2])
-        return np.nan_to_num(out, nan=0.0)
+        out[..., 2] = np.arctan2(np.sin(out[..., 2]), np.cos(out[..., 2]))
+        return out
 
     def project(self, points_xy: np.ndarray) -> np.ndarray:
         """(M,) arc length of the nearest point on the line to each of points_xy (M, 2)."""

@@ -263,6 +263,7 @@ def unroll_proposals(paths: Sequence[lg.DiscretePath], lateral_offsets: Sequence
             polygon_cache[sample] = np.concatenate([polys, np.array(red_polygons, dtype=object)])
         return polygon_cache[sample]
 
+    corridors = []
     for path_idx, path in enumerate(paths):
         rows = slice(path_idx * n_pol, (path_idx + 1) * n_pol)
         start = float(path.project(np.zeros((1, 2)))[0])
@@ -271,23 +272,30 @@ def unroll_proposals(paths: Sequence[lg.DiscretePath], lateral_offsets: Sequence
         poses[rows, 0] = path.interpolate([start])[0]
         corridor = path.substring(start, start + corridor_length).buffer(EGO_WIDTH / 2, cap_style="square")
         shapely.prepare(corridor)
-        lead = np.zeros((n_pol, 3))  # step 0's row stays zero: step 1 copies it
-        for t in range(1, steps + 1):
-            if t % rate == 0:
-                polygons = obstacles_at(t)
-                hit = np.flatnonzero(shapely.intersects(corridor, polygons)) if len(polygons) else np.zeros(0, int)
-                hit_progress = path.project(shapely.get_coordinates(shapely.centroid(polygons[hit]))) \
-                    if len(hit) else np.zeros(0)
+        corridors.append(corridor)
+    targets = np.tile(np.asarray(target_speeds, dtype=np.float64), len(paths))
+    lead = np.zeros((len(paths) * n_pol, 3))  # step 0's rows stay zero: step 1 copies them
+    for t in range(1, steps + 1):
+        if t % rate == 0:
+            polygons = obstacles_at(t)
+            ego_boxes = shapely.polygons(ego_corners(poses[:, t - 1]))  # (P,) ego boxes of step t-1
+            lead = np.zeros_like(lead)
+            for path_idx, path in enumerate(paths):
+                base = path_idx * n_pol
+                hit = np.flatnonzero(shapely.intersects(corridors[path_idx], polygons)) if len(polygons) \
+                    else np.zeros(0, dtype=np.int64)
+                if len(hit):
+                    hit_progress = path.project(shapely.get_coordinates(shapely.centroid(polygons[hit])))
+                    distances = shapely.distance(ego_boxes[base:base + n_pol, None], polygons[hit][None, :])
+                    ahead = hit_progress[None, :] > progress[base:base + n_pol, t - 1, None]
+                    distances = np.where(ahead, distances, np.inf)  # (n_pol, H)
                 record = np.zeros(3)  # shared by the path's proposals within this step, as in the reference
-                new_lead = np.zeros((n_pol, 3))
                 for p in range(n_pol):
-                    row = path_idx * n_pol + p
-                    ego_progress = progress[row, t - 1]
-                    ahead = hit[hit_progress > ego_progress]
-                    if len(ahead):
-                        distances = shapely.distance(_ego_box(poses[row, t - 1]), polygons[ahead])
-                        nearest = int(ahead[int(np.argmin(distances))])
-                        record[0] = ego_progress + float(np.min(distances))
+                    row = base + p
+                    if len(hit) and ahead[p].any():
+                        j = int(np.argmin(distances[p]))  # first of the nearest, in occupancy-map order
+                        nearest = int(hit[j])
+                        record[0] = progress[row, t - 1] + float(distances[p, j])
                         if nearest < num_objects:  # not a red light
                             if objects.is_agent[nearest]:
                                 relative = objects.boxes[nearest, 6] - poses[row, t - 1, 2]
@@ -297,14 +305,13 @@ def unroll_proposals(paths: Sequence[lg.DiscretePath], lateral_offsets: Sequence
                     else:
                         record[0] = path.line.length
                         record[2] = EGO_LENGTH / 2
-                    new_lead[p] = record
-                lead = new_lead
-            progress[rows, t], velocity[rows, t] = _idm_step(progress[rows, t - 1], velocity[rows, t - 1], lead,
-                                                             target_speeds, config)
+                    lead[row] = record
+        progress[:, t], velocity[:, t] = _idm_step(progress[:, t - 1], velocity[:, t - 1], lead, targets, config)
+        for path_idx, path in enumerate(paths):
+            rows = slice(path_idx * n_pol, (path_idx + 1) * n_pol)
             poses[rows, t] = path.interpolate(progress[rows, t])
     offsets = np.repeat(np.asarray(lateral_offsets, dtype=np.float64), n_pol)
-    return Proposals(poses, progress, velocity, np.tile(np.asarray(target_speeds, dtype=np.float64), len(paths)),
-                     offsets)
+    return Proposals(poses, progress, velocity, targets, offsets)
 
 
 def simulate_reference(reference: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,
