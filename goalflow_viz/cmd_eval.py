@@ -25,8 +25,9 @@ def register(app: typer.Typer) -> None:
         samples: Annotated[int, typer.Option(min=1, help="Trajectories per plan (paper 128).")] = 128,
         seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
         metrics_version: Annotated[str, typer.Option(help="PDMS version: v1.1 or v1.0.")] = "v1.1",
-        lqr: Annotated[bool, typer.Option(help="Score LQR + bicycle-model states (NAVSIM) instead of "
-                                          "interpolated poses.")] = False,
+        interpolated_states: Annotated[bool, typer.Option(
+            "--interpolated-states", help="Deviation from NAVSIM, for speed: score the poses interpolated at 10 Hz "
+            "instead of simulating them with NAVSIM's LQR tracker + kinematic bicycle (the default).")] = False,
         output: Annotated[Path | None, typer.Option(help="Also write the Markdown tables to this file.")] = None,
         threads: Annotated[int | None, typer.Option(min=1, help="torch CPU threads.")] = None,
     ) -> None:
@@ -67,7 +68,7 @@ def register(app: typer.Typer) -> None:
             raise InvalidParameter(f"split {split_name!r} has no scenes with 10 future frames to evaluate")
         settings = EvalSettings(samples=samples, seed=seed,
                                 metrics=MetricsConfig(version=metrics_version,
-                                                      state_mode="lqr_bicycle" if lqr else "interpolated"))
+                                                      state_mode="interpolated" if interpolated_states else "lqr_bicycle"))
         columns = (TextColumn("eval"), BarColumn(), TextColumn("{task.completed}/{task.total} scenes"),
                    TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
         with Progress(*columns, transient=True) as progress:

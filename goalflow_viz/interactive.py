@@ -29,7 +29,6 @@ from goalflow_viz import paths, replan_log, rerun_log
 from goalflow_viz.controls import ActionButtons, MessageBoard, PlanControls, RequestGate, SceneNavigator, StatusPanel
 from goalflow_viz.interactive_scene import (
     MetricsFn,
-    OutputMetricsScorer,
     SceneLogger,
     as_loaded_planner,
     log_output_metrics,
@@ -38,6 +37,7 @@ from goalflow_viz.interactive_scene import (
     metrics_line,
     metrics_table,
     preview_context,
+    score_named_trajectories,
 )
 from goalflow_viz.preview import PreviewManager, goal_final_score
 from goalflow_viz.replan_worker import ReplanWorker
@@ -167,7 +167,7 @@ class InteractiveSession:
         self.server, self.source, self.planner = server, source, self.model.planner
         self._recording_for = recording_for
         self._scene_logger = scene_logger
-        self._metrics_fn = metrics_fn if metrics_fn is not None else OutputMetricsScorer()
+        self._metrics_fn = metrics_fn if metrics_fn is not None else score_named_trajectories
         if data_description is None:
             is_dataset = hasattr(source, "data_root") and hasattr(source, "split")
             data_description = describe_dataset(source, False) if is_dataset else type(source).__name__

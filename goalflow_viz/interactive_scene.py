@@ -7,7 +7,6 @@ Kept apart from `interactive.py` so the wiring module stays small; everything he
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -15,6 +14,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from goalflow_core.errors import GoalflowError
+from goalflow_core.metrics.scoring import PlanScores
 from goalflow_core.model.types import PlanParams, PlanResult
 from goalflow_viz import blueprint, paths, rerun_log
 from goalflow_viz.preview import PreviewContext, drivable_triangles
@@ -31,7 +31,7 @@ from goalflow_viz.session import (
 )
 
 SceneLogger = Callable[[rr.RecordingStream, SceneSession, PlanParams], None]
-MetricsFn = Callable[[SceneSession, PlanResult], "OutputMetrics | None"]
+MetricsFn = Callable[[SceneSession, PlanResult], "PlanScores | None"]
 METRIC_NAMES: tuple[str, ...] = TRAJECTORY_METRIC_NAMES
 
 
@@ -121,62 +121,24 @@ def log_scene_context(rec: rr.RecordingStream, scene_session: SceneSession, para
 
 
 def log_scene_summary(
-    rec: rr.RecordingStream, scene_session: SceneSession, result: PlanResult, metrics: OutputMetrics | None
+    rec: rr.RecordingStream, scene_session: SceneSession, result: PlanResult, metrics: PlanScores | None
 ) -> None:
     """The scene summary (static, replaced on every re-plan so it states the latest parameters)."""
-    raw = None if metrics is None else {"scores": metrics.scores, "named": metrics.named}
-    rerun_log.log_summary(rec, summary_markdown(scene_session, result, "goalflow-viz (interactive)", raw))
+    rerun_log.log_summary(rec, summary_markdown(scene_session, result, "goalflow-viz (interactive)", metrics))
 
 
-@dataclass(frozen=True)
-class OutputMetrics:
-    """PDM sub-metrics of the named trajectories of one plan.
-
-    Attributes:
-        scores: `goalflow_core.metrics.pdm.TrajectoryMetrics` over the rows of `named`.
-        named: trajectory name ("output", "chosen", "shadow", "human") -> row.
-    """
-
-    scores: Any
-    named: dict[str, int]
-
-    def row(self, name: str = "output") -> dict[str, float]:
-        """name -> {nc, dac, ttc, ep, comfort, pdms} as floats."""
-        i = self.named[name]
-        return {metric: float(getattr(self.scores, metric)[i]) for metric in METRIC_NAMES}
-
-
-class OutputMetricsScorer:
-    """Scores only the output, chosen and shadow trajectories (not all M samples) so a re-plan stays fast;
-    the scene context is built once per scene. Returns None without a map or the metrics module."""
-
-    def __init__(self) -> None:
-        self._contexts: dict[str, Any] = {}
-
-    def __call__(self, scene_session: SceneSession, result: PlanResult) -> OutputMetrics | None:
-        if scene_session.map_patch is None:
-            return None
-        try:
-            from goalflow_core.metrics.pdm import scene_context_from_scene, score_trajectories
-        except ImportError:
-            return None
-        token = scene_session.scene.token
-        if token not in self._contexts:
-            self._contexts[token] = scene_context_from_scene(scene_session.scene, scene_session.map_patch)
-        named = {"output": result.output, "chosen": result.chosen}
-        if result.shadow is not None:
-            named["shadow"] = result.shadow
-        if scene_session.scene.metadata.num_future_frames >= 8:  # scored too, and part of EP's normalisation
-            named["human"] = scene_session.scene.future_trajectory(8).astype(np.float32)
-        try:
-            scores = score_trajectories(np.stack(list(named.values())), self._contexts[token])
-        except GoalflowError:
-            return None
-        return OutputMetrics(scores, {name: i for i, name in enumerate(named)})
+def score_named_trajectories(scene_session: SceneSession, result: PlanResult) -> PlanScores | None:
+    """The page's scores: the output, chosen, shadow and human rows of `score_plan` (the samples are not scored on
+    a re-plan, to keep it fast; a row's numbers are the same either way). None without a map, or where the map
+    cannot be scored (the reason is logged once by the recording)."""
+    try:
+        return scene_session.metrics(result, with_samples=False)
+    except GoalflowError:
+        return None
 
 
 def log_output_metrics(
-    rec: rr.RecordingStream, metrics: OutputMetrics, result: PlanResult, frame_index: int, timestamp_us: int,
+    rec: rr.RecordingStream, metrics: PlanScores, result: PlanResult, frame_index: int, timestamp_us: int,
     replan: int,
 ) -> None:
     """The named trajectories' sub-metrics as scalars and the "why did it fail" line, at this re-plan."""
@@ -185,16 +147,20 @@ def log_output_metrics(
                                      timestamp_us, replan=replan)
 
 
-def metrics_line(metrics: OutputMetrics | None) -> Mapping[str, float] | None:
+def _metric_row(metrics: PlanScores, name: str) -> dict[str, float]:
+    return {metric: float(getattr(metrics.scores, metric)[metrics.named[name]]) for metric in METRIC_NAMES}
+
+
+def metrics_line(metrics: PlanScores | None) -> Mapping[str, float] | None:
     """The output trajectory's metrics, or None."""
-    return None if metrics is None else metrics.row("output")
+    return None if metrics is None else _metric_row(metrics, "output")
 
 
-def metrics_table(metrics: OutputMetrics | None) -> dict[str, dict[str, float]] | None:
+def metrics_table(metrics: PlanScores | None) -> dict[str, dict[str, float]] | None:
     """The output's and the scorer's chosen trajectory's metrics (the page shows both), or None."""
     if metrics is None:
         return None
-    return {name: metrics.row(name) for name in ("output", "chosen") if name in metrics.named}
+    return {name: _metric_row(metrics, name) for name in ("output", "chosen") if name in metrics.named}
 
 
 def preview_context(scene_session: SceneSession) -> PreviewContext:

@@ -19,7 +19,9 @@ import torch
 
 from goalflow_core.data.map_types import MapPatch
 from goalflow_core.data.types import Scene
-from goalflow_core.errors import CheckpointMismatch, MissingFileError
+from goalflow_core.errors import CheckpointMismatch, GoalflowError, MissingFileError
+from goalflow_core.metrics.pdm import TrajectoryMetrics
+from goalflow_core.metrics.scoring import PlanScores, ScoringContext, build_scoring_context, score_plan
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult, SceneEncoding
 from goalflow_viz import blueprint, rerun_log
 
@@ -28,6 +30,7 @@ TRAJECTORY_METRIC_NAMES: tuple[str, ...] = ("nc", "dac", "ttc", "ep", "comfort",
 SAMPLE_METRIC_NAMES: tuple[str, ...] = (
     "pdms", "nc", "dac", "ttc", "ep", "comfort", "nc_step", "dac_step", "ttc_step", "comfort_step",
 )  # attached to every sample strip; steps index the 41 scored states (0.1 s), -1 = never failed
+HUMAN_POSES = 8  # 4 s at 2 Hz, the poses every trajectory is scored on
 MAP_RADIUS_M = 64.0  # NAVSIM's BEV plots and GoalFlow's map queries use +-32..64 m around the ego
 RANDOM_WEIGHTS_WARNING = (
     "RANDOM WEIGHTS: no demo checkpoint is installed yet, so a randomly initialised demo-size GoalFlow is running. "
@@ -205,52 +208,46 @@ class SceneSession:
         self.timings_ms["plan"] = _ms(start)
         return result
 
-    def metrics(self, result: PlanResult) -> PlanMetrics | None:
-        """PDM sub-metrics of the samples and of the output, chosen, shadow and human trajectories, or None when
-        the metrics module or the map is unavailable. EP is normalised over all of them together."""
-        if self.map_patch is None:
-            return None
-        try:
-            from goalflow_core.metrics.pdm import scene_context_from_scene, score_trajectories
-        except ImportError:
+    @cached_property
+    def scoring_context(self) -> ScoringContext | None:
+        """NAVSIM's metric cache for this scene (PDM-Closed run once), or None without a map."""
+        if self.scene.map is None:
             return None
         start = time.perf_counter()
-        named: dict[str, np.ndarray] = {"output": result.output, "chosen": result.chosen}
-        if result.shadow is not None:
-            named["shadow"] = result.shadow
-        human = None
-        if self.scene.metadata.num_future_frames >= 8:
-            human = self.scene.future_trajectory(8).astype(np.float32)
-            named["human"] = human
-        context = scene_context_from_scene(self.scene, self.map_patch)
-        batch = np.concatenate([result.samples, np.stack(list(named.values()))], axis=0)
-        scores = score_trajectories(batch, context)
+        context = build_scoring_context(self.scene)
+        self.timings_ms["scoring_context"] = _ms(start)
+        return context
+
+    def metrics(self, result: PlanResult, with_samples: bool = True) -> PlanScores | None:
+        """NAVSIM v1.1 scores of the output, chosen, shadow and human trajectories (and of every sample), or None
+        without a map. Each row is scored beside PDM-Closed only, so the numbers do not depend on what else is
+        scored with it."""
+        context = self.scoring_context
+        if context is None:
+            return None
+        start = time.perf_counter()
+        scores = score_plan(context, plan_trajectories(result, self.scene),
+                            result.samples if with_samples else None)
         self.timings_ms["metrics"] = _ms(start)
-        offset = len(result.samples)
-        return PlanMetrics(scores, offset, {name: offset + i for i, name in enumerate(named)})
+        return scores
 
 
-@dataclass(frozen=True)
-class PlanMetrics:
-    """Metrics of one plan.
-
-    Attributes:
-        scores: `goalflow_core.metrics.pdm.TrajectoryMetrics` over the M samples, then the named trajectories.
-        num_samples: M; rows [0, M) are the samples.
-        named: "output" / "chosen" / "shadow" / "human" -> row index in `scores`.
-    """
-
-    scores: object
-    num_samples: int
-    named: dict[str, int]
+def plan_trajectories(result: PlanResult, scene: Scene) -> dict[str, np.ndarray]:
+    """The named trajectories every view scores: output, chosen, shadow (if any), human (with 4 s of future)."""
+    named: dict[str, np.ndarray] = {"output": result.output, "chosen": result.chosen}
+    if result.shadow is not None:
+        named["shadow"] = result.shadow
+    if scene.metadata.num_future_frames >= HUMAN_POSES:
+        named["human"] = scene.future_trajectory(HUMAN_POSES)
+    return named
 
 
-def metric_rows(scores: object, named: Mapping[str, int]) -> dict[str, dict[str, float]]:
+def metric_rows(scores: TrajectoryMetrics, named: Mapping[str, int]) -> dict[str, dict[str, float]]:
     """Trajectory name -> {nc, dac, ttc, ep, comfort, pdms} of the named rows of a TrajectoryMetrics."""
     return {name: {m: float(getattr(scores, m)[i]) for m in TRAJECTORY_METRIC_NAMES} for name, i in named.items()}
 
 
-def why_failed_line(scores: object, named: Mapping[str, int], used_shadow: bool) -> str:
+def why_failed_line(scores: TrajectoryMetrics, named: Mapping[str, int], used_shadow: bool) -> str:
     """The scene's "why did it fail" line: the output trajectory's first failing sub-metric and its time step
     (and the scorer's chosen trajectory's, when the shadow was output instead)."""
     which = "shadow" if used_shadow else "chosen"
@@ -260,26 +257,18 @@ def why_failed_line(scores: object, named: Mapping[str, int], used_shadow: bool)
     return line
 
 
-def _as_plan_metrics(metrics: PlanMetrics | Mapping[str, object] | None) -> PlanMetrics | None:
-    # The interactive session passes {"scores": ..., "named": ...} with only the named rows scored.
-    if metrics is None or isinstance(metrics, PlanMetrics):
-        return metrics
-    named = dict(metrics["named"])
-    return PlanMetrics(metrics["scores"], min(named.values(), default=0), named)
-
-
-def _metrics_markdown(metrics: PlanMetrics | Mapping[str, object] | None, failure: str | None = None,
+def _metrics_markdown(metrics: PlanScores | None, failure: str | None = None,
                       used_shadow: bool = False) -> list[str]:
-    metrics = _as_plan_metrics(metrics)
     if metrics is None:
-        why = failure or "no map, or the metrics module is absent"
+        why = failure or "the scene has no map"
         return [f"*Metrics: not available for this scene ({why}).*"]
     scores = metrics.scores
     lines = [f"| trajectory | NC | DAC | TTC | EP | C | PDMS {scores.version} |", "|---|---|---|---|---|---|---|"]
     for name, i in metrics.named.items():
         lines.append(f"| {name} | {scores.nc[i]:g} | {scores.dac[i]:g} | {scores.ttc[i]:g} | {scores.ep[i]:.3f} | "
                      f"{scores.comfort[i]:g} | {scores.pdms[i]:.3f} |")
-    lines += ["", f"**{why_failed_line(scores, metrics.named, used_shadow)}**", ""]
+    lines += ["", f"**{why_failed_line(scores, metrics.named, used_shadow)}**", "",
+              f"States: {scores.state_mode}; EP: {scores.ep_reference}; centerline: {scores.centerline}.", ""]
     if metrics.num_samples:
         outcomes, counts = np.unique(scores.outcome[: metrics.num_samples], return_counts=True)
         lines.append("Samples by outcome: " + ", ".join(f"{o} {c}" for o, c in zip(outcomes, counts, strict=True)))
@@ -287,7 +276,7 @@ def _metrics_markdown(metrics: PlanMetrics | Mapping[str, object] | None, failur
 
 
 def summary_markdown(
-    session: SceneSession, result: PlanResult, command_line: str, metrics: PlanMetrics | Mapping[str, object] | None,
+    session: SceneSession, result: PlanResult, command_line: str, metrics: PlanScores | None,
     metrics_failure: str | None = None,
 ) -> str:
     """The recording's summary: scene and log, command and speed, checkpoint and config, parameters, goal source,
@@ -364,7 +353,7 @@ def log_scene(
     if with_metrics:
         try:
             metrics = session.metrics(result)
-        except Exception as exc:  # metrics are an add-on: a failure is reported, the recording still gets written
+        except GoalflowError as exc:  # e.g. a map without lanes: reported, and the recording still gets written
             metrics_failure = f"metrics failed: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
     elif session.map_patch is not None:
         metrics_failure = "turned off (--no-metrics)"

@@ -56,10 +56,8 @@ from goalflow_core.metrics.states import (
     STATE_MODE_LQR,
     EgoStates,
     LQRParams,
-    _lqr_commands,
-    _propagate,
-    fit_velocity_curvature_profiles,
     sample_times,
+    simulate_lqr_reference,
 )
 
 CENTERLINE_PDM_CLOSED = "PDM-Closed's Dijkstra centerline over the corrected route's lanes (NAVSIM v1.1)"
@@ -317,30 +315,8 @@ def unroll_proposals(paths: Sequence[lg.DiscretePath], lateral_offsets: Sequence
 def simulate_reference(reference: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,
                        params: LQRParams | None = None) -> EgoStates:
     """LQR + kinematic bicycle tracking full 41-pose references (B, 41, 3) from the logged ego state at the
-    origin (PDMSimulator.simulate_proposals). Unlike `states.simulate_lqr_bicycle` the reference's row 0 is used
-    as given (PDM-Closed's starts at the ego's projection on its path, not at the ego)."""
-    params = params or LQRParams()
-    reference = np.asarray(reference, dtype=np.float64)
-    batch, steps, _ = reference.shape
-    velocity_profile, curvature_profile = fit_velocity_curvature_profiles(reference, params)
-    v = np.asarray(ego_velocity, dtype=np.float64)
-    a = np.asarray(ego_acceleration, dtype=np.float64)
-    state = {"x": np.zeros(batch), "y": np.zeros(batch), "heading": np.zeros(batch),
-             "vx": np.full(batch, v[0]), "vy": np.full(batch, v[1]), "ax": np.full(batch, a[0]),
-             "ay": np.full(batch, a[1]), "steering": np.zeros(batch)}
-    history = [state]
-    for index in range(steps - 1):
-        accel, steering_rate = _lqr_commands(state, reference, index, velocity_profile, curvature_profile, params)
-        state = _propagate(state, accel, steering_rate, params)
-        history.append(state)
-
-    def stack(*keys: str) -> np.ndarray:
-        return np.stack([np.stack([s[k] for k in keys], axis=-1) for s in history], axis=1)
-
-    return EgoStates(stack("x", "y", "heading"), stack("vx", "vy"), stack("ax", "ay"),
-                     np.stack([s["steering"] for s in history], axis=1),
-                     sample_times((steps - 1) * params.discretization_time, params.discretization_time),
-                     STATE_MODE_LQR)
+    origin (PDMSimulator.simulate_proposals); row 0 of each reference is used as given."""
+    return simulate_lqr_reference(reference, ego_velocity, ego_acceleration, params)
 
 
 # --------------------------------------------------------------------------------------------- the reference

@@ -292,17 +292,16 @@ def _propagate(state: dict[str, np.ndarray], accel_cmd: np.ndarray, steering_rat
     return out
 
 
-def simulate_lqr_bicycle(trajectories: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,
-                         params: LQRParams | None = None, interval_s: float = TRAJECTORY_INTERVAL_S,
-                         horizon_s: float = HORIZON_S) -> EgoStates:
-    """States ("lqr_bicycle") of NAVSIM's PDMSimulator tracking the interpolated trajectories from the logged state.
+def simulate_lqr_reference(reference: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,
+                          params: LQRParams | None = None) -> EgoStates:
+    """NAVSIM's PDMSimulator: the LQR tracker + kinematic bicycle following references (B, T, 3) at the tracker's
+    step, from the logged ego at the origin (velocity and acceleration from the log, steering 0).
 
-    The initial state is the logged ego at the origin: velocity and acceleration from the log, steering 0.
+    Every reference row is used as given, row 0 included (PDM-Closed's starts at the ego's projection on its path).
     Headings in the output are kept continuous (NAVSIM wraps them; every consumer here is wrap-invariant).
     """
     params = params or LQRParams()
-    dt = params.discretization_time
-    reference = interpolate_poses(trajectories, interval_s, horizon_s, dt)  # (B, T, 3)
+    reference = np.asarray(reference, dtype=np.float64)
     batch, steps, _ = reference.shape
     velocity_profile, curvature_profile = fit_velocity_curvature_profiles(reference, params)
     ego_velocity = np.asarray(ego_velocity, dtype=np.float64)
@@ -323,7 +322,18 @@ def simulate_lqr_bicycle(trajectories: np.ndarray, ego_velocity: np.ndarray, ego
     velocity = np.stack([np.stack([s["vx"], s["vy"]], axis=-1) for s in history], axis=1)
     acceleration = np.stack([np.stack([s["ax"], s["ay"]], axis=-1) for s in history], axis=1)
     steering = np.stack([s["steering"] for s in history], axis=1)
-    return EgoStates(poses, velocity, acceleration, steering, sample_times(horizon_s, dt), STATE_MODE_LQR)
+    dt = params.discretization_time
+    return EgoStates(poses, velocity, acceleration, steering, sample_times((steps - 1) * dt, dt), STATE_MODE_LQR)
+
+
+def simulate_lqr_bicycle(trajectories: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,
+                         params: LQRParams | None = None, interval_s: float = TRAJECTORY_INTERVAL_S,
+                         horizon_s: float = HORIZON_S) -> EgoStates:
+    """States ("lqr_bicycle") of a model trajectory as pdm_score makes them: the poses (M, N, 3) at `interval_s`
+    interpolated at the tracker's step with the current pose first, then `simulate_lqr_reference`."""
+    params = params or LQRParams()
+    reference = interpolate_poses(trajectories, interval_s, horizon_s, params.discretization_time)  # (B, T, 3)
+    return simulate_lqr_reference(reference, ego_velocity, ego_acceleration, params)
 
 
 def compute_states(trajectories: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,

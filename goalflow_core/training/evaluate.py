@@ -11,9 +11,9 @@ Rows (every number is the mean over scenes x 100, as the paper prints them):
 - Table 3: Euler steps T in {1, 5, 10, 20}, with the median wall time of one `plan` call per scene (CPU, this run).
 - Table 4: start-noise scale sigma in {0.05, 0.1, 0.2, 0.3}.
 - Goal accuracy: ||selected goal - human 4-s endpoint|| (xy, m), median and 90th percentile.
-Columns: NC, DAC, TTC, C (comfort), EP, PDMS. Each method's trajectory is scored on its own together with the
-human trajectory (EP is normalised by max(own, human) progress, as NAVSIM normalises against PDM-Closed), with the
-metrics module's MetricsConfig (default: v1.1 PDMS, interpolated states).
+Columns: NC, DAC, TTC, C (comfort), EP, PDMS. Every trajectory goes through `metrics.scoring.score_plan`, the one
+scoring path of the viewer too: NAVSIM v1.1's PDM score with LQR-simulated states and EP normalised by PDM-Closed's
+progress (computed once per scene), unless EvalSettings.metrics names a deviation.
 All sampling uses a fixed seed, so a re-run reproduces every figure except the times.
 """
 
@@ -26,15 +26,14 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from goalflow_core.data.openscene import NavsimDataset
-from goalflow_core.metrics import MetricsConfig, scene_context_from_scene, score_trajectories
+from goalflow_core.metrics.pdm import MetricsConfig
+from goalflow_core.metrics.scoring import ScoringContext, build_scoring_context, score_plan
 from goalflow_core.model.features import build_model_inputs
 from goalflow_core.model.planner import GoalFlowPlanner
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult
 from goalflow_core.training.baselines import EgoStatusMLP, constant_velocity_trajectory
-from goalflow_core.training.dataset import scene_map_patch
 
 METRIC_COLUMNS = ("NC", "DAC", "TTC", "C", "EP", "PDMS")
-METRICS_MAP_RADIUS_M = 80.0
 GOAL_POSE_INDEX = 7
 OUTPUT_POSES = 8
 
@@ -109,11 +108,11 @@ class EvalReport:
         return "\n".join(lines)
 
 
-def metric_values(trajectory: np.ndarray, context, human: np.ndarray, config: MetricsConfig) -> dict[str, float]:
-    """NC, DAC, TTC, C, EP, PDMS of one (8, 3) trajectory scored with the human one for EP normalisation."""
-    m = score_trajectories(np.asarray(trajectory, np.float64)[None], context, config, human_trajectory=human)
-    return {"NC": float(m.nc[0]), "DAC": float(m.dac[0]), "TTC": float(m.ttc[0]), "C": float(m.comfort[0]),
-            "EP": float(m.ep[0]), "PDMS": float(m.pdms[0])}
+def metric_values(trajectory: np.ndarray, context: ScoringContext) -> dict[str, float]:
+    """NC, DAC, TTC, C, EP, PDMS of one (8, 3) trajectory (score_plan: beside PDM-Closed, as NAVSIM scores it)."""
+    row = score_plan(context, {"trajectory": trajectory}).row("trajectory")
+    return {"NC": float(row["nc"]), "DAC": float(row["dac"]), "TTC": float(row["ttc"]), "C": float(row["comfort"]),
+            "EP": float(row["ep"]), "PDMS": float(row["pdms"])}
 
 
 def mean_of_samples(result: PlanResult) -> np.ndarray:
@@ -163,13 +162,13 @@ def _evaluate_scene(
     rows: dict[str, dict[str, MethodScores]], t3: dict[str, MethodScores], t4: dict[str, MethodScores],
 ) -> float:
     """Add one scene to every row; returns its goal error (m)."""
-    context = scene_context_from_scene(scene, scene_map_patch(scene, METRICS_MAP_RADIUS_M))
+    context = build_scoring_context(scene, settings.metrics)
     human = scene.future_trajectory(OUTPUT_POSES).astype(np.float32)
     inputs = build_model_inputs(scene, planner.config.features)
     encoding = planner.encode(inputs, token=scene.token, ground_truth_goal=human[GOAL_POSE_INDEX])
 
     def score(trajectory: np.ndarray) -> dict[str, float]:
-        return metric_values(trajectory, context, human, settings.metrics)
+        return metric_values(trajectory, context)
 
     def plan(**changes: object) -> PlanResult:
         return planner.plan(encoding, replace(base, **changes))

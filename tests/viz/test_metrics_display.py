@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from goalflow_core.metrics.pdm import scene_context_from_scene, score_trajectories
+from goalflow_core.metrics.pdm import MetricsConfig
+from goalflow_core.metrics.scoring import score_plan, scoring_context_from_patches
 from goalflow_core.model.types import GoalSource, PlanParams
 from goalflow_viz import paths, rerun_log, session
 from tests.viz import scene_fixture as sf
@@ -24,7 +25,12 @@ def _scene_session(tmp_path) -> session.SceneSession:
     scene = sf.make_scene(tmp_path / "scene")
     model = session.LoadedPlanner(TinyPlanner(), "tiny", "tiny", False, 0.0)
     scene_session = session.SceneSession(scene, model, "hand-built scene")
-    scene_session.__dict__["map_patch"] = sf.make_map_patch()  # the fixture scene has no GPKG; give its patch
+    patch = sf.make_map_patch()  # the fixture scene has no GPKG; give its patch, to draw and to score on
+    scene_session.__dict__["map_patch"] = patch
+    # Unsimulated states: the fixture's geometry (every sample leaves the road before it meets an agent) is laid
+    # out for the poses as planned; the LQR default rounds the turn into the oncoming agent at y = -3.5 first.
+    scene_session.__dict__["scoring_context"] = scoring_context_from_patches(
+        scene, patch, config=MetricsConfig(state_mode="interpolated"))
     return scene_session
 
 
@@ -43,9 +49,8 @@ def recorded(tmp_path_factory):
 
 
 def _alone(scene_session: session.SceneSession, trajectory: np.ndarray):
-    """The trajectory scored on its own (NC/DAC/steps do not depend on the candidate set)."""
-    context = scene_context_from_scene(scene_session.scene, scene_session.map_patch)
-    return score_trajectories(np.asarray(trajectory, np.float32)[None], context)
+    """The trajectory scored on its own (rows never depend on what else is scored)."""
+    return score_plan(scene_session.scoring_context, {"alone": trajectory}).scores
 
 
 def test_samples_are_coloured_by_outcome_in_separate_toggleable_groups(recorded):

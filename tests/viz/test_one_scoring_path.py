@@ -1,0 +1,50 @@
+"""Issue 12 point 4: one output trajectory gets identical numbers in the `.rrd` (read back with Rerun's reader), in
+the interactive page's status and in an eval row, because all three call `metrics.scoring.score_plan`."""
+
+from __future__ import annotations
+
+import pytest
+import rerun as rr
+
+from goalflow_core.metrics.scoring import build_scoring_context
+from goalflow_core.training.evaluate import metric_values
+from goalflow_viz import paths, session
+from goalflow_viz.data_source import open_dataset
+from goalflow_viz.interactive_scene import metrics_line, score_named_trajectories
+from tests.viz.scene_fixture import Recording
+
+EVAL_COLUMN = {"nc": "NC", "dac": "DAC", "ttc": "TTC", "ep": "EP", "comfort": "C", "pdms": "PDMS"}
+
+
+@pytest.fixture(scope="module")
+def planned(small_split, tmp_path_factory):
+    data_root, split, maps_root = small_split
+    dataset = open_dataset(data_root, split, maps_root, None)
+    scene_session = session.open_scene_session(dataset, dataset.tokens()[0], session.load_planner("demo"))
+    params = scene_session.default_params(samples=16, steps=2, seed=3)
+    rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="one-scoring-path", send_properties=False)
+    stream = rec.binary_stream()
+    result = session.log_scene(rec, scene_session, params, "goalflow-viz scene (test)")
+    recording = Recording(stream.read(flush=True) or b"", tmp_path_factory.mktemp("one_scoring_path"))
+    return scene_session, result, recording
+
+
+def test_recording_page_and_eval_agree_on_the_output(planned):
+    scene_session, result, recording = planned
+    assert scene_session.scoring_context.reference is not None  # scored beside PDM-Closed, not a fallback
+    page = metrics_line(score_named_trajectories(scene_session, result))
+    evaluated = metric_values(result.output, build_scoring_context(scene_session.scene))
+    recorded = {m: recording.last(paths.trajectory_metric("output", m), "Scalars:scalars")[0] for m in page}
+    assert set(page) == set(EVAL_COLUMN)
+    for metric, value in page.items():
+        assert recorded[metric] == value, metric
+        assert evaluated[EVAL_COLUMN[metric]] == value, metric
+
+
+def test_a_row_does_not_depend_on_what_else_is_scored(planned):
+    scene_session, result, _ = planned
+    with_samples = scene_session.metrics(result, with_samples=True)
+    named_only = scene_session.metrics(result, with_samples=False)
+    assert with_samples.num_samples == len(result.samples) and named_only.num_samples == 0
+    for name in named_only.named:
+        assert with_samples.row(name) == named_only.row(name), name
