@@ -20,10 +20,8 @@ def resolve_root_or_demo(data_root: Path | None) -> tuple[Path, bool]:
     root = resolve_data_root(data_root)
     if root is not None:
         return root, False
-    try:
-        from goalflow_core.world.demo import default_demo_root, ensure_default_demo_data, is_complete
-    except ImportError as exc:
-        raise DataRootError("no NAVSIM data root: pass --data-root or set OPENSCENE_DATA_ROOT") from exc
+    from goalflow_core.world.demo import default_demo_root, ensure_default_demo_data, is_complete
+
     if is_complete(default_demo_root()):
         return default_demo_root(), True
     return Path(ensure_default_demo_data(progress=_demo_progress_printer())), True
