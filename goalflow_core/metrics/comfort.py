@@ -17,6 +17,7 @@ Every filtered signal is rounded to 8 decimals before the strict bound test, as 
 
 from __future__ import annotations
 
+import functools
 from math import factorial
 
 import numpy as np
@@ -71,8 +72,10 @@ def _fit_weights_at(window_length: int, polyorder: int, deriv: int, delta: float
     return dvec @ fit / delta**deriv
 
 
+@functools.lru_cache(maxsize=32)
 def savgol_matrix(n: int, window_length: int, polyorder: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
-    """(n, n) matrix S with savgol_filter(x) = S @ x for signals of length n (scipy's mode="interp")."""
+    """(n, n) matrix S with savgol_filter(x) = S @ x for signals of length n (scipy's mode="interp"); cached and
+    read-only, as every scoring call asks for the same few."""
     window_length = int(window_length)
     if window_length > n:
         raise ValueError(f"window_length {window_length} exceeds the signal length {n}")
@@ -93,6 +96,7 @@ def savgol_matrix(n: int, window_length: int, polyorder: int, deriv: int = 0, de
     first = half - 1 if even else half
     for i in range(half, n - half):
         matrix[i, i - first: i - first + window_length] = interior
+    matrix.setflags(write=False)
     return matrix
 
 

@@ -348,18 +348,25 @@ def _close_pairs(ego_centers: np.ndarray, agent_centers: np.ndarray, agent_radii
     ego_centers (M, T, 2); agent_centers (T, K, 2) with NaN where a track is absent; mask (M, T) optional.
     """
     # 1 cm of slack keeps the float32 broad phase conservative; the exact float64 test follows.
-    reach = ((EGO_BOUNDING_RADIUS + agent_radii + 0.01) ** 2).astype(np.float32)  # (K,)
+    radius = (EGO_BOUNDING_RADIUS + agent_radii + 0.01).astype(np.float32)  # (K,)
     ego = ego_centers.astype(np.float32)
     agents = agent_centers.astype(np.float32)
-    dist2 = np.subtract(ego[:, :, None, 0], agents[None, :, :, 0])
-    dist2 *= dist2
-    dy = np.subtract(ego[:, :, None, 1], agents[None, :, :, 1])
-    dy *= dy
-    dist2 += dy
-    close = dist2 <= reach  # NaN compares False
-    if mask is not None:
-        close &= mask[:, :, None]
-    return np.nonzero(close)
+    if mask is not None and not mask.all():
+        ego = np.where(mask[..., None], ego, np.float32(np.nan))  # masked states reach nothing
+    # Coarse phase: only (time, track) pairs within reach of the box around all M ego centres at that time
+    # (a time whose states are all masked gets an empty box: +inf .. -inf).
+    finite = ~np.isnan(ego)
+    low = np.where(finite, ego, np.float32(np.inf)).min(axis=0, initial=np.float32(np.inf))  # (T, 2)
+    high = np.where(finite, ego, np.float32(-np.inf)).max(axis=0, initial=np.float32(-np.inf))
+    inside = ((agents >= low[:, None] - radius[None, :, None]) & (agents <= high[:, None] + radius[None, :, None]))
+    time, track = np.nonzero(inside.all(axis=-1))  # NaN (absent tracks, all-masked times) compares False
+    if len(time) == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, empty
+    delta = ego[:, time] - agents[time, track][None]  # (M, P, 2)
+    dist2 = np.einsum("mpc,mpc->mp", delta, delta)
+    sample, pair = np.nonzero(dist2 <= (radius * radius)[track][None])  # NaN compares False
+    return sample, time[pair], track[pair]
 
 
 def rectangles_intersect(center_a: np.ndarray, half_a: np.ndarray, yaw_a: np.ndarray, center_b: np.ndarray,

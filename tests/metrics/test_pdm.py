@@ -256,3 +256,22 @@ def test_map_without_lanes_scores_with_the_ego_axis_as_ep_reference() -> None:
     np.testing.assert_allclose(m.ep_raw_m, [40.0])
     # No lane polygons: every state counts as oncoming (as in NAVSIM), which only DDC reads.
     assert m.oncoming.all() and m.ddc.tolist() == [0.0] and m.pdms.tolist() == [1.0]
+
+
+def test_broad_phase_finds_exactly_the_brute_force_pairs() -> None:
+    from goalflow_core.metrics.pdm import EGO_BOUNDING_RADIUS, _close_pairs
+
+    rng = np.random.default_rng(5)
+    ego = rng.uniform(-30, 30, (20, 41, 2))
+    agents = rng.uniform(-60, 60, (41, 30, 2))
+    agents[rng.random((41, 30)) < 0.2] = np.nan  # absent tracks
+    radii = rng.uniform(0.3, 3.0, 30)
+    mask = rng.random((20, 41)) < 0.7
+    mask[:, 5] = False  # a time with every state masked
+    dist = np.linalg.norm(ego[:, :, None] - agents[None], axis=-1)
+    with np.errstate(invalid="ignore"):
+        expected = np.nonzero((dist <= EGO_BOUNDING_RADIUS + radii + 0.01) & mask[:, :, None])
+    got = _close_pairs(ego, agents, radii, mask)
+    assert len(expected[0]) > 50
+    for g, e in zip(got, expected, strict=True):
+        np.testing.assert_array_equal(g, e)
