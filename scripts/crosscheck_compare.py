@@ -12,7 +12,8 @@ How to run (after scripts/navsim_crosscheck.py, see its docstring):
 
 Variants (ours; NAVSIM's numbers are always those in the JSON):
 - shipped:     score_trajectories(..., MetricsConfig(state_mode="lqr_bicycle")) on scene_context_from_scene with
-               our route lanes and centerline, EP as score_trajectories gives it without a reference;
+               our route lanes and centerline, EP as score_trajectories gives it without a reference (each
+               trajectory normalised by its own progress: the convention before the PDM-Closed reference);
 - navsim_ep:   the same sub-metrics and raw progress, EP normalised by NAVSIM's PDM-Closed from the JSON:
                EP_i = p_i*m_i / max(p_pdm*m_pdm, p_i*m_i) if that max > 5 m else (1 if m_i > 0 else 0), m = NC*DAC;
 - navsim_line: our scorer on NAVSIM's centerline and route lane ids (from the JSON), EP as in navsim_ep. This one

@@ -28,11 +28,21 @@ NC, DAC, DDC, TTC, EP, C, PDMS, raw progress, multiplier and the 41 simulated po
 NAVSIM refuses gets an "error" (the exception and its traceback) instead, and the run goes on. <out>/summary.json
 lists the scenes, failures and the map probe (connector directions seen through the devkit).
 
-Loader notes this script works around (each is loader strictness or an old-data fault, reported in the output):
+Environment notes (beyond /work/shared/reference/navsim_crosscheck.md):
+- the venv also needs `pytest`: nuplan/database/utils/pointclouds/lidar.py imports it, and pdm_score imports that;
+- hydra-core 1.2.0 (the note's pin) does not import under Python 3.11, so the simulator and scorer are built from
+  default_scoring_parameters.yaml's values with omegaconf, without hydra.utils.instantiate;
+- `pip install` leaves NAVSIM's yaml configs out of site-packages; they are read from --navsim-source.
+
+Loader strictness this script works around (in this process only; reported in the output):
 - the devkit warms up all four nuPlan cities when it opens a maps root; here only the cities named in the version
-  JSON are warmed up (GPKGMapsDB._load_map_data is restricted in this process only);
-- pickles that reference `numpy._core` (numpy 2 writers) cannot be unpickled under NAVSIM's numpy 1.x; with
-  --numpy-core-shim (default: on when numpy < 2) `numpy._core.*` imports resolve to `numpy.core.*` in this process.
+  JSON are warmed up (GPKGMapsDB._load_map_data restricted);
+- navsim.common.dataclasses reads NUPLAN_MAPS_ROOT at import, so it is set from --maps-root first;
+- pickles that reference `numpy._core` (written under numpy 2 before the writer was fixed) cannot be unpickled
+  under NAVSIM's numpy 1.x; --numpy-core-shim on (default auto: on under numpy < 2) resolves `numpy._core.*`
+  imports to `numpy.core.*`. Pickles from the current writer load with --numpy-core-shim off.
+The metric cache is built in memory with the same calls as MetricCacheProcessor.compute_metric_cache; --via-file
+runs compute_metric_cache itself (an lzma file in a temp dir) and gives identical JSON.
 """
 
 from __future__ import annotations
