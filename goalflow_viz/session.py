@@ -238,7 +238,7 @@ def plan_trajectories(result: PlanResult, scene: Scene) -> dict[str, np.ndarray]
     if result.shadow is not None:
         named["shadow"] = result.shadow
     if scene.metadata.num_future_frames >= HUMAN_POSES:
-        named["human"] = scene.future_trajectory(HUMAN_POSES)
+        named["human"] = scene.future_trajectory(HUMAN_POSES).astype(np.float32)  # as NAVSIM's Trajectory holds it
     return named
 
 
