@@ -20,7 +20,7 @@ from goalflow_core.world.generate import GenerationConfig, generate_dataset
 
 ENV_DEMO_DATA = "GOALFLOW_VIZ_DATA"
 DEMO_SPLIT = "demo"
-DEMO_FORMAT_VERSION = 3  # bump when the generator's output changes (a new folder is generated)
+DEMO_FORMAT_VERSION = 4  # bump when the generator's output changes (a new folder is generated)
 COMPLETE_MARKER = "demo_complete.json"
 
 

@@ -21,6 +21,10 @@ from shapely.geometry import Polygon
 from goalflow_core.world import polyline as pl
 
 LANE_WIDTH = 3.5
+# Paved shoulder between the outermost lane and the curb, inside the roadblock (nuPlan lane groups reach the road
+# boundary). It is the room NAVSIM's LQR tracker needs: started with zero steering, it lags a logged drive through a
+# turn and then overshoots it by up to ~1 m, which a lane-centred car (0.6 m clear of a bare lane edge) cannot absorb.
+SHOULDER_WIDTH = 1.0
 SIDEWALK_WIDTH = 3.5
 CURB_HEIGHT = 0.18
 STOP_LINE_DISTANCE = 6.0  # from the junction boundary, beyond the crosswalk
@@ -234,7 +238,8 @@ class _Builder:
         """A straight or curved two-way road along `ref` (global, resampled): n_fwd lanes right of it, n_bwd left."""
         lay, w = self.layout, LANE_WIDTH
         ref = pl.resample(ref, 2.0)
-        road = _Road(ref, [], [], None, None, n_bwd * w, -n_fwd * w)
+        road = _Road(ref, [], [], None, None, n_bwd * w + (SHOULDER_WIDTH if n_bwd else 0.0),
+                     -n_fwd * w - (SHOULDER_WIDTH if n_fwd else 0.0))
         seg_id = self.new_id()
         lay.road_segments[seg_id] = pl.strip_polygon(ref, road.left_edge, road.right_edge)
         for direction, n in (("fwd", n_fwd), ("bwd", n_bwd)):
@@ -252,7 +257,9 @@ class _Builder:
                 lay.lanes[lane.id] = lane
             for a, b in zip(ids[:-1], ids[1:], strict=True):
                 lay.lanes[a].right_neighbor, lay.lanes[b].left_neighbor = b, a
-            ring = pl.strip_polygon(ref, 0.0, -n * w) if direction == "fwd" else pl.strip_polygon(ref, n * w, 0.0)
+            # The roadblock spans its lanes and the shoulder up to the curb.
+            ring = pl.strip_polygon(ref, 0.0, road.right_edge) if direction == "fwd" else \
+                pl.strip_polygon(ref, road.left_edge, 0.0)
             lay.roadblocks[rb_id] = Roadblock(rb_id, ids, ring)
             lay.flats.append(FlatPolygon(ring, COLOR_ASPHALT, 0))
             if direction == "fwd":
@@ -294,8 +301,8 @@ class _Builder:
             dashed(-i * LANE_WIDTH)
         for i in range(1, n_bwd):
             dashed(i * LANE_WIDTH)
-        solid(road.right_edge + 0.3, COLOR_WHITE)
-        solid(road.left_edge - 0.3, COLOR_WHITE)
+        solid(-n_fwd * LANE_WIDTH - 0.15, COLOR_WHITE)  # edge lines just outside the outer lanes
+        solid(n_bwd * LANE_WIDTH + 0.15, COLOR_WHITE)
         if crosswalk_at_start:
             lay = self.layout
             s0, s1 = CROSSWALK_RANGE
@@ -440,7 +447,7 @@ class _Builder:
         h0 = pl.vertex_headings(entry.centerline)[-1]
         h1 = pl.vertex_headings(exit_.centerline)[0]
         chord = float(np.linalg.norm(exit_.centerline[0] - entry.centerline[-1]))
-        centre = pl.hermite(entry.centerline[-1], h0, exit_.centerline[0], h1, n=max(int(chord / 1.5), 8),
+        centre = pl.hermite(entry.centerline[-1], h0, exit_.centerline[0], h1, n=max(int(chord / 0.5), 8),
                             tangent_scale=1.0 if turn == "straight" else 0.9)
         cid = self.new_id()
         limit = speed if turn == "straight" else min(speed, 8.0)
@@ -636,12 +643,12 @@ def build_layout(kind: str, name: str, origin: np.ndarray, heading: float, first
         b.add_road(ref, 2, 2, speed, railing=(bool(rng.random() < 0.5), bool(rng.random() < 0.5)))
     elif kind == "cross":
         skew = float(np.deg2rad(rng.uniform(-8.0, 8.0)))
-        arms = [(0.0, 3, 3, 12.5), (np.pi / 2 + skew, 2, 2, 15.0), (np.pi, 3, 3, 12.5),
-                (-np.pi / 2 + skew, 2, 2, 15.0)]
+        arms = [(0.0, 3, 3, 17.0), (np.pi / 2 + skew, 2, 2, 19.5), (np.pi, 3, 3, 17.0),
+                (-np.pi / 2 + skew, 2, 2, 19.5)]
         roads = b.add_junction(np.zeros(2), arms, 120.0, 11.2, signalised=True, crosswalks=True)
         b.add_carpark(roads[0], 38.0 + rng.uniform(0, 20), 40.0, 20.0)
     elif kind == "tee":
-        arms = [(0.0, 2, 2, 12.0), (np.pi / 2, 2, 2, 11.5), (np.pi, 2, 2, 12.0)]
+        arms = [(0.0, 2, 2, 16.5), (np.pi / 2, 2, 2, 16.0), (np.pi, 2, 2, 16.5)]
         roads = b.add_junction(np.zeros(2), arms, 120.0, 11.2, signalised=True, crosswalks=True)
         b.add_carpark(roads[2], 40.0 + rng.uniform(0, 20), 36.0, 20.0, right_side=False)
     else:  # merge

@@ -1,4 +1,10 @@
-"""Issue 7 done-when: the human (logged) trajectory of every default demo scene scores NC = DAC = 1.
+"""Issues 7 and 12 done-when: the human (logged) trajectory of every default demo scene scores NC = DAC = 1 under
+NAVSIM v1.1's scoring (LQR tracker + kinematic bicycle states, the one scoring path `build_scoring_context` /
+`score_plan`), as NAVSIM's own `pdm_score` scores the human agent.
+
+The LQR states are what makes this a test of the world: the tracker starts from the logged state with zero steering,
+lags a drive through a turn and then overshoots it (up to ~1.3 m at a junction corner). The interpolated states
+follow the logged poses exactly and passed even when 3 of these scenes left the road under NAVSIM.
 
 The split is the default demo set (`default_demo_config()`: same seed, logs and frames, so the same layouts,
 scenarios, routes, traffic and ego drives), written in the real format and read back through NavsimDataset with the
@@ -24,14 +30,16 @@ import pytest
 
 from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.data.types import CAMERA_NAMES
-from goalflow_core.metrics.pdm import scene_context_from_scene, score_trajectories
+from goalflow_core.metrics.pdm import MetricsConfig
+from goalflow_core.metrics.scoring import build_scoring_context, score_plan
 from goalflow_core.world import generate
 from goalflow_core.world.demo import default_demo_config
 from goalflow_core.world.generate import SCENARIO_CYCLE, GenerationConfig, generate_dataset, plan_dataset
 from goalflow_core.world.rig import LidarConfig, image_size_for_width
 
-MAP_RADIUS_M = 64.0
 HUMAN_POSES = 8  # 4 s at 2 Hz, what the metrics score
+# Named explicitly so the test does not depend on the package default: NAVSIM's tracker + bicycle model.
+NAVSIM_SCORING = MetricsConfig(state_mode="lqr_bicycle")
 
 
 def tiny_sensors(config: GenerationConfig) -> GenerationConfig:
@@ -71,12 +79,13 @@ def test_human_trajectory_of_every_demo_scene_has_no_collision_and_stays_on_the_
     failures, scored = [], 0
     for token in dataset.tokens():
         scene = dataset.load_scene(token)
-        frame = scene.current_frame
-        patch = scene.map.query(frame.ego.pose_global, MAP_RADIUS_M, frame.roadblock_ids)
-        human = scene.future_trajectory(HUMAN_POSES)
-        metrics = score_trajectories(human[None], scene_context_from_scene(scene, patch))
+        context = build_scoring_context(scene, NAVSIM_SCORING)
+        human = scene.future_trajectory(HUMAN_POSES).astype(np.float32)  # as NAVSIM's Trajectory holds it
+        plan = score_plan(context, {"human": human})
+        assert plan.scores.state_mode == "lqr_bicycle"
+        row = plan.row("human")
         scored += 1
-        if metrics.nc[0] != 1.0 or metrics.dac[0] != 1.0:
-            failures.append(f"{token} ({scenario_of[scene.metadata.log_name]}): {metrics.why_failed(0)}")
+        if row["nc"] != 1.0 or row["dac"] != 1.0:
+            failures.append(f"{token} ({scenario_of[scene.metadata.log_name]}): {plan.why_failed('human')}")
     assert scored == len(dataset.tokens()) > 0
     assert failures == [], "\n".join(failures)
