@@ -11,10 +11,12 @@ from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.data.scene_filter import SceneFilter
 from goalflow_core.data.types import DrivingCommand
 from goalflow_core.geometry import box_corners_2d, ego_corners, global_to_local, local_to_global, yaw_from_quaternion
+from goalflow_core.metrics.states import compute_states
 from goalflow_core.world import polyline as pl
-from goalflow_core.world.expert import driving_command, pdm_path_interpolate, plan_route
+from goalflow_core.world.expert import ExpertDriver, driving_command, pdm_path_interpolate, plan_route
 from goalflow_core.world.generate import GenerationConfig, plan_dataset, setup_scenario, simulate
-from goalflow_core.world.layouts import build_layout
+from goalflow_core.world.layouts import Layout, build_layout
+from goalflow_core.world.traffic import SignalPlan
 from tests.world.conftest import WorldSplit
 
 
@@ -128,3 +130,46 @@ def test_blocked_lane_and_nudge_scenarios_pass_the_obstacle_without_touching_it(
                                                                                        obstacle.pose)
         assert start[0] < 0 < end[0]  # behind it at the start, past it at the end
         assert snaps[-1].ego_speed > 3.0
+
+
+def _lqr_tracked_corners(layout: Layout, start_lane: int, turn: str | None, s0: float, speed0: float,
+                         seconds: float) -> np.ndarray:
+    """Footprint corners (K, 41, 4, 2), global, of NAVSIM's LQR + bicycle states tracking the expert's logged 4-s
+    future from each 2 Hz frame of a free drive (no traffic, no signals), started from the state the writer logs."""
+    driver = ExpertDriver(layout, plan_route(layout, start_lane, turn), s0, speed0)
+    states = []  # 10 Hz: pose, speed, accel, curvature
+    for step in range(int(round(seconds * 10)) + 1):
+        states.append((driver.pose().copy(), driver.state.speed, driver.state.accel, driver.curvature()))
+        driver.step([], SignalPlan([]), step * 0.1, 0.1)
+    out = []
+    for i in range(0, len(states) - 40, 5):
+        pose, speed, accel, kappa = states[i]
+        future = np.stack([global_to_local(states[i + 5 * j][0], pose) for j in range(1, 9)])
+        tracked = compute_states(future[None], np.array([speed, 0.0]), np.array([accel, speed ** 2 * kappa]),
+                                 "lqr_bicycle")
+        out.append(ego_corners(local_to_global(tracked.poses[0], pose)))
+    return np.stack(out)
+
+
+def test_turns_and_bends_stay_on_the_road_under_navsims_lqr_tracking() -> None:
+    """From every frame of a drive through each junction right turn (the tightest corner) and along the curb lane of
+    both bends, the logged future as NAVSIM's tracker drives it (zero initial steering: it lags the turn, then
+    overshoots by up to ~1.3 m) keeps the whole footprint inside the drivable area. Before the 1 m shoulders and the
+    ~11 m right-turn radius, the right turns left it by up to 1.6 m and the bends by 0.3 m."""
+    drives = []
+    for kind in ("tee", "cross"):
+        layout = build_layout(kind, kind, np.array([664_000.0, 3_996_000.0]), 0.7, 100, 2)
+        for lane in layout.lanes.values():
+            if lane.is_connector and lane.turn == "right":
+                entry = layout.lanes[lane.entry_lane_id]
+                drives.append((f"{kind} right turn {lane.id}", layout, entry.id, "right", entry.length - 30.0, 8.0))
+    for side in ("left", "right"):
+        layout = build_layout("curve", "curve", np.array([664_000.0, 3_996_000.0]), 0.7, 100, 2, side)
+        curb_lanes = [lane for lane in layout.entry_lanes() if lane.right_neighbor is None and lane.length > 300]
+        drives.extend((f"{side} bend lane {lane.id}", layout, lane.id, None, 100.0, 11.0) for lane in curb_lanes)
+    assert len(drives) == 2 + 4 + 2 * 2  # right turns of the tee and the cross; both directions of both bends
+    for name, layout, start, turn, s0, speed0 in drives:
+        corners = _lqr_tracked_corners(layout, start, turn, s0, speed0, 14.0)
+        inside = shapely.contains_xy(layout.drivable_area, corners[..., 0], corners[..., 1])
+        frame, step, _ = np.argwhere(~inside)[0] if not inside.all() else (None, None, None)
+        assert inside.all(), f"{name}: a corner leaves the road from frame {frame}, at {step / 10 if step else 0} s"
