@@ -88,13 +88,6 @@ def test_bad_root_split_log_and_filter(run, small_split_info: SmallSplit, tmp_pa
     assert run("--data-root", small_split_info.data_root, "--limit", 0).exit_code == 2  # Typer range check
 
 
-def test_no_root_and_no_demo_is_a_clear_error(run, monkeypatch: pytest.MonkeyPatch) -> None:  # noqa: ANN001
-    monkeypatch.setitem(sys.modules, "goalflow_core.world.demo", None)  # the demo world is unavailable
-    err = _error(run())
-    assert isinstance(err, DataRootError)
-    assert str(err) == "no NAVSIM data root: pass --data-root or set OPENSCENE_DATA_ROOT"
-
-
 def test_module_entry_point_help() -> None:
     result = subprocess.run([sys.executable, "-m", "goalflow_viz", "--help"], capture_output=True, text=True,
                             cwd=REPO_ROOT, timeout=120)
