@@ -16,7 +16,8 @@ its own generator ([seed, 17]); nothing the drive or the annotations depend on r
 rendered pixels. Checked once against the full-resolution default generation (640 px, 32 x 720 LiDAR, real
 rendering, ~/.local/share/goalflow-viz/demo-v3) with real rendering at 64 px: identical tokens, identical global ego
 poses of every frame (max difference 0.0) and identical current-frame agent boxes in all 20 scenes, all 20 with
-NC = DAC = 1.
+NC = DAC = 1 (interpolated states). Checked again for demo-v4 (shoulders, wider junctions) against real rendering
+at 64 px: identical tokens, ego poses (max difference 0.0) and boxes of every frame of all 10 logs.
 
 A failure names the token, the log's layout/scenario and `why_failed` (the first failing sub-metric and its step).
 """

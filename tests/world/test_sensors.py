@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from goalflow_core.world import polyline as pl
-from goalflow_core.world.layouts import CURB_HEIGHT, LANE_WIDTH, Layout, build_layout
+from goalflow_core.world.layouts import CURB_HEIGHT, LANE_WIDTH, SHOULDER_WIDTH, Layout, build_layout
 from goalflow_core.world.lidar import cast_lidar, clip_rays_2d
 from goalflow_core.world.render import camera_from_ego, clip_near, project_points, render_camera
 from goalflow_core.world.rig import LidarConfig, camera_rig, image_size_for_width
@@ -82,8 +82,8 @@ def test_lidar_points_lie_on_the_car_surfaces_and_on_the_curb(straight: Layout) 
     # Nothing is seen through the car: its ground shadow (beyond its front face, below its roof line) is empty.
     shadow = (xyz[:, 0] > 12.0 + 2.3 + 0.2) & (np.abs(xyz[:, 1]) < 0.5) & (xyz[:, 0] < 30) & (xyz[:, 2] < 0.5)
     assert shadow.sum() == 0
-    # The right curb: ego in the rightmost of 3 lanes -> curb half a lane to the right.
-    curb_y = -0.5 * LANE_WIDTH
+    # The right curb: ego in the rightmost of 3 lanes -> curb half a lane and the shoulder to the right.
+    curb_y = -0.5 * LANE_WIDTH - SHOULDER_WIDTH
     near = np.abs(xyz[:, 0] - 10.0) < 25.0
     face = near & (np.abs(xyz[:, 1] - curb_y) < 0.12) & (xyz[:, 2] > 0.03) & (xyz[:, 2] < CURB_HEIGHT + 0.05)
     assert face.sum() >= 5
@@ -91,7 +91,7 @@ def test_lidar_points_lie_on_the_car_surfaces_and_on_the_curb(straight: Layout) 
     assert top.sum() >= 20
     # The road edge stands out above 0.2 m (railing or bollards 0.35-0.4 m behind the curb), on both sides.
     right_edge = near & (np.abs(xyz[:, 1] - (curb_y - 0.4)) < 0.3) & (xyz[:, 2] > 0.2)
-    left_curb_y = 2.5 * LANE_WIDTH + 2 * LANE_WIDTH  # 2 oncoming lanes left of the 3 forward ones
+    left_curb_y = 2.5 * LANE_WIDTH + 2 * LANE_WIDTH + SHOULDER_WIDTH  # 2 oncoming lanes left of the 3 forward ones
     left_edge = near & (np.abs(xyz[:, 1] - (left_curb_y + 0.4)) < 0.3) & (xyz[:, 2] > 0.2)
     assert right_edge.sum() >= 10 and left_edge.sum() >= 10
     assert not np.any((xyz[:, 2] > 0.2) & (np.abs(xyz[:, 1]) < 1.4) & (xyz[:, 0] > 0) & (xyz[:, 0] < 9.5))  # free lane
@@ -125,7 +125,7 @@ def test_written_boxes_project_onto_their_colour_in_the_written_jpeg(world_split
     dataset = NavsimDataset(world_split.root, "demo", scene_filter=SceneFilter(1, 0, frame_interval=1),
                             use_index_cache=False)
     checked = 0
-    for token in dataset.tokens()[::3]:
+    for token in dataset.tokens():
         frame = dataset.load_scene(token, with_map=False).current_frame
         cam = frame.cameras["CAM_F0"]
         image = cam.load_image().astype(float)
