@@ -77,12 +77,13 @@ def _literal_lqr(enabled: bool) -> Iterator[None]:
     if not enabled:
         yield
         return
-    saved = states._lqr_commands, states.fit_velocity_curvature_profiles
+    saved = states._lqr_commands, states.fit_velocity_curvature_profiles, states._curvature_sums
     states._lqr_commands, states.fit_velocity_curvature_profiles = matrix_lqr_commands, design_matrix_profiles
+    states._curvature_sums = lambda profile, horizon: profile  # the matrix form reads the profile itself
     try:
         yield
     finally:
-        states._lqr_commands, states.fit_velocity_curvature_profiles = saved
+        states._lqr_commands, states.fit_velocity_curvature_profiles, states._curvature_sums = saved
 
 
 def main() -> None:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -208,11 +209,44 @@ def fit_velocity_curvature_profiles(poses: np.ndarray, params: LQRParams) -> tup
     return velocity, curvature
 
 
+class _CurvatureSums(NamedTuple):
+    """Sums over the tracker's horizon window (k = 0 .. H-1) of the curvature profile, per start index: (B, S) each.
+
+    kappa_k = profile[min(index + k, end)] (the window repeats the last value past the end); C_k = sum_{j<k} kappa_j,
+    D_k = sum_{j<k} j kappa_j. Fields: k0 = sum kappa, k1 = sum k kappa, c = sum C, d = sum D, kc = sum k C,
+    kd = sum k D.
+    """
+
+    k0: np.ndarray
+    k1: np.ndarray
+    c: np.ndarray
+    d: np.ndarray
+    kc: np.ndarray
+    kd: np.ndarray
+
+
+def _curvature_sums(curvature_profile: np.ndarray, horizon: int) -> _CurvatureSums:
+    num_profile = curvature_profile.shape[1]
+    k = np.arange(horizon)
+    window = np.minimum(np.arange(num_profile)[:, None] + k[None, :], num_profile - 1)  # (S, H)
+    kappa = curvature_profile[:, window]  # (B, S, H)
+
+    def before(values: np.ndarray) -> np.ndarray:  # sum over j < k, per k
+        out = np.zeros_like(values)
+        np.cumsum(values[..., :-1], axis=-1, out=out[..., 1:])
+        return out
+
+    c = before(kappa)
+    d = before(kappa * k)
+    return _CurvatureSums(kappa.sum(-1), (kappa * k).sum(-1), c.sum(-1), d.sum(-1), (c * k).sum(-1),
+                          (d * k).sum(-1))
+
+
 def _lqr_commands(state: dict[str, np.ndarray], reference: np.ndarray, index: int, velocity_profile: np.ndarray,
-                  curvature_profile: np.ndarray, params: LQRParams) -> tuple[np.ndarray, np.ndarray]:
+                  curvature: _CurvatureSums, params: LQRParams) -> tuple[np.ndarray, np.ndarray]:
     """Acceleration and steering-rate commands (B,), (B,) of BatchLQRTracker.track_trajectory at `index`."""
-    dt, horizon = params.discretization_time, params.tracking_horizon
-    batch, num_profile = velocity_profile.shape
+    dt, horizon, wheel_base = params.discretization_time, params.tracking_horizon, params.wheel_base
+    num_profile = velocity_profile.shape[1]
     ref_pose = reference[:, index]
     dx = state["x"] - ref_pose[:, 0]
     dy = state["y"] - ref_pose[:, 1]
@@ -220,45 +254,42 @@ def _lqr_commands(state: dict[str, np.ndarray], reference: np.ndarray, index: in
     heading_error = wrap_angle(state["heading"] - ref_pose[:, 2])
     v0 = state["vx"]
 
-    reference_idx = min(index + horizon, num_profile - 1)
-    v_ref = velocity_profile[:, reference_idx]
-    curvatures = np.empty((batch, horizon))
-    length = reference_idx - index
-    curvatures[:, :length] = curvature_profile[:, index:reference_idx]
-    if length < horizon:
-        curvatures[:, length:] = curvature_profile[:, reference_idx, None]
-
+    v_ref = velocity_profile[:, min(index + horizon, num_profile - 1)]
     stop = (v_ref <= params.stopping_velocity) & (v0 <= params.stopping_velocity)
-    accel = np.where(stop, -params.stopping_proportional_gain * (v0 - v_ref), 0.0)
     b_lon = horizon * dt
     lqr_accel = -(b_lon * params.q_longitudinal * (v0 - v_ref)) / (b_lon * params.q_longitudinal * b_lon
                                                                       + params.r_longitudinal)
-    accel = np.where(stop, accel, lqr_accel)
+    accel = np.where(stop, -params.stopping_proportional_gain * (v0 - v_ref), lqr_accel)
 
-    # Lateral: roll the linear time-varying error dynamics over the horizon at the commanded velocity. Each step
-    # matrix is [[1, v dt, 0], [0, 1, v dt / L], [0, 0, 1]] and the input is (0, 0, dt), so the rolled-out A, B and
-    # affine term have closed forms in prefix sums over the horizon (only the heading row of the affine term is fed;
-    # the steering row of A stays (0, 0, 1)): the same recurrences as BatchLQRTracker's matrix products.
-    steps = np.arange(horizon, dtype=np.float64)
-    velocities = v0[:, None] + accel[:, None] * dt * steps  # (B, horizon)
-    p = velocities * dt
-    q = p / params.wheel_base
-    affine = -velocities * curvatures * dt
-
-    def before(values: np.ndarray) -> np.ndarray:  # sum over j < k, per k
-        out = np.zeros_like(values)
-        np.cumsum(values[:, :-1], axis=1, out=out[:, 1:])
-        return out
+    # Lateral: roll the linear time-varying error dynamics over the horizon at the commanded velocity
+    # v_k = v0 + accel dt k. Each step matrix is [[1, v_k dt, 0], [0, 1, v_k dt / L], [0, 0, 1]], the input
+    # (0, 0, dt) and the affine term (0, -v_k kappa_k dt, 0), so the rolled-out A, B and affine term are
+    # polynomials in (v0, accel) whose coefficients are sums over k (constants here, curvature sums per index):
+    # the same recurrences as BatchLQRTracker's matrix products, without a horizon loop.
+    s1 = horizon * (horizon - 1) / 2  # sum k
+    s2 = (horizon - 1) * horizon * (2 * horizon - 1) / 6  # sum k^2
+    k = np.arange(horizon, dtype=np.float64)
+    t_k = k * (k - 1) / 2  # sum_{j<k} j
+    q_k = (k - 1) * k * (2 * k - 1) / 6  # sum_{j<k} j^2
+    sum_t, sum_kt, sum_q, sum_kq = t_k.sum(), (k * t_k).sum(), q_k.sum(), (k * q_k).sum()
+    a_dt = accel * dt
+    v0_sq, v0_a, a_sq = v0 * v0, v0 * a_dt, a_dt * a_dt
+    travel = dt * (horizon * v0 + a_dt * s1)  # A[0, 1] = sum p_k
+    lateral_from_steering = dt**2 / wheel_base * (v0_sq * s1 + v0_a * (sum_t + s2) + a_sq * sum_kt)  # A[0, 2]
+    heading_from_steering = travel / wheel_base  # A[1, 2]
+    kappa0, kappa1 = curvature.k0[:, index], curvature.k1[:, index]
+    affine_heading = -dt * (v0 * kappa0 + a_dt * kappa1)
+    affine_lateral = -dt**2 * (v0_sq * curvature.c[:, index] + v0_a * (curvature.d[:, index] + curvature.kc[:, index])
+                               + a_sq * curvature.kd[:, index])
+    b_lateral = dt**3 / wheel_base * (v0_sq * sum_t + v0_a * (sum_q + sum_kt) + a_sq * sum_kq)
+    b_heading = dt**2 / wheel_base * (v0 * s1 + a_dt * s2)
+    b_steering = horizon * dt
 
     steering = state["steering"]
-    b_lateral = (p * before(q * steps * dt)).sum(1)
-    b_heading = (q * steps * dt).sum(1)
-    b_steering = horizon * dt
-    error_lateral = lateral_error + p.sum(1) * heading_error + (p * before(q)).sum(1) * steering \
-        + (p * before(affine)).sum(1)
+    error_lateral = lateral_error + travel * heading_error + lateral_from_steering * steering + affine_lateral
     # The tracker normalises the heading and steering error angles; the steering angle is clipped to +-pi/3, so
     # only the heading term can need it.
-    error_heading = wrap_angle(heading_error + q.sum(1) * steering + affine.sum(1))
+    error_heading = wrap_angle(heading_error + heading_from_steering * steering + affine_heading)
     q_lat, q_head, q_steer = params.q_lateral
     weighted_error = q_lat * b_lateral * error_lateral + q_head * b_heading * error_heading \
         + q_steer * b_steering * steering
@@ -304,6 +335,7 @@ def simulate_lqr_reference(reference: np.ndarray, ego_velocity: np.ndarray, ego_
     reference = np.asarray(reference, dtype=np.float64)
     batch, steps, _ = reference.shape
     velocity_profile, curvature_profile = fit_velocity_curvature_profiles(reference, params)
+    curvature = _curvature_sums(curvature_profile, params.tracking_horizon)
     ego_velocity = np.asarray(ego_velocity, dtype=np.float64)
     ego_acceleration = np.asarray(ego_acceleration, dtype=np.float64)
     state = {
@@ -314,8 +346,7 @@ def simulate_lqr_reference(reference: np.ndarray, ego_velocity: np.ndarray, ego_
     }
     history = [state]
     for index in range(steps - 1):
-        accel_cmd, steering_rate_cmd = _lqr_commands(state, reference, index, velocity_profile, curvature_profile,
-                                                      params)
+        accel_cmd, steering_rate_cmd = _lqr_commands(state, reference, index, velocity_profile, curvature, params)
         state = _propagate(state, accel_cmd, steering_rate_cmd, params)
         history.append(state)
     poses = np.stack([np.stack([s["x"], s["y"], s["heading"]], axis=-1) for s in history], axis=1)

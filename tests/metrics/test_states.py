@@ -134,6 +134,7 @@ def test_closed_form_lateral_rollout_equals_the_matrix_products(monkeypatch) -> 
                       heading], axis=-1)
     fast = states.simulate_lqr_bicycle(poses, np.array([6.0, 0.3]), np.array([0.5, 0.1]))
     monkeypatch.setattr(states, "_lqr_commands", matrix_lqr_commands)
+    monkeypatch.setattr(states, "_curvature_sums", lambda profile, horizon: profile)  # the literal takes the profile
     literal = states.simulate_lqr_bicycle(poses, np.array([6.0, 0.3]), np.array([0.5, 0.1]))
     assert np.abs(literal.poses[:, -1, :2] - literal.poses[:, 0, :2]).max() > 10  # the plans do go somewhere
     np.testing.assert_allclose(fast.poses, literal.poses, rtol=0, atol=1e-9)
