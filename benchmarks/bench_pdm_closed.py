@@ -1,4 +1,4 @@
-"""PDM-Closed once per scene (metrics.pdm_closed): median wall time over the default demo split and a synthetic scene.
+"""NAVSIM's metric cache per scene: PDM-Closed (metrics.pdm_closed), the whole scoring context and one score_plan.
 
 Usage: .venv/bin/python benchmarks/bench_pdm_closed.py [--runs 5] [--radius 200] [--no-demo]
 
@@ -8,8 +8,10 @@ Usage: .venv/bin/python benchmarks/bench_pdm_closed.py [--runs 5] [--radius 200]
   the same split is generated into a temp folder with tiny sensors and no rendering, as tests/metrics/
   test_demo_human.py does (the scenes, maps and annotations are identical; about a minute on 2 cores).
 The map patch (radius --radius around the ego, the route of the log) is queried once per scene outside the
-timing; the time is `pdm_closed_reference_from_scene` alone: route correction, Dijkstra, 15 IDM proposals, LQR
-simulation and scoring. Prints the median, min and max per scene, wall and process CPU time.
+timing; the PDM-Closed time is `pdm_closed_reference_from_scene` alone: route correction, Dijkstra, 15 IDM
+proposals, LQR simulation and scoring. On the demo split it also times `build_scoring_context` (the two map queries,
+PDM-Closed and scoring its trajectory: what a scene pays once) and `score_plan` of 128 samples + 4 named
+trajectories (what a recording pays per plan). Prints the median, min and max per scene, wall and process CPU time.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from goalflow_core.metrics.pdm_closed import pdm_closed_reference_from_scene  # noqa: E402
+from goalflow_core.metrics.scoring import build_scoring_context, score_plan  # noqa: E402
 from tests.metrics.scenario import Agent, load_patch, make_scene, write_map  # noqa: E402
 
 
@@ -88,15 +91,33 @@ def _demo_dataset(workdir: Path):
             "default demo split generated with tiny sensors (no rendering)")
 
 
-def demo(runs: int, radius: float, workdir: Path) -> tuple[list[tuple[float, float]], str, int]:
+def _plan_like(scene, rng: np.random.Generator) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """128 samples scattered around the human trajectory and the 4 named rows a recording scores."""
+    human = scene.future_trajectory(8).astype(np.float32)
+    drift = rng.normal(0.0, 0.3, (128, 8, 3)).cumsum(axis=1) * np.array([1.0, 1.0, 0.02])
+    samples = (human[None] + drift).astype(np.float32)
+    return {"output": samples[0], "chosen": samples[1], "shadow": samples[2], "human": human}, samples
+
+
+def demo(runs: int, radius: float, workdir: Path) -> tuple[dict[str, list[tuple[float, float]]], str, int]:
+    """Per scene: PDM-Closed alone, the whole scoring context (map queries + PDM-Closed + scoring the reference),
+    and `score_plan` of 128 samples + 4 named trajectories."""
     dataset, source = _demo_dataset(workdir)
-    times, failures = [], 0
+    times: dict[str, list[tuple[float, float]]] = {"pdm_closed": [], "scoring_context": [], "score_plan": []}
+    failures = 0
+    rng = np.random.default_rng(0)
     for token in dataset.tokens():
         scene = dataset.load_scene(token)
         frame = scene.current_frame
         patch = scene.map.query(frame.ego.pose_global, radius, frame.roadblock_ids)
         try:
-            times.append(_time(lambda scene=scene, patch=patch: pdm_closed_reference_from_scene(scene, patch), runs))
+            times["pdm_closed"].append(
+                _time(lambda scene=scene, patch=patch: pdm_closed_reference_from_scene(scene, patch), runs))
+            times["scoring_context"].append(_time(lambda scene=scene: build_scoring_context(scene), runs))
+            context = build_scoring_context(scene)
+            named, samples = _plan_like(scene, rng)
+            times["score_plan"].append(
+                _time(lambda c=context, n=named, s=samples: score_plan(c, n, s), runs))
         except Exception as err:  # noqa: BLE001 - report and go on: the benchmark measures the scenes that run
             failures += 1
             print(f"  {token}: {type(err).__name__}: {err}")
@@ -115,11 +136,14 @@ def main() -> None:
         print(f"synthetic scene (50 agents): median {wall * 1e3:.1f} ms wall, {cpu * 1e3:.1f} ms CPU")
         if not args.no_demo:
             times, source, failures = demo(args.runs, args.radius, work)
-            if times:
-                ms = np.array(times) * 1e3  # (scenes, 2) wall, CPU
-                print(f"demo split ({source}): {len(times)} scenes, {failures} failed; per scene: median "
-                      f"{np.median(ms[:, 0]):.1f} ms wall (min {ms[:, 0].min():.1f}, max {ms[:, 0].max():.1f}), "
-                      f"median {np.median(ms[:, 1]):.1f} ms CPU (max {ms[:, 1].max():.1f})")
+            print(f"demo split ({source}): {len(times['pdm_closed'])} scenes, {failures} failed; per scene:")
+            labels = {"pdm_closed": "PDM-Closed", "scoring_context": "build_scoring_context",
+                      "score_plan": "score_plan 128 + 4"}
+            for name, per_scene in times.items():
+                if per_scene:
+                    ms = np.array(per_scene) * 1e3  # (scenes, 2) wall, CPU
+                    print(f"  {labels[name]:22s} median {np.median(ms[:, 0]):6.1f} ms wall (min "
+                          f"{ms[:, 0].min():.1f}, max {ms[:, 0].max():.1f}), median {np.median(ms[:, 1]):.1f} ms CPU")
 
 
 if __name__ == "__main__":
