@@ -433,5 +433,5 @@ class StatusPanel:
             self.metrics.content = "metrics: - (needs a map)"
             return
         lines = [f"{name}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()) for name, row in metrics.items()]
-        self.metrics.content = "metrics (PDM): " + "; ".join(lines)
+        self.metrics.content = "metrics (NAVSIM v1.1 PDM score, LQR states, EP vs PDM-Closed): " + "; ".join(lines)
 
