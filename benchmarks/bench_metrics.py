@@ -30,7 +30,7 @@ from goalflow_core.metrics import (  # noqa: E402
     score_trajectories,
     states,  # noqa: E402
 )
-from tests.metrics.literal_lqr import design_matrix_profiles, matrix_lqr_commands  # noqa: E402
+from tests.metrics.literal_lqr import matrix_simulation  # noqa: E402
 from tests.metrics.scenario import Agent, load_patch, make_scene, write_map  # noqa: E402
 
 
@@ -73,17 +73,16 @@ def _median_ms(fn, runs: int) -> tuple[float, float]:
 
 @contextlib.contextmanager
 def _literal_lqr(enabled: bool) -> Iterator[None]:
-    """Swap in NAVSIM's matrix form of the LQR command step and profile fit (the baseline) while enabled."""
+    """Swap in the step-by-step matrix form of NAVSIM's PDMSimulator (the baseline) while enabled."""
     if not enabled:
         yield
         return
-    saved = states._lqr_commands, states.fit_velocity_curvature_profiles, states._curvature_sums
-    states._lqr_commands, states.fit_velocity_curvature_profiles = matrix_lqr_commands, design_matrix_profiles
-    states._curvature_sums = lambda profile, horizon: profile  # the matrix form reads the profile itself
+    saved = states.simulate_lqr_reference
+    states.simulate_lqr_reference = matrix_simulation
     try:
         yield
     finally:
-        states._lqr_commands, states.fit_velocity_curvature_profiles, states._curvature_sums = saved
+        states.simulate_lqr_reference = saved
 
 
 def main() -> None:

@@ -242,87 +242,6 @@ def _curvature_sums(curvature_profile: np.ndarray, horizon: int) -> _CurvatureSu
                           (d * k).sum(-1))
 
 
-def _lqr_commands(state: dict[str, np.ndarray], reference: np.ndarray, index: int, velocity_profile: np.ndarray,
-                  curvature: _CurvatureSums, params: LQRParams) -> tuple[np.ndarray, np.ndarray]:
-    """Acceleration and steering-rate commands (B,), (B,) of BatchLQRTracker.track_trajectory at `index`."""
-    dt, horizon, wheel_base = params.discretization_time, params.tracking_horizon, params.wheel_base
-    num_profile = velocity_profile.shape[1]
-    ref_pose = reference[:, index]
-    dx = state["x"] - ref_pose[:, 0]
-    dy = state["y"] - ref_pose[:, 1]
-    lateral_error = -dx * np.sin(ref_pose[:, 2]) + dy * np.cos(ref_pose[:, 2])
-    heading_error = wrap_angle(state["heading"] - ref_pose[:, 2])
-    v0 = state["vx"]
-
-    v_ref = velocity_profile[:, min(index + horizon, num_profile - 1)]
-    stop = (v_ref <= params.stopping_velocity) & (v0 <= params.stopping_velocity)
-    b_lon = horizon * dt
-    lqr_accel = -(b_lon * params.q_longitudinal * (v0 - v_ref)) / (b_lon * params.q_longitudinal * b_lon
-                                                                      + params.r_longitudinal)
-    accel = np.where(stop, -params.stopping_proportional_gain * (v0 - v_ref), lqr_accel)
-
-    # Lateral: roll the linear time-varying error dynamics over the horizon at the commanded velocity
-    # v_k = v0 + accel dt k. Each step matrix is [[1, v_k dt, 0], [0, 1, v_k dt / L], [0, 0, 1]], the input
-    # (0, 0, dt) and the affine term (0, -v_k kappa_k dt, 0), so the rolled-out A, B and affine term are
-    # polynomials in (v0, accel) whose coefficients are sums over k (constants here, curvature sums per index):
-    # the same recurrences as BatchLQRTracker's matrix products, without a horizon loop.
-    s1 = horizon * (horizon - 1) / 2  # sum k
-    s2 = (horizon - 1) * horizon * (2 * horizon - 1) / 6  # sum k^2
-    k = np.arange(horizon, dtype=np.float64)
-    t_k = k * (k - 1) / 2  # sum_{j<k} j
-    q_k = (k - 1) * k * (2 * k - 1) / 6  # sum_{j<k} j^2
-    sum_t, sum_kt, sum_q, sum_kq = t_k.sum(), (k * t_k).sum(), q_k.sum(), (k * q_k).sum()
-    a_dt = accel * dt
-    v0_sq, v0_a, a_sq = v0 * v0, v0 * a_dt, a_dt * a_dt
-    travel = dt * (horizon * v0 + a_dt * s1)  # A[0, 1] = sum p_k
-    lateral_from_steering = dt**2 / wheel_base * (v0_sq * s1 + v0_a * (sum_t + s2) + a_sq * sum_kt)  # A[0, 2]
-    heading_from_steering = travel / wheel_base  # A[1, 2]
-    kappa0, kappa1 = curvature.k0[:, index], curvature.k1[:, index]
-    affine_heading = -dt * (v0 * kappa0 + a_dt * kappa1)
-    affine_lateral = -dt**2 * (v0_sq * curvature.c[:, index] + v0_a * (curvature.d[:, index] + curvature.kc[:, index])
-                               + a_sq * curvature.kd[:, index])
-    b_lateral = dt**3 / wheel_base * (v0_sq * sum_t + v0_a * (sum_q + sum_kt) + a_sq * sum_kq)
-    b_heading = dt**2 / wheel_base * (v0 * s1 + a_dt * s2)
-    b_steering = horizon * dt
-
-    steering = state["steering"]
-    error_lateral = lateral_error + travel * heading_error + lateral_from_steering * steering + affine_lateral
-    # The tracker normalises the heading and steering error angles; the steering angle is clipped to +-pi/3, so
-    # only the heading term can need it.
-    error_heading = wrap_angle(heading_error + heading_from_steering * steering + affine_heading)
-    q_lat, q_head, q_steer = params.q_lateral
-    weighted_error = q_lat * b_lateral * error_lateral + q_head * b_heading * error_heading \
-        + q_steer * b_steering * steering
-    weighted_gain = q_lat * b_lateral**2 + q_head * b_heading**2 + q_steer * b_steering**2
-    steering_rate = -weighted_error / (weighted_gain + params.r_lateral)
-    return accel, np.where(stop, 0.0, steering_rate)
-
-
-def _propagate(state: dict[str, np.ndarray], accel_cmd: np.ndarray, steering_rate_cmd: np.ndarray,
-               params: LQRParams) -> dict[str, np.ndarray]:
-    """One forward-Euler step of BatchKinematicBicycleModel.propagate_state (first-order command lags)."""
-    dt = params.discretization_time
-    accel = state["ax"]
-    steering = state["steering"]
-    ideal_steering = dt * steering_rate_cmd + steering
-    new_accel = dt / (dt + params.accel_time_constant) * (accel_cmd - accel) + accel
-    new_steering = dt / (dt + params.steering_angle_time_constant) * (ideal_steering - steering) + steering
-    steering_rate = (new_steering - steering) / dt
-    vx = state["vx"]
-    out = {
-        "x": state["x"] + vx * np.cos(state["heading"]) * dt,
-        "y": state["y"] + vx * np.sin(state["heading"]) * dt,
-        # The heading rate uses the steering angle before this step's update, as the reference code does.
-        "heading": state["heading"] + vx * np.tan(steering) / params.wheel_base * dt,
-        "vx": vx + new_accel * dt,
-        "vy": np.zeros_like(vx),
-        "ax": new_accel,
-        "ay": np.zeros_like(vx),
-        "steering": np.clip(steering + steering_rate * dt, -params.max_steering_angle, params.max_steering_angle),
-    }
-    return out
-
-
 def simulate_lqr_reference(reference: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,
                           params: LQRParams | None = None) -> EgoStates:
     """NAVSIM's PDMSimulator: the LQR tracker + kinematic bicycle following references (B, T, 3) at the tracker's
@@ -330,31 +249,96 @@ def simulate_lqr_reference(reference: np.ndarray, ego_velocity: np.ndarray, ego_
 
     Every reference row is used as given, row 0 included (PDM-Closed's starts at the ego's projection on its path).
     Headings in the output are kept continuous (NAVSIM wraps them; every consumer here is wrap-invariant).
+
+    Per step, BatchLQRTracker.track_trajectory gives the commands and BatchKinematicBicycleModel.propagate_state
+    (forward Euler, first-order command lags) the next state. Everything that does not depend on the state is
+    tabulated per step first, so the loop is a few dozen (B,) operations (tests/metrics/literal_lqr.py holds the
+    step-by-step matrix form it is tested against).
     """
     params = params or LQRParams()
     reference = np.asarray(reference, dtype=np.float64)
     batch, steps, _ = reference.shape
+    dt, horizon, wheel_base = params.discretization_time, params.tracking_horizon, params.wheel_base
     velocity_profile, curvature_profile = fit_velocity_curvature_profiles(reference, params)
-    curvature = _curvature_sums(curvature_profile, params.tracking_horizon)
+    num_profile = velocity_profile.shape[1]
+    curvature = _curvature_sums(curvature_profile, horizon)
+
+    # Per-step tables, one contiguous (B,) row per step.
+    def rows(values: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(values.T)
+
+    ref_x, ref_y, ref_heading = (rows(reference[:, : steps - 1, c]) for c in range(3))
+    ref_sin, ref_cos = np.sin(ref_heading), np.cos(ref_heading)
+    v_ref = rows(velocity_profile[:, np.minimum(np.arange(steps - 1) + horizon, num_profile - 1)])
+    kappa0, kappa1, kappa_c, kappa_kd = rows(curvature.k0), rows(curvature.k1), rows(curvature.c), rows(curvature.kd)
+    kappa_dk = rows(curvature.d + curvature.kc)
+
+    # Longitudinal LQR on the velocity 1 s ahead: a = -gain (v0 - v_ref), or the stopping controller.
+    b_lon = horizon * dt
+    lon_gain = b_lon * params.q_longitudinal / (b_lon * params.q_longitudinal * b_lon + params.r_longitudinal)
+    # Lateral: the error dynamics rolled over the horizon at v_k = v0 + accel dt k. Each step matrix is
+    # [[1, v_k dt, 0], [0, 1, v_k dt / L], [0, 0, 1]], the input (0, 0, dt) and the affine term
+    # (0, -v_k kappa_k dt, 0), so the rolled-out A, B and affine term are polynomials in (v0, accel dt) whose
+    # coefficients are sums over k: constants here, curvature sums per step.
+    k = np.arange(horizon, dtype=np.float64)
+    t_k = k * (k - 1) / 2  # sum_{j<k} j
+    q_k = (k - 1) * k * (2 * k - 1) / 6  # sum_{j<k} j^2
+    s1, s2 = k.sum(), (k * k).sum()
+    sum_t, sum_kt, sum_q, sum_kq = t_k.sum(), (k * t_k).sum(), q_k.sum(), (k * q_k).sum()
+    q_lat, q_head, q_steer = params.q_lateral
+    b_steering = horizon * dt
+    accel_lag = dt / (dt + params.accel_time_constant)
+    steering_lag = dt / (dt + params.steering_angle_time_constant)
+
     ego_velocity = np.asarray(ego_velocity, dtype=np.float64)
     ego_acceleration = np.asarray(ego_acceleration, dtype=np.float64)
-    state = {
-        "x": np.zeros(batch), "y": np.zeros(batch), "heading": np.zeros(batch),
-        "vx": np.full(batch, ego_velocity[0]), "vy": np.full(batch, ego_velocity[1]),
-        "ax": np.full(batch, ego_acceleration[0]), "ay": np.full(batch, ego_acceleration[1]),
-        "steering": np.zeros(batch),
-    }
-    history = [state]
-    for index in range(steps - 1):
-        accel_cmd, steering_rate_cmd = _lqr_commands(state, reference, index, velocity_profile, curvature, params)
-        state = _propagate(state, accel_cmd, steering_rate_cmd, params)
-        history.append(state)
-    poses = np.stack([np.stack([s["x"], s["y"], s["heading"]], axis=-1) for s in history], axis=1)
-    velocity = np.stack([np.stack([s["vx"], s["vy"]], axis=-1) for s in history], axis=1)
-    acceleration = np.stack([np.stack([s["ax"], s["ay"]], axis=-1) for s in history], axis=1)
-    steering = np.stack([s["steering"] for s in history], axis=1)
-    dt = params.discretization_time
-    return EgoStates(poses, velocity, acceleration, steering, sample_times((steps - 1) * dt, dt), STATE_MODE_LQR)
+    x, y, heading = np.zeros(batch), np.zeros(batch), np.zeros(batch)
+    vx, ax, steering = np.full(batch, ego_velocity[0]), np.full(batch, ego_acceleration[0]), np.zeros(batch)
+    history = np.empty((6, steps, batch))
+    history[:, 0] = x, y, heading, vx, ax, steering
+    for i in range(steps - 1):
+        # Tracker: errors against the reference pose of this step.
+        lateral_error = (y - ref_y[i]) * ref_cos[i] - (x - ref_x[i]) * ref_sin[i]
+        heading_error = wrap_angle(heading - ref_heading[i])
+        velocity_error = vx - v_ref[i]
+        stop = (v_ref[i] <= params.stopping_velocity) & (vx <= params.stopping_velocity)
+        accel_cmd = np.where(stop, -params.stopping_proportional_gain * velocity_error, -lon_gain * velocity_error)
+        a_dt = accel_cmd * dt
+        v0_sq, v0_a, a_sq = vx * vx, vx * a_dt, a_dt * a_dt
+        travel = dt * (horizon * vx + a_dt * s1)  # A[0, 1]
+        lateral_from_steering = dt**2 / wheel_base * (v0_sq * s1 + v0_a * (sum_t + s2) + a_sq * sum_kt)  # A[0, 2]
+        heading_from_steering = travel / wheel_base  # A[1, 2]
+        affine_heading = -dt * (vx * kappa0[i] + a_dt * kappa1[i])
+        affine_lateral = -dt**2 * (v0_sq * kappa_c[i] + v0_a * kappa_dk[i] + a_sq * kappa_kd[i])
+        b_lateral = dt**3 / wheel_base * (v0_sq * sum_t + v0_a * (sum_q + sum_kt) + a_sq * sum_kq)
+        b_heading = dt**2 / wheel_base * (vx * s1 + a_dt * s2)
+        error_lateral = lateral_error + travel * heading_error + lateral_from_steering * steering + affine_lateral
+        # The tracker normalises the heading and steering error angles; the steering angle is clipped to +-pi/3,
+        # so only the heading term can need it.
+        error_heading = wrap_angle(heading_error + heading_from_steering * steering + affine_heading)
+        weighted_error = (q_lat * b_lateral * error_lateral + q_head * b_heading * error_heading
+                          + q_steer * b_steering * steering)
+        weighted_gain = q_lat * b_lateral * b_lateral + q_head * b_heading * b_heading + q_steer * b_steering**2
+        steering_rate_cmd = np.where(stop, 0.0, -weighted_error / (weighted_gain + params.r_lateral))
+
+        # Bicycle model. The heading rate uses the steering angle before this step's update, as the reference does.
+        new_accel = accel_lag * (accel_cmd - ax) + ax
+        new_steering = steering_lag * (dt * steering_rate_cmd) + steering
+        steering_rate = (new_steering - steering) / dt
+        x = x + vx * np.cos(heading) * dt
+        y = y + vx * np.sin(heading) * dt
+        heading = heading + vx * np.tan(steering) / wheel_base * dt
+        vx = vx + new_accel * dt
+        ax = new_accel
+        steering = np.clip(steering + steering_rate * dt, -params.max_steering_angle, params.max_steering_angle)
+        history[:, i + 1] = x, y, heading, vx, ax, steering
+    history = history.transpose(0, 2, 1)  # (6, B, T)
+    lateral = np.zeros((batch, steps))  # the bicycle model has no lateral velocity or acceleration after t = 0
+    lateral_velocity, lateral_acceleration = lateral.copy(), lateral.copy()
+    lateral_velocity[:, 0], lateral_acceleration[:, 0] = ego_velocity[1], ego_acceleration[1]
+    return EgoStates(np.stack(history[:3], axis=-1), np.stack([history[3], lateral_velocity], axis=-1),
+                     np.stack([history[4], lateral_acceleration], axis=-1), np.ascontiguousarray(history[5]),
+                     sample_times((steps - 1) * dt, dt), STATE_MODE_LQR)
 
 
 def simulate_lqr_bicycle(trajectories: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,

@@ -2,14 +2,16 @@
 - `matrix_lqr_commands`: the command step with the batched 3x3 products of BatchLQRTracker (`_compute_lateral_command`
   rolls A, B and the affine term step by step); states.py uses closed-form prefix sums;
 - `design_matrix_profiles`: the velocity / curvature fit with the full (B, 2m, m) design matrix of
-  batch_lqr_utils; states.py uses the pose-independent normal matrix of the velocity fit."""
+  batch_lqr_utils; states.py uses the pose-independent normal matrix of the velocity fit;
+- `matrix_simulation`: the whole PDMSimulator loop built from those two and the bicycle model's update, state by
+  state; states.py runs the same recurrences on precomputed per-step tables."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from goalflow_core.geometry import wrap_angle
-from goalflow_core.metrics.states import LQRParams, _solve_batched
+from goalflow_core.metrics.states import STATE_MODE_LQR, EgoStates, LQRParams, _solve_batched, sample_times
 
 
 def matrix_lqr_commands(state: dict[str, np.ndarray], reference: np.ndarray, index: int, velocity_profile: np.ndarray,
@@ -108,3 +110,59 @@ def design_matrix_profiles(poses: np.ndarray, params: LQRParams) -> tuple[np.nda
     curvature = solution_k[:, :1] + np.concatenate(
         [np.zeros((batch, 1)), np.cumsum(solution_k[:, 1:] * dt, axis=1)], axis=1)
     return velocity, curvature
+
+
+def literal_propagate(state: dict[str, np.ndarray], accel_cmd: np.ndarray, steering_rate_cmd: np.ndarray,
+               params: LQRParams) -> dict[str, np.ndarray]:
+    """One forward-Euler step of BatchKinematicBicycleModel.propagate_state (first-order command lags)."""
+    dt = params.discretization_time
+    accel = state["ax"]
+    steering = state["steering"]
+    ideal_steering = dt * steering_rate_cmd + steering
+    new_accel = dt / (dt + params.accel_time_constant) * (accel_cmd - accel) + accel
+    new_steering = dt / (dt + params.steering_angle_time_constant) * (ideal_steering - steering) + steering
+    steering_rate = (new_steering - steering) / dt
+    vx = state["vx"]
+    out = {
+        "x": state["x"] + vx * np.cos(state["heading"]) * dt,
+        "y": state["y"] + vx * np.sin(state["heading"]) * dt,
+        # The heading rate uses the steering angle before this step's update, as the reference code does.
+        "heading": state["heading"] + vx * np.tan(steering) / params.wheel_base * dt,
+        "vx": vx + new_accel * dt,
+        "vy": np.zeros_like(vx),
+        "ax": new_accel,
+        "ay": np.zeros_like(vx),
+        "steering": np.clip(steering + steering_rate * dt, -params.max_steering_angle, params.max_steering_angle),
+    }
+    return out
+
+
+def matrix_simulation(reference: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,
+                      params: LQRParams | None = None) -> EgoStates:
+    """PDMSimulator step by step: `design_matrix_profiles`, then per step `matrix_lqr_commands` and the bicycle
+    model's forward-Euler update, the state kept as named arrays (the reference `simulate_lqr_reference` is tested
+    against)."""
+    params = params or LQRParams()
+    reference = np.asarray(reference, dtype=np.float64)
+    batch, steps, _ = reference.shape
+    velocity_profile, curvature_profile = design_matrix_profiles(reference, params)
+    ego_velocity = np.asarray(ego_velocity, dtype=np.float64)
+    ego_acceleration = np.asarray(ego_acceleration, dtype=np.float64)
+    state = {
+        "x": np.zeros(batch), "y": np.zeros(batch), "heading": np.zeros(batch),
+        "vx": np.full(batch, ego_velocity[0]), "vy": np.full(batch, ego_velocity[1]),
+        "ax": np.full(batch, ego_acceleration[0]), "ay": np.full(batch, ego_acceleration[1]),
+        "steering": np.zeros(batch),
+    }
+    history = [state]
+    for index in range(steps - 1):
+        accel_cmd, steering_rate_cmd = matrix_lqr_commands(state, reference, index, velocity_profile,
+                                                           curvature_profile, params)
+        state = literal_propagate(state, accel_cmd, steering_rate_cmd, params)
+        history.append(state)
+    poses = np.stack([np.stack([s["x"], s["y"], s["heading"]], axis=-1) for s in history], axis=1)
+    velocity = np.stack([np.stack([s["vx"], s["vy"]], axis=-1) for s in history], axis=1)
+    acceleration = np.stack([np.stack([s["ax"], s["ay"]], axis=-1) for s in history], axis=1)
+    steering = np.stack([s["steering"] for s in history], axis=1)
+    dt = params.discretization_time
+    return EgoStates(poses, velocity, acceleration, steering, sample_times((steps - 1) * dt, dt), STATE_MODE_LQR)

@@ -122,23 +122,25 @@ def test_bicycle_states_have_no_lateral_velocity_or_acceleration() -> None:
     assert np.all(states.velocity[0, 1:, 1] == 0.0) and np.all(states.acceleration[0, 1:, 1] == 0.0)
 
 
-def test_closed_form_lateral_rollout_equals_the_matrix_products(monkeypatch) -> None:
+def test_tabulated_tracker_loop_equals_the_step_by_step_matrix_simulation() -> None:
     from goalflow_core.metrics import states
-    from tests.metrics.literal_lqr import matrix_lqr_commands
+    from tests.metrics.literal_lqr import matrix_simulation
 
     rng = np.random.default_rng(7)
     t = np.arange(1, 9) * 0.5
-    speed, curvature = rng.uniform(0.5, 15, (64, 1)), rng.uniform(-0.08, 0.08, (64, 1))
+    speed, curvature = rng.uniform(0.0, 15, (64, 1)), rng.uniform(-0.08, 0.08, (64, 1))
+    speed[:4] = 0.05  # standing plans exercise the stopping controller
     heading = curvature * speed * t[None] + rng.normal(0, 0.05, (64, 8))
     poses = np.stack([np.cumsum(speed * 0.5 * np.cos(heading), 1), np.cumsum(speed * 0.5 * np.sin(heading), 1),
                       heading], axis=-1)
-    fast = states.simulate_lqr_bicycle(poses, np.array([6.0, 0.3]), np.array([0.5, 0.1]))
-    monkeypatch.setattr(states, "_lqr_commands", matrix_lqr_commands)
-    monkeypatch.setattr(states, "_curvature_sums", lambda profile, horizon: profile)  # the literal takes the profile
-    literal = states.simulate_lqr_bicycle(poses, np.array([6.0, 0.3]), np.array([0.5, 0.1]))
+    reference = states.interpolate_poses(poses)
+    reference[:, 0, 1] += 0.8  # a reference that starts off the ego (PDM-Closed's offset paths do)
+    fast = states.simulate_lqr_reference(reference, np.array([6.0, 0.3]), np.array([0.5, 0.1]))
+    literal = matrix_simulation(reference, np.array([6.0, 0.3]), np.array([0.5, 0.1]))
     assert np.abs(literal.poses[:, -1, :2] - literal.poses[:, 0, :2]).max() > 10  # the plans do go somewhere
-    np.testing.assert_allclose(fast.poses, literal.poses, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(fast.steering_angle, literal.steering_angle, rtol=0, atol=1e-9)
+    for name in ("poses", "velocity", "acceleration", "steering_angle", "times_s"):
+        np.testing.assert_allclose(getattr(fast, name), getattr(literal, name), rtol=0, atol=1e-9, err_msg=name)
+    assert fast.state_mode == literal.state_mode == "lqr_bicycle"
 
 
 def test_velocity_fit_with_a_shared_normal_matrix_equals_the_design_matrix_fit() -> None:
