@@ -170,6 +170,25 @@ def _velocity_normal_matrix(m: int, dt: float, jerk_penalty: float) -> np.ndarra
     return normal
 
 
+def _solve_symmetric_tridiagonal(diagonal: np.ndarray, off_diagonal: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """x (B, m) with T x = rhs per row, T symmetric positive definite tridiagonal: diagonal (B, m), off-diagonal
+    (B, m-1) (T[j, j+1] = T[j+1, j]). Thomas' elimination; no pivoting is needed for a positive definite T."""
+    batch, m = diagonal.shape
+    c_prime = np.empty((batch, m - 1))
+    d_prime = np.empty((batch, m))
+    denominator = diagonal[:, 0].copy()
+    d_prime[:, 0] = rhs[:, 0] / denominator
+    for j in range(1, m):
+        c_prime[:, j - 1] = off_diagonal[:, j - 1] / denominator
+        denominator = diagonal[:, j] - off_diagonal[:, j - 1] * c_prime[:, j - 1]
+        d_prime[:, j] = (rhs[:, j] - off_diagonal[:, j - 1] * d_prime[:, j - 1]) / denominator
+    x = np.empty((batch, m))
+    x[:, -1] = d_prime[:, -1]
+    for j in range(m - 2, -1, -1):
+        x[:, j] = d_prime[:, j] - c_prime[:, j] * x[:, j + 1]
+    return x
+
+
 def fit_velocity_curvature_profiles(poses: np.ndarray, params: LQRParams) -> tuple[np.ndarray, np.ndarray]:
     """Velocity (M, T-1) and curvature (M, T-1) profiles fitted to poses (M, T, 3) by regularised least squares.
 
@@ -193,17 +212,19 @@ def fit_velocity_curvature_profiles(poses: np.ndarray, params: LQRParams) -> tup
     velocity = solution[:, :1] + np.concatenate([np.zeros((batch, 1)), np.cumsum(solution[:, 1:] * dt, axis=1)],
                                                 axis=1)  # (B, m)
 
-    # The curvature design is K[i, j] = v_i c_j for j <= i (c = the velocity fit's coefficients), so its normal
-    # matrix is c_j c_l times the suffix sum of v^2 from max(j, l): built by indexing, not by (B, m, m) products.
+    # The curvature design is K[i, j] = v_i c_j for j <= i (c = the velocity fit's coefficients), i.e.
+    # K = diag(v) U^T diag(c) with U the upper-triangular ones, so K^T K = C U diag(v^2) U^T C and, with s =
+    # C^-1 U^-T y, the normal equations (K^T K + P) s = K^T dh become the tridiagonal system
+    # (diag(v^2) + U^-1 C^-1 P C^-1 U^-T) y = v * dh: solved per batch row in O(m) (`_solve_symmetric_tridiagonal`).
     scale = _velocity_design_scale(m, dt)
-    index = np.arange(m)
-    first_common = np.maximum(index[:, None], index[None, :])
-    speed_sq_suffix = np.cumsum((velocity**2)[:, ::-1], axis=1)[:, ::-1]  # (B, m)
-    normal_k = speed_sq_suffix[:, first_common] * (scale[:, None] * scale[None, :])[None]
-    penalty = params.curvature_rate_penalty * np.eye(m)
-    penalty[0, 0] = params.initial_curvature_penalty
-    rhs_k = np.cumsum((velocity * dheading)[:, ::-1], axis=1)[:, ::-1] * scale[None]
-    solution_k = _solve_batched(normal_k + penalty[None], rhs_k[..., None])[..., 0]
+    penalty = np.full(m, params.curvature_rate_penalty)
+    penalty[0] = params.initial_curvature_penalty
+    q = penalty / scale**2  # C^-1 P C^-1
+    q_next = np.append(q[1:], 0.0)
+    diagonal = velocity**2 + (q + q_next)[None]
+    off_diagonal = np.broadcast_to(-q[1:], (batch, m - 1))
+    y = _solve_symmetric_tridiagonal(diagonal, off_diagonal, velocity * dheading)
+    solution_k = np.diff(y, axis=1, prepend=0.0) / scale[None]
     curvature = solution_k[:, :1] + np.concatenate(
         [np.zeros((batch, 1)), np.cumsum(solution_k[:, 1:] * dt, axis=1)], axis=1)
     return velocity, curvature

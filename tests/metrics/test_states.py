@@ -150,6 +150,7 @@ def test_velocity_fit_with_a_shared_normal_matrix_equals_the_design_matrix_fit()
     rng = np.random.default_rng(1)
     t = np.arange(1, 9) * 0.5
     speed, curvature = rng.uniform(0, 15, (50, 1)), rng.uniform(-0.08, 0.08, (50, 1))
+    speed[:3] = [[0.0], [0.01], [0.2]]  # standing and creeping plans: the tridiagonal solve must hold there too
     heading = curvature * speed * t + rng.normal(0, 0.05, (50, 8))
     poses = np.stack([np.cumsum(speed * 0.5 * np.cos(heading), 1), np.cumsum(speed * 0.5 * np.sin(heading), 1),
                       heading], axis=-1)
