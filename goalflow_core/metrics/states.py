@@ -137,14 +137,6 @@ class LQRParams:
     steering_angle_time_constant: float = 0.05
 
 
-def _solve_batched(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """lhs^-1 rhs per batch; NAVSIM uses pinv, identical for the positive definite systems here."""
-    try:
-        return np.linalg.solve(lhs, rhs)
-    except np.linalg.LinAlgError:
-        return np.linalg.pinv(lhs) @ rhs
-
-
 def _velocity_design_scale(m: int, dt: float) -> np.ndarray:
     """(m,) the velocity fit's design coefficients: dt for v0, dt^2 for each acceleration."""
     scale = np.full(m, dt**2)

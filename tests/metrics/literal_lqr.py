@@ -11,7 +11,15 @@ from __future__ import annotations
 import numpy as np
 
 from goalflow_core.geometry import wrap_angle
-from goalflow_core.metrics.states import STATE_MODE_LQR, EgoStates, LQRParams, _solve_batched, sample_times
+from goalflow_core.metrics.states import STATE_MODE_LQR, EgoStates, LQRParams, sample_times
+
+
+def _solve_batched(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """lhs^-1 rhs per batch; NAVSIM uses pinv, identical for the positive definite systems here."""
+    try:
+        return np.linalg.solve(lhs, rhs)
+    except np.linalg.LinAlgError:
+        return np.linalg.pinv(lhs) @ rhs
 
 
 def matrix_lqr_commands(state: dict[str, np.ndarray], reference: np.ndarray, index: int, velocity_profile: np.ndarray,
