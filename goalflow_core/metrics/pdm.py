@@ -352,21 +352,25 @@ def _close_pairs(ego_centers: np.ndarray, agent_centers: np.ndarray, agent_radii
     ego = ego_centers.astype(np.float32)
     agents = agent_centers.astype(np.float32)
     if mask is not None and not mask.all():
-        ego = np.where(mask[..., None], ego, np.float32(np.nan))  # masked states reach nothing
-    # Coarse phase: only (time, track) pairs within reach of the box around all M ego centres at that time
-    # (a time whose states are all masked gets an empty box: +inf .. -inf).
+        ego[~mask] = np.float32(np.nan)  # masked states reach nothing
+    # Coarse phase: only tracks that come within reach of the box around all M ego centres at some time (a time
+    # whose states are all masked gets an empty box: +inf .. -inf).
     finite = ~np.isnan(ego)
     low = np.where(finite, ego, np.float32(np.inf)).min(axis=0, initial=np.float32(np.inf))  # (T, 2)
     high = np.where(finite, ego, np.float32(-np.inf)).max(axis=0, initial=np.float32(-np.inf))
     inside = ((agents >= low[:, None] - radius[None, :, None]) & (agents <= high[:, None] + radius[None, :, None]))
-    time, track = np.nonzero(inside.all(axis=-1))  # NaN (absent tracks, all-masked times) compares False
-    if len(time) == 0:
+    tracks = np.flatnonzero(inside.all(axis=-1).any(axis=0))  # NaN (absent tracks, all-masked times) compares False
+    if len(tracks) == 0:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, empty
-    delta = ego[:, time] - agents[time, track][None]  # (M, P, 2)
-    dist2 = np.einsum("mpc,mpc->mp", delta, delta)
-    sample, pair = np.nonzero(dist2 <= (radius * radius)[track][None])  # NaN compares False
-    return sample, time[pair], track[pair]
+    # Fine phase by broadcasting over (M, T, K') (contiguous, no gathered copies of the ego centres).
+    dx = ego[..., 0][:, :, None] - agents[None, :, tracks, 0]
+    dy = ego[..., 1][:, :, None] - agents[None, :, tracks, 1]
+    dx *= dx
+    dy *= dy
+    dx += dy
+    sample, time, k = np.nonzero(dx <= radius[tracks] * radius[tracks])  # NaN compares False
+    return sample, time, tracks[k]
 
 
 def rectangles_intersect(center_a: np.ndarray, half_a: np.ndarray, yaw_a: np.ndarray, center_b: np.ndarray,
