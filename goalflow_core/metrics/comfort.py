@@ -100,11 +100,21 @@ def savgol_matrix(n: int, window_length: int, polyorder: int, deriv: int = 0, de
     return matrix
 
 
+# OpenBLAS goes multi-threaded for products above ~256 x 41 x 41; on a busy 2-core machine a (512, 41) x (41, 41)
+# product then takes ~8 ms instead of ~0.1 ms, so larger batches are filtered in blocks of this many rows.
+_BLAS_BLOCK_ROWS = 256
+
+
 def savgol_filter(x: np.ndarray, window_length: int, polyorder: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
     """Savitzky-Golay filter of `x` (..., n) along the last axis; scipy's default mode="interp"."""
     x = np.asarray(x, dtype=np.float64)
     matrix = savgol_matrix(x.shape[-1], window_length, polyorder, deriv, delta)
-    return x @ matrix.T
+    if x.ndim != 2 or x.shape[0] <= _BLAS_BLOCK_ROWS:
+        return x @ matrix.T
+    out = np.empty(x.shape, dtype=np.float64)
+    for start in range(0, x.shape[0], _BLAS_BLOCK_ROWS):
+        out[start:start + _BLAS_BLOCK_ROWS] = x[start:start + _BLAS_BLOCK_ROWS] @ matrix.T
+    return out
 
 
 def phase_unwrap(headings: np.ndarray) -> np.ndarray:
