@@ -58,3 +58,9 @@ class InvalidParameter(GoalflowError):
     """A user-given parameter (slider, flag) is out of range."""
 
     exit_code = 9
+
+
+class OutputError(GoalflowError):
+    """An output file or folder cannot be written (read-only, a folder in the way, disk full)."""
+
+    exit_code = 10

@@ -11,6 +11,10 @@ import typer
 
 from goalflow_core.errors import GoalflowError
 
+INTERRUPTED_EXIT_CODE = 130  # 128 + SIGINT, the shell's convention
+# Every file is written whole (temp + rename) or not at all, so an interrupt leaves nothing half-written.
+INTERRUPTED_MESSAGE = "interrupted (Ctrl-C): stopped; nothing half-written was left behind (finished files are kept)"
+
 app = typer.Typer(
     name="goalflow-viz",
     help="Interactive visual debugger for the GoalFlow planner on NAVSIM/OpenScene scenes.",
@@ -52,9 +56,11 @@ def main() -> None:
         typer.echo(f"error: {err}", err=True)
         sys.exit(err.exit_code)
     except (typer.Abort, KeyboardInterrupt):
-        typer.echo("interrupted", err=True)
-        sys.exit(130)
+        typer.echo(INTERRUPTED_MESSAGE, err=True)
+        sys.exit(INTERRUPTED_EXIT_CODE)
     except typer.Exit as exc:
+        if exc.exit_code == INTERRUPTED_EXIT_CODE:  # typer turns KeyboardInterrupt into Exit(130)
+            typer.echo(INTERRUPTED_MESSAGE, err=True)
         sys.exit(exc.exit_code)
     except Exception as exc:
         # Usage errors come from typer's bundled click; they know how to print themselves in one line.
@@ -62,4 +68,6 @@ def main() -> None:
             exc.show()
             sys.exit(exc.exit_code)
         raise
+    if result == INTERRUPTED_EXIT_CODE:  # typer's Exit(130) for KeyboardInterrupt, returned by click's main
+        typer.echo(INTERRUPTED_MESSAGE, err=True)
     sys.exit(result if isinstance(result, int) else 0)

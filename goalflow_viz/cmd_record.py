@@ -11,6 +11,7 @@ from typing import Annotated
 
 import typer
 
+from goalflow_core.data.fileio import check_output_folder
 from goalflow_core.errors import InvalidParameter
 from goalflow_viz.options import (
     CheckpointOption,
@@ -63,6 +64,7 @@ def register(app: typer.Typer) -> None:
                                    + (f" (got {', '.join(chosen)})" if chosen else ""))
         if workers < 1:
             raise InvalidParameter(f"--workers must be >= 1, got {workers}")
+        check_output_folder(out, "--out")  # before the split and the model load, not after
         dataset = open_dataset(data_root, split, maps_root, filter_yaml)
         todo = list(dict.fromkeys(tokens)) if tokens else dataset.tokens()
         if not todo:

@@ -26,6 +26,7 @@ from urllib.parse import quote, urlparse
 
 import typer
 
+from goalflow_core.data.fileio import check_output_file
 from goalflow_core.errors import InvalidParameter, PortInUse
 from goalflow_core.model.types import GoalSource
 from goalflow_viz.cmd_serve import DEFAULT_VISER_PORT
@@ -337,6 +338,8 @@ def register(app: typer.Typer) -> None:
             raise InvalidParameter("--goal-source override needs --goal X,Y")
         if save is not None and save.suffix != ".rrd":
             raise InvalidParameter(f"--save {save}: the file name must end in .rrd")
+        if save is not None:  # a folder in the way or a read-only folder: say so now, not after minutes of loading
+            check_output_file(save, "--save")
         if interactive:
             check_interactive_flags(save, connect, spawn, goal_scores)
         mode = ViewerMode.SERVE if interactive else choose_mode(save, serve, connect, spawn, has_display())
