@@ -289,11 +289,29 @@ class TrajectoryMetrics:
         return f"{text} [PDMS {self.version} {self.pdms[i]:.3f}, {self.state_mode} states]"
 
 
-def compute_ego_areas(states: EgoStates, context: SceneContext) -> EgoAreas:
+@dataclass(frozen=True)
+class _EgoGeometry:
+    """What several metrics read of the states, computed once per scoring call (M, T leading axes)."""
+
+    centers: np.ndarray  # (M, T, 2) box centres
+    corners: np.ndarray  # (M, T, 4, 2) FL, RL, RR, FR
+    cos: np.ndarray  # (M, T) cos(heading)
+    sin: np.ndarray  # (M, T) sin(heading)
+    speed: np.ndarray  # (M, T)
+
+    @staticmethod
+    def of(states: EgoStates) -> _EgoGeometry:
+        heading = states.poses[..., 2]
+        return _EgoGeometry(states.centers(), states.corners(), np.cos(heading), np.sin(heading), states.speed)
+
+
+def compute_ego_areas(states: EgoStates, context: SceneContext, geometry: _EgoGeometry | None = None) -> EgoAreas:
     """Ego area flags per state (pdm_scorer._calculate_ego_area) plus rear axle in an intersection (TTC)."""
     m, t = states.poses.shape[:2]
-    corners = states.corners()  # (M, T, 4, 2)
-    centers = states.centers()
+    if geometry is None:
+        geometry = _EgoGeometry.of(states)
+    corners = geometry.corners  # (M, T, 4, 2)
+    centers = geometry.centers
     in_drivable = shapely.contains_xy(context.drivable_area, corners[..., 0], corners[..., 1])
     non_drivable = ~in_drivable.all(axis=-1)
 
@@ -334,10 +352,14 @@ def _first_per_pair(sample: np.ndarray, track: np.ndarray, order: np.ndarray) ->
     """Indices of the earliest event (by `order`) of every (sample, track) pair."""
     if len(sample) == 0:
         return np.zeros(0, dtype=np.int64)
-    perm = np.lexsort((order, track, sample))
-    s, k = sample[perm], track[perm]
+    # One stable sort of a combined key orders as lexsort((order, track, sample)) does (order >= 0).
+    order = np.asarray(order, dtype=np.int64)
+    span = int(order.max()) + 1
+    pair = sample.astype(np.int64) * (int(track.max()) + 1) + track
+    perm = np.argsort(pair * span + order, kind="stable")
+    p = pair[perm]
     first = np.ones(len(perm), dtype=bool)
-    first[1:] = (s[1:] != s[:-1]) | (k[1:] != k[:-1])
+    first[1:] = p[1:] != p[:-1]
     return perm[first]
 
 
@@ -379,8 +401,13 @@ def rectangles_intersect(center_a: np.ndarray, half_a: np.ndarray, yaw_a: np.nda
 
     center_*: (P, 2); half_*: (P, 2) half length / half width; yaw_*: (P,). Returns (P,) bool.
     """
-    ca, sa = np.cos(yaw_a), np.sin(yaw_a)
-    cb, sb = np.cos(yaw_b), np.sin(yaw_b)
+    return _rectangles_intersect_trig(center_a, half_a, np.cos(yaw_a), np.sin(yaw_a), center_b, half_b, np.cos(yaw_b),
+                                      np.sin(yaw_b))
+
+
+def _rectangles_intersect_trig(center_a: np.ndarray, half_a: np.ndarray, ca: np.ndarray, sa: np.ndarray,
+                               center_b: np.ndarray, half_b: np.ndarray, cb: np.ndarray, sb: np.ndarray) -> np.ndarray:
+    """`rectangles_intersect` with the cosines / sines of the yaws given (P,)."""
     dx = center_b[:, 0] - center_a[:, 0]
     dy = center_b[:, 1] - center_a[:, 1]
     separated = np.zeros(len(dx), dtype=bool)
@@ -394,27 +421,37 @@ def rectangles_intersect(center_a: np.ndarray, half_a: np.ndarray, yaw_a: np.nda
 _EGO_HALF = np.array([EGO_LENGTH / 2, EGO_WIDTH / 2])
 
 
-def _ego_hits(ego_centers: np.ndarray, ego_yaw: np.ndarray, obs: AgentObservation, time: np.ndarray,
-              track: np.ndarray) -> np.ndarray:
-    """Exact ego-box vs track-box overlap for candidate pairs (ego_centers (P, 2), ego_yaw (P,), obs indices)."""
-    boxes = obs.boxes[time, track]
-    return rectangles_intersect(ego_centers, np.broadcast_to(_EGO_HALF, ego_centers.shape), ego_yaw,
-                                boxes[:, :2], boxes[:, 3:5] / 2, boxes[:, 6])
+def _ego_hits(ego_centers: np.ndarray, geometry: _EgoGeometry, sample: np.ndarray, time: np.ndarray,
+              obs: AgentObservation, obs_time: np.ndarray, track: np.ndarray) -> np.ndarray:
+    """Exact ego-box vs track-box overlap for candidate pairs: ego_centers (P, 2), the heading of state
+    (sample, time) (P,), track boxes at (obs_time, track) (P,)."""
+    boxes = obs.boxes[obs_time, track]
+    yaw_b = boxes[:, 6]
+    return _rectangles_intersect_trig(ego_centers, np.broadcast_to(_EGO_HALF, ego_centers.shape),
+                                      geometry.cos[sample, time], geometry.sin[sample, time], boxes[:, :2],
+                                      boxes[:, 3:5] / 2, np.cos(yaw_b), np.sin(yaw_b))
 
 
-def _overlaps_now(states: EgoStates, obs: AgentObservation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _overlaps_now(states: EgoStates, obs: AgentObservation, geometry: _EgoGeometry
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(sample, time, track) of every ego box overlapping a GT box at the same time step (NC, and TTC at 0 s)."""
     if obs.num_tracks == 0:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, empty
-    centers = states.centers()
+    centers = geometry.centers
     sample, time, track = _close_pairs(centers, obs.padded_centers(states.poses.shape[1]), obs.radii)
-    hit = _ego_hits(centers[sample, time], states.poses[sample, time, 2], obs, time, track)
+    hit = _ego_hits(centers[sample, time], geometry, sample, time, obs, time, track)
     return sample[hit], time[hit], track[hit]
 
 
+def _first_event_per_sample(sample: np.ndarray, events: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(samples, event) of the first entry of each sample in `events` (indices into `sample`, already ordered)."""
+    samples, first = np.unique(sample[events], return_index=True)
+    return samples, events[first]
+
+
 def _no_at_fault_collisions(states: EgoStates, areas: EgoAreas, obs: AgentObservation, config: MetricsConfig,
-                            overlaps: tuple[np.ndarray, np.ndarray, np.ndarray]
+                            overlaps: tuple[np.ndarray, np.ndarray, np.ndarray], geometry: _EgoGeometry
                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     m = states.poses.shape[0]
     scores = np.ones(m)
@@ -431,46 +468,45 @@ def _no_at_fault_collisions(states: EgoStates, areas: EgoAreas, obs: AgentObserv
     sample, time, track = sample[first], time[first], track[first]
 
     pose = states.poses[sample, time]
-    stopped_ego = states.speed[sample, time] <= config.collision_stopped_speed_threshold
+    stopped_ego = geometry.speed[sample, time] <= config.collision_stopped_speed_threshold
     stopped_track = ~obs.is_agent[track] | (obs.first_speed[track] <= config.collision_stopped_speed_threshold)
     behind = _bearing_deg(pose, obs.boxes[time, track, :2]) > config.behind_angle_deg
     undecided = ~(stopped_ego | stopped_track | behind)
     front = np.zeros(len(sample), dtype=bool)
     if undecided.any():
-        edges = shapely.linestrings(states.corners()[sample[undecided], time[undecided]][:, [0, 3]])
+        edges = shapely.linestrings(geometry.corners[sample[undecided], time[undecided]][:, [0, 3]])
         front[undecided] = shapely.intersects(edges, obs.polygons()[time[undecided], track[undecided]])
     kind = np.select([stopped_ego, stopped_track, behind, front], [0, 1, 2, 3], default=4)
     lateral_at_fault = (kind == 4) & (areas.multiple_lanes[sample, time] | areas.non_drivable[sample, time])
     at_fault = (kind == 1) | (kind == 3) | lateral_at_fault
 
-    for e in np.flatnonzero(at_fault)[np.argsort(time[at_fault], kind="stable")]:
-        i = sample[e]
-        value = 0.0 if obs.is_agent[track[e]] else 0.5
-        if steps[i] < 0:
-            steps[i] = time[e]
-            tracks[i] = obs.track_tokens[track[e]]
-            types[i] = _COLLISION_TYPES[kind[e]]
-        scores[i] = min(scores[i], value)
+    events = np.flatnonzero(at_fault)[np.argsort(time[at_fault], kind="stable")]
+    # The score is the worst at-fault value; step, track and type are those of the earliest at-fault event.
+    np.minimum.at(scores, sample[events], np.where(obs.is_agent[track[events]], 0.0, 0.5))
+    hit, first = _first_event_per_sample(sample, events)
+    steps[hit] = time[first]
+    tokens = np.array(obs.track_tokens, dtype=object)
+    tracks[hit] = tokens[track[first]]
+    types[hit] = np.array(_COLLISION_TYPES, dtype=object)[kind[first]]
     return scores, steps, tracks, types
 
 
 def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation, config: MetricsConfig,
-                       overlaps: tuple[np.ndarray, np.ndarray, np.ndarray]
+                       overlaps: tuple[np.ndarray, np.ndarray, np.ndarray], geometry: _EgoGeometry
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     m, t = states.poses.shape[:2]
     scores = np.ones(m)
     steps = np.full(m, -1, dtype=np.int64)
     tracks = np.full(m, "", dtype=object)
-    speed = states.speed
+    speed = geometry.speed
     moving = speed >= config.ttc_stopped_speed_threshold  # slower states are skipped
     if not moving.any() or obs.num_tracks == 0:
         return scores, steps, tracks
     futures = np.asarray(config.ttc_future_steps, dtype=np.int64)
     span = t + int(futures.max())
     agent_centers = obs.padded_centers(span)
-    centers = states.centers()
-    heading = states.poses[..., 2]
-    velocity_xy = np.stack([np.cos(heading) * speed, np.sin(heading) * speed], axis=-1)  # (M, T, 2)
+    centers = geometry.centers
+    velocity_xy = np.stack([geometry.cos * speed, geometry.sin * speed], axis=-1)  # (M, T, 2)
     ev_sample, ev_time, ev_order, ev_track = [], [], [], []
     for j, future in enumerate(futures):
         if future == 0:  # the unprojected ego box: the NC overlaps, restricted to moving states
@@ -482,13 +518,12 @@ def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation
             ev_track.append(track[keep])
             continue
         delta = float(future) * float(states.times_s[1])
-        sample, time, track = _close_pairs(centers + velocity_xy * delta, agent_centers[future:future + t],
-                                           obs.radii, moving)
+        projected = centers + velocity_xy * delta
+        sample, time, track = _close_pairs(projected, agent_centers[future:future + t], obs.radii, moving)
         if len(sample) == 0:
             continue
         # The polygon pushed ahead along the heading (pdm_scorer._calculate_ttc) is the ego box moved by v*dt.
-        hit = _ego_hits(centers[sample, time] + velocity_xy[sample, time] * delta, states.poses[sample, time, 2],
-                        obs, time + future, track)
+        hit = _ego_hits(projected[sample, time], geometry, sample, time, obs, time + future, track)
         ev_sample.append(sample[hit])
         ev_time.append(time[hit])
         ev_order.append(time[hit] * len(futures) + j)
@@ -499,6 +534,9 @@ def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation
     time = np.concatenate(ev_time)
     order = np.concatenate(ev_order)
     track = np.concatenate(ev_track)
+    # As for NC, the earliest event of each (sample, track) pair decides (non-failing tracks are skipped after).
+    first = _first_per_pair(sample, track, order)
+    sample, time, order, track = sample[first], time[first], order[first], track[first]
     future_time = time + futures[order % len(futures)]
     pose = states.poses[sample, time]
     bearing = _bearing_deg(pose, obs.boxes[future_time, track, :2])
@@ -506,21 +544,17 @@ def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation
     behind = bearing > config.behind_angle_deg
     exposed = (areas.multiple_lanes[sample, time] | areas.non_drivable[sample, time]
                | areas.rear_axle_in_intersection[sample, time])
-    fails = ahead | (exposed & ~behind)
-    # As for NC, the earliest event of each (sample, track) pair decides (non-failing tracks are skipped after).
-    decisive = _first_per_pair(sample, track, order)
-    decisive = decisive[fails[decisive]]
-    for e in decisive[np.argsort(order[decisive], kind="stable")]:
-        i = sample[e]
-        if steps[i] < 0:
-            steps[i] = time[e]
-            tracks[i] = obs.track_tokens[track[e]]
-        scores[i] = 0.0
+    fails = np.flatnonzero(ahead | (exposed & ~behind))
+    failed, e = _first_event_per_sample(sample, fails[np.argsort(order[fails], kind="stable")])
+    scores[failed] = 0.0
+    steps[failed] = time[e]
+    tracks[failed] = np.array(obs.track_tokens, dtype=object)[track[e]]
     return scores, steps, tracks
 
 
-def _driving_direction(states: EgoStates, areas: EgoAreas, config: MetricsConfig) -> tuple[np.ndarray, np.ndarray]:
-    centers = states.centers()
+def _driving_direction(states: EgoStates, areas: EgoAreas, config: MetricsConfig, geometry: _EgoGeometry
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    centers = geometry.centers
     m, t = centers.shape[:2]
     progress = np.zeros((m, t))
     progress[:, 1:] = np.linalg.norm(np.diff(centers, axis=1), axis=-1)
@@ -562,17 +596,19 @@ def score_states(states: EgoStates, context: SceneContext, config: MetricsConfig
     """Score precomputed states. Each row is independent of the others: EP pairs it with the reference only."""
     config = config or MetricsConfig()
     m, t = states.poses.shape[:2]
-    areas = compute_ego_areas(states, context)
-    overlaps = _overlaps_now(states, context.observation)
-    nc, nc_step, nc_track, nc_type = _no_at_fault_collisions(states, areas, context.observation, config, overlaps)
+    geometry = _EgoGeometry.of(states)
+    areas = compute_ego_areas(states, context, geometry)
+    overlaps = _overlaps_now(states, context.observation, geometry)
+    nc, nc_step, nc_track, nc_type = _no_at_fault_collisions(states, areas, context.observation, config, overlaps,
+                                                             geometry)
     off_road = areas.non_drivable
     dac = np.where(off_road.any(axis=1), 0.0, 1.0)
     dac_step = np.where(off_road.any(axis=1), off_road.argmax(axis=1), -1)
     dac_last = np.where(off_road[:, -1], 0.0, 1.0)
-    ddc, ddc_step = _driving_direction(states, areas, config)
-    ttc, ttc_step, ttc_track = _time_to_collision(states, areas, context.observation, config, overlaps)
+    ddc, ddc_step = _driving_direction(states, areas, config, geometry)
+    ttc, ttc_step, ttc_track = _time_to_collision(states, areas, context.observation, config, overlaps, geometry)
 
-    centers = states.centers()
+    centers = geometry.centers
     ep_raw = progress_along(context.centerline.line, centers[:, 0], centers[:, -1])
     multiplier = nc * dac * (ddc if config.version == VERSION_V1_0 else 1.0)
     weighted_progress = ep_raw * multiplier
