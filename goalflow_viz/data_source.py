@@ -11,6 +11,7 @@ from pathlib import Path
 from goalflow_core.data.openscene import NavsimDataset, available_splits, resolve_data_root
 from goalflow_core.data.scene_filter import SceneFilter
 from goalflow_core.errors import DataRootError
+from goalflow_viz.warnings_out import warn
 
 DEFAULT_SPLIT = "mini"
 
@@ -91,4 +92,15 @@ def open_dataset(
             near = difflib.get_close_matches(unknown[0], sorted(known), n=1, cutoff=0.6)
             hint = f"; did you mean {near[0]}?" if near else f"; the split has {len(known)} logs"
             raise DataRootError(f"log {unknown[0]} not found in split {split_name!r}{hint}")
+    for line in shared_token_warnings(dataset):
+        warn(line)
     return dataset
+
+
+def shared_token_warnings(dataset: NavsimDataset) -> list[str]:
+    """One line per group of logs that share frame tokens (NAVSIM silently takes such scenes from the last log)."""
+    lines = []
+    for logs, count in dataset.shared_tokens().items():
+        lines.append(f"logs {', '.join(logs)} share {count} frame tokens; their scenes come from the last, "
+                     f"{logs[-1]} (as NAVSIM does); remove the copy from navsim_logs/{dataset.split} if it is one")
+    return lines

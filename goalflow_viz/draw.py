@@ -1,5 +1,5 @@
 """Pure drawing geometry for the Rerun logger: poses to points, quaternions, polygon fills and outlines, BEV image
-orientation, JPEG header sizes. No I/O and no Rerun calls."""
+orientation, JPEG / PNG header sizes. No I/O and no Rerun calls."""
 
 from __future__ import annotations
 
@@ -28,6 +28,31 @@ def jpeg_size(data: bytes) -> tuple[int, int]:
             return width, height
         i += 2 + length
     raise ValueError("JPEG has no SOF header")
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def png_size(data: bytes) -> tuple[int, int]:
+    """(width, height) from a PNG's IHDR chunk (the first chunk, right after the 8-byte signature)."""
+    if data[:8] != PNG_SIGNATURE:
+        raise ValueError("not a PNG file (no PNG signature)")
+    if len(data) < 24 or data[12:16] != b"IHDR":
+        raise ValueError("PNG has no IHDR header")
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def image_header(data: bytes) -> tuple[str, int, int]:
+    """(media type, width, height) of an encoded camera image, from its header only.
+
+    Camera files are JPEGs by NAVSIM's layout, but its loader (PIL) opens any format, so a PNG under a .jpg name is
+    a valid input; it is shown with its real media type. ValueError for anything else (empty, truncated, unknown).
+    """
+    if data[:8] == PNG_SIGNATURE:
+        return ("image/png", *png_size(data))
+    if data[:2] == b"\xff\xd8":
+        return ("image/jpeg", *jpeg_size(data))
+    raise ValueError("neither a JPEG nor a PNG file" if data else "empty file (0 bytes)")
 
 
 def poses_to_points(poses: np.ndarray, z: float) -> np.ndarray:

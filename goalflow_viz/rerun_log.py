@@ -23,7 +23,15 @@ from goalflow_core.data.types import AGENT_CLASSES, Camera, Scene
 from goalflow_core.geometry import EGO_HEIGHT, EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, EGO_WIDTH, global_to_local
 from goalflow_core.model.types import GoalScores, PlanResult, SceneEncoding
 from goalflow_viz import colormaps, paths
-from goalflow_viz.draw import bev_image, jpeg_size, outlines, polygons_of, poses_to_points, triangulate, yaw_quaternions
+from goalflow_viz.draw import (
+    bev_image,
+    image_header,
+    outlines,
+    polygons_of,
+    poses_to_points,
+    triangulate,
+    yaw_quaternions,
+)
 from goalflow_viz.trajectory_poses import PLAN_POSE_TIMES_S, frame_times_s, pose_components
 
 # NAVSIM's visualisation palette (navsim_format.md §6).
@@ -156,12 +164,15 @@ def log_cameras(
     rec: rr.RecordingStream, cameras: Mapping[str, Camera], jpegs: Mapping[str, bytes], frame_index: int,
     timestamp_us: int,
 ) -> None:
-    """Each camera's extrinsics + Pinhole (static) and its JPEG exactly as stored (no decode, no re-encode)."""
+    """Each camera's extrinsics + Pinhole (static) and its image exactly as stored (no decode, no re-encode).
+
+    `jpegs` must hold only images whose header `image_header` reads (`camera_images.read_display_images` checks).
+    """
     for name, camera in cameras.items():
         data = jpegs.get(name)
         if data is None:
             continue
-        width, height = jpeg_size(data)
+        media_type, width, height = image_header(data)
         rec.log(
             paths.camera(name),
             rr.Transform3D(translation=camera.ego_from_camera_translation, mat3x3=camera.ego_from_camera_rotation),
@@ -169,7 +180,7 @@ def log_cameras(
             static=True,
         )
         set_frame_time(rec, frame_index, timestamp_us)
-        rec.log(paths.camera(name), rr.EncodedImage(contents=data, media_type="image/jpeg"))
+        rec.log(paths.camera(name), rr.EncodedImage(contents=data, media_type=media_type))
 
 
 def log_lidar(

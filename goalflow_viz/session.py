@@ -24,6 +24,8 @@ from goalflow_core.metrics.pdm import TrajectoryMetrics
 from goalflow_core.metrics.scoring import PlanScores, ScoringContext, build_scoring_context, score_plan
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult, SceneEncoding
 from goalflow_viz import blueprint, rerun_log
+from goalflow_viz.camera_images import read_display_images
+from goalflow_viz.warnings_out import warn
 
 DEMO_CHECKPOINT = "demo"
 TRAJECTORY_METRIC_NAMES: tuple[str, ...] = ("nc", "dac", "ttc", "ep", "comfort", "pdms")
@@ -135,12 +137,14 @@ class SceneSensors:
     """The current frame's sensors as stored.
 
     Attributes:
-        jpegs: camera name -> encoded JPEG bytes (cameras without a file are absent).
+        jpegs: camera name -> encoded image bytes, JPEG (or PNG) as stored; cameras without a readable file are absent.
         lidar: (N, 6) float32 [x, y, z, intensity, ring, lidar_id] in the ego frame, or None.
+        warnings: one line per camera left out (already printed on stderr).
     """
 
     jpegs: dict[str, bytes]
     lidar: np.ndarray | None
+    warnings: tuple[str, ...] = ()
 
 
 @dataclass
@@ -164,10 +168,12 @@ class SceneSession:
     def sensors(self) -> SceneSensors:
         start = time.perf_counter()
         frame = self.scene.current_frame
-        jpegs = {n: c.load_jpeg_bytes() for n, c in frame.cameras.items() if c.image_path is not None}
+        jpegs, warnings = read_display_images(frame.cameras)
+        for line in warnings:
+            warn(line)
         lidar = frame.lidar.load() if frame.lidar is not None and frame.lidar.path is not None else None
         self.timings_ms["sensors"] = _ms(start)
-        return SceneSensors(jpegs, lidar)
+        return SceneSensors(jpegs, lidar, tuple(warnings))
 
     @cached_property
     def map_patch(self) -> MapPatch | None:
@@ -367,6 +373,8 @@ def log_scene(
         rerun_log.log_text(rec, metrics_failure, frame_index, timestamp_us, level="WARN")
     if not scene.has_map:
         rerun_log.log_text(rec, f"map missing: {scene.map_missing_reason}", frame_index, timestamp_us, level="WARN")
+    for line in sensors.warnings:
+        rerun_log.log_text(rec, line, frame_index, timestamp_us, level="WARN")
     rerun_log.log_ego(rec, scene)
     rerun_log.log_cameras(rec, scene.current_frame.cameras, sensors.jpegs, frame_index, timestamp_us)
     if sensors.lidar is not None:
@@ -437,6 +445,8 @@ def open_scene_session(
         token = tokens[0]
     start = time.perf_counter()
     scene = dataset.load_scene(token)
+    if not scene.has_map:
+        warn(f"scene {token} has no map ({scene.map_missing_reason}); it loads without map layers and metrics")
     session = SceneSession(scene, model, describe_dataset(dataset, is_demo))
     session.timings_ms["load_scene"] = _ms(start)
     return session

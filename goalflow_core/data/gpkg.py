@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 import sqlite3
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -232,6 +233,24 @@ class GpkgLayer:
         return len(self.fids)
 
 
+@contextmanager
+def map_database_errors(source: str) -> Iterator[None]:
+    """Turn any sqlite3 error raised inside into a MapError naming `source` (a damaged or truncated map file can
+    fail at any query, not only when it is opened)."""
+    try:
+        yield
+    except sqlite3.Error as exc:
+        raise MapError(f"map file {source} is damaged ({type(exc).__name__}: {exc}); re-download the nuPlan "
+                       "maps") from exc
+
+
+def missing_feature_tables(conn: sqlite3.Connection, source: str = "<gpkg>") -> list[str]:
+    """Layers listed in gpkg_geometry_columns whose table is absent (a GeoPackage edited without its metadata)."""
+    with map_database_errors(source):
+        present = {str(r[0]) for r in conn.execute("SELECT name FROM sqlite_master WHERE type IN ('table', 'view')")}
+        return sorted(t for t in gpkg_feature_tables(conn) if t not in present)
+
+
 def open_gpkg(path: Path) -> sqlite3.Connection:
     """A read-only sqlite3 connection to a GeoPackage; MissingFileError / MapError on a bad file."""
     path = Path(path)
@@ -245,24 +264,34 @@ def open_gpkg(path: Path) -> sqlite3.Connection:
     return conn
 
 
-def gpkg_feature_tables(conn: sqlite3.Connection) -> dict[str, int]:
+def gpkg_feature_tables(conn: sqlite3.Connection, source: str = "<gpkg>") -> dict[str, int]:
     """Feature table name -> srs_id, from gpkg_geometry_columns."""
-    return {str(t): int(s) for t, s in conn.execute("SELECT table_name, srs_id FROM gpkg_geometry_columns")}
+    with map_database_errors(source):
+        rows = conn.execute("SELECT table_name, srs_id FROM gpkg_geometry_columns").fetchall()
+    try:
+        return {str(t): int(s) for t, s in rows}
+    except (TypeError, ValueError) as exc:
+        raise MapError(f"map file {source}: gpkg_geometry_columns holds a bad srs_id ({exc}); re-download the "
+                       "nuPlan maps") from exc
 
 
 def read_gpkg_layer(conn: sqlite3.Connection, table: str, source: str = "<gpkg>") -> GpkgLayer:
     """Read every row of feature table `table`: fids as strings, geometries decoded, attributes column-wise."""
-    tables = gpkg_feature_tables(conn)
-    if table not in tables:
-        raise MapError(f"{source}: layer {table!r} is missing; present layers: {sorted(tables)}")
-    geom_col = conn.execute(
-        "SELECT column_name FROM gpkg_geometry_columns WHERE table_name = ?", (table,)
-    ).fetchone()[0]
-    columns = [row[1] for row in conn.execute(f'PRAGMA table_info("{table}")')]
-    pk = next((row[1] for row in conn.execute(f'PRAGMA table_info("{table}")') if row[5] == 1), "fid")
-    attr_cols = [c for c in columns if c not in (geom_col, pk)]
-    select = ", ".join([f'"{pk}"', f'"{geom_col}"'] + [f'"{c}"' for c in attr_cols])
-    rows = conn.execute(f'SELECT {select} FROM "{table}" ORDER BY "{pk}"').fetchall()
+    with map_database_errors(source):
+        tables = gpkg_feature_tables(conn)
+        if table not in tables:
+            raise MapError(f"{source}: layer {table!r} is missing; present layers: {sorted(tables)}")
+        geom_col = conn.execute(
+            "SELECT column_name FROM gpkg_geometry_columns WHERE table_name = ?", (table,)
+        ).fetchone()[0]
+        columns = [row[1] for row in conn.execute(f'PRAGMA table_info("{table}")')]
+        pk = next((row[1] for row in conn.execute(f'PRAGMA table_info("{table}")') if row[5] == 1), "fid")
+        attr_cols = [c for c in columns if c not in (geom_col, pk)]
+        select = ", ".join([f'"{pk}"', f'"{geom_col}"'] + [f'"{c}"' for c in attr_cols])
+        rows = conn.execute(f'SELECT {select} FROM "{table}" ORDER BY "{pk}"').fetchall()
+    if not_blobs := [r[0] for r in rows if r[1] is not None and not isinstance(r[1], bytes)]:
+        raise MapError(f"{source}: layer {table} fid {not_blobs[0]} has a geometry that is not a blob; "
+                       "re-download the nuPlan maps")
     fids = [str(r[0]) for r in rows]
     wkbs = []
     for fid, blob, *_ in rows:
@@ -279,11 +308,12 @@ def read_gpkg_layer(conn: sqlite3.Connection, table: str, source: str = "<gpkg>"
     return GpkgLayer(table, fids, np.asarray(geometries, dtype=object), attributes, tables[table])
 
 
-def read_gpkg_attribute_table(conn: sqlite3.Connection, table: str) -> list[dict[str, Any]]:
+def read_gpkg_attribute_table(conn: sqlite3.Connection, table: str, source: str = "<gpkg>") -> list[dict[str, Any]]:
     """All rows of a (non-spatial) table as dicts."""
-    cursor = conn.execute(f'SELECT * FROM "{table}"')
-    names = [d[0] for d in cursor.description]
-    return [dict(zip(names, row, strict=True)) for row in cursor.fetchall()]
+    with map_database_errors(source):
+        cursor = conn.execute(f'SELECT * FROM "{table}"')
+        names = [d[0] for d in cursor.description]
+        return [dict(zip(names, row, strict=True)) for row in cursor.fetchall()]
 
 
 def read_gpkg_meta(conn: sqlite3.Connection, source: str = "<gpkg>") -> dict[str, str]:
@@ -292,13 +322,17 @@ def read_gpkg_meta(conn: sqlite3.Connection, source: str = "<gpkg>") -> dict[str
         rows = conn.execute('SELECT "key", "value" FROM meta').fetchall()
     except sqlite3.OperationalError as exc:
         raise MapError(f"{source}: no `meta` table with key/value; not a nuPlan map ({exc})") from exc
+    except sqlite3.Error as exc:
+        raise MapError(f"map file {source} is damaged ({type(exc).__name__}: {exc}); re-download the nuPlan "
+                       "maps") from exc
     return {str(k): str(v) for k, v in rows}
 
 
-def srs_definition(conn: sqlite3.Connection, srs_id: int) -> str | None:
+def srs_definition(conn: sqlite3.Connection, srs_id: int, source: str = "<gpkg>") -> str | None:
     """gpkg_spatial_ref_sys.definition of `srs_id` (None when absent or 'undefined')."""
-    row = conn.execute("SELECT definition, organization, organization_coordsys_id FROM gpkg_spatial_ref_sys "
-                       "WHERE srs_id = ?", (srs_id,)).fetchone()
+    with map_database_errors(source):
+        row = conn.execute("SELECT definition, organization, organization_coordsys_id FROM gpkg_spatial_ref_sys "
+                           "WHERE srs_id = ?", (srs_id,)).fetchone()
     if row is None:
         return None
     definition, org, org_id = row

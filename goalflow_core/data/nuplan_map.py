@@ -23,6 +23,8 @@ from shapely.geometry.base import BaseGeometry
 from goalflow_core.data import map_types as mt
 from goalflow_core.data.gpkg import (
     gpkg_feature_tables,
+    map_database_errors,
+    missing_feature_tables,
     open_gpkg,
     read_gpkg_attribute_table,
     read_gpkg_layer,
@@ -126,13 +128,20 @@ class CityMap:
         self.path = Path(path)
         self.location = location
         conn = open_gpkg(self.path)
+        source = str(self.path)
         try:
-            self.meta = read_gpkg_meta(conn, str(self.path))
-            self.available_layers = gpkg_feature_tables(conn)
+            self.meta = read_gpkg_meta(conn, source)
+            self.available_layers = gpkg_feature_tables(conn, source)
+            # Layers load lazily; a layer whose table is gone would otherwise fail only at the first map query.
+            missing = missing_feature_tables(conn, source)
+            if missing:
+                raise MapError(f"map file {self.path} lists layer {missing[0]!r} but has no such table"
+                               f"{f' ({len(missing)} layers missing)' if len(missing) > 1 else ''}; the file is "
+                               "damaged, re-download the nuPlan maps")
+            with map_database_errors(source):
+                has_connectors = self._table_exists(conn, mt.LAYER_LANE_CONNECTORS)
             self._lane_connector_rows = (
-                read_gpkg_attribute_table(conn, mt.LAYER_LANE_CONNECTORS)
-                if self._table_exists(conn, mt.LAYER_LANE_CONNECTORS)
-                else []
+                read_gpkg_attribute_table(conn, mt.LAYER_LANE_CONNECTORS, source) if has_connectors else []
             )
         finally:
             conn.close()
@@ -169,7 +178,8 @@ class CityMap:
             conn = open_gpkg(self.path)
             try:
                 raw = read_gpkg_layer(conn, name, str(self.path))
-                geometries = self._reproject(raw.geometries, raw.srs_id, srs_definition(conn, raw.srs_id))
+                definition = srs_definition(conn, raw.srs_id, str(self.path))
+                geometries = self._reproject(raw.geometries, raw.srs_id, definition)
             finally:
                 conn.close()
             layer = MapLayer(name, raw.fids, geometries, raw.attributes, shapely.STRtree(geometries))

@@ -79,9 +79,14 @@ def available_splits(data_root: Path) -> list[str]:
 def check_split_layout(data_root: Path, split: str) -> Path:
     """navsim_logs/<split> of `data_root`, or a DataRootError saying what is wrong and what exists."""
     data_root = Path(data_root)
+    if data_root.exists() and not data_root.is_dir():
+        raise DataRootError(f"data root {data_root} is a file, not a folder; pass the folder that holds "
+                            f"{LOGS_FOLDER}/ and {SENSORS_FOLDER}/ as --data-root or {ENV_DATA_ROOT}")
     if not data_root.is_dir():
         raise DataRootError(f"data root {data_root} does not exist; pass --data-root or set {ENV_DATA_ROOT}")
     logs = data_root / LOGS_FOLDER
+    if logs.exists() and not logs.is_dir():
+        raise DataRootError(f"{logs} is a file, not a folder; expected <root>/{LOGS_FOLDER}/<split>/<log>.pkl")
     if not logs.is_dir():
         raise DataRootError(
             f"data root {data_root} has no {LOGS_FOLDER}/ folder; expected <root>/{LOGS_FOLDER}/<split>/<log>.pkl"
@@ -147,8 +152,14 @@ def _array(frame: dict[str, Any], key: str, shape: tuple[int, ...], source: str)
         arr = np.asarray(frame[key], dtype=np.float64)
     except KeyError as exc:
         raise CorruptLogError(f"{source}: frame {frame.get('token', '?')} lacks key {key!r}") from exc
+    except (TypeError, ValueError) as exc:
+        raise CorruptLogError(f"{source}: frame {frame.get('token', '?')} {key} is not numeric; the log is corrupt, "
+                              "re-download it") from exc
     if arr.shape != shape:
         raise CorruptLogError(f"{source}: frame {frame.get('token', '?')} {key} has shape {arr.shape}, not {shape}")
+    if not np.isfinite(arr).all():  # a NaN pose would only surface later, as a geometry error inside the metrics
+        raise CorruptLogError(f"{source}: frame {frame.get('token', '?')} {key} is not finite ({arr.tolist()}); "
+                              "the log is corrupt, re-download it")
     return arr
 
 
@@ -354,14 +365,32 @@ class NavsimDataset:
     def sensor_status(self, token: str) -> SensorStatus:
         """Which sensor files of the scene's current frame exist (file-existence check, no decoding).
 
-        Uses OpenScene's path conventions (<log>/MergedPointCloud/<token>.pcd, <log>/CAM_*/) so no pickle is read:
-        LiDAR = the current frame's file exists; cameras = CAM folders of the log that hold at least one JPEG.
+        Follows the paths the frames themselves name (kept in the index, so no pickle is read), not the
+        <log>/... convention: a copied or renamed log still points at its original sensor folders, and that is
+        where `load_scene` reads. LiDAR = the current frame's file exists; cameras = the log's camera folders
+        that hold at least one file.
         """
         window = self._window(token)
-        log_root = self.sensor_root / window.log_name
-        lidar = (log_root / "MergedPointCloud" / f"{token}.pcd").is_file()
+        summary = self.index.logs[window.log_name]
+        lidar_path = summary.lidar_paths[window.current] if summary.lidar_paths else ""
+        lidar = bool(lidar_path) and (self.sensor_root / lidar_path).is_file()
         if window.log_name not in self._camera_folders:
             self._camera_folders[window.log_name] = sum(
-                1 for name in CAMERA_NAMES if (log_root / name).is_dir() and any((log_root / name).iterdir())
+                1 for folder in summary.camera_folders
+                if (self.sensor_root / folder).is_dir() and any((self.sensor_root / folder).iterdir())
             )
         return SensorStatus(lidar, self._camera_folders[window.log_name], len(CAMERA_NAMES))
+
+    def shared_tokens(self) -> dict[tuple[str, ...], int]:
+        """(logs that share frame tokens, in index order) -> how many tokens they share; empty when none.
+
+        Scenes with a shared token come from the last of those logs, as in NAVSIM (it keys scenes by token).
+        """
+        from goalflow_core.data.index import shared_frame_tokens
+
+        wanted = self.scene_filter.log_names
+        logs_in_use = {n: s for n, s in self.index.logs.items() if wanted is None or n in set(wanted)}
+        counts: dict[tuple[str, ...], int] = {}
+        for logs in shared_frame_tokens(logs_in_use).values():
+            counts[logs] = counts.get(logs, 0) + 1
+        return counts

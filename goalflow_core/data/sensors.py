@@ -16,16 +16,29 @@ def read_jpeg_bytes(path: Path | None, cam_name: str) -> bytes:
     if path is None:
         raise MissingFileError(f"camera {cam_name} has no image in this frame (no data_path in the log)")
     try:
-        return Path(path).read_bytes()
+        data = Path(path).read_bytes()
     except FileNotFoundError as exc:
         raise MissingFileError(
             f"image of {cam_name} not found: {path}; check this split's sensor_blobs folder"
         ) from exc
+    except OSError as exc:  # a folder in its place, no permission, an I/O error
+        raise CorruptLogError(f"image of {cam_name} at {path} could not be read ({exc.strerror or exc})") from exc
+    if not data:
+        raise CorruptLogError(f"image of {cam_name} at {path} is empty (0 bytes); restore it from the sensor blobs")
+    return data
 
 
 def decode_jpeg_rgb(data: bytes, source: str) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of encoded image bytes (cv2 decodes BGR, hence the swap)."""
-    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    """(H, W, 3) uint8 RGB of encoded image bytes (cv2 decodes BGR, hence the swap).
+
+    Like NAVSIM's PIL loader, any format cv2 can decode is accepted (a PNG stored as .jpg decodes fine).
+    """
+    if not data:  # cv2 asserts on an empty buffer instead of returning None
+        raise CorruptLogError(f"image {source} is empty (0 bytes); restore it from the sensor blobs")
+    try:
+        image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+    except cv2.error:
+        image = None
     if image is None:
         raise CorruptLogError(f"image {source} could not be decoded; the JPEG is corrupt or truncated")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)

@@ -103,18 +103,53 @@ def load_state_dict_strict(model: nn.Module, state_dict: Mapping[str, torch.Tens
     return report
 
 
-def _torch_load(path: Path, trust_pickle: bool) -> object:
+TRUST_FLAG = "--trust-checkpoint"  # the CLI flag behind `trust_pickle`; messages name what a user can type
+
+
+def looks_like_torch_file(head: bytes) -> bool:
+    """True when `head` (a file's first bytes) opens a torch.save file: a zip archive (torch >= 1.6, Lightning) or
+    a legacy pickle (protocol 2+ starts with 0x80). Anything else is not a checkpoint at all, whatever the unpickler
+    would say about it."""
+    return head[:4] == b"PK\x03\x04" or head[:1] == b"\x80"
+
+
+def _unsupported_global(exc: BaseException) -> str | None:
+    """The class a weights-only load refused ("argparse.Namespace"), or None when it failed for another reason."""
+    text = str(exc)
+    marker = "Unsupported global: GLOBAL "
+    if marker not in text:
+        return None
+    return text.split(marker, 1)[1].split()[0]
+
+
+def _torch_load(path: Path, trust_pickle: bool, objects_hint: str | None = None) -> object:
+    """torch.load on the CPU; every failure is a CheckpointMismatch that names the cause.
+
+    `objects_hint`: what to tell a user whose file holds pickled objects beyond tensors (default: the trust flag).
+    """
     if not path.is_file():
         raise MissingFileError(f"checkpoint {path} does not exist")
     try:
+        with path.open("rb") as handle:
+            head = handle.read(8)
+    except OSError as exc:
+        raise CheckpointMismatch(f"checkpoint {path} could not be read ({exc.strerror or exc})") from None
+    if not looks_like_torch_file(head):
+        raise CheckpointMismatch(f"{path} is not a torch checkpoint (neither a zip archive nor a pickle); pass the "
+                                 ".pt/.ckpt file that training or the GoalFlow release wrote")
+    try:
         return torch.load(path, map_location="cpu", weights_only=not trust_pickle)
     except pickle.UnpicklingError as exc:
-        raise CheckpointMismatch(
-            f"{path}: holds objects beyond tensors ({str(exc).splitlines()[0][:120]}); "
-            "load it with trust_pickle=True only if you trust its source"
-        ) from None
-    except (RuntimeError, EOFError, OSError) as exc:
-        raise CheckpointMismatch(f"{path}: not a readable torch checkpoint ({exc})") from None
+        refused = _unsupported_global(exc)
+        if refused is None:
+            raise CheckpointMismatch(f"{path} is not a readable torch checkpoint (damaged or truncated); "
+                                     "re-download or re-save it") from None
+        hint = objects_hint or f"pass {TRUST_FLAG} to load it, only if you trust its source"
+        raise CheckpointMismatch(f"{path} holds pickled Python objects beyond tensors ({refused}); {hint}") from None
+    except Exception as exc:  # noqa: BLE001 - junk bytes fail inside the unpickler with any error type at all
+        detail = str(exc).splitlines()[0][:120] if str(exc) else ""
+        raise CheckpointMismatch(f"{path} is not a readable torch checkpoint ({type(exc).__name__}"
+                                 f"{': ' + detail if detail else ''}); re-download or re-save it") from None
 
 
 def load_official_checkpoint(
@@ -125,7 +160,10 @@ def load_official_checkpoint(
     blob = _torch_load(path, trust_pickle)
     if not isinstance(blob, Mapping) or not isinstance(blob.get("state_dict"), Mapping):
         raise CheckpointMismatch(f"{path}: no 'state_dict' entry; is this a Lightning checkpoint?")
-    return load_state_dict_strict(model, strip_prefix(blob["state_dict"], prefix), str(path))
+    state = blob["state_dict"]
+    if not all(isinstance(k, str) for k in state):
+        raise CheckpointMismatch(f"{path}: its state_dict has keys that are not names; is this a Lightning checkpoint?")
+    return load_state_dict_strict(model, strip_prefix(state, prefix), str(path))
 
 
 @dataclass(frozen=True)
@@ -168,15 +206,25 @@ def save_checkpoint(
 def load_checkpoint(path: str | Path) -> LoadedCheckpoint:
     """Rebuild the config, both models and the vocabulary from one of our checkpoint files."""
     path = Path(path)
-    blob = _torch_load(path, trust_pickle=False)
+    official_hint = ("it is not a goalflow-viz checkpoint; an official Lightning checkpoint also needs "
+                     f"--vocabulary FILE.npy (and {TRUST_FLAG}, only if you trust its source)")
+    blob = _torch_load(path, trust_pickle=False, objects_hint=official_hint)
     if not isinstance(blob, Mapping) or blob.get("format") != FORMAT_NAME:
         raise CheckpointMismatch(
-            f"{path}: not a {FORMAT_NAME} checkpoint; released Lightning files load with load_official_checkpoint"
+            f"{path}: not a {FORMAT_NAME} checkpoint; an official Lightning checkpoint loads with --vocabulary "
+            "FILE.npy (load_official_checkpoint)"
         )
     if blob.get("version") != FORMAT_VERSION:
         raise CheckpointMismatch(f"{path}: format version {blob.get('version')}, this code reads {FORMAT_VERSION}")
-    config = GoalFlowConfig.from_dict(blob["config"])
-    vocabulary = validate_vocabulary(blob["vocabulary"].numpy(), str(path), config.goal.vocabulary_size)
+    try:
+        config = GoalFlowConfig.from_dict(blob["config"])
+        points = blob["vocabulary"].numpy()
+        if not isinstance(blob["traj"], Mapping) or not isinstance(blob.get("navi") or {}, Mapping):
+            raise TypeError("traj / navi are not state dicts")
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise CheckpointMismatch(f"{path}: a damaged {FORMAT_NAME} checkpoint ({type(exc).__name__}: {exc}); "
+                                 "re-save it") from None
+    vocabulary = validate_vocabulary(points, str(path), config.goal.vocabulary_size)
     traj = GoalFlowTrajModel(config)
     load_state_dict_strict(traj, blob["traj"], f"{path} [traj]")
     navi = None

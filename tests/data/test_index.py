@@ -81,7 +81,8 @@ def test_damaged_cache_is_ignored(split_copy: Path) -> None:
     cache = build_split_index(log_dir).stats.cache_path
     cache.write_text("{not json")
     rebuilt = build_split_index(log_dir)
-    assert rebuilt.stats.unpickled == sorted(LOG_NAMES) and json.loads(cache.read_text())["version"] == 1
+    assert rebuilt.stats.unpickled == sorted(LOG_NAMES)
+    assert json.loads(cache.read_text())["version"] == index_module.INDEX_VERSION
 
 
 def test_no_cache_mode_writes_nothing(split_copy: Path) -> None:
