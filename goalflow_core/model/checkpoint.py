@@ -12,6 +12,7 @@ dict, navi: state dict or None, vocabulary: (N, 3) float32 tensor}, written to a
 from __future__ import annotations
 
 import pickle
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +22,7 @@ import torch
 from torch import nn
 
 from goalflow_core.data.fileio import atomic_write
-from goalflow_core.errors import CheckpointMismatch, MissingFileError
+from goalflow_core.errors import CheckpointMismatch, InvalidParameter, MissingFileError
 from goalflow_core.model.config import GoalFlowConfig
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.model.vocabulary import validate_vocabulary
@@ -138,7 +139,9 @@ def _torch_load(path: Path, trust_pickle: bool, objects_hint: str | None = None)
         raise CheckpointMismatch(f"{path} is not a torch checkpoint (neither a zip archive nor a pickle); pass the "
                                  ".pt/.ckpt file that training or the GoalFlow release wrote")
     try:
-        return torch.load(path, map_location="cpu", weights_only=not trust_pickle)
+        with warnings.catch_warnings():  # torch warns about odd pickle protocols in junk before failing on it
+            warnings.simplefilter("ignore", UserWarning)
+            return torch.load(path, map_location="cpu", weights_only=not trust_pickle)
     except pickle.UnpicklingError as exc:
         refused = _unsupported_global(exc)
         if refused is None:
@@ -221,8 +224,9 @@ def load_checkpoint(path: str | Path) -> LoadedCheckpoint:
         points = blob["vocabulary"].numpy()
         if not isinstance(blob["traj"], Mapping) or not isinstance(blob.get("navi") or {}, Mapping):
             raise TypeError("traj / navi are not state dicts")
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise CheckpointMismatch(f"{path}: a damaged {FORMAT_NAME} checkpoint ({type(exc).__name__}: {exc}); "
+    except (KeyError, TypeError, ValueError, AttributeError, InvalidParameter) as exc:
+        detail = str(exc).splitlines()[0][:160] if str(exc) else ""
+        raise CheckpointMismatch(f"{path}: a damaged {FORMAT_NAME} checkpoint ({type(exc).__name__}: {detail}); "
                                  "re-save it") from None
     vocabulary = validate_vocabulary(points, str(path), config.goal.vocabulary_size)
     traj = GoalFlowTrajModel(config)
