@@ -320,20 +320,21 @@ def compute_ego_areas(states: EgoStates, context: SceneContext, geometry: _EgoGe
     in_route_lane = np.zeros((m, t), dtype=bool)
     if num_lanes:
         corner_counts = np.zeros((m, t, num_lanes), dtype=np.int8)
-        cx, cy = corners[..., 0], corners[..., 1]
-        px, py = centers[..., 0], centers[..., 1]
+        # Flat indices: boolean-mask indexing of (M, T, 4) arrays costs ~4x a flatnonzero + 1-D take.
+        cx, cy = corners[..., 0].ravel(), corners[..., 1].ravel()  # (M * T * 4,)
+        px, py = centers[..., 0].ravel(), centers[..., 1].ravel()  # (M * T,)
+        route_flat = in_route_lane.reshape(-1)  # a view
         for lane_idx, (polygon, bounds) in enumerate(zip(context.lane_polygons, context.lane_bounds, strict=True)):
             x0, y0, x1, y1 = bounds
-            near = (cx >= x0) & (cx <= x1) & (cy >= y0) & (cy <= y1)  # (M, T, 4)
-            if near.any():
-                inside = np.zeros_like(near)
+            near = np.flatnonzero((cx >= x0) & (cx <= x1) & (cy >= y0) & (cy <= y1))
+            if len(near):
+                inside = np.zeros(cx.shape, dtype=bool)
                 inside[near] = shapely.contains_xy(polygon, cx[near], cy[near])
-                corner_counts[:, :, lane_idx] = inside.sum(axis=-1)
+                corner_counts[:, :, lane_idx] = inside.reshape(m, t, 4).sum(axis=-1, dtype=np.int8)
             if context.lane_on_route[lane_idx]:
-                near_c = (px >= x0) & (px <= x1) & (py >= y0) & (py <= y1)
-                if near_c.any():
-                    rows = np.nonzero(near_c)
-                    in_route_lane[rows] |= shapely.contains_xy(polygon, px[near_c], py[near_c])
+                near_c = np.flatnonzero((px >= x0) & (px <= x1) & (py >= y0) & (py <= y1))
+                if len(near_c):
+                    route_flat[near_c] |= shapely.contains_xy(polygon, px[near_c], py[near_c])
         multiple_lanes = ((corner_counts > 0).sum(axis=-1) > 1) & np.all(corner_counts != 4, axis=-1)
     oncoming = ~in_route_lane
     in_intersection = shapely.contains_xy(context.intersections, states.poses[..., 0], states.poses[..., 1])
@@ -391,7 +392,10 @@ def _close_pairs(ego_centers: np.ndarray, agent_centers: np.ndarray, agent_radii
     dx *= dx
     dy *= dy
     dx += dy
-    sample, time, k = np.nonzero(dx <= radius[tracks] * radius[tracks])  # NaN compares False
+    # flatnonzero + divmod: np.nonzero of a 3-D mask is ~8x slower (same C order).
+    flat = np.flatnonzero(dx <= radius[tracks] * radius[tracks])  # NaN compares False
+    sample, rest = np.divmod(flat, dx.shape[1] * dx.shape[2])
+    time, k = np.divmod(rest, dx.shape[2])
     return sample, time, tracks[k]
 
 
