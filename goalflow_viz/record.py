@@ -60,7 +60,11 @@ def atomic_rrd(path: Path, recording_id: str | None = None) -> Iterator[rr.Recor
     stream = rec.binary_stream()
     try:
         yield rec
-        data = stream.read(flush=True, flush_timeout_sec=FLUSH_TIMEOUT_S)
+        try:
+            data = stream.read(flush=True, flush_timeout_sec=FLUSH_TIMEOUT_S)
+        except RuntimeError as exc:  # Rerun's flush timeout; no disk is involved yet
+            raise OutputError(f"Rerun did not finish encoding the recording for {path} within {FLUSH_TIMEOUT_S:.0f} s "
+                              f"({exc}); nothing was written, try again") from exc
     finally:
         rec.disconnect()
         stream.read(flush=False)  # drop what an interrupted or failed recording left: unread bytes make Rerun warn

@@ -267,6 +267,43 @@ def test_workers_die_with_a_killed_record_parent(worker_split, tmp_path):
     assert not list(out.glob(".*.tmp")) if out.exists() else True
 
 
+ARMED_CHILD = """
+import multiprocessing as mp, os, sys, time
+from goalflow_viz import record
+
+def child(parent_pid, ready):
+    record._die_with_parent(parent_pid)
+    ready.put(os.getpid())
+    time.sleep(600)
+
+if __name__ == "__main__":
+    context = mp.get_context("spawn")
+    ready = context.Queue()
+    context.Process(target=child, args=(os.getpid(), ready)).start()
+    print(ready.get(), flush=True)
+    time.sleep(600)
+"""
+
+
+def test_an_armed_worker_dies_when_its_parent_is_killed(tmp_path):
+    # the worker is past start-up (the kernel's parent-death signal is armed), unlike a worker killed mid-import
+    script = tmp_path / "parent.py"
+    script.write_text(ARMED_CHILD)
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True, cwd=tmp_path,
+                              start_new_session=True)
+    try:
+        worker = psutil.Process(int(parent.stdout.readline()))
+        parent.kill()
+        parent.wait(timeout=HANG_GUARD_S)
+        _, alive = psutil.wait_procs([worker], timeout=HANG_GUARD_S)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+    for orphan in alive:
+        orphan.kill()
+    assert alive == []
+
+
 # --- temps of dead processes ------------------------------------------------------------------------------------
 
 
