@@ -298,11 +298,15 @@ class _EgoGeometry:
     cos: np.ndarray  # (M, T) cos(heading)
     sin: np.ndarray  # (M, T) sin(heading)
     speed: np.ndarray  # (M, T)
+    center_x: np.ndarray  # (M, T) contiguous copies of the centre coordinates (1-D gathers by flat index)
+    center_y: np.ndarray
 
     @staticmethod
     def of(states: EgoStates) -> _EgoGeometry:
         heading = states.poses[..., 2]
-        return _EgoGeometry(states.centers(), states.corners(), np.cos(heading), np.sin(heading), states.speed)
+        centers = states.centers()
+        return _EgoGeometry(centers, states.corners(), np.cos(heading), np.sin(heading), states.speed,
+                            np.ascontiguousarray(centers[..., 0]), np.ascontiguousarray(centers[..., 1]))
 
 
 def compute_ego_areas(states: EgoStates, context: SceneContext, geometry: _EgoGeometry | None = None) -> EgoAreas:
@@ -405,46 +409,68 @@ def rectangles_intersect(center_a: np.ndarray, half_a: np.ndarray, yaw_a: np.nda
 
     center_*: (P, 2); half_*: (P, 2) half length / half width; yaw_*: (P,). Returns (P,) bool.
     """
-    return _rectangles_intersect_trig(center_a, half_a, np.cos(yaw_a), np.sin(yaw_a), center_b, half_b, np.cos(yaw_b),
-                                      np.sin(yaw_b))
+    return _rectangles_intersect_trig(center_a[:, 0], center_a[:, 1], half_a[:, 0], half_a[:, 1], np.cos(yaw_a),
+                                      np.sin(yaw_a), center_b[:, 0], center_b[:, 1], half_b[:, 0], half_b[:, 1],
+                                      np.cos(yaw_b), np.sin(yaw_b))
 
 
-def _rectangles_intersect_trig(center_a: np.ndarray, half_a: np.ndarray, ca: np.ndarray, sa: np.ndarray,
-                               center_b: np.ndarray, half_b: np.ndarray, cb: np.ndarray, sb: np.ndarray) -> np.ndarray:
-    """`rectangles_intersect` with the cosines / sines of the yaws given (P,)."""
-    dx = center_b[:, 0] - center_a[:, 0]
-    dy = center_b[:, 1] - center_a[:, 1]
+def _rectangles_intersect_trig(ax: np.ndarray, ay: np.ndarray, a_half_l: np.ndarray | float,
+                               a_half_w: np.ndarray | float, ca: np.ndarray, sa: np.ndarray, bx: np.ndarray,
+                               by: np.ndarray, b_half_l: np.ndarray, b_half_w: np.ndarray, cb: np.ndarray,
+                               sb: np.ndarray) -> np.ndarray:
+    """`rectangles_intersect` by components (P,) (a's half sizes may be scalars), cosines / sines of the yaws given."""
+    dx = bx - ax
+    dy = by - ay
     separated = np.zeros(len(dx), dtype=bool)
     for nx, ny in ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb)):
-        reach_a = half_a[:, 0] * np.abs(ca * nx + sa * ny) + half_a[:, 1] * np.abs(-sa * nx + ca * ny)
-        reach_b = half_b[:, 0] * np.abs(cb * nx + sb * ny) + half_b[:, 1] * np.abs(-sb * nx + cb * ny)
+        reach_a = a_half_l * np.abs(ca * nx + sa * ny) + a_half_w * np.abs(-sa * nx + ca * ny)
+        reach_b = b_half_l * np.abs(cb * nx + sb * ny) + b_half_w * np.abs(-sb * nx + cb * ny)
         separated |= np.abs(dx * nx + dy * ny) > reach_a + reach_b
     return ~separated
 
 
-_EGO_HALF = np.array([EGO_LENGTH / 2, EGO_WIDTH / 2])
+@dataclass(frozen=True)
+class _TrackBoxes:
+    """The GT boxes as the separating-axis test reads them: (T * K,) arrays, flat index time * K + track."""
+
+    x: np.ndarray
+    y: np.ndarray
+    half_l: np.ndarray
+    half_w: np.ndarray
+    cos: np.ndarray
+    sin: np.ndarray
+    num_tracks: int
+
+    @staticmethod
+    def of(obs: AgentObservation) -> _TrackBoxes:
+        flat = obs.boxes.reshape(-1, obs.boxes.shape[-1])
+        yaw = flat[:, 6]
+        return _TrackBoxes(flat[:, 0].copy(), flat[:, 1].copy(), flat[:, 3] / 2, flat[:, 4] / 2, np.cos(yaw),
+                           np.sin(yaw), obs.num_tracks)
 
 
-def _ego_hits(ego_centers: np.ndarray, geometry: _EgoGeometry, sample: np.ndarray, time: np.ndarray,
-              obs: AgentObservation, obs_time: np.ndarray, track: np.ndarray) -> np.ndarray:
-    """Exact ego-box vs track-box overlap for candidate pairs: ego_centers (P, 2), the heading of state
-    (sample, time) (P,), track boxes at (obs_time, track) (P,)."""
-    boxes = obs.boxes[obs_time, track]
-    yaw_b = boxes[:, 6]
-    return _rectangles_intersect_trig(ego_centers, np.broadcast_to(_EGO_HALF, ego_centers.shape),
-                                      geometry.cos[sample, time], geometry.sin[sample, time], boxes[:, :2],
-                                      boxes[:, 3:5] / 2, np.cos(yaw_b), np.sin(yaw_b))
+def _ego_hits(ego_x: np.ndarray, ego_y: np.ndarray, geometry: _EgoGeometry, state: np.ndarray, boxes: _TrackBoxes,
+              obs_time: np.ndarray, track: np.ndarray) -> np.ndarray:
+    """Exact ego-box vs track-box overlap for candidate pairs: ego centres (P,) x, y, the heading of the state with
+    flat index `state` (sample * T + time) (P,), track boxes at (obs_time, track) (P,). 1-D gathers throughout
+    (a (P, 2) fancy gather costs ~10x two 1-D ones)."""
+    box = obs_time * boxes.num_tracks + track
+    return _rectangles_intersect_trig(ego_x, ego_y, EGO_LENGTH / 2, EGO_WIDTH / 2, geometry.cos.ravel()[state],
+                                      geometry.sin.ravel()[state], boxes.x[box], boxes.y[box], boxes.half_l[box],
+                                      boxes.half_w[box], boxes.cos[box], boxes.sin[box])
 
 
-def _overlaps_now(states: EgoStates, obs: AgentObservation, geometry: _EgoGeometry
+def _overlaps_now(states: EgoStates, obs: AgentObservation, geometry: _EgoGeometry, boxes: _TrackBoxes
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(sample, time, track) of every ego box overlapping a GT box at the same time step (NC, and TTC at 0 s)."""
     if obs.num_tracks == 0:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, empty
-    centers = geometry.centers
-    sample, time, track = _close_pairs(centers, obs.padded_centers(states.poses.shape[1]), obs.radii)
-    hit = _ego_hits(centers[sample, time], geometry, sample, time, obs, time, track)
+    t = states.poses.shape[1]
+    sample, time, track = _close_pairs(geometry.centers, obs.padded_centers(t), obs.radii)
+    state = sample * t + time
+    hit = _ego_hits(geometry.center_x.ravel()[state], geometry.center_y.ravel()[state], geometry, state, boxes, time,
+                    track)
     return sample[hit], time[hit], track[hit]
 
 
@@ -496,8 +522,8 @@ def _no_at_fault_collisions(states: EgoStates, areas: EgoAreas, obs: AgentObserv
 
 
 def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation, config: MetricsConfig,
-                       overlaps: tuple[np.ndarray, np.ndarray, np.ndarray], geometry: _EgoGeometry
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                       overlaps: tuple[np.ndarray, np.ndarray, np.ndarray], geometry: _EgoGeometry,
+                       boxes: _TrackBoxes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     m, t = states.poses.shape[:2]
     scores = np.ones(m)
     steps = np.full(m, -1, dtype=np.int64)
@@ -509,8 +535,7 @@ def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation
     futures = np.asarray(config.ttc_future_steps, dtype=np.int64)
     span = t + int(futures.max())
     agent_centers = obs.padded_centers(span)
-    centers = geometry.centers
-    velocity_xy = np.stack([geometry.cos * speed, geometry.sin * speed], axis=-1)  # (M, T, 2)
+    velocity_x, velocity_y = geometry.cos * speed, geometry.sin * speed  # (M, T)
     ev_sample, ev_time, ev_order, ev_track = [], [], [], []
     for j, future in enumerate(futures):
         if future == 0:  # the unprojected ego box: the NC overlaps, restricted to moving states
@@ -522,12 +547,16 @@ def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation
             ev_track.append(track[keep])
             continue
         delta = float(future) * float(states.times_s[1])
-        projected = centers + velocity_xy * delta
-        sample, time, track = _close_pairs(projected, agent_centers[future:future + t], obs.radii, moving)
+        # The polygon pushed ahead along the heading (pdm_scorer._calculate_ttc) is the ego box moved by v*dt.
+        projected_x = geometry.center_x + velocity_x * delta
+        projected_y = geometry.center_y + velocity_y * delta
+        sample, time, track = _close_pairs(np.stack([projected_x, projected_y], axis=-1),
+                                           agent_centers[future:future + t], obs.radii, moving)
         if len(sample) == 0:
             continue
-        # The polygon pushed ahead along the heading (pdm_scorer._calculate_ttc) is the ego box moved by v*dt.
-        hit = _ego_hits(projected[sample, time], geometry, sample, time, obs, time + future, track)
+        state = sample * t + time
+        hit = _ego_hits(projected_x.ravel()[state], projected_y.ravel()[state], geometry, state, boxes, time + future,
+                        track)
         ev_sample.append(sample[hit])
         ev_time.append(time[hit])
         ev_order.append(time[hit] * len(futures) + j)
@@ -602,7 +631,8 @@ def score_states(states: EgoStates, context: SceneContext, config: MetricsConfig
     m, t = states.poses.shape[:2]
     geometry = _EgoGeometry.of(states)
     areas = compute_ego_areas(states, context, geometry)
-    overlaps = _overlaps_now(states, context.observation, geometry)
+    boxes = _TrackBoxes.of(context.observation)
+    overlaps = _overlaps_now(states, context.observation, geometry, boxes)
     nc, nc_step, nc_track, nc_type = _no_at_fault_collisions(states, areas, context.observation, config, overlaps,
                                                              geometry)
     off_road = areas.non_drivable
@@ -610,7 +640,8 @@ def score_states(states: EgoStates, context: SceneContext, config: MetricsConfig
     dac_step = np.where(off_road.any(axis=1), off_road.argmax(axis=1), -1)
     dac_last = np.where(off_road[:, -1], 0.0, 1.0)
     ddc, ddc_step = _driving_direction(states, areas, config, geometry)
-    ttc, ttc_step, ttc_track = _time_to_collision(states, areas, context.observation, config, overlaps, geometry)
+    ttc, ttc_step, ttc_track = _time_to_collision(states, areas, context.observation, config, overlaps, geometry,
+                                                  boxes)
 
     centers = geometry.centers
     ep_raw = progress_along(context.centerline.line, centers[:, 0], centers[:, -1])
