@@ -22,6 +22,8 @@ from math import factorial
 
 import numpy as np
 
+from goalflow_core.metrics.rowwise import rowwise_matvec
+
 COMFORT_CHECK_NAMES: tuple[str, ...] = ("lon_acceleration", "lat_acceleration", "jerk", "lon_jerk",
                                         "yaw_acceleration", "yaw_rate")
 MIN_LON_ACCEL = -4.05
@@ -100,21 +102,15 @@ def savgol_matrix(n: int, window_length: int, polyorder: int, deriv: int = 0, de
     return matrix
 
 
-# OpenBLAS goes multi-threaded for products above ~256 x 41 x 41; on a busy 2-core machine a (512, 41) x (41, 41)
-# product then takes ~8 ms instead of ~0.1 ms, so larger batches are filtered in blocks of this many rows.
-_BLAS_BLOCK_ROWS = 256
-
-
 def savgol_filter(x: np.ndarray, window_length: int, polyorder: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
-    """Savitzky-Golay filter of `x` (..., n) along the last axis; scipy's default mode="interp"."""
+    """Savitzky-Golay filter of `x` (..., n) along the last axis; scipy's default mode="interp".
+
+    Row by row (metrics.rowwise), not a BLAS product: each row's result is then the same whatever batch it is
+    filtered in (a trajectory's comfort must not depend on what else is scored), and OpenBLAS's threads, which cost
+    ~8 ms per product above ~256 x 41 x 41 on a busy 2-core machine, are not woken.
+    """
     x = np.asarray(x, dtype=np.float64)
-    matrix = savgol_matrix(x.shape[-1], window_length, polyorder, deriv, delta)
-    if x.ndim != 2 or x.shape[0] <= _BLAS_BLOCK_ROWS:
-        return x @ matrix.T
-    out = np.empty(x.shape, dtype=np.float64)
-    for start in range(0, x.shape[0], _BLAS_BLOCK_ROWS):
-        out[start:start + _BLAS_BLOCK_ROWS] = x[start:start + _BLAS_BLOCK_ROWS] @ matrix.T
-    return out
+    return rowwise_matvec(savgol_matrix(x.shape[-1], window_length, polyorder, deriv, delta), x)
 
 
 def phase_unwrap(headings: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ from typing import NamedTuple
 import numpy as np
 
 from goalflow_core.geometry import EGO_REAR_AXLE_TO_CENTER, EGO_WHEEL_BASE, ego_corners, wrap_angle
+from goalflow_core.metrics.rowwise import rowwise_matvec
 
 STATE_MODE_INTERPOLATED = "interpolated"
 STATE_MODE_LQR = "lqr_bicycle"
@@ -181,6 +182,14 @@ def _solve_symmetric_tridiagonal(diagonal: np.ndarray, off_diagonal: np.ndarray,
     return x
 
 
+@functools.lru_cache(maxsize=8)
+def _velocity_fit_inverse(m: int, dt: float, jerk_penalty: float) -> np.ndarray:
+    """The inverse of `_velocity_normal_matrix` (symmetric positive definite, condition ~1e5 at NAVSIM's values)."""
+    inverse = np.linalg.inv(_velocity_normal_matrix(m, dt, jerk_penalty))
+    inverse.setflags(write=False)
+    return inverse
+
+
 def fit_velocity_curvature_profiles(poses: np.ndarray, params: LQRParams) -> tuple[np.ndarray, np.ndarray]:
     """Velocity (M, T-1) and curvature (M, T-1) profiles fitted to poses (M, T, 3) by regularised least squares.
 
@@ -200,7 +209,8 @@ def fit_velocity_curvature_profiles(poses: np.ndarray, params: LQRParams) -> tup
     along = xy[..., 0] * np.cos(headings) + xy[..., 1] * np.sin(headings)  # (B, m)
     suffix = np.cumsum(along[:, ::-1], axis=1)[:, ::-1]
     rhs = suffix * _velocity_design_scale(m, dt)[None]
-    solution = np.linalg.solve(_velocity_normal_matrix(m, dt, params.jerk_penalty), rhs.T).T
+    # Applied row by row, not as a batched LAPACK solve: a plan's profile must not depend on its batch.
+    solution = rowwise_matvec(_velocity_fit_inverse(m, dt, params.jerk_penalty), rhs)
     velocity = solution[:, :1] + np.concatenate([np.zeros((batch, 1)), np.cumsum(solution[:, 1:] * dt, axis=1)],
                                                 axis=1)  # (B, m)
 
@@ -239,20 +249,23 @@ class _CurvatureSums(NamedTuple):
 
 
 def _curvature_sums(curvature_profile: np.ndarray, horizon: int) -> _CurvatureSums:
+    """The window sums of `_CurvatureSums`, accumulated k by k with elementwise operations (no `sum`/`cumsum`
+    reductions, whose order numpy picks from the array shape: a plan's sums must not depend on its batch)."""
     num_profile = curvature_profile.shape[1]
-    k = np.arange(horizon)
-    window = np.minimum(np.arange(num_profile)[:, None] + k[None, :], num_profile - 1)  # (S, H)
-    kappa = curvature_profile[:, window]  # (B, S, H)
-
-    def before(values: np.ndarray) -> np.ndarray:  # sum over j < k, per k
-        out = np.zeros_like(values)
-        np.cumsum(values[..., :-1], axis=-1, out=out[..., 1:])
-        return out
-
-    c = before(kappa)
-    d = before(kappa * k)
-    return _CurvatureSums(kappa.sum(-1), (kappa * k).sum(-1), c.sum(-1), d.sum(-1), (c * k).sum(-1),
-                          (d * k).sum(-1))
+    shape = curvature_profile.shape
+    k0, k1, c_sum, d_sum, kc, kd = (np.zeros(shape) for _ in range(6))
+    c_k, d_k = np.zeros(shape), np.zeros(shape)  # C_k, D_k: sums over j < k
+    for k in range(horizon):
+        kappa = curvature_profile[:, np.minimum(np.arange(num_profile) + k, num_profile - 1)]  # (B, S)
+        c_sum += c_k
+        d_sum += d_k
+        kc += k * c_k
+        kd += k * d_k
+        k0 += kappa
+        k1 += k * kappa
+        c_k = c_k + kappa
+        d_k = d_k + k * kappa
+    return _CurvatureSums(k0, k1, c_sum, d_sum, kc, kd)
 
 
 def simulate_lqr_reference(reference: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,

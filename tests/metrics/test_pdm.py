@@ -275,3 +275,18 @@ def test_broad_phase_finds_exactly_the_brute_force_pairs() -> None:
     assert len(expected[0]) > 50
     for g, e in zip(got, expected, strict=True):
         np.testing.assert_array_equal(g, e)
+
+
+def test_a_row_scores_the_same_in_any_batch_under_the_default_scoring(scenario_patch: MapPatch) -> None:
+    # Every stage is row-wise (no batched BLAS/LAPACK products, whose rounding can depend on the batch size), so a
+    # trajectory's scores are bit-identical alone and among 300 others; the LQR default simulates each row.
+    rng = np.random.default_rng(4)
+    ctx = _context(scenario_patch, [Agent("lead", 25.0, 0.0, vx=6.0), Agent("oncoming", 60.0, 5.25, vx=-8.0)], 9.0)
+    batch = np.stack([straight(rng.uniform(2.0, 14.0), lateral_speed=rng.uniform(-1.5, 1.5)) for _ in range(300)])
+    batch[:, :, 2] += rng.normal(0.0, 0.05, (300, 8))
+    scored = score_trajectories(batch, ctx, reference_progress_m=30.0)
+    assert len(set(scored.outcome)) > 1  # the batch mixes outcomes
+    for i in (0, 7, 150, 299):
+        alone = score_trajectories(batch[i:i + 1], ctx, reference_progress_m=30.0)
+        assert alone.row(0) == scored.row(i), i
+        np.testing.assert_array_equal(alone.states.poses[0], scored.states.poses[i])

@@ -4,20 +4,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from goalflow_core.metrics.comfort import _BLAS_BLOCK_ROWS, savgol_filter, savgol_matrix
+from goalflow_core.metrics.comfort import savgol_filter, savgol_matrix
 
 
-def test_savgol_filter_of_a_large_batch_is_the_filter_of_each_row_block() -> None:
+def test_savgol_filter_of_a_row_does_not_depend_on_its_batch() -> None:
     rng = np.random.default_rng(11)
-    x = rng.normal(0.0, 3.0, (2 * _BLAS_BLOCK_ROWS + 37, 41))
+    x = rng.normal(0.0, 3.0, (549, 41))
     matrix = savgol_matrix(41, 8, 2)
     got = savgol_filter(x, 8, 2)
     assert got.shape == x.shape
-    for start in range(0, len(x), _BLAS_BLOCK_ROWS):  # the blocks are exactly what a batch of that size gives
-        np.testing.assert_array_equal(got[start:start + _BLAS_BLOCK_ROWS],
-                                      savgol_filter(x[start:start + _BLAS_BLOCK_ROWS], 8, 2))
-    np.testing.assert_allclose(got, np.einsum("ij,mj->mi", matrix, x), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(savgol_filter(x[0], 8, 2), got[0], rtol=0, atol=1e-12)  # 1-D input still works
+    for start, stop in ((0, 1), (5, 9), (100, 357), (500, 549)):  # bit-identical in any batch
+        np.testing.assert_array_equal(got[start:stop], savgol_filter(x[start:stop], 8, 2))
+    np.testing.assert_allclose(got, x @ matrix.T, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(savgol_filter(x[0], 8, 2), got[0])  # 1-D input still works
 
 
 def test_first_event_of_each_pair_is_the_lexsort_first() -> None:
