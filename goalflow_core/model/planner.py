@@ -37,6 +37,7 @@ from goalflow_core.model.flow.solver import euler_solve
 from goalflow_core.model.flow_cache import FlowCache, FlowKey, FlowRun
 from goalflow_core.model.goal import dac_log_score, distance_log_score, final_goal_score, select_goal
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
+from goalflow_core.model.plan_limits import check_plan_params
 from goalflow_core.model.scorer import decide_shadow, select_trajectory, selection_scores
 from goalflow_core.model.types import GoalScores, GoalSource, ModelInputs, PlanParams, PlanResult, SceneEncoding
 from goalflow_core.model.vocabulary import validate_vocabulary
@@ -76,20 +77,9 @@ def goal_scores_from_logits(
     )
 
 
-def validate_plan_params(params: PlanParams, vocabulary_size: int) -> None:
-    """Raise InvalidParameter (one line) for any out-of-range slider value."""
-    checks = [
-        (params.steps >= 1, f"steps must be >= 1, got {params.steps}"),
-        (params.samples >= 1, f"samples must be >= 1, got {params.samples}"),
-        (params.sigma >= 0, f"sigma must be >= 0, got {params.sigma}"),
-        (params.alpha > 0, f"alpha must be > 0, got {params.alpha}"),
-        (1 <= params.top_k <= vocabulary_size, f"top_k must be in [1, {vocabulary_size}], got {params.top_k}"),
-        (0 <= params.scorer_lambda <= 1, f"scorer_lambda must be in [0, 1], got {params.scorer_lambda}"),
-        (0 <= params.shadow_blend_beta <= 1, f"shadow_blend_beta must be in [0, 1], got {params.shadow_blend_beta}"),
-    ]
-    for ok, message in checks:
-        if not ok:
-            raise InvalidParameter(message)
+def validate_plan_params(params: PlanParams, vocabulary_size: int, d_model: int | None = None) -> None:
+    """Raise InvalidParameter (one line) for any out-of-range, non-finite or mistyped value (see `plan_limits`)."""
+    check_plan_params(params, vocabulary_size, d_model)
 
 
 def _ms(start: float) -> float:
@@ -280,7 +270,7 @@ class GoalFlowPlanner:
         the result is the same as without it.
         """
         params = self.config.plan if params is None else params
-        validate_plan_params(params, self.vocabulary.shape[0])
+        validate_plan_params(params, self.vocabulary.shape[0], self.config.d_model)
         start = time.perf_counter()
         timings: dict[str, float] = {}
         reused: list[str] = []
@@ -354,5 +344,8 @@ class GoalFlowPlanner:
         )
 
     def with_defaults(self, **changes: object) -> PlanParams:
-        """The config's default PlanParams with `changes` applied (a convenience for sliders and tests)."""
-        return replace(self.config.plan, **changes)
+        """The config's default PlanParams with `changes` applied, checked as `plan` checks them (so a bad flag or
+        checkpoint default fails here, before any scene is encoded)."""
+        params = replace(self.config.plan, **changes)
+        validate_plan_params(params, self.vocabulary.shape[0], self.config.d_model)
+        return params
