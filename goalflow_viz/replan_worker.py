@@ -167,8 +167,11 @@ class ReplanWorker(Generic[RequestT]):
                 self._state.wait(timeout=min(remaining, 0.05))
             return True
 
-    def stop(self, timeout: float = 5.0) -> None:
-        """Drop pending work, let a running handler finish, and join the thread."""
+    def stop(self, timeout: float = 60.0) -> None:
+        """Drop pending work, let a running handler finish, and join the thread.
+
+        The wait is long enough for a first scene load on a busy machine: a worker still inside torch when the
+        interpreter exits aborts the process ("terminate called without an active exception")."""
         with self._state:
             self._stopping = True
             self._tasks.clear()
