@@ -28,6 +28,7 @@ import typer
 
 from goalflow_core.data.fileio import check_output_file
 from goalflow_core.errors import InvalidParameter, PortInUse
+from goalflow_core.model.plan_limits import check_goal_xy
 from goalflow_core.model.types import GoalSource
 from goalflow_viz.cmd_serve import DEFAULT_VISER_PORT
 from goalflow_viz.options import (
@@ -67,14 +68,15 @@ class LidarColour(StrEnum):
 
 
 def parse_goal(text: str | None) -> tuple[float, float] | None:
-    """'X,Y' (metres, current ego frame) -> (x, y); InvalidParameter otherwise."""
+    """'X,Y' (metres, current ego frame) -> (x, y); InvalidParameter otherwise (also for inf/nan or a goal beyond
+    the plan limits: float() accepts 'inf' and 'nan')."""
     if text is None:
         return None
     try:
         x, y = (float(v) for v in text.split(","))
     except ValueError:
         raise InvalidParameter(f"--goal {text!r}: expected X,Y in metres, e.g. --goal 25,-3.5") from None
-    return x, y
+    return check_goal_xy((x, y), "--goal")
 
 
 def has_display(environ: dict[str, str] | None = None, platform: str | None = None) -> bool:

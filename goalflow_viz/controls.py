@@ -16,16 +16,17 @@ import math
 import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import viser
 
+from goalflow_core.model.plan_limits import GOAL_LIMIT_M, LIMITS
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult
 from goalflow_viz import paths
 
-GOAL_OVERRIDE_LIMIT_M = 100.0  # |x|, |y| of a user goal; the vocabulary spans well inside this
+GOAL_OVERRIDE_LIMIT_M = GOAL_LIMIT_M  # |x|, |y| of a user goal, the same limit `plan` enforces
 
 
 @dataclass(frozen=True)
@@ -42,18 +43,54 @@ class NumericSpec:
     slider: bool = True  # False: a number box (ranges too wide for a slider)
 
 
+def _inside_limit(field: str, low: float, high: float) -> bool:
+    limit = LIMITS[field]
+    return (limit.low is None or low >= limit.low) and (limit.high is None or high <= limit.high) and low <= high
+
+
+def _spec(
+    field: str, label: str, step: float, hint: str, view: tuple[float, float] | None = None, slider: bool = True
+) -> NumericSpec:
+    """The widget of LIMITS[field]: the limit's own range, or a narrower `view` a hand can still place on a slider.
+    Never wider than the limit, so the page cannot ask for a value that `plan` refuses."""
+    limit = LIMITS[field]
+    low, high = view if view is not None else (limit.low, limit.high)
+    if low is None or high is None or not _inside_limit(field, low, high):
+        raise ValueError(f"widget range of {field} must be finite and inside {limit.range_text()}, got {view}")
+    return NumericSpec(field, label, low, high, step, limit.integer, hint, slider)
+
+
+def widened_to(spec: NumericSpec, value: float) -> NumericSpec:
+    """`spec` with its range stretched to hold `value` when the plan limits allow it (a page started from flags such
+    as `--steps 80` shows 80, not a clamped 50); otherwise `spec` unchanged."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return spec
+    if not math.isfinite(number) or (spec.integer and not number.is_integer()):
+        return spec
+    if spec.integer:  # int bounds keep the widget's value an int (a float max turns every value into a float)
+        number = int(number)
+    low, high = min(spec.low, number), max(spec.high, number)
+    if (low, high) == (spec.low, spec.high) or not _inside_limit(spec.field, low, high):
+        return spec
+    return replace(spec, low=low, high=high)
+
+
+# Slider views follow the issue's ranges (sigma 0-0.5, steps 1-50, samples 1-512): each re-plan must stay
+# interactive; the CLI and the API accept the whole limit.
 NUMERIC_SPECS: tuple[NumericSpec, ...] = (
-    NumericSpec("sigma", "noise sigma", 0.0, 0.5, 0.01, hint="start-noise scale (test_scale)"),
-    NumericSpec("steps", "steps T", 1, 50, 1, integer=True, hint="Euler steps of the flow"),
-    NumericSpec("samples", "samples M", 1, 512, 1, integer=True, hint="trajectories sampled per plan"),
-    NumericSpec("seed", "seed", 0, 2**31 - 1, 1, integer=True, slider=False, hint="start-noise seed"),
-    NumericSpec("alpha", "schedule alpha", 0.1, 10.0, 0.1, hint="time-schedule shift"),
-    NumericSpec("top_k", "goal top-k", 1, 256, 1, integer=True, hint="vocabulary points averaged into the goal"),
-    NumericSpec("distance_weight", "w distance", 0.0, 10.0, 0.05, hint="weight of log softmax(im)"),
-    NumericSpec("dac_weight", "w DAC", 0.0, 10.0, 0.1, hint="weight of log sigmoid(dac) (theta)"),
-    NumericSpec("progress_weight", "w progress", 0.0, 5.0, 0.05, hint="goal progress bonus (ep_point_weight)"),
-    NumericSpec("scorer_lambda", "scorer lambda", 0.0, 1.0, 0.05, hint="progress share of the trajectory score"),
-    NumericSpec("shadow_threshold", "shadow threshold", 0.0, 5.0, 0.05, hint="cond_threshold; <= 0 blends"),
+    _spec("sigma", "noise sigma", 0.01, "start-noise scale (test_scale)", view=(0.0, 0.5)),
+    _spec("steps", "steps T", 1, "Euler steps of the flow", view=(1, 50)),
+    _spec("samples", "samples M", 1, "trajectories sampled per plan", view=(1, 512)),
+    _spec("seed", "seed", 1, "start-noise seed", view=(0, 2**31 - 1), slider=False),  # JS numbers end at 2^53
+    _spec("alpha", "schedule alpha", 0.1, "time-schedule shift", view=(0.1, 10.0)),
+    _spec("top_k", "goal top-k", 1, "vocabulary points averaged into the goal", view=(1, 256)),
+    _spec("distance_weight", "w distance", 0.05, "weight of log softmax(im)", view=(0.0, 10.0)),
+    _spec("dac_weight", "w DAC", 0.1, "weight of log sigmoid(dac) (theta)", view=(0.0, 10.0)),
+    _spec("progress_weight", "w progress", 0.05, "goal progress bonus (ep_point_weight)", view=(0.0, 5.0)),
+    _spec("scorer_lambda", "scorer lambda", 0.05, "progress share of the trajectory score"),
+    _spec("shadow_threshold", "shadow threshold", 0.05, "cond_threshold; <= 0 blends", view=(0.0, 5.0)),
 )
 BOOL_FIELDS: tuple[tuple[str, str], ...] = (("shadow", "shadow trajectory"), ("keep_denoise_steps", "keep x_t steps"))
 GOAL_SOURCE_OPTIONS: tuple[str, ...] = tuple(source.value for source in GoalSource)
@@ -186,8 +223,9 @@ class PlanControls:
         self._vocabulary_xy: np.ndarray | None = None
         gui = server.gui
         self.numeric: dict[str, viser.GuiInputHandle] = {}
+        self.specs = {spec.field: widened_to(spec, getattr(defaults, spec.field)) for spec in NUMERIC_SPECS}
         with gui.add_folder("Plan"):
-            for spec in NUMERIC_SPECS:
+            for spec in self.specs.values():
                 initial = getattr(defaults, spec.field)
                 if spec.slider:
                     handle = gui.add_slider(

@@ -1,11 +1,31 @@
-"""CLI option aliases shared by several commands, declared once (Annotated types for Typer parameters)."""
+"""CLI option aliases shared by several commands, declared once (Annotated types for Typer parameters).
+
+The plan flags are checked against `goalflow_core.model.plan_limits` while the command line is parsed, so a bad value
+is one line before anything is loaded (the same limits bound the sliders and the Python API).
+"""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from goalflow_core.model.plan_limits import LIMITS, check_value
+
+
+def _plan_flag(field: str, flag: str) -> Callable[[float | None], float | None]:
+    """A Typer callback that refuses `flag`'s value (InvalidParameter, one line) when it is outside LIMITS[field]."""
+
+    def check(value: float | None) -> float | None:
+        return None if value is None else check_value(field, value, flag)
+
+    return check
+
+
+def _range(field: str) -> str:
+    return LIMITS[field].range_text()
 
 DataRootOption = Annotated[
     Path | None,
@@ -28,8 +48,14 @@ VocabularyOption = Annotated[Path | None, typer.Option(help="Goal vocabulary .np
 TrustCheckpointOption = Annotated[
     bool, typer.Option(help="Allow pickled objects in official Lightning checkpoints (only for files you trust).")
 ]
-SigmaOption = Annotated[float | None, typer.Option(help="Start-noise scale sigma (config default 0.1).")]
-StepsOption = Annotated[int | None, typer.Option(help="Euler steps T (config default 5).")]
-SamplesOption = Annotated[int | None, typer.Option(help="Sampled trajectories M (config default 128).")]
-SeedOption = Annotated[int | None, typer.Option(help="Noise seed (config default 0).")]
+SigmaOption = Annotated[float | None, typer.Option(
+    help=f"Start-noise scale sigma in {_range('sigma')} (config default 0.1).",
+    callback=_plan_flag("sigma", "--sigma"))]
+StepsOption = Annotated[int | None, typer.Option(
+    help=f"Euler steps T in {_range('steps')} (config default 5).", callback=_plan_flag("steps", "--steps"))]
+SamplesOption = Annotated[int | None, typer.Option(
+    help=f"Sampled trajectories M in {_range('samples')} (config default 128).",
+    callback=_plan_flag("samples", "--samples"))]
+SeedOption = Annotated[int | None, typer.Option(
+    help="Noise seed, 0 .. 2^64 - 1 (config default 0).", callback=_plan_flag("seed", "--seed"))]
 MetricsOption = Annotated[bool, typer.Option(help="Score every trajectory with the PDM-style metrics (needs a map).")]

@@ -22,6 +22,7 @@ from goalflow_core.data.types import Scene
 from goalflow_core.errors import CheckpointMismatch, GoalflowError, MissingFileError
 from goalflow_core.metrics.pdm import TrajectoryMetrics
 from goalflow_core.metrics.scoring import PlanScores, ScoringContext, build_scoring_context, score_plan
+from goalflow_core.model.plan_limits import check_goal_xy, check_value
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult, SceneEncoding
 from goalflow_viz import blueprint, rerun_log
 from goalflow_viz.camera_images import read_display_images
@@ -411,16 +412,17 @@ def plan_changes_from_flags(
     goal_xy: tuple[float, float] | None, goal_source: GoalSource | None, keep_denoise_steps: bool | None,
 ) -> dict[str, object]:
     """PlanParams field -> value for the CLI flags that were given (None = keep the config default);
-    `--goal X,Y` means an override goal."""
+    `--goal X,Y` means an override goal. Each value is checked against `plan_limits` (InvalidParameter naming the
+    flag), whoever calls this: the parsers check too, but an API caller may not have gone through them."""
     changes: dict[str, object] = {}
     if keep_denoise_steps is not None:
         changes["keep_denoise_steps"] = keep_denoise_steps
     for name, value in (("sigma", sigma), ("steps", steps), ("samples", samples), ("seed", seed)):
         if value is not None:
-            changes[name] = value
+            changes[name] = check_value(name, value, f"--{name}")
     if goal_xy is not None:
         changes["goal_source"] = GoalSource.OVERRIDE
-        changes["goal_override_xy"] = (float(goal_xy[0]), float(goal_xy[1]))
+        changes["goal_override_xy"] = check_goal_xy(goal_xy, "--goal")
     elif goal_source is not None:
         changes["goal_source"] = goal_source
     return changes
