@@ -66,9 +66,9 @@ def register(app: typer.Typer) -> None:
         tokens = dataset.tokens()
         if not tokens:
             raise InvalidParameter(f"split {split_name!r} has no scenes with 10 future frames to evaluate")
+        state_mode = "interpolated" if interpolated_states else "lqr_bicycle"
         settings = EvalSettings(samples=samples, seed=seed,
-                                metrics=MetricsConfig(version=metrics_version,
-                                                      state_mode="interpolated" if interpolated_states else "lqr_bicycle"))
+                                metrics=MetricsConfig(version=metrics_version, state_mode=state_mode))
         columns = (TextColumn("eval"), BarColumn(), TextColumn("{task.completed}/{task.total} scenes"),
                    TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
         with Progress(*columns, transient=True) as progress:
