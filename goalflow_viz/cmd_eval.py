@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from goalflow_viz.options import plan_flag_check
+
 
 def register(app: typer.Typer) -> None:
     @app.command("eval")
@@ -22,7 +24,8 @@ def register(app: typer.Typer) -> None:
                                       "(the shipped baseline for demo).")
         ] = None,
         max_scenes: Annotated[int | None, typer.Option(min=1, help="Evaluate at most N scenes.")] = None,
-        samples: Annotated[int, typer.Option(min=1, help="Trajectories per plan (paper 128).")] = 128,
+        samples: Annotated[int, typer.Option(help="Trajectories per plan (paper 128).",
+                                             callback=plan_flag_check("samples", "--samples"))] = 128,
         seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
         metrics_version: Annotated[str, typer.Option(help="PDMS version: v1.1 or v1.0.")] = "v1.1",
         interpolated_states: Annotated[bool, typer.Option(

@@ -15,7 +15,7 @@ import typer
 from goalflow_core.model.plan_limits import LIMITS, check_value
 
 
-def _plan_flag(field: str, flag: str) -> Callable[[float | None], float | None]:
+def plan_flag_check(field: str, flag: str) -> Callable[[float | None], float | None]:
     """A Typer callback that refuses `flag`'s value (InvalidParameter, one line) when it is outside LIMITS[field]."""
 
     def check(value: float | None) -> float | None:
@@ -50,12 +50,12 @@ TrustCheckpointOption = Annotated[
 ]
 SigmaOption = Annotated[float | None, typer.Option(
     help=f"Start-noise scale sigma in {_range('sigma')} (config default 0.1).",
-    callback=_plan_flag("sigma", "--sigma"))]
+    callback=plan_flag_check("sigma", "--sigma"))]
 StepsOption = Annotated[int | None, typer.Option(
-    help=f"Euler steps T in {_range('steps')} (config default 5).", callback=_plan_flag("steps", "--steps"))]
+    help=f"Euler steps T in {_range('steps')} (config default 5).", callback=plan_flag_check("steps", "--steps"))]
 SamplesOption = Annotated[int | None, typer.Option(
     help=f"Sampled trajectories M in {_range('samples')} (config default 128).",
-    callback=_plan_flag("samples", "--samples"))]
+    callback=plan_flag_check("samples", "--samples"))]
 SeedOption = Annotated[int | None, typer.Option(
-    help="Noise seed, 0 .. 2^64 - 1 (config default 0).", callback=_plan_flag("seed", "--seed"))]
+    help="Noise seed, 0 .. 2^64 - 1 (config default 0).", callback=plan_flag_check("seed", "--seed"))]
 MetricsOption = Annotated[bool, typer.Option(help="Score every trajectory with the PDM-style metrics (needs a map).")]

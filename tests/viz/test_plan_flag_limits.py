@@ -113,3 +113,11 @@ def test_a_page_started_from_flags_shows_them(server: viser.ViserServer) -> None
     assert [r.steps for r in requests] == [80]
     controls.numeric["steps"].value = 30
     assert [r.steps for r in requests] == [80, 30] and type(controls.params().steps) is int
+
+
+def test_eval_refuses_a_bad_samples_flag_in_one_line_before_loading(tmp_path: Path) -> None:
+    result = subprocess.run([sys.executable, "-m", "goalflow_viz", "eval", "--samples", "100000", "--data-root",
+                             str(tmp_path / "absent")], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 9, result.stderr
+    assert result.stderr.strip().splitlines() == [result.stderr.strip()] and "--samples must be in [1, 4096]" in \
+        result.stderr and "Traceback" not in result.stderr
