@@ -22,6 +22,7 @@ from goalflow_core.data.types import Scene
 from goalflow_core.errors import CheckpointMismatch, GoalflowError, MissingFileError
 from goalflow_core.metrics.pdm import TrajectoryMetrics
 from goalflow_core.metrics.scoring import PlanScores, ScoringContext, build_scoring_context, score_plan
+from goalflow_core.model.features import STRIP_CAMERAS
 from goalflow_core.model.plan_limits import check_goal_xy, check_value
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult, SceneEncoding
 from goalflow_viz import blueprint, rerun_log
@@ -169,7 +170,7 @@ class SceneSession:
     def sensors(self) -> SceneSensors:
         start = time.perf_counter()
         frame = self.scene.current_frame
-        jpegs, warnings = read_display_images(frame.cameras)
+        jpegs, warnings = read_display_images(frame.cameras, required=STRIP_CAMERAS)
         for line in warnings:
             warn(line)
         lidar = frame.lidar.load() if frame.lidar is not None and frame.lidar.path is not None else None

@@ -61,6 +61,7 @@ def test_a_zero_byte_model_camera_is_one_error_line(monkeypatch, capsys, root: P
     code, _, stderr, out = _scene(monkeypatch, capsys, root)
     assert code == 4 and not out.exists()
     assert len(_errors(stderr)) == 1 and "CAM_F0" in _errors(stderr)[0] and "empty (0 bytes)" in stderr
+    assert stderr.strip().splitlines() == _errors(stderr)  # no "left out" warning before the error
 
 
 def test_a_zero_byte_or_missing_display_camera_is_a_warning(monkeypatch, capsys, root: Path) -> None:
