@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Collection, Mapping
 
+from goalflow_core.data.sensors import decode_jpeg_rgb
 from goalflow_core.data.types import Camera
 from goalflow_core.errors import CorruptLogError, GoalflowError
 from goalflow_viz.draw import image_header
@@ -39,6 +40,7 @@ def read_display_images(cameras: Mapping[str, Camera], required: Collection[str]
         except ValueError as err:
             reason = f"{camera.image_path} is not a readable image ({err}); restore it from the sensor blobs"
             if name in required:
+                decode_jpeg_rgb(data, str(camera.image_path))  # the encoder's own error when it cannot decode it
                 raise CorruptLogError(f"image of {name}: {reason}") from err
             warnings.append(f"camera {name} left out: {reason}")
             continue
