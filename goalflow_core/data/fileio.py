@@ -23,8 +23,21 @@ _TEMP_NAME = re.compile(r"^\.(?P<name>.+)\.pid(?P<pid>\d+)\.[A-Za-z0-9_]+\.tmp$"
 _OLD_TEMP_NAME = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)\.tmp$")
 
 
+def _process_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+# mkstemp creates 0600 files; the final file gets the mode a plain open() would give it (0666 & ~umask), so shared
+# recordings and checkpoints stay readable. Read once, at import, before any thread could race the two calls.
+_FILE_MODE = 0o666 & ~_process_umask()
+
+
 def _mkstemp_next_to(path: Path) -> tuple[int, str]:
-    return tempfile.mkstemp(prefix=f".{path.name}.pid{os.getpid()}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.pid{os.getpid()}.", suffix=".tmp", dir=path.parent)
+    os.fchmod(fd, _FILE_MODE)
+    return fd, tmp
 
 
 def atomic_write(path: str | Path, write: Callable[[BinaryIO], object], sync: bool = False) -> Path:
