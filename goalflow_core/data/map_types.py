@@ -106,20 +106,22 @@ class MapPatch:
     route_roadblock_ids: tuple[str, ...] = ()
     roadblock_edges: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = field(default_factory=dict)
 
-    def outgoing_edges(self, lane_id: str) -> list[LaneElement]:
-        """The lane-graph successors of lane or connector `lane_id` that are in the patch (nuplan-devkit's rule).
+    def lane_successors(self) -> dict[str, tuple[str, ...]]:
+        """Lane / connector id -> the ids of its lane-graph successors in the patch (nuplan-devkit's rule), in
+        patch order: a lane continues into the connectors whose incoming lane (`exit_lane_fid`) is it, a connector
+        into its outgoing lane (`entry_lane_fid`)."""
+        lane_ids = {lane.id for lane in self.lanes if not lane.is_connector}
+        connectors_from: dict[str, list[str]] = {}
+        for lane in self.lanes:
+            if lane.is_connector and lane.incoming_lane_id:
+                connectors_from.setdefault(lane.incoming_lane_id, []).append(lane.id)
+        return {lane.id: ((lane.outgoing_lane_id,) if lane.outgoing_lane_id in lane_ids else ()) if lane.is_connector
+                else tuple(connectors_from.get(lane.id, ())) for lane in self.lanes}
 
-        A lane continues into the connectors whose incoming lane (`exit_lane_fid`) is it; a connector into its
-        outgoing lane (`entry_lane_fid`).
-        """
+    def outgoing_edges(self, lane_id: str) -> list[LaneElement]:
+        """The lane-graph successors of lane or connector `lane_id` that are in the patch (`lane_successors`)."""
         by_id = {lane.id: lane for lane in self.lanes}
-        lane = by_id.get(lane_id)
-        if lane is None:
-            return []
-        if lane.is_connector:
-            target = by_id.get(lane.outgoing_lane_id)
-            return [target] if target is not None and not target.is_connector else []
-        return [c for c in self.lanes if c.is_connector and c.incoming_lane_id == lane_id]
+        return [by_id[i] for i in self.lane_successors().get(lane_id, ())]
 
     def incoming_edges(self, lane_id: str) -> list[LaneElement]:
         """The lane-graph predecessors of `lane_id` in the patch: connectors whose outgoing lane is it, or a

@@ -149,16 +149,7 @@ def lane_graph_of(map_patch: MapPatch) -> LaneGraph:
     interior: dict[str, list[LaneElement]] = {}
     for lane in lanes:
         interior.setdefault(lane.roadblock_id, []).append(lane)
-    connectors_from: dict[str, list[str]] = {}
-    for lane in lanes:
-        if lane.is_connector and lane.incoming_lane_id:
-            connectors_from.setdefault(lane.incoming_lane_id, []).append(lane.id)
-    successors: dict[str, tuple[str, ...]] = {}
-    for lane in lanes:
-        if lane.is_connector:
-            successors[lane.id] = (lane.outgoing_lane_id,) if lane.outgoing_lane_id in by_id else ()
-        else:
-            successors[lane.id] = tuple(connectors_from.get(lane.id, ()))
+    successors = {lane_id: tuple(sorted(ids, key=fid_key)) for lane_id, ids in map_patch.lane_successors().items()}
     polygons: dict[str, BaseGeometry] = {**map_patch.roadblocks, **map_patch.roadblock_connectors}
     return LaneGraph(by_id, {k: tuple(v) for k, v in interior.items()}, successors,
                      dict(map_patch.roadblock_edges), polygons, frozenset(map_patch.roadblock_connectors))

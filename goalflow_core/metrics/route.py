@@ -86,21 +86,15 @@ def build_route_centerline(map_patch: MapPatch, max_length_m: float = 300.0) -> 
     if start is None:
         return RouteCenterline(LineString([(-1000.0, 0.0), (1000.0, 0.0)]), (), CENTERLINE_EGO_AXIS)
     route = set(map_patch.route_roadblock_ids)
-    by_id = {lane.id: lane for lane in map_patch.lanes if not lane.is_connector}
-    connectors_from: dict[str, list[LaneElement]] = {}
-    for lane in map_patch.lanes:
-        if lane.is_connector and lane.incoming_lane_id:
-            connectors_from.setdefault(lane.incoming_lane_id, []).append(lane)
+    by_id = {lane.id: lane for lane in map_patch.lanes}
+    lane_successors = map_patch.lane_successors()
 
     chain = [start]
     length = start.baseline.length
     visited = {start.id}
     current = start
     while length < max_length_m:
-        if current.is_connector:
-            successors = [by_id[current.outgoing_lane_id]] if current.outgoing_lane_id in by_id else []
-        else:
-            successors = connectors_from.get(current.id, [])
+        successors = [by_id[i] for i in lane_successors[current.id]]
         successors = [s for s in successors if s.id not in visited and s.baseline is not None
                       and not s.baseline.is_empty]
         if not successors:
