@@ -610,6 +610,14 @@ def _driving_direction(states: EgoStates, areas: EgoAreas, config: MetricsConfig
     return scores, np.where(scores < 1.0, worst_step, -1)
 
 
+def aggregate_pdms(multiplier: np.ndarray, ep: np.ndarray, ttc: np.ndarray, comfort: np.ndarray,
+                   config: MetricsConfig) -> np.ndarray:
+    """PDMS (M,) = multipliers x the weighted mean of EP, TTC and comfort, summed in PDMScorer's metric order."""
+    weight_sum = config.progress_weight + config.ttc_weight + config.comfort_weight
+    return multiplier * ((config.progress_weight * ep + config.ttc_weight * ttc + config.comfort_weight * comfort)
+                         / weight_sum)
+
+
 def normalised_progress(weighted_progress: np.ndarray, multiplier: np.ndarray, reference_progress_m: float,
                         threshold_m: float) -> np.ndarray:
     """EP (M,) of trajectories each scored beside one reference (PDMScorer._aggregate_scores on the pair).
@@ -654,9 +662,7 @@ def score_states(states: EgoStates, context: SceneContext, config: MetricsConfig
     comfort = checks.all(axis=1).astype(np.float64)
     comfort_step = np.where(comfort < 1.0, np.where(check_steps < 0, t, check_steps).min(axis=1), -1)
 
-    weight_sum = config.progress_weight + config.ttc_weight + config.comfort_weight
-    weighted = (config.ttc_weight * ttc + config.progress_weight * ep + config.comfort_weight * comfort) / weight_sum
-    pdms = multiplier * weighted
+    pdms = aggregate_pdms(multiplier, ep, ttc, comfort, config)
 
     other = (ttc < 1.0) | (comfort < 1.0) | ((ddc < 1.0) if config.version == VERSION_V1_0 else False)
     outcome = np.select([nc < 1.0, dac < 1.0, other], [OUTCOME_COLLISION, OUTCOME_OFF_ROAD, OUTCOME_OTHER],

@@ -50,7 +50,15 @@ from goalflow_core.geometry import (
 )
 from goalflow_core.metrics import lane_graph as lg
 from goalflow_core.metrics.observation import AGENT_CLASS_NAMES, AgentObservation
-from goalflow_core.metrics.pdm import VERSION_V1_1, MetricsConfig, build_scene_context, score_states
+from goalflow_core.metrics.pdm import (
+    VERSION_V1_1,
+    MetricsConfig,
+    TrajectoryMetrics,
+    aggregate_pdms,
+    build_scene_context,
+    normalised_progress,
+    score_states,
+)
 from goalflow_core.metrics.route import RouteCenterline
 from goalflow_core.metrics.states import (
     STATE_MODE_LQR,
@@ -364,18 +372,14 @@ class PDMClosedReference:
     ignored_track_tokens: tuple[str, ...] = ()
 
 
-def _aggregate(metrics, config: MetricsConfig) -> np.ndarray:
-    """PDMScorer._aggregate_scores: EP normalised by the best proposal's progress x multipliers."""
+def _aggregate(metrics: TrajectoryMetrics, config: MetricsConfig) -> np.ndarray:
+    """PDMScorer._aggregate_scores over the proposals: EP normalised by the best proposal's progress x
+    multipliers (the pairwise rule with that best as the reference)."""
     multiplier = metrics.nc * metrics.dac
     weighted_progress = metrics.ep_raw_m * multiplier
-    best = float(weighted_progress.max())
-    if best > config.progress_distance_threshold:
-        ep = weighted_progress / best
-    else:
-        ep = np.where(multiplier == 0.0, 0.0, 1.0)
-    weights = config.progress_weight + config.ttc_weight + config.comfort_weight
-    return multiplier * (config.progress_weight * ep + config.ttc_weight * metrics.ttc
-                         + config.comfort_weight * metrics.comfort) / weights
+    ep = normalised_progress(weighted_progress, multiplier, float(weighted_progress.max()),
+                             config.progress_distance_threshold)
+    return aggregate_pdms(multiplier, ep, metrics.ttc, metrics.comfort, config)
 
 
 def pdm_closed_reference(map_patch: MapPatch, annotations: Annotations, ego_velocity: np.ndarray,
