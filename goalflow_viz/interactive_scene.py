@@ -20,7 +20,6 @@ from goalflow_viz import blueprint, paths, rerun_log
 from goalflow_viz.preview import PreviewContext, drivable_triangles
 from goalflow_viz.session import (
     RANDOM_WEIGHTS_WARNING,
-    TRAJECTORY_METRIC_NAMES,
     LoadedPlanner,
     SceneSession,
     metric_rows,
@@ -32,7 +31,6 @@ from goalflow_viz.session import (
 
 SceneLogger = Callable[[rr.RecordingStream, SceneSession, PlanParams], None]
 MetricsFn = Callable[[SceneSession, PlanResult], "PlanScores | None"]
-METRIC_NAMES: tuple[str, ...] = TRAJECTORY_METRIC_NAMES
 
 
 def as_loaded_planner(planner: object) -> LoadedPlanner:
@@ -147,20 +145,17 @@ def log_output_metrics(
                                      timestamp_us, replan=replan)
 
 
-def _metric_row(metrics: PlanScores, name: str) -> dict[str, float]:
-    return {metric: float(getattr(metrics.scores, metric)[metrics.named[name]]) for metric in METRIC_NAMES}
-
-
 def metrics_line(metrics: PlanScores | None) -> Mapping[str, float] | None:
     """The output trajectory's metrics, or None."""
-    return None if metrics is None else _metric_row(metrics, "output")
+    return None if metrics is None else metric_rows(metrics.scores, {"output": metrics.named["output"]})["output"]
 
 
 def metrics_table(metrics: PlanScores | None) -> dict[str, dict[str, float]] | None:
     """The output's and the scorer's chosen trajectory's metrics (the page shows both), or None."""
     if metrics is None:
         return None
-    return {name: _metric_row(metrics, name) for name in ("output", "chosen") if name in metrics.named}
+    shown = {name: metrics.named[name] for name in ("output", "chosen") if name in metrics.named}
+    return metric_rows(metrics.scores, shown)
 
 
 def preview_context(scene_session: SceneSession) -> PreviewContext:
