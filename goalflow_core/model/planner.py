@@ -193,8 +193,22 @@ class GoalFlowPlanner:
         )
 
     # ------------------------------------------------------------------ plan
-    def _goal(self, encoding: SceneEncoding, params: PlanParams) -> tuple[np.ndarray | None, np.ndarray]:
-        """(goal xy (2,) or None, top-k indices) for the params' goal source."""
+    @staticmethod
+    def _goal_final_score(encoding: SceneEncoding, params: PlanParams) -> np.ndarray | None:
+        """(N,) float32 final goal score under the params' weights, or None without goal scores."""
+        scores = encoding.goal_scores
+        if scores is None:
+            return None
+        final = final_goal_score(
+            torch.as_tensor(scores.distance_logits), torch.as_tensor(scores.dac_logits),
+            torch.as_tensor(scores.vocabulary), params.distance_weight, params.dac_weight, params.progress_weight,
+        )
+        return final.numpy().astype(np.float32)
+
+    def _goal(
+        self, encoding: SceneEncoding, params: PlanParams, final: np.ndarray | None
+    ) -> tuple[np.ndarray | None, np.ndarray]:
+        """(goal xy (2,) or None, top-k indices) for the params' goal source; `final` from `_goal_final_score`."""
         empty = np.zeros(0, np.int64)
         source = params.goal_source
         if source is GoalSource.NONE:
@@ -207,16 +221,12 @@ class GoalFlowPlanner:
             if encoding.ground_truth_goal is None:
                 raise InvalidParameter(f"scene {encoding.token} has no 4-s future pose; pick another goal source")
             return np.asarray(encoding.ground_truth_goal[:2], np.float32), empty
-        if encoding.goal_scores is None:
+        if encoding.goal_scores is None or final is None:
             raise InvalidParameter(
                 "goal source 'predicted' needs goal scores: load a navi checkpoint or pass goal_scores_dir"
             )
-        scores = encoding.goal_scores
-        final = final_goal_score(
-            torch.as_tensor(scores.distance_logits), torch.as_tensor(scores.dac_logits),
-            torch.as_tensor(scores.vocabulary), params.distance_weight, params.dac_weight, params.progress_weight,
-        )
-        goal, indices = select_goal(final, torch.as_tensor(scores.vocabulary), params.top_k)
+        vocabulary = torch.as_tensor(encoding.goal_scores.vocabulary)
+        goal, indices = select_goal(torch.as_tensor(final), vocabulary, params.top_k)
         return goal.numpy().astype(np.float32), indices.numpy().astype(np.int64)
 
     def _flow(
@@ -275,7 +285,8 @@ class GoalFlowPlanner:
         timings: dict[str, float] = {}
         reused: list[str] = []
 
-        goal_xy, top_k = self._goal(encoding, params)
+        goal_final = self._goal_final_score(encoding, params)
+        goal_xy, top_k = self._goal(encoding, params, goal_final)
         timings["goal"] = _ms(start)
 
         M = params.samples
@@ -341,6 +352,7 @@ class GoalFlowPlanner:
             params=params,
             timings_ms=timings,
             reused_flows=tuple(reused),
+            goal_final_score=goal_final,
         )
 
     def with_defaults(self, **changes: object) -> PlanParams:

@@ -156,6 +156,9 @@ class PlanResult:
         params: the parameters that produced this result.
         timings_ms: stage name -> milliseconds (goal, flow, score, shadow_flow when run, total).
         reused_flows: the flows ("flow", "shadow_flow") taken from a FlowCache instead of integrated.
+        goal_final_score: (N,) float32 the final goal score under `params`' weights (w1, theta, ep_point_weight),
+            the one goal selection ranks, or None when the encoding has no goal scores. Computed for every goal
+            source, so a viewer can draw the map the weights give even when the goal came from elsewhere.
     """
 
     samples: np.ndarray
@@ -176,3 +179,4 @@ class PlanResult:
     params: PlanParams
     timings_ms: dict[str, float] = field(default_factory=dict)
     reused_flows: tuple[str, ...] = ()
+    goal_final_score: np.ndarray | None = None

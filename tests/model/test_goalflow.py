@@ -127,6 +127,17 @@ def test_predicted_goal_is_top_k_mean(demo_planner, encoding) -> None:
     assert set(result.top_k_indices.tolist()) == set(np.argsort(-final)[:15].tolist())
 
 
+def test_plan_returns_the_final_goal_score_its_weights_give(demo_planner, encoding) -> None:
+    scores = encoding.goal_scores
+    default = demo_planner.plan(encoding, replace(demo_planner.config.plan, samples=4))
+    np.testing.assert_array_equal(default.goal_final_score, scores.final_score)
+    weights = replace(default.params, distance_weight=1.0, dac_weight=0.0, progress_weight=0.0,
+                      goal_source=GoalSource.GROUND_TRUTH)
+    reweighted = demo_planner.plan(encoding, weights)
+    np.testing.assert_allclose(reweighted.goal_final_score, scores.distance_score, rtol=0, atol=1e-6)
+    assert not np.allclose(reweighted.goal_final_score, default.goal_final_score)
+
+
 def test_goal_override_changes_goal_token_and_samples_but_not_shadow(demo_planner, encoding) -> None:
     params = replace(demo_planner.config.plan, samples=8, goal_source=GoalSource.OVERRIDE)
     near = demo_planner.plan(encoding, replace(params, goal_override_xy=(5.0, 0.0)))
