@@ -252,30 +252,37 @@ class TrajectoryMetrics:
         out.update(outcome=str(self.outcome[i]), version=self.version, state_mode=self.state_mode)
         return out
 
-    def failures(self, i: int) -> list[tuple[int, str]]:
-        """(step, description) of every failing sub-metric of sample i, earliest first (ties: NC, DAC, DDC,
-        TTC, comfort). DDC counts only for v1.0, where it is part of the PDMS."""
-        found: list[tuple[int, int, str]] = []
+    def failing_metrics(self, i: int) -> list[tuple[int, str, str]]:
+        """(step, metric, description) of every failing sub-metric of sample i, earliest first (ties: NC, DAC, DDC,
+        TTC, comfort). `metric` is the row key ("nc", "dac", "ddc", "ttc", "comfort"). DDC counts only for v1.0,
+        where it is part of the PDMS."""
+        found: list[tuple[int, int, str, str]] = []
         t = self.dt
         if self.nc[i] < 1.0:
             s = int(self.nc_step[i])
-            found.append((s, 0, f"NC={self.nc[i]:g} at step {s} ({s * t:.1f} s): at-fault "
-                                f"{self.nc_collision_type[i]} collision with track {self.nc_track[i]!r}"))
+            found.append((s, 0, "nc", f"NC={self.nc[i]:g} at step {s} ({s * t:.1f} s): at-fault "
+                                      f"{self.nc_collision_type[i]} collision with track {self.nc_track[i]!r}"))
         if self.dac[i] < 1.0:
             s = int(self.dac_step[i])
-            found.append((s, 1, f"DAC=0 at step {s} ({s * t:.1f} s): a footprint corner leaves the drivable area"))
+            found.append((s, 1, "dac", f"DAC=0 at step {s} ({s * t:.1f} s): a footprint corner leaves the drivable "
+                                       "area"))
         if self.version == VERSION_V1_0 and self.ddc[i] < 1.0:
             s = int(self.ddc_step[i])
-            found.append((s, 2, f"DDC={self.ddc[i]:g} at step {s} ({s * t:.1f} s): driving against traffic"))
+            found.append((s, 2, "ddc", f"DDC={self.ddc[i]:g} at step {s} ({s * t:.1f} s): driving against traffic"))
         if self.ttc[i] < 1.0:
             s = int(self.ttc_step[i])
-            found.append((s, 3, f"TTC=0 at step {s} ({s * t:.1f} s): within 1 s of track {self.ttc_track[i]!r}"))
+            found.append((s, 3, "ttc", f"TTC=0 at step {s} ({s * t:.1f} s): within 1 s of track "
+                                       f"{self.ttc_track[i]!r}"))
         if self.comfort[i] < 1.0:
             s = int(self.comfort_step[i])
             names = ", ".join(n for n, ok in zip(COMFORT_CHECK_NAMES, self.comfort_checks[i], strict=True) if not ok)
-            found.append((s, 4, f"comfort=0 from step {s} ({s * t:.1f} s): {names} out of bounds"))
+            found.append((s, 4, "comfort", f"comfort=0 from step {s} ({s * t:.1f} s): {names} out of bounds"))
         found.sort()
-        return [(s, text) for s, _, text in found]
+        return [(s, metric, text) for s, _, metric, text in found]
+
+    def failures(self, i: int) -> list[tuple[int, str]]:
+        """(step, description) of every failing sub-metric of sample i, earliest first (see `failing_metrics`)."""
+        return [(s, text) for s, _, text in self.failing_metrics(i)]
 
     def why_failed(self, i: int) -> str:
         """One line: the earliest failing sub-metric of sample i and its step, then any others."""
