@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from goalflow_core.data.fileio import atomic_write_bytes
+from goalflow_core.data.map_types import canonical_map_location
 from goalflow_core.data.types import NAVSIM_INTERVAL_US
 from goalflow_core.errors import CorruptLogError, MissingFileError
 
@@ -31,14 +32,6 @@ INDEX_VERSION = 2  # 2: sensor paths as each frame names them (lidar_paths, came
 # Real nuPlan lidar_pc timestamps jitter by a few ms around 20 Hz, so keyframe deltas are not exactly 500 000 us;
 # a dropped frame shows up as >= 1 s. Anything more than one 20 Hz sweep (50 ms) off 0.5 s counts as a gap.
 TIME_GAP_TOLERANCE_US = 50_000
-
-MAP_LOCATION_ALIASES = {"las_vegas": "us-nv-las-vegas-strip"}
-
-
-def canonical_map_location(name: str) -> str:
-    """nuPlan map location of a log's `map_location` (NavSimScenario maps the alias "las_vegas")."""
-    return MAP_LOCATION_ALIASES.get(name, name)
-
 
 def find_time_gaps(
     timestamps_us: Sequence[int], tolerance_us: int = TIME_GAP_TOLERANCE_US

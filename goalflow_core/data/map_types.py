@@ -6,8 +6,11 @@ Ids are GPKG fids as strings (nuPlan's convention); `roadblock_id` of a lane is 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Protocol
 
+import numpy as np
 from shapely.geometry import LineString, Polygon
 from shapely.geometry.base import BaseGeometry
 
@@ -139,3 +142,23 @@ class MapPatch:
         """Lanes and connectors whose roadblock is on the route."""
         route = set(self.route_roadblock_ids)
         return [lane for lane in self.lanes if lane.roadblock_id in route]
+
+
+MAP_LOCATION_ALIASES = {"las_vegas": "us-nv-las-vegas-strip"}
+
+
+def canonical_map_location(name: str) -> str:
+    """nuPlan map location of a log's `map_location` (NavSimScenario maps the alias "las_vegas")."""
+    return MAP_LOCATION_ALIASES.get(name, name)
+
+
+class MapSource(Protocol):
+    """What a scene needs of a city map (`nuplan_map.CityMap` is the implementation): patches around a pose."""
+
+    location: str
+
+    def query(
+        self, pose_global: np.ndarray, radius: float = 64.0, route_roadblock_ids: Sequence[str] = ()
+    ) -> MapPatch:
+        """Map objects around `pose_global` (3,) = (x, y, heading) in the city frame, in that pose's ego frame."""
+        ...

@@ -31,7 +31,7 @@ from goalflow_core.data.gpkg import (
     read_gpkg_meta,
     srs_definition,
 )
-from goalflow_core.data.index import canonical_map_location
+from goalflow_core.data.map_types import canonical_map_location
 from goalflow_core.errors import GoalflowError, MapError, MissingFileError
 from goalflow_core.geometry import points_global_to_local
 

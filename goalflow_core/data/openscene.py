@@ -23,10 +23,10 @@ import numpy as np
 from goalflow_core.data.index import (
     SplitIndex,
     build_split_index,
-    canonical_map_location,
     find_time_gaps,
     load_log_pickle,
 )
+from goalflow_core.data.map_types import canonical_map_location
 from goalflow_core.data.scene_filter import SceneFilter, SceneWindow, filter_scenes
 from goalflow_core.data.types import (
     CAMERA_NAMES,

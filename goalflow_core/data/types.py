@@ -19,7 +19,7 @@ import numpy as np
 from goalflow_core.geometry import global_to_local, local_to_global, wrap_angle
 
 if TYPE_CHECKING:
-    from goalflow_core.data.nuplan_map import CityMap
+    from goalflow_core.data.map_types import MapSource
 
 CAMERA_NAMES: tuple[str, ...] = ("CAM_F0", "CAM_L0", "CAM_L1", "CAM_L2", "CAM_R0", "CAM_R1", "CAM_R2", "CAM_B0")
 NAVSIM_INTERVAL_S = 0.5
@@ -230,7 +230,7 @@ class Scene:
 
     metadata: SceneMetadata
     frames: list[Frame]
-    map: CityMap | None = None
+    map: MapSource | None = None
     map_missing_reason: str | None = None
 
     @property

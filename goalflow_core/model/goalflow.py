@@ -223,11 +223,3 @@ class GoalFlowNaviModel(nn.Module):
         im, dac = self.head(bev_tokens, self._status_encoding(status), self.vocabulary)
         return NaviOutput(im_logits=im, dac_logits=dac, bev_semantic_logits=semantic, bev_tokens=bev_tokens)
 
-
-def __getattr__(name: str) -> object:
-    # `GoalFlowPlanner` lives in planner.py (which imports this module); re-exported lazily to avoid a cycle.
-    if name == "GoalFlowPlanner":
-        from goalflow_core.model.planner import GoalFlowPlanner
-
-        return GoalFlowPlanner
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

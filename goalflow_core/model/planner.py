@@ -26,6 +26,7 @@ from goalflow_core.model.config import GoalFlowConfig
 from goalflow_core.model.features import build_model_inputs
 from goalflow_core.model.flow.denoiser import ConditionDropout
 from goalflow_core.model.flow.normalization import (
+    GOAL_POSE_INDEX,
     NUM_TRAJECTORY_TOKENS,
     OUTPUT_POSES,
     TOKEN_DIM,
@@ -41,8 +42,6 @@ from goalflow_core.model.plan_limits import check_plan_params
 from goalflow_core.model.scorer import decide_shadow, select_trajectory, selection_scores
 from goalflow_core.model.types import GoalScores, GoalSource, ModelInputs, PlanParams, PlanResult, SceneEncoding
 from goalflow_core.model.vocabulary import validate_vocabulary
-
-GOAL_POSE_INDEX = 7  # future pose 7 = 4.0 s
 
 
 def load_official_goal_logits(score_dir: str | Path, token: str, size: int) -> tuple[np.ndarray, np.ndarray]:

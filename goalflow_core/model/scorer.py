@@ -11,9 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from goalflow_core.model.flow.normalization import GOAL_POSE_INDEX, OUTPUT_POSES
 from goalflow_core.model.types import ShadowRule
 
-EVALUATION_TOKEN = 8  # token 8 of the 12-token sequence = t = 4.0 s, the goal's time
+EVALUATION_TOKEN = OUTPUT_POSES.start + GOAL_POSE_INDEX  # token 8 of the 12-token sequence = t = 4.0 s, the goal's time
 
 
 def minmax(values: np.ndarray) -> np.ndarray:

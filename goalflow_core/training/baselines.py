@@ -14,7 +14,8 @@ import numpy as np
 import torch
 from torch import nn
 
-NUM_OUTPUT_POSES = 8  # 0.5 .. 4.0 s
+from goalflow_core.model.flow.normalization import NUM_OUTPUT_POSES
+
 POSE_INTERVAL_S = 0.5
 STATUS_DIM = 8
 MLP_HIDDEN = 512

@@ -29,13 +29,12 @@ from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.metrics.pdm import MetricsConfig
 from goalflow_core.metrics.scoring import ScoringContext, build_scoring_context, score_plan
 from goalflow_core.model.features import build_model_inputs
+from goalflow_core.model.flow.normalization import GOAL_POSE_INDEX, NUM_OUTPUT_POSES
 from goalflow_core.model.planner import GoalFlowPlanner
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult
 from goalflow_core.training.baselines import EgoStatusMLP, constant_velocity_trajectory
 
 METRIC_COLUMNS = ("NC", "DAC", "TTC", "C", "EP", "PDMS")
-GOAL_POSE_INDEX = 7
-OUTPUT_POSES = 8
 
 
 @dataclass(frozen=True)
@@ -163,7 +162,7 @@ def _evaluate_scene(
 ) -> float:
     """Add one scene to every row; returns its goal error (m)."""
     context = build_scoring_context(scene, settings.metrics)
-    human = scene.future_trajectory(OUTPUT_POSES).astype(np.float32)
+    human = scene.future_trajectory(NUM_OUTPUT_POSES).astype(np.float32)
     inputs = build_model_inputs(scene, planner.config.features)
     encoding = planner.encode(inputs, token=scene.token, ground_truth_goal=human[GOAL_POSE_INDEX])
 

@@ -38,6 +38,7 @@ from goalflow_core.data.fileio import atomic_write
 from goalflow_core.errors import CheckpointMismatch, InvalidParameter
 from goalflow_core.model.encodings import pos2posemb2d
 from goalflow_core.model.flow.denoiser import ConditionDropout
+from goalflow_core.model.flow.normalization import GOAL_POSE_INDEX
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.training.baselines import EgoStatusMLP, ego_mlp_loss
 from goalflow_core.training.dataset import TrainingSet
@@ -52,7 +53,6 @@ NAVI_TRUNK_MODULES = ("_backbone", "_bev_downscale", "_bev_semantic_head", "_que
 NAVI_HEAD_MODULES = ("_keyval_embedding2", "_tf_decoder2", "_voc_decoder", "_im_mlp", "_dac_mlp")
 # release `random.randint` over three outcomes with has_navi=True (MT:272-286)
 FLOW_DROPOUT_CHOICES = (ConditionDropout.NONE, ConditionDropout.FORCE, ConditionDropout.GOAL)
-GOAL_POSE_INDEX = 7
 STATE_FORMAT = "goalflow-viz-train-state"
 
 

@@ -31,8 +31,9 @@ from goalflow_core.data.scene_filter import SceneFilter
 from goalflow_core.errors import InvalidParameter, MissingFileError
 from goalflow_core.model.checkpoint import save_checkpoint
 from goalflow_core.model.config import GoalFlowConfig
+from goalflow_core.model.flow.normalization import GOAL_POSE_INDEX, NUM_OUTPUT_POSES
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
-from goalflow_core.training.baselines import MLP_HIDDEN, NUM_OUTPUT_POSES, EgoStatusMLP
+from goalflow_core.training.baselines import MLP_HIDDEN, EgoStatusMLP
 from goalflow_core.training.dataset import FeatureCache, TrainingSet, build_cache
 from goalflow_core.training.stages import (
     STAGES,
@@ -56,7 +57,6 @@ from goalflow_core.training.stages import (
 )
 from goalflow_core.training.vocabulary import DEFAULT_HEADING_SCALE, build_vocabulary, save_vocabulary, with_mirrored
 
-GOAL_POSE_INDEX = 7
 EGO_MLP_FORMAT = "goalflow-viz-ego-mlp"
 
 

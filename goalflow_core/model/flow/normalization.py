@@ -20,6 +20,8 @@ NUM_ROTATIONS = 10
 TOKEN_DIM = 3 * NUM_ROTATIONS  # 30
 NUM_TRAJECTORY_TOKENS = 12  # zero start pose + 11 future poses (0.5 .. 5.5 s)
 OUTPUT_POSES = slice(1, 9)  # tokens 1..8 = 0.5 .. 4.0 s, the planner's output
+NUM_OUTPUT_POSES = OUTPUT_POSES.stop - OUTPUT_POSES.start  # 8 poses, 0.5 .. 4.0 s: what every trajectory is scored on
+GOAL_POSE_INDEX = NUM_OUTPUT_POSES - 1  # output row 7 = 4.0 s, the goal point's time
 
 
 def _rotations(dtype: torch.dtype, device: torch.device) -> torch.Tensor:
