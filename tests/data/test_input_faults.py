@@ -1,4 +1,4 @@
-"""Bad input data (issue 13, part C): every fault becomes one of our errors with a message that says what to do,
+"""Bad input data: every fault becomes one of our errors with a message that says what to do,
 or a reported degradation; never a foreign exception type. Fixtures are the real formats, damaged by hand."""
 
 from __future__ import annotations

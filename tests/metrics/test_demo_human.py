@@ -1,4 +1,4 @@
-"""Issues 7 and 12 done-when: the human (logged) trajectory of every default demo scene scores NC = DAC = 1 under
+"""The human (logged) trajectory of every default demo scene scores NC = DAC = 1 under
 NAVSIM v1.1's scoring (LQR tracker + kinematic bicycle states, the one scoring path `build_scoring_context` /
 `score_plan`), as NAVSIM's own `pdm_score` scores the human agent.
 
