@@ -44,8 +44,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from goalflow_core.model.types import GoalSource  # noqa: E402
 from goalflow_viz import paths, session  # noqa: E402
 from goalflow_viz.data_source import open_dataset  # noqa: E402
-from goalflow_viz.interactive import InteractiveSession  # noqa: E402
-from goalflow_viz.torch_threads import single_threaded_torch  # noqa: E402
+from goalflow_viz.interactive.session import InteractiveSession  # noqa: E402
+from goalflow_viz.interactive.threads import single_threaded_torch  # noqa: E402
 
 STAGES = ("queue", "plan", "plan/flow", "plan/shadow_flow", "selection", "metrics", "rerun", "viser", "total",
           "cpu")
@@ -175,7 +175,7 @@ def main() -> None:
     assert app.wait_idle(300), "the first plan did not finish"
     client = None
     if args.via_websocket:
-        from goalflow_viz.viser_probe import ViserProbe
+        from tests.viz.viser_probe import ViserProbe
 
         client = ViserProbe(f"http://127.0.0.1:{server.get_port()}").connect()
 

@@ -12,7 +12,7 @@ from collections.abc import Collection, Mapping
 from goalflow_core.data.sensors import decode_jpeg_rgb
 from goalflow_core.data.types import Camera
 from goalflow_core.errors import CorruptLogError, GoalflowError
-from goalflow_viz.draw import image_header
+from goalflow_viz.recording.draw import image_header
 
 
 def read_display_images(cameras: Mapping[str, Camera], required: Collection[str] = ()

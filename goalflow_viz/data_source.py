@@ -30,7 +30,7 @@ def resolve_root_or_demo(data_root: Path | None) -> tuple[Path, bool]:
 
 def _demo_progress_printer() -> Callable[[int, int], None]:
     """A progress callback for the first-use demo generation, so the first start never looks hung."""
-    from goalflow_viz.cmd_demo_data import progress_line
+    from goalflow_viz.cli.cmd_demo_data import progress_line
 
     start = time.monotonic()
     sys.stderr.write(f"no NAVSIM data root given: generating the embedded demo world once into {_demo_dir()}\n")

@@ -25,8 +25,8 @@ from goalflow_core.metrics.scoring import PlanScores, ScoringContext, build_scor
 from goalflow_core.model.features import STRIP_CAMERAS
 from goalflow_core.model.plan_limits import check_goal_xy, check_value
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult, SceneEncoding
-from goalflow_viz import blueprint, rerun_log
 from goalflow_viz.camera_images import read_display_images
+from goalflow_viz.recording import blueprint, streams
 from goalflow_viz.warnings_out import warn
 
 DEMO_CHECKPOINT = "demo"
@@ -354,7 +354,7 @@ def log_scene(
     `lidar_colour`: "height" or "intensity".
     """
     scene = session.scene
-    frame_index, timestamp_us = rerun_log.snapshot_time(scene)
+    frame_index, timestamp_us = streams.snapshot_time(scene)
     sensors, encoding = session.sensors, session.encoding
     result = session.plan(params) if result is None else result
     metrics, metrics_failure = None, None
@@ -367,44 +367,44 @@ def log_scene(
         metrics_failure = "turned off (--no-metrics)"
     start = time.perf_counter()
     blueprint.send_blueprint(rec, tuple(sensors.jpegs), samples_by_outcome=metrics is not None)
-    rerun_log.log_properties(rec, recording_name(session, params), recording_properties(session, params))
-    rerun_log.log_setup(rec)
+    streams.log_properties(rec, recording_name(session, params), recording_properties(session, params))
+    streams.log_setup(rec)
     if session.model.random_weights:
-        rerun_log.log_text(rec, RANDOM_WEIGHTS_WARNING, frame_index, timestamp_us, level="WARN")
+        streams.log_text(rec, RANDOM_WEIGHTS_WARNING, frame_index, timestamp_us, level="WARN")
     if metrics_failure is not None and metrics_failure.startswith("metrics failed"):
-        rerun_log.log_text(rec, metrics_failure, frame_index, timestamp_us, level="WARN")
+        streams.log_text(rec, metrics_failure, frame_index, timestamp_us, level="WARN")
     if not scene.has_map:
-        rerun_log.log_text(rec, f"map missing: {scene.map_missing_reason}", frame_index, timestamp_us, level="WARN")
+        streams.log_text(rec, f"map missing: {scene.map_missing_reason}", frame_index, timestamp_us, level="WARN")
     for line in sensors.warnings:
-        rerun_log.log_text(rec, line, frame_index, timestamp_us, level="WARN")
-    rerun_log.log_ego(rec, scene)
-    rerun_log.log_cameras(rec, scene.current_frame.cameras, sensors.jpegs, frame_index, timestamp_us)
+        streams.log_text(rec, line, frame_index, timestamp_us, level="WARN")
+    streams.log_ego(rec, scene)
+    streams.log_cameras(rec, scene.current_frame.cameras, sensors.jpegs, frame_index, timestamp_us)
     if sensors.lidar is not None:
-        rerun_log.log_lidar(rec, sensors.lidar, frame_index, timestamp_us, lidar_colour)
-        rerun_log.log_lidar_histogram(rec, session.lidar_histogram, frame_index, timestamp_us)
-    rerun_log.log_map(rec, session.map_patch)
-    rerun_log.log_agents(rec, scene)
-    rerun_log.log_bev(rec, encoding, frame_index, timestamp_us)
+        streams.log_lidar(rec, sensors.lidar, frame_index, timestamp_us, lidar_colour)
+        streams.log_lidar_histogram(rec, session.lidar_histogram, frame_index, timestamp_us)
+    streams.log_map(rec, session.map_patch)
+    streams.log_agents(rec, scene)
+    streams.log_bev(rec, encoding, frame_index, timestamp_us)
     vocabulary = None
     if encoding.goal_scores is not None:
-        rerun_log.log_goal_scores(rec, encoding.goal_scores, frame_index, timestamp_us)
+        streams.log_goal_scores(rec, encoding.goal_scores, frame_index, timestamp_us)
         vocabulary = encoding.goal_scores.vocabulary
-    rerun_log.log_goal_markers(rec, result, vocabulary, encoding.ground_truth_goal, frame_index, timestamp_us)
-    rerun_log.log_plan(rec, result, frame_index, timestamp_us)
+    streams.log_goal_markers(rec, result, vocabulary, encoding.ground_truth_goal, frame_index, timestamp_us)
+    streams.log_plan(rec, result, frame_index, timestamp_us)
     if metrics is not None:
         scores, count = metrics.scores, metrics.num_samples
         sub = {name: getattr(scores, name)[:count] for name in SAMPLE_METRIC_NAMES}
         labels = [f"sample {i}: {scores.why_failed(i)}" for i in range(count)]
-        rerun_log.log_sample_outcomes(rec, result.samples, scores.outcome[:count], sub, frame_index, timestamp_us,
+        streams.log_sample_outcomes(rec, result.samples, scores.outcome[:count], sub, frame_index, timestamp_us,
                                       labels=labels)
-        rerun_log.log_trajectory_metrics(rec, metric_rows(scores, metrics.named),
+        streams.log_trajectory_metrics(rec, metric_rows(scores, metrics.named),
                                          why_failed_line(scores, metrics.named, result.used_shadow), frame_index,
                                          timestamp_us)
-    rerun_log.log_denoise_steps(rec, result, frame_index, timestamp_us)
-    rerun_log.log_text(rec, f"output = {'shadow' if result.used_shadow else 'chosen'}: {result.output_reason}",
+    streams.log_denoise_steps(rec, result, frame_index, timestamp_us)
+    streams.log_text(rec, f"output = {'shadow' if result.used_shadow else 'chosen'}: {result.output_reason}",
                        frame_index, timestamp_us)
     session.timings_ms["logging"] = _ms(start)
-    rerun_log.log_summary(rec, summary_markdown(session, result, command_line, metrics, metrics_failure))
+    streams.log_summary(rec, summary_markdown(session, result, command_line, metrics, metrics_failure))
     return result
 
 

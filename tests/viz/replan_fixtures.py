@@ -17,7 +17,7 @@ import torch
 
 from goalflow_core.data.types import Scene
 from goalflow_core.model.types import GoalScores, GoalSource, PlanParams, PlanResult, SceneEncoding
-from goalflow_viz.preview import goal_final_score, minmax
+from goalflow_viz.interactive.preview import goal_final_score, minmax
 from tests.viz.scene_fixture import make_scene
 
 NUM_POSES = 8

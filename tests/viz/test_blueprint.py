@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from rerun.chunk import RrdReader
 
-from goalflow_viz import blueprint, paths
+from goalflow_viz.recording import blueprint, paths
 
 
 def _read_blueprint(path):
@@ -114,7 +114,7 @@ def test_outcome_groups_replace_the_plain_samples_in_the_main_view(tmp_path):
 
 
 def test_interactive_layout_adds_the_replan_views(tmp_path):
-    from goalflow_viz.interactive_scene import interactive_blueprint
+    from goalflow_viz.interactive.scene import interactive_blueprint
 
     path = tmp_path / "interactive.rbl"
     interactive_blueprint(("CAM_F0",)).save(paths.APPLICATION_ID, str(path))

@@ -15,7 +15,7 @@ import typer
 from typer.testing import CliRunner
 
 from goalflow_core.errors import DataRootError, InvalidParameter, MissingFileError
-from goalflow_viz import cmd_list
+from goalflow_viz.cli import cmd_list
 from tests.data_fixtures import LOG_NAMES, SmallSplit
 
 REPO_ROOT = Path(__file__).resolve().parents[2]

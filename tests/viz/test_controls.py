@@ -10,7 +10,7 @@ import pytest
 import viser
 
 from goalflow_core.model.types import GoalSource, PlanParams
-from goalflow_viz.controls import (
+from goalflow_viz.interactive.controls import (
     NUMERIC_SPECS,
     ActionButtons,
     MessageBoard,

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from goalflow_viz import draw, paths
+from goalflow_viz.recording import draw, paths
 from tests.data_fixtures import LOCATION, build_small_split
 from tests.viz.scene_fixture import Recording, run_cli
 

@@ -24,14 +24,14 @@ from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.model.planner import GoalFlowPlanner
 from goalflow_core.model.types import GoalSource, PlanParams
 from goalflow_core.model.vocabulary import synthetic_vocabulary
-from goalflow_viz import paths
 from goalflow_viz.cli import app
-from goalflow_viz.cmd_serve import serve_split
-from goalflow_viz.interactive import InteractiveSession
-from goalflow_viz.interactive_serve import ServeConfig, pick_port, serve_interactive
-from goalflow_viz.viser_probe import probe
+from goalflow_viz.cli.cmd_serve import serve_split
+from goalflow_viz.interactive.servers import ServeConfig, pick_port, serve_interactive
+from goalflow_viz.interactive.session import InteractiveSession
+from goalflow_viz.recording import paths
 from tests.viz.replan_fixtures import DictSource, TinyPlanner
 from tests.viz.scene_fixture import Recording
+from tests.viz.viser_probe import probe
 
 # Small enough for a loaded 2-core CI box; the benchmark measures the demo config (128 samples, T = 5, shadow on).
 TEST_DEFAULTS = PlanParams(samples=8, steps=2)
@@ -454,7 +454,7 @@ def test_snapshot_streams_use_the_batch_scene_time_convention(session: Interacti
     """Interactive and batch `scene` log the current frame's sensors and the model's outputs at the same `frame` /
     `timestamp` (`rerun_log.snapshot_time`: the scene's first frame, so they show on open); interactive adds
     replan 0 (snapshot) or the re-plan index (plans)."""
-    from goalflow_viz.interactive_scene import as_loaded_planner
+    from goalflow_viz.interactive.scene import as_loaded_planner
     from goalflow_viz.session import SceneSession, log_scene
 
     token = session.loaded_token

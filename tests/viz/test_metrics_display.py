@@ -11,7 +11,8 @@ import rerun as rr
 from goalflow_core.metrics.pdm import MetricsConfig
 from goalflow_core.metrics.scoring import score_plan, scoring_context_from_patches
 from goalflow_core.model.types import GoalSource, PlanParams
-from goalflow_viz import paths, rerun_log, session
+from goalflow_viz import session
+from goalflow_viz.recording import paths, streams
 from tests.viz import scene_fixture as sf
 from tests.viz.replan_fixtures import TinyPlanner
 
@@ -60,7 +61,7 @@ def test_samples_are_coloured_by_outcome_in_separate_toggleable_groups(recorded)
     assert sum(len(strips) for strips in groups.values()) == SAMPLES
     assert "off_road" in groups  # every sample heads to a goal 13 m off the road
     for outcome in groups:
-        r, g, b, a = rerun_log.OUTCOME_COLOURS[outcome]
+        r, g, b, a = streams.OUTCOME_COLOURS[outcome]
         assert rec.last(paths.plan_outcome(outcome), "LineStrips3D:colors") == [(r << 24) | (g << 16) | (b << 8) | a]
     for outcome in set(paths.OUTCOMES) - set(groups):  # empty groups are cleared, not left stale
         assert paths.plan_outcome(outcome) not in rec.entity_paths or not rec.column(

@@ -8,9 +8,10 @@ import rerun as rr
 
 from goalflow_core.metrics.scoring import build_scoring_context
 from goalflow_core.training.evaluate import metric_values
-from goalflow_viz import paths, session
+from goalflow_viz import session
 from goalflow_viz.data_source import open_dataset
-from goalflow_viz.interactive_scene import metrics_line, score_named_trajectories
+from goalflow_viz.interactive.scene import metrics_line, score_named_trajectories
+from goalflow_viz.recording import paths
 from tests.viz.scene_fixture import Recording
 
 EVAL_COLUMN = {"nc": "NC", "dac": "DAC", "ttc": "TTC", "ep": "EP", "comfort": "C", "pdms": "PDMS"}

@@ -16,8 +16,9 @@ import psutil
 import pytest
 
 from goalflow_core.data.fileio import remove_stale_temps, temp_owner
-from goalflow_viz import cli, record
+from goalflow_viz.cli.app import INTERRUPTED_MESSAGE
 from goalflow_viz.data_source import open_dataset
+from goalflow_viz.recording import batch
 from tests.data_fixtures import build_small_split
 from tests.viz.scene_fixture import Recording, run_cli
 
@@ -174,13 +175,13 @@ def test_record_out_that_is_a_file_is_refused_up_front(monkeypatch, capsys, tmp_
 
 def _interrupt_while_logging(monkeypatch):
     """Ctrl-C in the middle of logging a scene (after real data went into the recording)."""
-    real_log_scene = record.log_scene
+    real_log_scene = batch.log_scene
 
     def log_then_interrupt(rec, *args, **kwargs):
-        rec.log("interrupted_here", record.rr.TextLog("about to be interrupted"))
+        rec.log("interrupted_here", batch.rr.TextLog("about to be interrupted"))
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(record, "log_scene", log_then_interrupt)
+    monkeypatch.setattr(batch, "log_scene", log_then_interrupt)
     return real_log_scene
 
 
@@ -189,7 +190,7 @@ def test_ctrl_c_during_scene_save_says_interrupted_and_leaves_nothing(monkeypatc
     target = tmp_path / "scene.rrd"
     code, _, err = run_cli(monkeypatch, capsys, "scene", *_split_flags(small_split), *FAST, "--save", str(target))
     assert code == 130
-    assert err.strip().splitlines()[-1] == cli.INTERRUPTED_MESSAGE
+    assert err.strip().splitlines()[-1] == INTERRUPTED_MESSAGE
     assert list(tmp_path.iterdir()) == []
 
 
@@ -199,7 +200,7 @@ def test_ctrl_c_during_record_says_interrupted_and_leaves_nothing(monkeypatch, c
     code, _, err = run_cli(monkeypatch, capsys, "record", "--all", *_split_flags(small_split), *FAST, "--out",
                            str(out))
     assert code == 130
-    assert err.strip().splitlines()[-1] == cli.INTERRUPTED_MESSAGE
+    assert err.strip().splitlines()[-1] == INTERRUPTED_MESSAGE
     assert list(out.iterdir()) == []
 
 
@@ -249,7 +250,7 @@ def test_ctrl_c_during_record_with_workers_stops_them_without_tracebacks(worker_
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 130, stderr
     assert "Traceback" not in stderr
-    assert stderr.strip().splitlines()[-1] == cli.INTERRUPTED_MESSAGE
+    assert stderr.strip().splitlines()[-1] == INTERRUPTED_MESSAGE
     _, alive = psutil.wait_procs(workers, timeout=HANG_GUARD_S)
     assert alive == []
     assert not list(out.glob(".*.tmp"))
@@ -269,10 +270,10 @@ def test_workers_die_with_a_killed_record_parent(worker_split, tmp_path):
 
 ARMED_CHILD = """
 import multiprocessing as mp, os, sys, time
-from goalflow_viz import record
+from goalflow_viz.recording import batch
 
 def child(parent_pid, ready):
-    record._die_with_parent(parent_pid)
+    batch._die_with_parent(parent_pid)
     ready.put(os.getpid())
     time.sleep(600)
 
@@ -353,7 +354,7 @@ def test_write_recording_bytes_replaces_and_cleans(tmp_path):
     target = tmp_path / "s.rrd"
     stale = tmp_path / f".s.rrd.pid{_dead_pid()}.abcdefgh.tmp"
     stale.write_bytes(b"x")
-    record.write_recording_bytes(target, b"RRF2 first")
-    record.write_recording_bytes(target, b"RRF2 second")
+    batch.write_recording_bytes(target, b"RRF2 first")
+    batch.write_recording_bytes(target, b"RRF2 second")
     assert target.read_bytes() == b"RRF2 second"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.rrd"]

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 import goalflow_viz
-from goalflow_viz import paths
+from goalflow_viz.recording import paths
 
 PACKAGE = Path(goalflow_viz.__file__).parent
 
@@ -36,11 +36,13 @@ def _leading_literals(tree: ast.AST) -> list[tuple[int, str]]:
 
 def test_no_entity_path_literal_outside_paths_module():
     offenders = []
-    for module in sorted(PACKAGE.glob("*.py")):
-        if module.name == "paths.py":
+    modules = sorted(PACKAGE.rglob("*.py"))
+    assert PACKAGE / "recording" / "paths.py" in modules and PACKAGE / "interactive" / "session.py" in modules
+    for module in modules:
+        if module == PACKAGE / "recording" / "paths.py":
             continue
         for line, text in _leading_literals(ast.parse(module.read_text())):
-            offenders.append(f"{module.name}:{line}: {text!r}")
+            offenders.append(f"{module.relative_to(PACKAGE)}:{line}: {text!r}")
     assert offenders == []
 
 

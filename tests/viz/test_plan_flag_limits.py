@@ -15,7 +15,7 @@ import viser
 from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.plan_limits import LIMITS, MAX_STEPS, check_value
 from goalflow_core.model.types import GoalSource, PlanParams
-from goalflow_viz.controls import (
+from goalflow_viz.interactive.controls import (
     GOAL_OVERRIDE_LIMIT_M,
     NUMERIC_SPECS,
     MessageBoard,

@@ -10,7 +10,7 @@ import viser
 from shapely.geometry import box
 
 from goalflow_core.model.types import GoalScores, PlanParams, PlanResult
-from goalflow_viz.preview import (
+from goalflow_viz.interactive.preview import (
     AgentsElement,
     DrivableAreaElement,
     PreviewContext,

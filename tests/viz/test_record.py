@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from goalflow_viz import paths
 from goalflow_viz.data_source import open_dataset
+from goalflow_viz.recording import paths
 from tests.data_fixtures import build_small_split
 from tests.viz.scene_fixture import Recording, run_cli
 

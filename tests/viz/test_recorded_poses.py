@@ -15,9 +15,15 @@ import viser
 
 from goalflow_core.geometry import local_to_global, wrap_angle
 from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
-from goalflow_viz import paths, rerun_log, session, trajectory_poses
-from goalflow_viz.interactive import InteractiveSession
-from goalflow_viz.trajectory_poses import PLAN_POSE_TIMES_S, latest_poses, pose_components, read_recorded_poses
+from goalflow_viz import session
+from goalflow_viz.interactive.session import InteractiveSession
+from goalflow_viz.recording import paths, streams, trajectory_poses
+from goalflow_viz.recording.trajectory_poses import (
+    PLAN_POSE_TIMES_S,
+    latest_poses,
+    pose_components,
+    read_recorded_poses,
+)
 from tests.viz import scene_fixture as sf
 from tests.viz.replan_fixtures import DictSource, TinyPlanner
 
@@ -163,7 +169,7 @@ def test_outcome_groups_carry_their_samples_and_rows(tmp_path: Path) -> None:
     outcome = np.array(["safe", "collision", "safe", "off_road", "safe", "collision"])
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="outcome-poses", send_properties=False)
     stream = rec.binary_stream()
-    rerun_log.log_sample_outcomes(rec, result.samples, outcome, {"pdms": np.linspace(0, 1, 6)}, 0, 0)
+    streams.log_sample_outcomes(rec, result.samples, outcome, {"pdms": np.linspace(0, 1, 6)}, 0, 0)
     path = tmp_path / "outcomes.rrd"
     path.write_bytes(stream.read(flush=True) or b"")
     records = read_recorded_poses(path)

@@ -9,7 +9,7 @@ import numpy as np
 import rerun as rr
 from rerun.chunk import RrdReader
 
-from goalflow_viz.replan_worker import LatestWinsSlot, ReplanWorker, SlotClosedError
+from goalflow_viz.interactive.worker import LatestWinsSlot, ReplanWorker, SlotClosedError
 
 
 def test_slot_keeps_only_the_latest_item_and_reports_replacement() -> None:

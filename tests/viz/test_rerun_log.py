@@ -7,7 +7,7 @@ import pytest
 import rerun as rr
 
 from goalflow_core.data.types import CAMERA_NAMES
-from goalflow_viz import blueprint, colormaps, draw, paths, rerun_log
+from goalflow_viz.recording import blueprint, colormaps, draw, paths, streams
 from tests.viz import scene_fixture as sf
 
 NUM_SAMPLES, STEPS, VOCAB = 6, 2, 64
@@ -22,23 +22,23 @@ def recording(tmp_path_factory):
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="test-rerun-log")
     stream = rec.binary_stream()
     blueprint.send_blueprint(rec)
-    rerun_log.log_setup(rec)
-    rerun_log.log_properties(rec, "scene test", {"token": scene.token, "sigma": 0.1, "steps": STEPS})
-    frame, ts = rerun_log.snapshot_time(scene)
+    streams.log_setup(rec)
+    streams.log_properties(rec, "scene test", {"token": scene.token, "sigma": 0.1, "steps": STEPS})
+    frame, ts = streams.snapshot_time(scene)
     cams = scene.current_frame.cameras
-    rerun_log.log_ego(rec, scene)
-    rerun_log.log_cameras(rec, cams, {n: c.load_jpeg_bytes() for n, c in cams.items()}, frame, ts)
-    rerun_log.log_lidar(rec, sf.make_lidar(500), frame, ts)
-    rerun_log.log_lidar_histogram(rec, np.linspace(0, 1, 256 * 256, dtype=np.float32).reshape(1, 256, 256), frame, ts)
-    rerun_log.log_map(rec, sf.make_map_patch())
-    rerun_log.log_agents(rec, scene)
-    rerun_log.log_bev(rec, encoding, frame, ts)
-    rerun_log.log_goal_scores(rec, encoding.goal_scores, frame, ts)
-    rerun_log.log_goal_markers(rec, result, encoding.goal_scores.vocabulary, encoding.ground_truth_goal, frame, ts)
-    rerun_log.log_plan(rec, result, frame, ts)
-    rerun_log.log_denoise_steps(rec, result, frame, ts)
-    rerun_log.log_summary(rec, "# summary")
-    rerun_log.log_text(rec, "RANDOM WEIGHTS", frame, ts, level="WARN")
+    streams.log_ego(rec, scene)
+    streams.log_cameras(rec, cams, {n: c.load_jpeg_bytes() for n, c in cams.items()}, frame, ts)
+    streams.log_lidar(rec, sf.make_lidar(500), frame, ts)
+    streams.log_lidar_histogram(rec, np.linspace(0, 1, 256 * 256, dtype=np.float32).reshape(1, 256, 256), frame, ts)
+    streams.log_map(rec, sf.make_map_patch())
+    streams.log_agents(rec, scene)
+    streams.log_bev(rec, encoding, frame, ts)
+    streams.log_goal_scores(rec, encoding.goal_scores, frame, ts)
+    streams.log_goal_markers(rec, result, encoding.goal_scores.vocabulary, encoding.ground_truth_goal, frame, ts)
+    streams.log_plan(rec, result, frame, ts)
+    streams.log_denoise_steps(rec, result, frame, ts)
+    streams.log_summary(rec, "# summary")
+    streams.log_text(rec, "RANDOM WEIGHTS", frame, ts, level="WARN")
     data = stream.read()
     return sf.Recording(data, tmp), scene, encoding, result, cams
 
@@ -80,7 +80,7 @@ def test_denoise_steps_are_on_their_own_timeline(recording):
 
 def test_score_maps_hold_the_whole_vocabulary_with_legends(recording):
     rec, _, encoding, result, _ = recording
-    scores = rerun_log.score_values(encoding.goal_scores)
+    scores = streams.score_values(encoding.goal_scores)
     for kind in paths.SCORE_MAPS:
         positions = rec.last(paths.score_map(kind), "Points3D:positions")
         assert len(positions) == VOCAB
@@ -156,7 +156,7 @@ def test_lidar_can_be_coloured_by_intensity(tmp_path):
     points[:, 3] = [0.0, 50.0, 100.0]
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="lidar-colours")
     stream = rec.binary_stream()
-    rerun_log.log_lidar(rec, points, 0, 0, colour_by="intensity")
+    streams.log_lidar(rec, points, 0, 0, colour_by="intensity")
     colours = sf.Recording(stream.read(), tmp_path).last(paths.LIDAR, "Points3D:colors")
     rng = colormaps.value_range(points[:, 3], 1.0, 99.0)
     expected = colormaps.apply_colormap(points[:, 3], "viridis", rng.low, rng.high)
@@ -180,7 +180,7 @@ def test_colour_maps_bars_and_pca():
 
 def test_every_ego_trajectory_strip_carries_one_pose_row_per_strip(recording):
     """Re-scoring needs the headings the strips drop: each ego trajectory entity carries (x, y, heading, time)
-    poses, one instance per strip, the planner's arrays as given (rerun_log.log_plan / log_ego)."""
+    poses, one instance per strip, the planner's arrays as given (streams.log_plan / log_ego)."""
     rec, scene, _, result, _ = recording
     drawn = {paths.PLAN_SAMPLES: result.samples, paths.PLAN_CHOSEN: result.chosen[None],
              paths.PLAN_SHADOW: result.shadow[None], paths.PLAN_SHADOW_SAMPLES: result.shadow_samples,

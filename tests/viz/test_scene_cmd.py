@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 from goalflow_core.data.types import CAMERA_NAMES
-from goalflow_viz import cli, paths, session
-from goalflow_viz.cmd_scene import ViewerMode, choose_mode, has_display, parse_goal
+from goalflow_viz import cli, session
+from goalflow_viz.cli.cmd_scene import ViewerMode, choose_mode, has_display, parse_goal
+from goalflow_viz.recording import paths
 from tests.viz.scene_fixture import Recording, run_cli
 
 SAMPLES, STEPS = 16, 2
@@ -223,7 +224,7 @@ def test_missing_checkpoint_is_one_line(monkeypatch, capsys, small_split, tmp_pa
 def test_interactive_serves_both_pages_with_the_flags_and_stops_on_ctrl_c(small_split):
     """`scene TOKEN --interactive`: both URLs printed, the Viser page starts at the plan flags, SIGINT stops it."""
     from goalflow_core.data.openscene import NavsimDataset
-    from goalflow_viz.viser_probe import probe
+    from tests.viz.viser_probe import probe
 
     data_root, split, maps_root = small_split
     token = NavsimDataset(data_root, split, maps_root=maps_root).tokens()[1]

@@ -1,4 +1,4 @@
-"""single_threaded_torch: main-thread torch work leaves no OpenMP team behind (goalflow_viz/torch_threads.py)."""
+"""single_threaded_torch: main-thread torch work leaves no OpenMP team behind (goalflow_viz/interactive/threads.py)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import torch
 SCRIPT = textwrap.dedent("""
     import os
     import torch
-    from goalflow_viz.torch_threads import single_threaded_torch
+    from goalflow_viz.interactive.threads import single_threaded_torch
 
     def threads():
         return len(os.listdir("/proc/self/task"))

@@ -30,16 +30,16 @@ def _root() -> None:
 
 
 def _register_commands() -> None:
-    from goalflow_viz import cmd_list, cmd_record, cmd_scene, cmd_serve
+    from goalflow_viz.cli import cmd_list, cmd_record, cmd_scene, cmd_serve
 
     cmd_list.register(app)
     cmd_scene.register(app)
     cmd_record.register(app)
     cmd_serve.register(app)
-    from goalflow_viz import cmd_demo_data
+    from goalflow_viz.cli import cmd_demo_data
 
     cmd_demo_data.register(app)
-    from goalflow_viz import cmd_eval, cmd_train
+    from goalflow_viz.cli import cmd_eval, cmd_train
 
     cmd_train.register(app)
     cmd_eval.register(app)

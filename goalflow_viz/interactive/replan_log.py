@@ -1,6 +1,6 @@
 """Rerun logging of one interactive re-plan on the `replan` sequence timeline.
 
-The plan itself goes through `rerun_log.log_plan` / `log_goal_markers` (same entities as the batch `scene` command,
+The plan itself goes through `streams.log_plan` / `log_goal_markers` (same entities as the batch `scene` command,
 plus the `replan` index); this module adds what only an interactive session has: every parameter as a scalar
 series, the latency of each stage, the final-score cloud re-coloured when a score weight changes, and a markdown
 summary of the parameters and the decision, so a reviewer can scrub back through what they tried. Every trajectory
@@ -19,7 +19,7 @@ import numpy as np
 import rerun as rr
 
 from goalflow_core.model.types import GoalScores, PlanParams, PlanResult
-from goalflow_viz import colormaps, paths, rerun_log
+from goalflow_viz.recording import colormaps, paths, streams
 
 # `types.py` uses postponed annotations, so field types are the strings as written.
 SCALAR_PARAM_FIELDS: tuple[str, ...] = tuple(
@@ -60,10 +60,10 @@ def log_final_score_cloud(
     replan: int,
 ) -> None:
     """Re-log the `final` score map with the slider weights (same entity and colour map as `rerun_log`)."""
-    rerun_log.set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    streams.set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     rng = colormaps.value_range(final_score, lower_percentile=1.0)
-    colours = colormaps.apply_colormap(final_score, rerun_log.SCORE_COLORMAP, rng.low, rng.high)
-    rec.log(paths.score_map("final"), rr.Points3D(rerun_log.poses_to_points(scores.vocabulary, rerun_log.GOAL_Z),
+    colours = colormaps.apply_colormap(final_score, streams.SCORE_COLORMAP, rng.low, rng.high)
+    rec.log(paths.score_map("final"), rr.Points3D(streams.poses_to_points(scores.vocabulary, streams.GOAL_Z),
                                                   colors=colours, radii=0.25),
             rr.AnyValues(score=np.asarray(final_score, dtype=np.float32)))
 
@@ -76,11 +76,11 @@ def log_replan(
 ) -> None:
     """Log one re-plan: trajectories and goal markers, parameter scalars, and the summary (with the plan's
     `latency_ms` so far; `log_latency` adds the complete figures once the Viser page is updated)."""
-    rerun_log.log_plan(rec, result, frame_index, timestamp_us, replan=replan)
-    rerun_log.log_goal_markers(rec, result, vocabulary, ground_truth_goal, frame_index, timestamp_us, replan=replan)
+    streams.log_plan(rec, result, frame_index, timestamp_us, replan=replan)
+    streams.log_goal_markers(rec, result, vocabulary, ground_truth_goal, frame_index, timestamp_us, replan=replan)
     if result.denoise_steps is not None:  # the "keep x_t steps" toggle: scrub the flow on `denoise_step`
-        rerun_log.log_denoise_steps(rec, result, frame_index, timestamp_us)
-    rerun_log.set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+        streams.log_denoise_steps(rec, result, frame_index, timestamp_us)
+    streams.set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     for name, value in param_scalars(result.params).items():
         rec.log(paths.replan_param(name), rr.Scalars(value))
     markdown = replan_summary_markdown(replan, token, reason, result, latency_ms, metrics)
@@ -91,6 +91,6 @@ def log_latency(
     rec: rr.RecordingStream, replan: int, latency_ms: Mapping[str, float], frame_index: int, timestamp_us: int
 ) -> None:
     """Each stage's milliseconds (plan, rerun, viser, total ...) as scalars at this re-plan."""
-    rerun_log.set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    streams.set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     for stage, ms in latency_ms.items():
         rec.log(paths.replan_latency(stage), rr.Scalars(float(ms)))

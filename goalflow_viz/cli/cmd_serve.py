@@ -16,7 +16,7 @@ from typing import Annotated
 
 import typer
 
-from goalflow_viz.options import (
+from goalflow_viz.cli.options import (
     CheckpointOption,
     DataRootOption,
     MapsRootOption,
@@ -45,8 +45,8 @@ def serve_split(
     from goalflow_core.data.openscene import resolve_data_root
     from goalflow_viz import session
     from goalflow_viz.data_source import open_dataset
-    from goalflow_viz.interactive_serve import ServeConfig, serve_interactive
-    from goalflow_viz.torch_threads import single_threaded_torch
+    from goalflow_viz.interactive.servers import ServeConfig, serve_interactive
+    from goalflow_viz.interactive.threads import single_threaded_torch
 
     with single_threaded_torch():  # the re-plan worker is to be the only thread with an OpenMP team
         model = session.load_planner(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint)

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from goalflow_viz.options import plan_flag_check
+from goalflow_viz.cli.options import plan_flag_check
 
 
 def register(app: typer.Typer) -> None:

@@ -22,7 +22,7 @@ from shapely.geometry.base import BaseGeometry
 
 from goalflow_core.geometry import box_corners_2d, ego_corners
 from goalflow_core.model.types import GoalScores, PlanParams, PlanResult
-from goalflow_viz import paths
+from goalflow_viz.recording import paths
 
 # 5-stop viridis, enough for a preview; Rerun gets its own colours from rerun_log.
 _VIRIDIS = np.array(

@@ -26,7 +26,7 @@ import rerun as rr
 from goalflow_core.data.fileio import atomic_write_bytes, describe_write_error, is_disk_full, remove_stale_temps
 from goalflow_core.errors import OutputError
 from goalflow_core.model.types import PlanParams, PlanResult
-from goalflow_viz import paths
+from goalflow_viz.recording import paths
 from goalflow_viz.session import LoadedPlanner, SceneSession, load_planner, log_scene, open_scene_session
 
 # Rerun's memory sink has no writer thread that can die, so this bounds only a stuck batcher, never a disk.

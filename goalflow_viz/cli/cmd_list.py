@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from goalflow_viz.options import DataRootOption, MapsRootOption, SplitOption
+from goalflow_viz.cli.options import DataRootOption, MapsRootOption, SplitOption
 
 if TYPE_CHECKING:  # the data layer (numpy, shapely) is imported only when the command runs
     from goalflow_core.data.openscene import NavsimDataset, SceneIndexRow

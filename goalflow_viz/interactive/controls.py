@@ -24,7 +24,7 @@ import viser
 
 from goalflow_core.model.plan_limits import GOAL_LIMIT_M, LIMITS
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult
-from goalflow_viz import paths
+from goalflow_viz.recording import paths
 
 GOAL_OVERRIDE_LIMIT_M = GOAL_LIMIT_M  # |x|, |y| of a user goal, the same limit `plan` enforces
 

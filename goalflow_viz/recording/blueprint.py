@@ -24,7 +24,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from goalflow_core.data.types import CAMERA_NAMES
-from goalflow_viz import paths
+from goalflow_viz.recording import paths
 
 # NAVSIM's plot_cameras_frame arrangement; None is the BEV cell.
 CAMERA_GRID: tuple[tuple[str | None, ...], ...] = (

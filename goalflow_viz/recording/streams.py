@@ -22,8 +22,8 @@ from goalflow_core.data.map_types import MapPatch
 from goalflow_core.data.types import AGENT_CLASSES, Camera, Scene
 from goalflow_core.geometry import EGO_HEIGHT, EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, EGO_WIDTH, global_to_local
 from goalflow_core.model.types import GoalScores, PlanResult, SceneEncoding
-from goalflow_viz import colormaps, paths
-from goalflow_viz.draw import (
+from goalflow_viz.recording import colormaps, paths
+from goalflow_viz.recording.draw import (
     bev_image,
     image_header,
     outlines,
@@ -32,7 +32,7 @@ from goalflow_viz.draw import (
     triangulate,
     yaw_quaternions,
 )
-from goalflow_viz.trajectory_poses import PLAN_POSE_TIMES_S, frame_times_s, pose_components
+from goalflow_viz.recording.trajectory_poses import PLAN_POSE_TIMES_S, frame_times_s, pose_components
 
 # NAVSIM's visualisation palette (navsim_format.md §6).
 AGENT_COLOURS: dict[str, tuple[int, int, int]] = {

@@ -13,7 +13,7 @@ import typer
 
 from goalflow_core.data.fileio import check_output_folder
 from goalflow_core.errors import InvalidParameter
-from goalflow_viz.options import (
+from goalflow_viz.cli.options import (
     CheckpointOption,
     DataRootOption,
     MapsRootOption,
@@ -53,9 +53,10 @@ def register(app: typer.Typer) -> None:
         trust_checkpoint: TrustCheckpointOption = False,
     ) -> None:
         """Write one .rrd per scene for reviews; bad scenes are reported and skipped."""
-        from goalflow_viz import record, session
-        from goalflow_viz.cmd_scene import loud_warning
+        from goalflow_viz import session
+        from goalflow_viz.cli.cmd_scene import loud_warning
         from goalflow_viz.data_source import open_dataset
+        from goalflow_viz.recording import batch
 
         chosen = [name for name, on in (("TOKENS", bool(tokens)), ("--filter", filter_yaml is not None),
                                         ("--all", all_scenes)) if on]
@@ -72,7 +73,7 @@ def register(app: typer.Typer) -> None:
         changes = {"keep_denoise_steps": denoise_steps}
         changes.update({k: v for k, v in (("sigma", sigma), ("steps", steps), ("samples", samples), ("seed", seed))
                         if v is not None})
-        job = record.RecordJob(
+        job = batch.RecordJob(
             data_root=data_root, maps_root=maps_root, split=split, filter_yaml=filter_yaml, checkpoint=checkpoint,
             navi_checkpoint=navi_checkpoint, vocabulary=vocabulary, plan_changes=tuple(changes.items()),
             out_dir=out, with_metrics=metrics, torch_threads=1 if workers > 1 else None,
@@ -84,12 +85,12 @@ def register(app: typer.Typer) -> None:
             if model.random_weights:
                 typer.echo(loud_warning(session.RANDOM_WEIGHTS_WARNING), err=True)
         with typer.progressbar(length=len(todo), label=f"recording {len(todo)} scenes", file=None) as bar:
-            def done(outcome: record.SceneOutcome) -> None:
+            def done(outcome: batch.SceneOutcome) -> None:
                 if outcome.error is not None:
                     typer.echo(f"\nskipped {outcome.token}: {outcome.error}", err=True)
                 bar.update(1)
 
-            summary = record.record_scenes(job, todo, workers, done, dataset=dataset if workers == 1 else None,
+            summary = batch.record_scenes(job, todo, workers, done, dataset=dataset if workers == 1 else None,
                                            model=model)
         typer.echo(summary.text())
         if summary.failed:

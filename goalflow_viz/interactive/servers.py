@@ -18,8 +18,8 @@ import viser
 
 from goalflow_core.errors import GoalflowError, PortInUse
 from goalflow_core.model.types import PlanParams
-from goalflow_viz import paths
-from goalflow_viz.interactive import (
+from goalflow_viz.interactive.scene import MetricsFn, log_scene_context
+from goalflow_viz.interactive.session import (
     InteractiveSession,
     RecordingFactory,
     SceneLogger,
@@ -27,7 +27,7 @@ from goalflow_viz.interactive import (
     SceneSource,
     check_initial_token,
 )
-from goalflow_viz.interactive_scene import MetricsFn, log_scene_context
+from goalflow_viz.recording import paths
 from goalflow_viz.session import LoadedPlanner
 
 

@@ -16,8 +16,8 @@ import rerun.blueprint as rrb
 from goalflow_core.errors import GoalflowError
 from goalflow_core.metrics.scoring import PlanScores
 from goalflow_core.model.types import PlanParams, PlanResult
-from goalflow_viz import blueprint, paths, rerun_log
-from goalflow_viz.preview import PreviewContext, drivable_triangles
+from goalflow_viz.interactive.preview import PreviewContext, drivable_triangles
+from goalflow_viz.recording import blueprint, paths, streams
 from goalflow_viz.session import (
     RANDOM_WEIGHTS_WARNING,
     LoadedPlanner,
@@ -91,30 +91,30 @@ class _AlsoAtReplanZero:
 def log_scene_context(rec: rr.RecordingStream, scene_session: SceneSession, params: PlanParams) -> None:
     """Everything `session.log_scene` logs except the plan (the re-plans add it on the `replan` timeline)."""
     scene, model = scene_session.scene, scene_session.model
-    frame_index, timestamp_us = rerun_log.snapshot_time(scene)
+    frame_index, timestamp_us = streams.snapshot_time(scene)
     sensors, encoding = scene_session.sensors, scene_session.encoding
     snapshot: Any = _AlsoAtReplanZero(rec)
     rec.send_blueprint(interactive_blueprint(tuple(sensors.jpegs)), make_active=False, make_default=True)
-    rerun_log.log_properties(rec, recording_name(scene_session, params) + " · interactive",
+    streams.log_properties(rec, recording_name(scene_session, params) + " · interactive",
                              recording_properties(scene_session, params))
-    rerun_log.log_setup(rec)
+    streams.log_setup(rec)
     if model.random_weights:
-        rerun_log.log_text(snapshot, RANDOM_WEIGHTS_WARNING, frame_index, timestamp_us, level="WARN")
+        streams.log_text(snapshot, RANDOM_WEIGHTS_WARNING, frame_index, timestamp_us, level="WARN")
     if not scene.has_map:
-        rerun_log.log_text(snapshot, f"map missing: {scene.map_missing_reason}", frame_index, timestamp_us,
+        streams.log_text(snapshot, f"map missing: {scene.map_missing_reason}", frame_index, timestamp_us,
                            level="WARN")
-    rerun_log.log_ego(rec, scene)
-    rerun_log.log_cameras(snapshot, scene.current_frame.cameras, sensors.jpegs, frame_index, timestamp_us)
+    streams.log_ego(rec, scene)
+    streams.log_cameras(snapshot, scene.current_frame.cameras, sensors.jpegs, frame_index, timestamp_us)
     if sensors.lidar is not None:
-        rerun_log.log_lidar(snapshot, sensors.lidar, frame_index, timestamp_us)
+        streams.log_lidar(snapshot, sensors.lidar, frame_index, timestamp_us)
         histogram = scene_session.lidar_histogram
         if histogram is not None:
-            rerun_log.log_lidar_histogram(snapshot, histogram, frame_index, timestamp_us)
-    rerun_log.log_map(rec, scene_session.map_patch)
-    rerun_log.log_agents(rec, scene)
-    rerun_log.log_bev(snapshot, encoding, frame_index, timestamp_us)
+            streams.log_lidar_histogram(snapshot, histogram, frame_index, timestamp_us)
+    streams.log_map(rec, scene_session.map_patch)
+    streams.log_agents(rec, scene)
+    streams.log_bev(snapshot, encoding, frame_index, timestamp_us)
     if encoding.goal_scores is not None:
-        rerun_log.log_goal_scores(snapshot, encoding.goal_scores, frame_index, timestamp_us)
+        streams.log_goal_scores(snapshot, encoding.goal_scores, frame_index, timestamp_us)
     rec.reset_time()
 
 
@@ -122,7 +122,7 @@ def log_scene_summary(
     rec: rr.RecordingStream, scene_session: SceneSession, result: PlanResult, metrics: PlanScores | None
 ) -> None:
     """The scene summary (static, replaced on every re-plan so it states the latest parameters)."""
-    rerun_log.log_summary(rec, summary_markdown(scene_session, result, "goalflow-viz (interactive)", metrics))
+    streams.log_summary(rec, summary_markdown(scene_session, result, "goalflow-viz (interactive)", metrics))
 
 
 def score_named_trajectories(scene_session: SceneSession, result: PlanResult) -> PlanScores | None:
@@ -140,7 +140,7 @@ def log_output_metrics(
     replan: int,
 ) -> None:
     """The named trajectories' sub-metrics as scalars and the "why did it fail" line, at this re-plan."""
-    rerun_log.log_trajectory_metrics(rec, metric_rows(metrics.scores, metrics.named),
+    streams.log_trajectory_metrics(rec, metric_rows(metrics.scores, metrics.named),
                                      why_failed_line(metrics.scores, metrics.named, result.used_shadow), frame_index,
                                      timestamp_us, replan=replan)
 

@@ -25,9 +25,17 @@ from goalflow_core.data.types import Scene
 from goalflow_core.errors import GoalflowError, SceneNotFound
 from goalflow_core.model.flow_cache import FlowCache
 from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
-from goalflow_viz import paths, replan_log, rerun_log
-from goalflow_viz.controls import ActionButtons, MessageBoard, PlanControls, RequestGate, SceneNavigator, StatusPanel
-from goalflow_viz.interactive_scene import (
+from goalflow_viz.interactive import replan_log
+from goalflow_viz.interactive.controls import (
+    ActionButtons,
+    MessageBoard,
+    PlanControls,
+    RequestGate,
+    SceneNavigator,
+    StatusPanel,
+)
+from goalflow_viz.interactive.preview import PreviewManager, goal_final_score
+from goalflow_viz.interactive.scene import (
     MetricsFn,
     SceneLogger,
     as_loaded_planner,
@@ -39,8 +47,8 @@ from goalflow_viz.interactive_scene import (
     preview_context,
     score_named_trajectories,
 )
-from goalflow_viz.preview import PreviewManager, goal_final_score
-from goalflow_viz.replan_worker import ReplanWorker
+from goalflow_viz.interactive.worker import ReplanWorker
+from goalflow_viz.recording import paths, streams
 from goalflow_viz.session import LoadedPlanner, SceneSession, describe_dataset
 
 
@@ -265,7 +273,7 @@ class InteractiveSession:
 
         index = self._replan_counts.get(request.token, 0) + 1  # a scene seen before continues its timeline
         self._replan_counts[request.token] = index
-        frame_index, timestamp_us = rerun_log.snapshot_time(loaded.scene)
+        frame_index, timestamp_us = streams.snapshot_time(loaded.scene)
         latency = {"queue": (started - request.submitted_s) * 1e3, "load": (t_plan - started) * 1e3,
                    "plan": (t_planned - t_plan) * 1e3, "metrics": (t_scored - t_planned) * 1e3}
         if (sel := selection_ms(result)) is not None:
@@ -334,7 +342,7 @@ def snapshot_rrd(scene_session: SceneSession, record: ReplanRecord, scene_logger
                              send_properties=False)
     stream = rec.binary_stream()
     scene_logger(rec, scene_session, record.params)
-    frame_index, timestamp_us = rerun_log.snapshot_time(scene)
+    frame_index, timestamp_us = streams.snapshot_time(scene)
     scores = encoding.goal_scores
     replan_log.log_replan(rec, record.index, scene.token, record.reason, record.result, record.latency_ms,
                           frame_index, timestamp_us, vocabulary=None if scores is None else scores.vocabulary,

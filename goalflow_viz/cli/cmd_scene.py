@@ -30,8 +30,8 @@ from goalflow_core.data.fileio import check_output_file
 from goalflow_core.errors import InvalidParameter, PortInUse
 from goalflow_core.model.plan_limits import check_goal_xy
 from goalflow_core.model.types import GoalSource
-from goalflow_viz.cmd_serve import DEFAULT_VISER_PORT
-from goalflow_viz.options import (
+from goalflow_viz.cli.cmd_serve import DEFAULT_VISER_PORT
+from goalflow_viz.cli.options import (
     CheckpointOption,
     DataRootOption,
     MapsRootOption,
@@ -202,7 +202,7 @@ def check_interactive_flags(save: Path | None, connect: str | None, spawn: bool,
 def run_interactive(options: SceneOptions, echo=typer.echo) -> None:
     """`scene TOKEN --interactive`: the interactive session of `goalflow-viz serve`, started on TOKEN with the
     plan flags as the widgets' starting values; blocks until Ctrl-C."""
-    from goalflow_viz.cmd_serve import serve_split
+    from goalflow_viz.cli.cmd_serve import serve_split
 
     serve_split(token=options.token, data_root=options.data_root, maps_root=options.maps_root, split=options.split,
                 checkpoint=options.checkpoint, navi_checkpoint=options.navi_checkpoint,
@@ -216,8 +216,9 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     import rerun as rr
 
     from goalflow_core.data.openscene import resolve_data_root
-    from goalflow_viz import paths, record, session
+    from goalflow_viz import session
     from goalflow_viz.data_source import open_dataset
+    from goalflow_viz.recording import batch, paths
 
     if options.interactive:
         run_interactive(options, echo)
@@ -249,7 +250,7 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     token = scene_session.scene.token
     if options.mode is ViewerMode.SAVE:
         assert options.save is not None
-        path = record.write_scene_recording(scene_session, params, options.save, command_line, options.metrics,
+        path = batch.write_scene_recording(scene_session, params, options.save, command_line, options.metrics,
                                             lidar_colour=options.lidar_colour)
         echo(f"scene {token}: wrote {path} ({path.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - start:.1f} s"
              f"; open it with `rerun {path}`")
@@ -275,7 +276,7 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
     saved = None
     if options.save is not None:  # the same recording (id and plan) as the viewer got, written as a finished file
-        saved = record.write_scene_recording(scene_session, params, options.save, command_line, options.metrics,
+        saved = batch.write_scene_recording(scene_session, params, options.save, command_line, options.metrics,
                                              result, rec.get_recording_id(), options.lidar_colour)
         echo(f"wrote {saved}")
     echo(f"scene {token}: logged in {time.perf_counter() - start:.1f} s")
