@@ -1,0 +1,258 @@
+"""The local backend: the items in this process (one worker), or chunks handed to spawned worker processes.
+
+Workers ignore Ctrl-C (the whole process group receives it; the driver stops them), unwind on SIGTERM so that a
+half-written temp file is removed, and die with the driver however it ends (kill -9 included). A worker that dies
+loses only its chunk: the items it had not reported run again once, on a fresh worker.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import multiprocessing as mp
+import os
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from queue import Empty
+
+from goalflow_core.batch.outcome import (
+    MAX_ATTEMPTS,
+    ItemOutcome,
+    WorkerSetup,
+    default_chunk_size,
+    describe_exception,
+    not_attempted,
+    run_chunk,
+    setup_failed,
+    split_chunks,
+    worker_died,
+)
+
+WORKER_JOIN_TIMEOUT_S = 10.0
+POLL_S = 0.5
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Make this process end when the process that started it ends, however it ends (kill -9 included).
+
+    Linux: the kernel sends SIGTERM on the parent's death (prctl PR_SET_PDEATHSIG). Elsewhere: a thread polls the
+    parent id. The check after prctl closes the race of a parent that died before the call.
+    """
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != parent_pid:
+        os._exit(1)
+    if armed:
+        return
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(1.0)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    id: int
+    items: tuple[str, ...]
+    attempt: int = 1
+
+
+# Messages from a worker: ("outcome", worker, chunk id, ItemOutcome) | ("done", worker, chunk id, None).
+def _worker_main(setup: WorkerSetup, worker: int, tasks: mp.Queue, results: mp.Queue, parent_pid: int) -> None:
+    def on_term(signum: int, frame: object) -> None:
+        # Unwind normally so that a half-written temp file is removed; the driver may be gone, so do not wait for
+        # queued results to reach it.
+        results.cancel_join_thread()
+        raise SystemExit(128 + signum)
+
+    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group; the driver stops us
+    die_with_parent(parent_pid)
+    function = None
+    setup_error = None
+    try:
+        function = setup()
+    except Exception as exc:  # reported per item of the first chunk; the driver stops the batch
+        setup_error = describe_exception(exc)
+    while True:
+        chunk: _Chunk | None = tasks.get()
+        if chunk is None:
+            return
+        if setup_error is not None:
+            for outcome in setup_failed(chunk.items, setup_error, chunk.attempt):
+                results.put(("outcome", worker, chunk.id, outcome))
+        else:
+            for outcome in run_chunk(function, chunk.items, chunk.attempt):
+                results.put(("outcome", worker, chunk.id, outcome))
+        results.put(("done", worker, chunk.id, None))
+
+
+@contextmanager
+def sigint_ignored() -> Iterator[None]:
+    """Ignore SIGINT while starting workers: an ignored signal stays ignored across exec, so a Ctrl-C during a
+    worker's start-up cannot print its traceback (the worker itself keeps ignoring it)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def stop_processes(processes: Sequence[mp.process.BaseProcess]) -> None:
+    """SIGTERM (the worker unwinds and removes its temp file), then SIGKILL whatever is still alive."""
+    started = [process for process in processes if process.pid is not None]
+    for process in started:
+        if process.is_alive():
+            process.terminate()
+    for process in started:
+        process.join(timeout=WORKER_JOIN_TIMEOUT_S)
+        if process.is_alive():
+            process.kill()
+            process.join(timeout=WORKER_JOIN_TIMEOUT_S)
+
+
+@dataclass
+class _Slot:
+    """One worker process and the chunk it holds."""
+
+    process: mp.process.BaseProcess
+    tasks: mp.Queue
+    chunk: _Chunk | None = None
+
+
+@dataclass
+class LocalPool:
+    """The local backend.
+
+    Attributes:
+        workers: 1 runs every item in this process (the setup runs here once); N > 1 spawns N worker processes.
+        start_method: multiprocessing start method of the workers ("spawn": no forked torch / thread state).
+    """
+
+    workers: int = 1
+    start_method: str = "spawn"
+
+    @property
+    def name(self) -> str:
+        return "in-process" if self.workers <= 1 else f"local pool ({self.workers} workers)"
+
+    def run(self, setup: WorkerSetup, items: Sequence[str], chunk_size: int | None = None) -> Iterator[ItemOutcome]:
+        """Yield one ItemOutcome per item as the items finish (see goalflow_core.batch)."""
+        items = list(items)
+        if not items:
+            return
+        if self.workers <= 1 or len(items) == 1:
+            yield from self._run_here(setup, items)
+            return
+        size = chunk_size or default_chunk_size(len(items), self.workers)
+        yield from self._run_pool(setup, items, size)
+
+    @staticmethod
+    def _run_here(setup: WorkerSetup, items: list[str]) -> Iterator[ItemOutcome]:
+        try:
+            function = setup()
+        except Exception as exc:
+            yield from setup_failed(items, describe_exception(exc))
+            return
+        for i, item in enumerate(items):
+            outcomes = list(run_chunk(function, [item]))
+            yield from outcomes
+            if outcomes[-1].fatal:
+                yield from not_attempted(items[i + 1:], outcomes[-1])
+                return
+
+    def _run_pool(self, setup: WorkerSetup, items: list[str], chunk_size: int) -> Iterator[ItemOutcome]:
+        context = mp.get_context(self.start_method)
+        results: mp.Queue = context.Queue()
+        queue = deque(_Chunk(i, tuple(chunk)) for i, chunk in enumerate(split_chunks(items, chunk_size)))
+        done: set[str] = set()
+        slots: list[_Slot] = []
+
+        def start_worker() -> _Slot:
+            tasks: mp.Queue = context.Queue()
+            process = context.Process(target=_worker_main, args=(setup, len(slots), tasks, results, os.getpid()),
+                                      daemon=True)
+            with sigint_ignored():
+                process.start()
+            slot = _Slot(process, tasks)
+            slots.append(slot)
+            return slot
+
+        def hand_out(slot: _Slot) -> None:
+            slot.chunk = queue.popleft() if queue else None
+            slot.tasks.put(slot.chunk)  # None: nothing left, the worker exits
+
+        def handle(message: tuple) -> list[ItemOutcome]:
+            kind, worker, chunk_id, outcome = message
+            slot = slots[worker]
+            if slot.chunk is None or slot.chunk.id != chunk_id:
+                return []  # a late message of a chunk already given up on (its retry reports the items)
+            if kind == "done":
+                hand_out(slot)
+                return []
+            if outcome.item in done:
+                return []
+            done.add(outcome.item)
+            return [outcome]
+
+        def replace_dead() -> list[ItemOutcome]:
+            """Workers that died holding a chunk: the items they had not reported run again once, first in the
+            queue, on a fresh worker; after a second death they are reported as lost."""
+            lost: list[ItemOutcome] = []
+            for slot in list(slots):
+                if slot.chunk is None or slot.process.is_alive():
+                    continue
+                chunk, slot.chunk = slot.chunk, None
+                rest = tuple(item for item in chunk.items if item not in done)
+                if rest and chunk.attempt < MAX_ATTEMPTS:
+                    queue.appendleft(_Chunk(chunk.id, rest, chunk.attempt + 1))
+                elif rest:
+                    lost += worker_died(rest, f"exit code {slot.process.exitcode}")
+                    done.update(rest)
+                if queue:
+                    hand_out(start_worker())
+            return lost
+
+        try:
+            for _ in range(min(self.workers, len(queue))):
+                hand_out(start_worker())
+            last_check = time.monotonic()
+            while any(slot.chunk is not None for slot in slots):
+                try:
+                    ready = handle(results.get(timeout=POLL_S))
+                except Empty:
+                    ready = []
+                if time.monotonic() - last_check >= POLL_S:
+                    last_check = time.monotonic()
+                    while True:  # read what dying workers sent before deciding what they lost
+                        try:
+                            ready += handle(results.get_nowait())
+                        except Empty:
+                            break
+                    ready += replace_dead()
+                for outcome in ready:
+                    yield outcome
+                    if outcome.fatal:
+                        rest = [item for item in items if item not in done]
+                        done.update(rest)
+                        yield from not_attempted(rest, outcome)
+                        return
+        finally:  # normal end, Ctrl-C, a fatal outcome or a consumer that stopped early: no worker outlives us
+            stop_processes([slot.process for slot in slots])

@@ -1,0 +1,203 @@
+"""The readable triage report: triage.md and the PDMS histogram it links (pdms_histogram.png), both written
+atomically.
+
+triage.md holds the run, the counts per failure cause and per driving command, the histogram, the worst scenes
+per cause (linked to their recordings under worst/<cause>/<token>.rrd when those exist) and, for A/B, the
+regression ranking: the scenes where B scored below A, by how much, per sub-metric.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from goalflow_core.data.fileio import atomic_write_bytes, describe_write_error
+from goalflow_core.errors import OutputError
+from goalflow_core.triage.causes import CAUSE_ORDER, PROGRESS_FAILURE_EP, FailureCause
+from goalflow_core.triage.ranking import (
+    cause_counts,
+    command_cause_counts,
+    pdms_histogram,
+    regressions,
+    sub_metric_regressions,
+    worst_per_cause,
+)
+from goalflow_core.triage.records import SCORE_NAMES, TriageRecord
+from goalflow_core.triage.store import TriageResults
+
+TRIAGE_MD = "triage.md"
+HISTOGRAM_PNG = "pdms_histogram.png"
+WORST_FOLDER = "worst"
+DEFAULT_WORST = 5
+MAX_REGRESSIONS = 50
+SCORE_LABELS = {"nc": "NC", "dac": "DAC", "ddc": "DDC", "ttc": "TTC", "ep": "EP", "comfort": "C", "pdms": "PDMS"}
+
+_SIZE = (720, 400)  # (width, height) of the histogram picture
+_MARGIN = (60, 30, 40, 50)  # left, right, top, bottom
+_COLOURS_BGR = ((200, 120, 40), (40, 140, 230))  # A blue, B orange
+_AXIS_BGR = (60, 60, 60)
+
+
+def worst_recording_path(out_dir: str | Path, cause: FailureCause | str, token: str) -> Path:
+    """Where the recording of one of the worst scenes of a cause goes (and where the report looks for it)."""
+    return Path(out_dir) / WORST_FOLDER / FailureCause(cause).value / f"{token}.rrd"
+
+
+def draw_histogram(counts: np.ndarray, compare_counts: np.ndarray | None = None, title: str = "PDMS") -> np.ndarray:
+    """(H, W, 3) uint8 BGR bar chart of PDMS bin counts over [0, 1]; B's bars beside A's when given."""
+    width, height = _SIZE
+    left, right, top, bottom = _MARGIN
+    image = np.full((height, width, 3), 255, np.uint8)
+    series = [np.asarray(counts)] + ([] if compare_counts is None else [np.asarray(compare_counts)])
+    bins = len(series[0])
+    peak = max(1, int(max(s.max(initial=0) for s in series)))
+    plot_w, plot_h = width - left - right, height - top - bottom
+    bin_w = plot_w / bins
+    bar_w = bin_w * 0.8 / len(series)
+    for k, values in enumerate(series):
+        for i, value in enumerate(values):
+            x0 = left + i * bin_w + bin_w * 0.1 + k * bar_w
+            y0 = top + plot_h * (1.0 - value / peak)
+            if value > 0:
+                cv2.rectangle(image, (int(x0), int(y0)), (int(x0 + bar_w) - 1, top + plot_h), _COLOURS_BGR[k], -1)
+                cv2.putText(image, str(int(value)), (int(x0), int(y0) - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                            _AXIS_BGR, 1, cv2.LINE_AA)
+    cv2.line(image, (left, top + plot_h), (left + plot_w, top + plot_h), _AXIS_BGR, 1)
+    cv2.line(image, (left, top), (left, top + plot_h), _AXIS_BGR, 1)
+    for i in range(bins + 1):
+        x = int(left + i * bin_w)
+        cv2.line(image, (x, top + plot_h), (x, top + plot_h + 4), _AXIS_BGR, 1)
+        cv2.putText(image, f"{i / bins:.1f}", (x - 10, top + plot_h + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _AXIS_BGR,
+                    1, cv2.LINE_AA)
+    cv2.putText(image, str(peak), (8, top + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _AXIS_BGR, 1, cv2.LINE_AA)
+    cv2.putText(image, "scenes", (8, top + plot_h // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _AXIS_BGR, 1, cv2.LINE_AA)
+    cv2.putText(image, title, (left, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.55, _AXIS_BGR, 1, cv2.LINE_AA)
+    cv2.putText(image, "PDMS", (left + plot_w // 2 - 20, height - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45, _AXIS_BGR, 1,
+                cv2.LINE_AA)
+    if compare_counts is not None:
+        for k, name in enumerate(("A", "B")):
+            x = width - right - 90 + k * 45
+            cv2.rectangle(image, (x, 12), (x + 12, 24), _COLOURS_BGR[k], -1)
+            cv2.putText(image, name, (x + 16, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.45, _AXIS_BGR, 1, cv2.LINE_AA)
+    return image
+
+
+def write_report(out_dir: str | Path, results: TriageResults, worst: int = DEFAULT_WORST) -> tuple[Path, Path]:
+    """Write triage.md and pdms_histogram.png into `out_dir` (atomically); returns both paths. Safe to call again
+    after the worst scenes are recorded: the report then links their recordings."""
+    out_dir = Path(out_dir)
+    records = results.records
+    counts = pdms_histogram([r.plan.pdms for r in records])
+    compare = pdms_histogram([r.compare.pdms for r in records]) if results.has_compare else None
+    ok, png = cv2.imencode(".png", draw_histogram(counts, compare, f"PDMS of {len(records)} scenes"))
+    if not ok:
+        raise OutputError("the PDMS histogram could not be encoded as PNG")
+    png_path, md_path = out_dir / HISTOGRAM_PNG, out_dir / TRIAGE_MD
+    markdown = render_markdown(results, worst, lambda cause, token: _existing_link(out_dir, cause, token))
+    for path, data in ((png_path, png.tobytes()), (md_path, markdown.encode())):
+        try:
+            atomic_write_bytes(path, data, sync=True)
+        except OSError as exc:
+            raise OutputError(describe_write_error(path, exc)) from exc
+    return md_path, png_path
+
+
+def _existing_link(out_dir: Path, cause: FailureCause, token: str) -> str | None:
+    path = worst_recording_path(out_dir, cause, token)
+    return path.relative_to(out_dir).as_posix() if path.is_file() else None
+
+
+def render_markdown(results: TriageResults, worst: int = DEFAULT_WORST, recording_link=None) -> str:
+    """The report's Markdown. `recording_link(cause, token)` gives a relative link to a recording, or None."""
+    records = results.records
+    run = results.run
+    lines = ["# Triage", ""]
+    described = ", ".join(f"{k}: {v}" for k, v in run.items() if not isinstance(v, (dict, list)))
+    lines += [f"Scenes triaged: **{len(records)}**, failed to load or score: **{len(results.failed)}**. "
+              f"Fingerprint `{results.fingerprint}`."]
+    if described:
+        lines += ["", described + "."]
+    if records:
+        pdms = np.array([r.plan.pdms for r in records])
+        lines += ["", f"Mean PDMS {100 * pdms.mean():.1f} (x 100); {int((pdms >= 1.0).sum())} scenes at 1.0, "
+                      f"{int((pdms <= 0.0).sum())} at 0."]
+    lines += ["", "Cause = what cost the most score: a failing multiplier (NC collision, DAC off-road), else TTC, "
+                  f"else comfort, else progress (EP < {_threshold(run):g}); the first failing sub-metric and its "
+                  "step are listed separately.", ""]
+    lines += _cause_table(records)
+    lines += ["", "## By driving command", ""] + _command_table(records)
+    lines += ["", "## PDMS", "", f"![PDMS histogram]({HISTOGRAM_PNG})"]
+    lines += ["", f"## Worst scenes per cause (up to {worst})"]
+    for cause, chosen in worst_per_cause(records, worst).items():
+        lines += ["", f"### {cause.label} ({cause.value})", "",
+                  "| rank | token | log | command | PDMS | first failure | why | recording |", "|" + "---|" * 8]
+        for rank, record in enumerate(chosen, 1):
+            link = recording_link(cause, record.token) if recording_link is not None else None
+            lines.append(f"| {rank} | `{record.token}` | {record.log_name} | {record.command} | "
+                         f"{record.plan.pdms:.3f} | {_first_failure(record)} | {_cell(record.plan.why_failed)} | "
+                         f"{f'[rrd]({link})' if link else ''} |")
+    if results.has_compare:
+        lines += ["", *_regression_section(records, str(run.get("label_a", "A")), str(run.get("label_b", "B")))]
+    if results.failed:
+        lines += ["", "## Failed scenes", "", "| token | error |", "|---|---|"]
+        lines += [f"| `{f.token}` | {_cell(f.error)} |" for f in results.failed]
+    return "\n".join(lines) + "\n"
+
+
+def _threshold(run: dict) -> float:
+    value = run.get("progress_threshold", PROGRESS_FAILURE_EP)
+    return float(value) if isinstance(value, (int, float)) else PROGRESS_FAILURE_EP
+
+
+def _cause_table(records: Sequence[TriageRecord]) -> list[str]:
+    counts = cause_counts(records)
+    total = max(1, len(records))
+    lines = ["| cause | scenes | share |", "|---|---|---|"]
+    lines += [f"| {cause.label} | {counts[cause]} | {100 * counts[cause] / total:.0f}% |" for cause in CAUSE_ORDER]
+    return lines
+
+
+def _command_table(records: Sequence[TriageRecord]) -> list[str]:
+    table = command_cause_counts(records)
+    lines = ["| command | scenes | " + " | ".join(c.label for c in CAUSE_ORDER) + " |",
+             "|---|---|" + "---|" * len(CAUSE_ORDER)]
+    for command, counts in table.items():
+        lines.append(f"| {command} | {sum(counts.values())} | " + " | ".join(str(counts[c]) for c in CAUSE_ORDER)
+                     + " |")
+    return lines
+
+
+def _regression_section(records: Sequence[TriageRecord], label_a: str, label_b: str) -> list[str]:
+    found = regressions(records)
+    per_metric = sub_metric_regressions(records)
+    lines = [f"## A/B: where B ({label_b}) is worse than A ({label_a})", "",
+             f"B scored below A on **{len(found)}** of {len(records)} scenes. Per sub-metric (scenes B worse / "
+             "B better):", "", "| " + " | ".join(SCORE_LABELS[n] for n in SCORE_NAMES) + " |",
+             "|" + "---|" * len(SCORE_NAMES),
+             "| " + " | ".join(f"{w} / {b}" for w, b in (per_metric[n] for n in SCORE_NAMES)) + " |", ""]
+    if not found:
+        return lines + ["No scene regressed."]
+    header = " | ".join(f"Δ{SCORE_LABELS[n]}" for n in SCORE_NAMES)
+    lines += [f"Largest regressions first (Δ = A − B; up to {MAX_REGRESSIONS}):", "",
+              f"| rank | token | command | A PDMS | B PDMS | {header} | B's cause |",
+              "|" + "---|" * (6 + len(SCORE_NAMES))]
+    for rank, item in enumerate(found[:MAX_REGRESSIONS], 1):
+        record = item.record
+        cells = " | ".join(f"{item.drops[n]:+.3f}" if item.drops[n] else "0" for n in SCORE_NAMES)
+        lines.append(f"| {rank} | `{record.token}` | {record.command} | {record.plan.pdms:.3f} | "
+                     f"{record.compare.pdms:.3f} | {cells} | {record.compare.cause.label} |")
+    return lines
+
+
+def _first_failure(record: TriageRecord) -> str:
+    if record.plan.first_failure is None:
+        return "none"
+    return f"{SCORE_LABELS[record.plan.first_failure]} at step {record.plan.first_failure_step} " \
+           f"({record.plan.first_failure_s:.1f} s)"
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
