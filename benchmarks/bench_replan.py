@@ -1,6 +1,6 @@
 """Slider-to-logged latency of an interactive re-plan on the demo config (128 samples, T = 5, shadow on).
 
-A real `InteractiveSession`: a Viser server on a free port, the demo planner (`session.load_planner("demo")`: the
+A real `InteractiveSession`: a Viser server on a free port, the demo planner (`model_source.load_planner()`: the
 shipped demo checkpoint, else random demo weights, which cost the same), a Rerun recording streaming to a gRPC
 server sink, and the scene's metrics. Each run moves one slider to a new value (the callback runs as a browser's
 would, then the worker plans) and waits for the page update. Three sliders, three costs (`--sliders`):
@@ -42,27 +42,28 @@ import viser
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from goalflow_core.model.types import GoalSource  # noqa: E402
-from goalflow_viz import paths, session  # noqa: E402
-from goalflow_viz.data_source import open_dataset  # noqa: E402
+from goalflow_viz.data_source import DataSpec, OpenedDataset, open_dataset  # noqa: E402
 from goalflow_viz.interactive.session import InteractiveSession  # noqa: E402
 from goalflow_viz.interactive.threads import single_threaded_torch  # noqa: E402
+from goalflow_viz.model_source import load_planner  # noqa: E402
+from goalflow_viz.recording import paths  # noqa: E402
 
 STAGES = ("queue", "plan", "plan/flow", "plan/shadow_flow", "selection", "metrics", "rerun", "viser", "total",
           "cpu")
 
 
-def open_scenes(data_root: str | None, maps_root: str | None) -> object:
+def open_scenes(data_root: str | None, maps_root: str | None) -> OpenedDataset:
     if data_root is not None:
-        return open_dataset(Path(data_root), None, Path(maps_root) if maps_root else None, None)
+        return open_dataset(DataSpec(Path(data_root), Path(maps_root) if maps_root else None))
     try:
         import goalflow_core.world.demo  # noqa: F401
 
-        return open_dataset(None, None, None, None)
+        return open_dataset(DataSpec())
     except ImportError:  # the demo world has not landed: the tests' small real-format split, same reader
         from tests.data_fixtures import build_small_split
 
         split = build_small_split(Path(tempfile.mkdtemp(prefix="bench_replan_")), image_size=(320, 180))
-        return open_dataset(split.data_root, split.split, split.maps_root, None)
+        return open_dataset(DataSpec(split.data_root, split.maps_root, split.split))
 
 
 def percentile_table(records: list[dict[str, float]]) -> dict[str, dict[str, float]]:
@@ -158,12 +159,12 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    dataset = open_scenes(args.data_root, args.maps_root)
+    dataset = open_scenes(args.data_root, args.maps_root).dataset
     if args.main_thread_team:
-        model = session.load_planner("demo")
+        model = load_planner()
     else:
         with single_threaded_torch():  # as `goalflow-viz serve` loads it
-            model = session.load_planner("demo")
+            model = load_planner()
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="bench-replan", send_properties=False)
     rec.serve_grpc(grpc_port=0)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)

@@ -30,19 +30,10 @@ def _root() -> None:
 
 
 def _register_commands() -> None:
-    from goalflow_viz.cli import cmd_list, cmd_record, cmd_scene, cmd_serve
+    from goalflow_viz.cli import cmd_demo_data, cmd_eval, cmd_list, cmd_record, cmd_scene, cmd_serve, cmd_train
 
-    cmd_list.register(app)
-    cmd_scene.register(app)
-    cmd_record.register(app)
-    cmd_serve.register(app)
-    from goalflow_viz.cli import cmd_demo_data
-
-    cmd_demo_data.register(app)
-    from goalflow_viz.cli import cmd_eval, cmd_train
-
-    cmd_train.register(app)
-    cmd_eval.register(app)
+    for command in (cmd_list, cmd_scene, cmd_record, cmd_serve, cmd_demo_data, cmd_train, cmd_eval):
+        command.register(app)
 
 
 _register_commands()

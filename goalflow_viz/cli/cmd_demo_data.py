@@ -14,12 +14,6 @@ from typing import Annotated
 import typer
 
 
-def progress_line(done: int, total: int, elapsed_s: float, width: int = 30) -> str:
-    """One progress-bar line, e.g. `[#####.....] 3/10 logs  12.3 s` (pure). Step 1 is the map."""
-    filled = int(round(width * done / max(total, 1)))
-    return f"[{'#' * filled}{'.' * (width - filled)}] {max(done - 1, 0)}/{max(total - 1, 0)} logs  {elapsed_s:.1f} s"
-
-
 def register(app: typer.Typer) -> None:
     @app.command("demo-data")
     def demo_data_command(
@@ -36,6 +30,7 @@ def register(app: typer.Typer) -> None:
         """Generate procedural driving logs in the NAVSIM format: 8 cameras, LiDAR, boxes, route and GPKG map."""
         from goalflow_core.world.demo import default_demo_root, generate_into
         from goalflow_core.world.generate import GenerationConfig
+        from goalflow_viz.data_source import progress_line
 
         root = out if out is not None else default_demo_root()
         config = GenerationConfig(split=split, n_logs=logs, frames_per_log=frames, image_width=width, seed=seed,

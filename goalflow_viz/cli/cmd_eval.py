@@ -45,11 +45,11 @@ def register(app: typer.Typer) -> None:
         from goalflow_core.training.evaluate import EvalSettings, evaluate_planner
         from goalflow_core.training.train import load_ego_mlp
         from goalflow_viz.data_source import resolve_root_or_demo, resolve_split
-        from goalflow_viz.session import demo_checkpoint_path, load_planner
+        from goalflow_viz.model_source import ModelSpec, demo_checkpoint_path, load_planner
 
         if threads is not None:
             torch.set_num_threads(threads)
-        loaded = load_planner(checkpoint)
+        loaded = load_planner(ModelSpec(checkpoint))
         if loaded.random_weights:
             typer.echo("warning: no shipped demo checkpoint; evaluating random weights", err=True)
         mlp_path = ego_mlp

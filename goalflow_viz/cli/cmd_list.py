@@ -88,7 +88,7 @@ def register(app: typer.Typer) -> None:
         limit: Annotated[int | None, typer.Option(min=1, help="Print at most N scenes.")] = None,
     ) -> None:
         """List the scenes of a split: token, log, map, time, driving command, ego speed, sensors and map."""
-        from goalflow_viz.data_source import open_dataset
+        from goalflow_viz.data_source import DataSpec, open_dataset
 
-        dataset = open_dataset(data_root, split, maps_root, filter_yaml, tuple(log) if log else None)
-        typer.echo(list_scenes(dataset, limit))
+        opened = open_dataset(DataSpec(data_root, maps_root, split, filter_yaml, tuple(log) if log else None))
+        typer.echo(list_scenes(opened.dataset, limit))

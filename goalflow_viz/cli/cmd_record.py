@@ -26,6 +26,8 @@ from goalflow_viz.cli.options import (
     StepsOption,
     TrustCheckpointOption,
     VocabularyOption,
+    loud_warning,
+    plan_changes_from_flags,
 )
 
 
@@ -53,9 +55,8 @@ def register(app: typer.Typer) -> None:
         trust_checkpoint: TrustCheckpointOption = False,
     ) -> None:
         """Write one .rrd per scene for reviews; bad scenes are reported and skipped."""
-        from goalflow_viz import session
-        from goalflow_viz.cli.cmd_scene import loud_warning
-        from goalflow_viz.data_source import open_dataset
+        from goalflow_viz.data_source import DataSpec, open_dataset
+        from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING, ModelSpec, load_planner
         from goalflow_viz.recording import batch
 
         chosen = [name for name, on in (("TOKENS", bool(tokens)), ("--filter", filter_yaml is not None),
@@ -66,31 +67,30 @@ def register(app: typer.Typer) -> None:
         if workers < 1:
             raise InvalidParameter(f"--workers must be >= 1, got {workers}")
         check_output_folder(out, "--out")  # before the split and the model load, not after
-        dataset = open_dataset(data_root, split, maps_root, filter_yaml)
-        todo = list(dict.fromkeys(tokens)) if tokens else dataset.tokens()
+        data = DataSpec(data_root, maps_root, split, filter_yaml)
+        opened = open_dataset(data)
+        todo = list(dict.fromkeys(tokens)) if tokens else opened.dataset.tokens()
         if not todo:
-            raise InvalidParameter(f"no scenes selected in split {dataset.split!r}")
-        changes = {"keep_denoise_steps": denoise_steps}
-        changes.update({k: v for k, v in (("sigma", sigma), ("steps", steps), ("samples", samples), ("seed", seed))
-                        if v is not None})
+            raise InvalidParameter(f"no scenes selected in split {opened.dataset.split!r}")
+        changes = plan_changes_from_flags(sigma=sigma, steps=steps, samples=samples, seed=seed, goal_xy=None,
+                                          goal_source=None, keep_denoise_steps=denoise_steps)
         job = batch.RecordJob(
-            data_root=data_root, maps_root=maps_root, split=split, filter_yaml=filter_yaml, checkpoint=checkpoint,
-            navi_checkpoint=navi_checkpoint, vocabulary=vocabulary, plan_changes=tuple(changes.items()),
-            out_dir=out, with_metrics=metrics, torch_threads=1 if workers > 1 else None,
-            trust_checkpoint=trust_checkpoint,
+            data=data, model=ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint),
+            plan_changes=tuple(changes.items()), out_dir=out, with_metrics=metrics,
+            torch_threads=1 if workers > 1 else None,
         )
         model = None
         if workers == 1:
-            model = session.load_planner(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint)
+            model = load_planner(job.model)
             if model.random_weights:
-                typer.echo(loud_warning(session.RANDOM_WEIGHTS_WARNING), err=True)
+                typer.echo(loud_warning(RANDOM_WEIGHTS_WARNING), err=True)
         with typer.progressbar(length=len(todo), label=f"recording {len(todo)} scenes", file=None) as bar:
             def done(outcome: batch.SceneOutcome) -> None:
                 if outcome.error is not None:
                     typer.echo(f"\nskipped {outcome.token}: {outcome.error}", err=True)
                 bar.update(1)
 
-            summary = batch.record_scenes(job, todo, workers, done, dataset=dataset if workers == 1 else None,
+            summary = batch.record_scenes(job, todo, workers, done, opened=opened if workers == 1 else None,
                                            model=model)
         typer.echo(summary.text())
         if summary.failed:

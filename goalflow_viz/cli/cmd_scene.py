@@ -27,10 +27,9 @@ from urllib.parse import quote, urlparse
 import typer
 
 from goalflow_core.data.fileio import check_output_file
-from goalflow_core.errors import InvalidParameter, PortInUse
+from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.plan_limits import check_goal_xy
 from goalflow_core.model.types import GoalSource
-from goalflow_viz.cli.cmd_serve import DEFAULT_VISER_PORT
 from goalflow_viz.cli.options import (
     CheckpointOption,
     DataRootOption,
@@ -44,10 +43,13 @@ from goalflow_viz.cli.options import (
     StepsOption,
     TrustCheckpointOption,
     VocabularyOption,
+    loud_warning,
+    plan_changes_from_flags,
 )
+from goalflow_viz.data_source import DataSpec
+from goalflow_viz.model_source import ModelSpec
+from goalflow_viz.ports import DEFAULT_GRPC_PORT, DEFAULT_VISER_PORT, DEFAULT_WEB_PORT, check_port_free
 
-DEFAULT_GRPC_PORT = 9876
-DEFAULT_WEB_PORT = 9090
 DEFAULT_CONNECT_URL = f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
 FLUSH_TIMEOUT_S = 60.0  # a viewer that stops reading must not hang the command
 
@@ -113,17 +115,6 @@ def choose_mode(save: Path | None, serve: bool, connect: str | None, spawn: bool
     return ViewerMode.SPAWN if display and rerun_executable() else ViewerMode.SERVE
 
 
-def check_port_free(port: int, what: str, flag: str, host: str = "127.0.0.1") -> None:
-    """PortInUse (one line) when something already listens on `host:port`."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            probe.bind((host, port))
-        except OSError:
-            message = f"port {port} ({what}) is already in use; pass {flag} N or stop the process on it"
-            raise PortInUse(message) from None
-
-
 def check_viewer_reachable(url: str, timeout_s: float = 2.0) -> None:
     """InvalidParameter (one line) when nothing listens at a `rerun+http://host:port/...` URL (the stream would
     otherwise wait forever for a viewer)."""
@@ -138,12 +129,6 @@ def check_viewer_reachable(url: str, timeout_s: float = 2.0) -> None:
                                "--save FILE.rrd") from None
 
 
-def loud_warning(text: str) -> str:
-    """A warning framed so it cannot be missed in a terminal."""
-    bar = "!" * 100
-    return f"{bar}\nWARNING: {text}\n{bar}"
-
-
 def web_viewer_url(web_port: int, grpc_uri: str, host: str = "127.0.0.1") -> str:
     return f"http://{host}:{web_port}/?url={quote(grpc_uri, safe='')}"
 
@@ -153,41 +138,33 @@ def web_viewer_url(web_port: int, grpc_uri: str, host: str = "127.0.0.1") -> str
 
 @dataclass(frozen=True)
 class SceneOptions:
-    """The parsed command line of `scene`."""
+    """The parsed command line of `scene`.
+
+    Attributes:
+        token: the scene (None: the split's first).
+        data / model: the data and model flags.
+        plan_changes: the plan flags given, as PlanParams field -> value (`plan_changes_from_flags`).
+        save / mode / connect_url / web_port / grpc_port: where the recording goes.
+        metrics: score the trajectories (needs a map).
+        lidar_colour: "height" or "intensity".
+        goal_scores: the release's goal_point_scores folder, instead of the navi model.
+        interactive / viser_port: open the Viser control page instead, on this port.
+    """
 
     token: str | None
-    data_root: Path | None
-    maps_root: Path | None
-    split: str | None
-    checkpoint: str
-    navi_checkpoint: Path | None
-    vocabulary: Path | None
-    sigma: float | None
-    steps: int | None
-    samples: int | None
-    seed: int | None
-    goal: tuple[float, float] | None
-    goal_source: GoalSource | None
+    data: DataSpec
+    model: ModelSpec
+    plan_changes: tuple[tuple[str, object], ...]
     save: Path | None
     mode: ViewerMode
     connect_url: str
     web_port: int
     grpc_port: int
-    denoise_steps: bool | None  # None: on for a recording, off for --interactive (see `register`)
     metrics: bool
     lidar_colour: str = "height"
-    trust_checkpoint: bool = False
     goal_scores: Path | None = None
     interactive: bool = False
     viser_port: int = DEFAULT_VISER_PORT
-
-    def plan_changes(self) -> dict[str, object]:
-        """The plan flags that were given, as PlanParams field -> value."""
-        from goalflow_viz.session import plan_changes_from_flags
-
-        return plan_changes_from_flags(sigma=self.sigma, steps=self.steps, samples=self.samples, seed=self.seed,
-                                       goal_xy=self.goal, goal_source=self.goal_source,
-                                       keep_denoise_steps=self.denoise_steps)
 
 
 def check_interactive_flags(save: Path | None, connect: str | None, spawn: bool, goal_scores: Path | None) -> None:
@@ -202,23 +179,23 @@ def check_interactive_flags(save: Path | None, connect: str | None, spawn: bool,
 def run_interactive(options: SceneOptions, echo=typer.echo) -> None:
     """`scene TOKEN --interactive`: the interactive session of `goalflow-viz serve`, started on TOKEN with the
     plan flags as the widgets' starting values; blocks until Ctrl-C."""
-    from goalflow_viz.cli.cmd_serve import serve_split
+    from goalflow_viz.interactive.servers import ServeConfig, serve_split
 
-    serve_split(token=options.token, data_root=options.data_root, maps_root=options.maps_root, split=options.split,
-                checkpoint=options.checkpoint, navi_checkpoint=options.navi_checkpoint,
-                vocabulary=options.vocabulary, host="127.0.0.1", port=options.viser_port,
-                grpc_port=options.grpc_port, web_port=options.web_port, metrics=options.metrics,
-                initial_changes=options.plan_changes(), echo=echo, trust_checkpoint=options.trust_checkpoint)
+    config = ServeConfig(host="127.0.0.1", viser_port=options.viser_port, grpc_port=options.grpc_port,
+                         web_port=options.web_port)
+    serve_split(options.data, options.model, config, token=options.token, metrics=options.metrics,
+                initial_changes=dict(options.plan_changes), echo=echo)
 
 
 def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path | None:
     """Load, encode, plan and stream one scene; returns the saved file (if any)."""
     import rerun as rr
 
-    from goalflow_core.data.openscene import resolve_data_root
-    from goalflow_viz import session
     from goalflow_viz.data_source import open_dataset
+    from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING, load_planner
+    from goalflow_viz.planned_scene import open_scene_session, plan_scene
     from goalflow_viz.recording import batch, paths
+    from goalflow_viz.recording.scene_log import log_planned_scene
 
     if options.interactive:
         run_interactive(options, echo)
@@ -232,26 +209,24 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
         raise InvalidParameter("--spawn needs a display (none found: DISPLAY/WAYLAND_DISPLAY unset); use --serve "
                                "and open the printed URL, or --save FILE.rrd")
     start = time.perf_counter()
-    is_demo = resolve_data_root(options.data_root) is None
-    dataset = open_dataset(options.data_root, options.split, options.maps_root, None)
+    opened = open_dataset(options.data)
     index_ms = (time.perf_counter() - start) * 1e3
     if options.token is not None:
-        dataset.index_row(options.token)  # a bad token fails here, before the model loads
-    model = session.load_planner(options.checkpoint, options.navi_checkpoint, options.vocabulary,
-                                 options.trust_checkpoint)
+        opened.dataset.index_row(options.token)  # a bad token fails here, before the model loads
+    model = load_planner(options.model)
     if model.random_weights:
-        echo(loud_warning(session.RANDOM_WEIGHTS_WARNING), err=True)
-    scene_session = session.open_scene_session(dataset, options.token, model, is_demo)
+        echo(loud_warning(RANDOM_WEIGHTS_WARNING), err=True)
+    scene_session = open_scene_session(opened, options.token, model)
     scene_session.timings_ms = {"model_load": model.load_ms, "index": index_ms, **scene_session.timings_ms}
     scene_session.goal_scores_dir = options.goal_scores
-    changes = options.plan_changes()
+    changes = dict(options.plan_changes)
     changes.setdefault("keep_denoise_steps", True)  # a recording is scrubbed at leisure: keep every x_t
     params = scene_session.default_params(**changes)
     token = scene_session.scene.token
     if options.mode is ViewerMode.SAVE:
         assert options.save is not None
-        path = batch.write_scene_recording(scene_session, params, options.save, command_line, options.metrics,
-                                            lidar_colour=options.lidar_colour)
+        planned = plan_scene(scene_session, params, with_metrics=options.metrics)
+        path = batch.write_scene_recording(planned, options.save, command_line, lidar_colour=options.lidar_colour)
         echo(f"scene {token}: wrote {path} ({path.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - start:.1f} s"
              f"; open it with `rerun {path}`")
         return path
@@ -271,13 +246,13 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     else:
         rr.spawn(port=options.grpc_port, connect=False, executable_path=rerun_executable(), recording=rec)
         rec.connect_grpc(f"rerun+http://127.0.0.1:{options.grpc_port}/proxy")
-    result = session.log_scene(rec, scene_session, params, command_line, options.metrics,
-                               lidar_colour=options.lidar_colour)
+    planned = plan_scene(scene_session, params, with_metrics=options.metrics)
+    log_planned_scene(rec, planned, command_line=command_line, lidar_colour=options.lidar_colour)
     rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
     saved = None
     if options.save is not None:  # the same recording (id and plan) as the viewer got, written as a finished file
-        saved = batch.write_scene_recording(scene_session, params, options.save, command_line, options.metrics,
-                                             result, rec.get_recording_id(), options.lidar_colour)
+        saved = batch.write_scene_recording(planned, options.save, command_line, rec.get_recording_id(),
+                                            options.lidar_colour)
         echo(f"wrote {saved}")
     echo(f"scene {token}: logged in {time.perf_counter() - start:.1f} s")
     if url is None:
@@ -346,13 +321,13 @@ def register(app: typer.Typer) -> None:
         if interactive:
             check_interactive_flags(save, connect, spawn, goal_scores)
         mode = ViewerMode.SERVE if interactive else choose_mode(save, serve, connect, spawn, has_display())
+        changes = plan_changes_from_flags(sigma=sigma, steps=steps, samples=samples, seed=seed, goal_xy=goal_xy,
+                                          goal_source=goal_source, keep_denoise_steps=denoise_steps)
         options = SceneOptions(
-            token=token, data_root=data_root, maps_root=maps_root, split=split, checkpoint=checkpoint,
-            navi_checkpoint=navi_checkpoint, vocabulary=vocabulary, sigma=sigma, steps=steps, samples=samples,
-            seed=seed, goal=goal_xy, goal_source=goal_source, save=save, mode=mode,
-            connect_url=connect or DEFAULT_CONNECT_URL, web_port=web_port, grpc_port=grpc_port,
-            denoise_steps=denoise_steps, metrics=metrics, lidar_colour=lidar_colour.value,
-            trust_checkpoint=trust_checkpoint, goal_scores=goal_scores, interactive=interactive,
-            viser_port=viser_port,
+            token=token, data=DataSpec(data_root, maps_root, split),
+            model=ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint),
+            plan_changes=tuple(changes.items()), save=save, mode=mode, connect_url=connect or DEFAULT_CONNECT_URL,
+            web_port=web_port, grpc_port=grpc_port, metrics=metrics, lidar_colour=lidar_colour.value,
+            goal_scores=goal_scores, interactive=interactive, viser_port=viser_port,
         )
         run_scene(options, "goalflow-viz " + shlex.join(sys.argv[1:]))

@@ -1,4 +1,5 @@
-"""CLI option aliases shared by several commands, declared once (Annotated types for Typer parameters).
+"""What several commands share: option aliases declared once (Annotated types for Typer parameters), the plan flags
+as PlanParams changes, and the loud warning frame.
 
 The plan flags are checked against `goalflow_core.model.plan_limits` while the command line is parsed, so a bad value
 is one line before anything is loaded (the same limits bound the sliders and the Python API).
@@ -12,7 +13,8 @@ from typing import Annotated
 
 import typer
 
-from goalflow_core.model.plan_limits import LIMITS, check_value
+from goalflow_core.model.plan_limits import LIMITS, check_goal_xy, check_value
+from goalflow_core.model.types import GoalSource
 
 
 def plan_flag_check(field: str, flag: str) -> Callable[[float | None], float | None]:
@@ -26,6 +28,34 @@ def plan_flag_check(field: str, flag: str) -> Callable[[float | None], float | N
 
 def _range(field: str) -> str:
     return LIMITS[field].range_text()
+
+
+def plan_changes_from_flags(
+    *, sigma: float | None, steps: int | None, samples: int | None, seed: int | None,
+    goal_xy: tuple[float, float] | None, goal_source: GoalSource | None, keep_denoise_steps: bool | None,
+) -> dict[str, object]:
+    """PlanParams field -> value for the plan flags that were given (None = keep the config default);
+    `--goal X,Y` means an override goal. Each value is checked against `plan_limits` (InvalidParameter naming the
+    flag), whoever calls this: the parsers check too, but an API caller may not have gone through them."""
+    changes: dict[str, object] = {}
+    if keep_denoise_steps is not None:
+        changes["keep_denoise_steps"] = keep_denoise_steps
+    for name, value in (("sigma", sigma), ("steps", steps), ("samples", samples), ("seed", seed)):
+        if value is not None:
+            changes[name] = check_value(name, value, f"--{name}")
+    if goal_xy is not None:
+        changes["goal_source"] = GoalSource.OVERRIDE
+        changes["goal_override_xy"] = check_goal_xy(goal_xy, "--goal")
+    elif goal_source is not None:
+        changes["goal_source"] = goal_source
+    return changes
+
+
+def loud_warning(text: str) -> str:
+    """A warning framed so it cannot be missed in a terminal."""
+    bar = "!" * 100
+    return f"{bar}\nWARNING: {text}\n{bar}"
+
 
 DataRootOption = Annotated[
     Path | None,

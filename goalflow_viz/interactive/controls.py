@@ -1,8 +1,8 @@
 """Viser GUI controllers: plan parameters, goal override, scene navigation, actions and the status panel.
 
-Controllers own widgets and no geometry (the 3D preview lives in `preview.py`). Every callback only reads widgets,
+Controllers own widgets and no geometry (the 3D preview lives in `interactive.preview`). Every callback only reads widgets,
 validates, and calls `RequestGate.request`; the gate turns that into one latest-wins request for the worker
-(`replan_worker.py`). Nothing here plans, sleeps or renders. Viser does not validate programmatic assignments
+(`interactive.worker`). Nothing here plans, sleeps or renders. Viser does not validate programmatic assignments
 (`handle.value = 5.0` on a 0..0.5 slider is accepted), so every callback clamps or refuses, writes the fixed value
 back, and shows a message.
 
@@ -77,7 +77,7 @@ def widened_to(spec: NumericSpec, value: float) -> NumericSpec:
     return replace(spec, low=low, high=high)
 
 
-# Slider views follow the issue's ranges (sigma 0-0.5, steps 1-50, samples 1-512): each re-plan must stay
+# Slider views (sigma 0-0.5, steps 1-50, samples 1-512) are narrower than the limits: each re-plan must stay
 # interactive; the CLI and the API accept the whole limit.
 NUMERIC_SPECS: tuple[NumericSpec, ...] = (
     _spec("sigma", "noise sigma", 0.01, "start-noise scale (test_scale)", view=(0.0, 0.5)),

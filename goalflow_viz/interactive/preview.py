@@ -1,11 +1,11 @@
-"""The light Viser 3D preview: scene elements kept apart from the controllers (`controls.py`).
+"""The light Viser 3D preview: scene elements kept apart from the controllers (`interactive.controls`).
 
 Each element owns its scene nodes behind one contract: `name`, `applies(context)` (register only if the data
 exists), `create(server, context)` once per scene, `update(result, params)` on every re-plan, `remove()`. The
 `PreviewManager` isolates failures: one broken element is reported, the others keep drawing. All geometry is in
 the current ego frame (x forward, y left, z up, metres), which is also the Viser world frame.
 
-Viser point clouds are not clickable, so goal picking goes through the ground-plane click in `controls.py`.
+Viser point clouds are not clickable, so goal picking goes through the ground-plane click in `interactive.controls`.
 """
 
 from __future__ import annotations
@@ -22,12 +22,10 @@ from shapely.geometry.base import BaseGeometry
 
 from goalflow_core.geometry import box_corners_2d, ego_corners
 from goalflow_core.model.types import GoalScores, PlanParams, PlanResult
-from goalflow_viz.recording import paths
+from goalflow_viz.planned_scene import SceneSession
+from goalflow_viz.recording import colormaps, paths
 
-# 5-stop viridis, enough for a preview; Rerun gets its own colours from rerun_log.
-_VIRIDIS = np.array(
-    [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], dtype=np.float64
-)
+SCORE_COLORMAP = "viridis"
 SAMPLE_COLOR = (90, 140, 255)
 CHOSEN_COLOR = (255, 40, 40)
 SHADOW_COLOR = (255, 170, 0)
@@ -44,29 +42,9 @@ def score_colors(scores: np.ndarray) -> np.ndarray:
     s = np.asarray(scores, dtype=np.float64)
     finite = np.isfinite(s)
     if not finite.any():
-        return np.repeat(_VIRIDIS[:1].astype(np.uint8), len(s), axis=0)
+        return colormaps.colormap_unit(np.zeros(len(s)), SCORE_COLORMAP)
     lo, hi = s[finite].min(), s[finite].max()
-    t = np.where(finite, (s - lo) / (hi - lo) if hi > lo else 0.5, 0.0)
-    pos = t * (len(_VIRIDIS) - 1)
-    i0 = np.clip(np.floor(pos).astype(int), 0, len(_VIRIDIS) - 2)
-    frac = (pos - i0)[:, None]
-    return np.round(_VIRIDIS[i0] * (1 - frac) + _VIRIDIS[i0 + 1] * frac).astype(np.uint8)
-
-
-def minmax(values: np.ndarray) -> np.ndarray:
-    """(v - min) / (max - min) over the last axis; zeros when constant (the official MT:129-132 helper)."""
-    v = np.asarray(values, dtype=np.float64)
-    span = v.max(axis=-1, keepdims=True) - v.min(axis=-1, keepdims=True)
-    return np.where(span > 0, (v - v.min(axis=-1, keepdims=True)) / np.where(span > 0, span, 1.0), 0.0)
-
-
-def goal_final_score(scores: GoalScores, params: PlanParams) -> np.ndarray:
-    """(N,) float64 final goal score with the slider weights: w1 dist + w2 dac + wp minmax(||g_xy||)."""
-    final = params.distance_weight * scores.distance_score.astype(np.float64)
-    final = final + params.dac_weight * scores.dac_score.astype(np.float64)
-    if params.progress_weight > 0:
-        final = final + params.progress_weight * minmax(np.linalg.norm(scores.vocabulary[:, :2], axis=1))
-    return final
+    return colormaps.colormap_unit(np.where(finite, (s - lo) / (hi - lo) if hi > lo else 0.5, 0.0), SCORE_COLORMAP)
 
 
 def trajectory_segments(poses: np.ndarray, z: float) -> np.ndarray:
@@ -111,6 +89,18 @@ class PreviewContext:
     drivable_triangles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 2)))
     agent_boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
     goal_scores: GoalScores | None = None
+
+    @classmethod
+    def of_scene(cls, session: SceneSession) -> PreviewContext:
+        """The map's drivable area, the current frame's agents and the goal scores of an encoded scene."""
+        patch = session.map_patch
+        boxes = np.asarray(session.scene.current_frame.annotations.boxes_ego, dtype=np.float64).reshape(-1, 7)
+        return cls(
+            token=session.scene.token,
+            drivable_triangles=drivable_triangles(None if patch is None else patch.drivable_area),
+            agent_boxes=boxes,
+            goal_scores=session.encoding.goal_scores,
+        )
 
 
 # -- elements ------------------------------------------------------------------------------------------------------
@@ -197,7 +187,7 @@ class AgentsElement(PreviewElement):
 
 
 class VocabularyElement(PreviewElement):
-    """The goal vocabulary as one point cloud, coloured by the final score under the current weights."""
+    """The goal vocabulary as one point cloud, coloured by the final score the plan ranked (its weights')."""
 
     name = "vocabulary"
 
@@ -223,8 +213,8 @@ class VocabularyElement(PreviewElement):
     def update(self, result: PlanResult, params: PlanParams) -> None:
         assert self.handle is not None and self.scores is not None
         weights = (params.distance_weight, params.dac_weight, params.progress_weight)
-        if weights != self._weights:  # colours only change with the score weights
-            self.handle.colors = score_colors(goal_final_score(self.scores, params))
+        if weights != self._weights and result.goal_final_score is not None:  # colours change with the weights only
+            self.handle.colors = score_colors(result.goal_final_score)
             self._weights = weights
 
     def remove(self) -> None:

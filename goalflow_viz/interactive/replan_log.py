@@ -1,11 +1,9 @@
-"""Rerun logging of one interactive re-plan on the `replan` sequence timeline.
+"""Rerun logging of what only an interactive re-plan has, on the `replan` sequence timeline.
 
-The plan itself goes through `streams.log_plan` / `log_goal_markers` (same entities as the batch `scene` command,
-plus the `replan` index); this module adds what only an interactive session has: every parameter as a scalar
-series, the latency of each stage, the final-score cloud re-coloured when a score weight changes, and a markdown
-summary of the parameters and the decision, so a reviewer can scrub back through what they tried. Every trajectory
-of a re-plan carries its poses at that `replan` index (`goalflow_viz.trajectory_poses`), so any re-plan a reviewer
-saw can be re-scored from the recording.
+The plan itself goes through `recording.scene_log` (the same entities as a batch recording, at the `replan`
+index); this module adds every parameter as a scalar series, the final-score cloud under the plan's weights (the
+map goal selection ranked, re-logged on every re-plan), the latency of each stage, and a markdown summary of the
+parameters and the decision, so a reviewer can scrub back through what they tried.
 
 Must run on the thread that logs (the re-plan worker): Rerun's time context is thread-local.
 """
@@ -15,11 +13,11 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 
-import numpy as np
 import rerun as rr
 
-from goalflow_core.model.types import GoalScores, PlanParams, PlanResult
-from goalflow_viz.recording import colormaps, paths, streams
+from goalflow_core.model.types import PlanParams, PlanResult
+from goalflow_viz.planned_scene import PlannedScene
+from goalflow_viz.recording import paths, streams
 
 # `types.py` uses postponed annotations, so field types are the strings as written.
 SCALAR_PARAM_FIELDS: tuple[str, ...] = tuple(
@@ -55,42 +53,28 @@ def replan_summary_markdown(
     return "\n".join(lines) + "\n"
 
 
-def log_final_score_cloud(
-    rec: rr.RecordingStream, scores: GoalScores, final_score: np.ndarray, frame_index: int, timestamp_us: int,
-    replan: int,
-) -> None:
-    """Re-log the `final` score map with the slider weights (same entity and colour map as `rerun_log`)."""
-    streams.set_frame_time(rec, frame_index, timestamp_us, replan=replan)
-    rng = colormaps.value_range(final_score, lower_percentile=1.0)
-    colours = colormaps.apply_colormap(final_score, streams.SCORE_COLORMAP, rng.low, rng.high)
-    rec.log(paths.score_map("final"), rr.Points3D(streams.poses_to_points(scores.vocabulary, streams.GOAL_Z),
-                                                  colors=colours, radii=0.25),
-            rr.AnyValues(score=np.asarray(final_score, dtype=np.float32)))
-
-
 def log_replan(
-    rec: rr.RecordingStream, replan: int, token: str, reason: str, result: PlanResult,
-    latency_ms: Mapping[str, float], frame_index: int, timestamp_us: int, *,
-    vocabulary: np.ndarray | None = None, ground_truth_goal: np.ndarray | None = None,
+    rec: rr.RecordingStream, planned: PlannedScene, replan: int, reason: str, latency_ms: Mapping[str, float], *,
     metrics: Mapping[str, float] | None = None,
 ) -> None:
-    """Log one re-plan: trajectories and goal markers, parameter scalars, and the summary (with the plan's
-    `latency_ms` so far; `log_latency` adds the complete figures once the Viser page is updated)."""
-    streams.log_plan(rec, result, frame_index, timestamp_us, replan=replan)
-    streams.log_goal_markers(rec, result, vocabulary, ground_truth_goal, frame_index, timestamp_us, replan=replan)
-    if result.denoise_steps is not None:  # the "keep x_t steps" toggle: scrub the flow on `denoise_step`
-        streams.log_denoise_steps(rec, result, frame_index, timestamp_us)
+    """Log one re-plan's parameter scalars, its final-score cloud and its summary (with the `latency_ms` so far;
+    `log_latency` adds the complete figures once the Viser page is updated)."""
+    result, scores = planned.result, planned.encoding.goal_scores
+    frame_index, timestamp_us = streams.snapshot_time(planned.scene)
+    if scores is not None and result.goal_final_score is not None:
+        streams.log_score_map(rec, "final", scores.vocabulary, result.goal_final_score, frame_index, timestamp_us,
+                              replan=replan)
     streams.set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     for name, value in param_scalars(result.params).items():
         rec.log(paths.replan_param(name), rr.Scalars(value))
-    markdown = replan_summary_markdown(replan, token, reason, result, latency_ms, metrics)
+    markdown = replan_summary_markdown(replan, planned.scene.token, reason, result, latency_ms, metrics)
     rec.log(paths.REPLAN_SUMMARY, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN))
 
 
 def log_latency(
-    rec: rr.RecordingStream, replan: int, latency_ms: Mapping[str, float], frame_index: int, timestamp_us: int
+    rec: rr.RecordingStream, planned: PlannedScene, replan: int, latency_ms: Mapping[str, float]
 ) -> None:
     """Each stage's milliseconds (plan, rerun, viser, total ...) as scalars at this re-plan."""
-    streams.set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    streams.set_frame_time(rec, *streams.snapshot_time(planned.scene), replan=replan)
     for stage, ms in latency_ms.items():
         rec.log(paths.replan_latency(stage), rr.Scalars(float(ms)))

@@ -7,41 +7,28 @@ the worker and the Viser server and flushes the recordings (Rerun's servers end 
 
 from __future__ import annotations
 
-import socket
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from urllib.parse import quote
 
 import rerun as rr
 import viser
 
-from goalflow_core.errors import GoalflowError, PortInUse
+from goalflow_core.errors import GoalflowError
 from goalflow_core.model.types import PlanParams
-from goalflow_viz.interactive.scene import MetricsFn, log_scene_context
+from goalflow_viz.data_source import DataSpec, open_dataset
 from goalflow_viz.interactive.session import (
     InteractiveSession,
+    MetricsFn,
     RecordingFactory,
-    SceneLogger,
-    ScenePlanner,
     SceneSource,
     check_initial_token,
 )
+from goalflow_viz.interactive.threads import single_threaded_torch
+from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING, LoadedPlanner, ModelSpec, ScenePlanner, load_planner
+from goalflow_viz.ports import DEFAULT_GRPC_PORT, DEFAULT_VISER_PORT, DEFAULT_WEB_PORT, pick_port
 from goalflow_viz.recording import paths
-from goalflow_viz.session import LoadedPlanner
-
-
-def pick_port(preferred: int, host: str = "127.0.0.1", attempts: int = 100) -> int:
-    """`preferred` if free, else the next free port above it; 0 asks the OS for any free port."""
-    candidates: Sequence[int] = [0] if preferred == 0 else range(preferred, min(preferred + attempts, 65536))
-    for port in candidates:
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-            try:
-                sock.bind((host, port))
-            except OSError:
-                continue
-            return int(sock.getsockname()[1])
-    raise PortInUse(f"no free port in {preferred}..{preferred + attempts - 1} on {host}; pass another --port")
 
 
 @dataclass(frozen=True)
@@ -49,9 +36,9 @@ class ServeConfig:
     """Where the two servers listen. Ports: 0 = any free port; otherwise that port or the next free one."""
 
     host: str = "127.0.0.1"
-    viser_port: int = 8080
-    grpc_port: int = 9876
-    web_port: int = 9090
+    viser_port: int = DEFAULT_VISER_PORT
+    grpc_port: int = DEFAULT_GRPC_PORT
+    web_port: int = DEFAULT_WEB_PORT
     serve_rerun: bool = True  # False: only Viser (the caller already streams Rerun somewhere)
 
 
@@ -97,8 +84,8 @@ def grpc_recording_factory(grpc_uri: str) -> RecordingFactory:
 def serve_interactive(
     source: SceneSource, planner: ScenePlanner | LoadedPlanner, *, initial_token: str | None = None,
     config: ServeConfig | None = None, defaults: PlanParams | None = None, initial_params: PlanParams | None = None,
-    recording_for: RecordingFactory | None = None, scene_logger: SceneLogger = log_scene_context,
-    metrics_fn: MetricsFn | None = None, data_description: str | None = None,
+    recording_for: RecordingFactory | None = None, metrics_fn: MetricsFn | None = None,
+    data_description: str | None = None,
     echo: Callable[[str], None] = print, stop: threading.Event | None = None,
 ) -> None:
     """Serve the control page (and Rerun) until Ctrl-C or `stop` is set; then shut everything down cleanly.
@@ -118,8 +105,7 @@ def serve_interactive(
             recording_for = grpc_recording_factory(running.grpc_uri)
         session = InteractiveSession(
             running.viser_server, source, planner, recording_for, initial_token=initial_token, defaults=defaults,
-            initial_params=initial_params,
-            scene_logger=scene_logger, metrics_fn=metrics_fn, data_description=data_description,
+            initial_params=initial_params, metrics_fn=metrics_fn, data_description=data_description,
         ).start()
         echo(f"Viser controls: {running.viser_url}")
         if running.rerun_url is not None:
@@ -136,3 +122,27 @@ def serve_interactive(
         running.viser_server.stop()
         for rec in running.recordings:
             rec.flush(timeout_sec=2.0)
+
+
+def serve_split(
+    data: DataSpec, model_spec: ModelSpec, config: ServeConfig, *, token: str | None = None, metrics: bool = True,
+    initial_changes: Mapping[str, object] | None = None, echo: Callable[..., None],
+) -> None:
+    """Load the planner and the split, then serve the interactive session until Ctrl-C.
+
+    `initial_changes` (PlanParams field -> value, e.g. from `scene` flags) set where the widgets start; "reset to
+    checkpoint defaults" still returns to the checkpoint's own parameters.
+    """
+    with single_threaded_torch():  # the re-plan worker is to be the only thread with an OpenMP team
+        model = load_planner(model_spec)
+    if model.random_weights:
+        echo(f"WARNING: {RANDOM_WEIGHTS_WARNING}", err=True)
+    opened = open_dataset(data)
+    echo(f"{len(opened.dataset)} scenes from {opened.description}; planner {model.checkpoint} "
+         f"({model.config_name})")
+    initial = model.planner.with_defaults(**initial_changes) if initial_changes else None
+    serve_interactive(
+        opened.dataset, model, initial_token=token, initial_params=initial, config=config,
+        metrics_fn=None if metrics else (lambda _session, _result: None), data_description=opened.description,
+        echo=echo,
+    )

@@ -6,8 +6,8 @@ timeline, and the Viser preview/status update. A slider move therefore re-enters
 
 Each scene gets its own Rerun recording (one per token, one shared application id and blueprint), made by
 `recording_for(token)`, so a scene switch never mixes static map data of two scenes and every scene keeps its own
-`replan` history. `interactive_serve.serve_interactive` adds the servers (Viser and Rerun's gRPC + web viewer on free
-ports, both URLs printed, Ctrl-C stops everything).
+`replan` history. `interactive.servers.serve_interactive` adds the servers (Viser and Rerun's gRPC + web viewer on
+free ports, both URLs printed, Ctrl-C stops everything).
 """
 
 from __future__ import annotations
@@ -21,10 +21,13 @@ from typing import Protocol
 import rerun as rr
 import viser
 
+from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.data.types import Scene
 from goalflow_core.errors import GoalflowError, SceneNotFound
+from goalflow_core.metrics.scoring import PlanScores
 from goalflow_core.model.flow_cache import FlowCache
 from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
+from goalflow_viz.data_source import describe_dataset
 from goalflow_viz.interactive import replan_log
 from goalflow_viz.interactive.controls import (
     ActionButtons,
@@ -34,30 +37,12 @@ from goalflow_viz.interactive.controls import (
     SceneNavigator,
     StatusPanel,
 )
-from goalflow_viz.interactive.preview import PreviewManager, goal_final_score
-from goalflow_viz.interactive.scene import (
-    MetricsFn,
-    SceneLogger,
-    as_loaded_planner,
-    log_output_metrics,
-    log_scene_context,
-    log_scene_summary,
-    metrics_line,
-    metrics_table,
-    preview_context,
-    score_named_trajectories,
-)
+from goalflow_viz.interactive.preview import PreviewContext, PreviewManager
 from goalflow_viz.interactive.worker import ReplanWorker
-from goalflow_viz.recording import paths, streams
-from goalflow_viz.session import LoadedPlanner, SceneSession, describe_dataset
-
-
-class ScenePlanner(Protocol):
-    """What the session needs of a planner (`goalflow_core.model.goalflow.GoalFlowPlanner` has this shape)."""
-
-    def encode(self, scene: Scene) -> SceneEncoding: ...
-
-    def plan(self, encoding: SceneEncoding, params: PlanParams, cache: FlowCache | None = None) -> PlanResult: ...
+from goalflow_viz.model_source import LoadedPlanner, ScenePlanner
+from goalflow_viz.planned_scene import PlannedScene, SceneSession, metric_rows, named_scores, output_metrics
+from goalflow_viz.recording import paths
+from goalflow_viz.recording.scene_log import log_planned_scene, log_replanned_scene
 
 
 class SceneSource(Protocol):
@@ -69,6 +54,8 @@ class SceneSource(Protocol):
 
 
 RecordingFactory = Callable[[str], rr.RecordingStream]
+MetricsFn = Callable[[SceneSession, PlanResult], "PlanScores | None"]
+COMMAND_LINE = "goalflow-viz (interactive)"  # what the scene summary names as the command
 HISTORY_LIMIT = 500
 BEV_CAMERA_POSITION = (-22.0, 0.0, 38.0)
 BEV_CAMERA_LOOK_AT = (18.0, 0.0, 0.0)
@@ -129,6 +116,14 @@ def selection_ms(result: PlanResult) -> float | None:
     return float(sum(hits)) if hits else None
 
 
+def shown_metrics(scores: PlanScores | None) -> dict[str, dict[str, float]] | None:
+    """The output's and the scorer's chosen trajectory's metrics (the page shows both), or None."""
+    if scores is None:
+        return None
+    shown = {name: scores.named[name] for name in ("output", "chosen") if name in scores.named}
+    return metric_rows(scores.scores, shown)
+
+
 @dataclass
 class _LoadedScene:
     session: SceneSession
@@ -151,33 +146,31 @@ class InteractiveSession:
     Args:
         server: a started Viser server (the session adds its GUI and scene nodes).
         source: the scenes (`tokens()`, `load_scene(token)`).
-        planner: a `session.LoadedPlanner` (or a bare planner): `encode(scene)` once per scene,
+        planner: a `model_source.LoadedPlanner` (or a bare planner): `encode(scene)` once per scene,
             `plan(encoding, params)` per re-plan.
         recording_for: the Rerun recording of a token (called once per token, on the worker thread).
         initial_token: the first scene (default: the source's first token).
         defaults: the checkpoint's plan parameters (the reset target); default: the planner config's `plan`.
         initial_params: what the widgets start at (e.g. from command-line flags); default `defaults`.
-        scene_logger: logs a newly encoded scene's context into its recording (once per token).
-        metrics_fn: the output trajectory's metrics (None while no metrics exist for the scene); None: off.
+        metrics_fn: the plan's scores (None while no metrics exist for the scene); default: the named
+            trajectories' rows of `score_plan`.
         data_description: where the scenes come from, for the summary (default: from the source).
     """
 
     def __init__(
         self, server: viser.ViserServer, source: SceneSource, planner: ScenePlanner | LoadedPlanner,
         recording_for: RecordingFactory, *, initial_token: str | None = None, defaults: PlanParams | None = None,
-        initial_params: PlanParams | None = None,
-        scene_logger: SceneLogger = log_scene_context, metrics_fn: MetricsFn | None = None,
+        initial_params: PlanParams | None = None, metrics_fn: MetricsFn | None = None,
         data_description: str | None = None,
     ) -> None:
         tokens = list(source.tokens())
         token = check_initial_token(tokens, initial_token)
-        self.model = as_loaded_planner(planner)
+        self.model = planner if isinstance(planner, LoadedPlanner) else LoadedPlanner.in_process(planner)
         self.server, self.source, self.planner = server, source, self.model.planner
         self._recording_for = recording_for
-        self._scene_logger = scene_logger
-        self._metrics_fn = metrics_fn if metrics_fn is not None else score_named_trajectories
+        self._metrics_fn = metrics_fn if metrics_fn is not None else named_scores
         if data_description is None:
-            is_dataset = hasattr(source, "data_root") and hasattr(source, "split")
+            is_dataset = isinstance(source, NavsimDataset)
             data_description = describe_dataset(source, False) if is_dataset else type(source).__name__
         self._data_description = data_description
         self.defaults = defaults or getattr(getattr(self.planner, "config", None), "plan", None) or PlanParams()
@@ -186,6 +179,7 @@ class InteractiveSession:
         self.encode_count = 0
         self._loaded: _LoadedScene | None = None
         self._recordings: dict[str, rr.RecordingStream] = {}
+        self._logged_scenes: set[str] = set()  # tokens whose recording holds the scene's streams
         self._submit_lock = threading.Lock()
         self.last_saved: tuple[str, bytes] | None = None
 
@@ -246,65 +240,60 @@ class InteractiveSession:
 
     # -- worker thread ---------------------------------------------------------------------------------------
 
-    def _load(self, token: str, params: PlanParams) -> _LoadedScene:
+    def _load(self, token: str) -> _LoadedScene:
         scene_session = SceneSession(self.source.load_scene(token), self.model, self._data_description)
         scene_session.encoding  # noqa: B018 - encode now, once per scene visit
         self.encode_count += 1
-        rec = self._recordings.get(token)
-        loaded = _LoadedScene(scene_session, rec if rec is not None else self._recording_for(token))
-        if rec is None:
-            self._recordings[token] = loaded.recording
-            self._scene_logger(loaded.recording, scene_session, params)
-        self.preview.set_scene(preview_context(scene_session))
+        if token not in self._recordings:
+            self._recordings[token] = self._recording_for(token)
+        loaded = _LoadedScene(scene_session, self._recordings[token])
+        self.preview.set_scene(PreviewContext.of_scene(scene_session))
         scores = scene_session.encoding.goal_scores
         self.plan_controls.set_vocabulary(None if scores is None else scores.vocabulary)
         return loaded
 
+    def _log(self, loaded: _LoadedScene, planned: PlannedScene, index: int) -> None:
+        """The plan into the scene's recording at `index`; the first plan of a scene brings the scene with it."""
+        token = loaded.scene.token
+        if token in self._logged_scenes:
+            log_replanned_scene(loaded.recording, planned, replan=index, command_line=COMMAND_LINE)
+        else:
+            log_planned_scene(loaded.recording, planned, replan=index, command_line=COMMAND_LINE)
+            self._logged_scenes.add(token)
+
     def _handle(self, request: ReplanRequest) -> None:
         started = time.perf_counter()
         if self._loaded is None or self._loaded.scene.token != request.token:
-            self._loaded = self._load(request.token, request.params)
+            self._loaded = self._load(request.token)
         loaded = self._loaded
         t_plan = time.perf_counter()
         result = self.planner.plan(loaded.encoding, request.params, cache=loaded.flows)
         t_planned = time.perf_counter()
-        metrics = self._metrics_fn(loaded.session, result)
+        planned = PlannedScene(loaded.session, result, self._metrics_fn(loaded.session, result))
         t_scored = time.perf_counter()
 
         index = self._replan_counts.get(request.token, 0) + 1  # a scene seen before continues its timeline
         self._replan_counts[request.token] = index
-        frame_index, timestamp_us = streams.snapshot_time(loaded.scene)
         latency = {"queue": (started - request.submitted_s) * 1e3, "load": (t_plan - started) * 1e3,
                    "plan": (t_planned - t_plan) * 1e3, "metrics": (t_scored - t_planned) * 1e3}
         if (sel := selection_ms(result)) is not None:
             latency["selection"] = sel
-        replan_log.log_replan(
-            loaded.recording, index, request.token, request.reason, result, latency, frame_index, timestamp_us,
-            vocabulary=None if loaded.encoding.goal_scores is None else loaded.encoding.goal_scores.vocabulary,
-            ground_truth_goal=loaded.encoding.ground_truth_goal, metrics=metrics_line(metrics),
-        )
-        if metrics is not None:
-            log_output_metrics(loaded.recording, metrics, result, frame_index, timestamp_us, index)
-        log_scene_summary(loaded.recording, loaded.session, result, metrics)
-        scores = loaded.encoding.goal_scores
-        if scores is not None and _weights_changed(request.params, self.defaults):
-            replan_log.log_final_score_cloud(loaded.recording, scores, goal_final_score(scores, request.params),
-                                             frame_index, timestamp_us, index)
+        row = output_metrics(planned.scores)
+        self._log(loaded, planned, index)
+        replan_log.log_replan(loaded.recording, planned, index, request.reason, latency, metrics=row)
         t_logged = time.perf_counter()
         latency["rerun"] = (t_logged - t_scored) * 1e3
 
         self.preview.update(result, request.params)
         self.plan_controls.show_goal(result.goal_xy)
         self.status.show_plan(index, result, latency)
-        self.status.show_metrics(metrics_table(metrics))
+        self.status.show_metrics(shown_metrics(planned.scores))
         t_shown = time.perf_counter()
         latency["viser"] = (t_shown - t_logged) * 1e3
         latency["total"] = (t_shown - request.submitted_s) * 1e3
         self.status.show_plan(index, result, latency)
-        replan_log.log_latency(loaded.recording, index, latency, frame_index, timestamp_us)
-        row = metrics_line(metrics)
-        loaded.last = ReplanRecord(index, request.token, request.reason, request.params, result, latency,
-                                   None if row is None else dict(row))
+        replan_log.log_latency(loaded.recording, planned, index, latency)
+        loaded.last = ReplanRecord(index, request.token, request.reason, request.params, result, latency, row)
         self.history.append(loaded.last)
         del self.history[:-HISTORY_LIMIT]  # results can hold every x_t: keep memory bounded in long sessions
 
@@ -315,7 +304,7 @@ class InteractiveSession:
             self.messages.show("nothing to save yet: wait for the first plan")
             return
         last = loaded.last
-        data = snapshot_rrd(loaded.session, last, self._scene_logger)
+        data = snapshot_rrd(PlannedScene(loaded.session, last.result), last)
         filename = f"goalflow_{loaded.scene.token}_replan{last.index}.rrd"
         target = client if client is not None else self.server
         target.send_file_download(filename, data)
@@ -330,24 +319,13 @@ class InteractiveSession:
             self.navigator.revert_to(self._loaded.scene.token)  # a failed scene switch: stay on the loaded scene
 
 
-def _weights_changed(params: PlanParams, defaults: PlanParams) -> bool:
-    keys = ("distance_weight", "dac_weight", "progress_weight")
-    return any(getattr(params, k) != getattr(defaults, k) for k in keys)
-
-
-def snapshot_rrd(scene_session: SceneSession, record: ReplanRecord, scene_logger: SceneLogger) -> bytes:
-    """The .rrd bytes of one scene's context plus one re-plan (a self-contained snapshot of the page's state)."""
-    scene, encoding = scene_session.scene, scene_session.encoding
-    rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"{scene.token}-replan{record.index}",
+def snapshot_rrd(planned: PlannedScene, record: ReplanRecord) -> bytes:
+    """The .rrd bytes of one scene plus one re-plan (a self-contained snapshot of the page's state)."""
+    rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"{planned.scene.token}-replan{record.index}",
                              send_properties=False)
     stream = rec.binary_stream()
-    scene_logger(rec, scene_session, record.params)
-    frame_index, timestamp_us = streams.snapshot_time(scene)
-    scores = encoding.goal_scores
-    replan_log.log_replan(rec, record.index, scene.token, record.reason, record.result, record.latency_ms,
-                          frame_index, timestamp_us, vocabulary=None if scores is None else scores.vocabulary,
-                          ground_truth_goal=encoding.ground_truth_goal)
-    log_scene_summary(rec, scene_session, record.result, None)
+    log_planned_scene(rec, planned, replan=record.index, command_line=COMMAND_LINE)
+    replan_log.log_replan(rec, planned, record.index, record.reason, record.latency_ms)
     data = stream.read(flush=True) or b""
     rec.disconnect()
     return data

@@ -25,9 +25,11 @@ import rerun as rr
 
 from goalflow_core.data.fileio import atomic_write_bytes, describe_write_error, is_disk_full, remove_stale_temps
 from goalflow_core.errors import OutputError
-from goalflow_core.model.types import PlanParams, PlanResult
+from goalflow_viz.data_source import DataSpec, OpenedDataset, open_dataset
+from goalflow_viz.model_source import LoadedPlanner, ModelSpec, load_planner
+from goalflow_viz.planned_scene import PlannedScene, open_scene_session, plan_scene
 from goalflow_viz.recording import paths
-from goalflow_viz.session import LoadedPlanner, SceneSession, load_planner, log_scene, open_scene_session
+from goalflow_viz.recording.scene_log import log_planned_scene
 
 # Rerun's memory sink has no writer thread that can die, so this bounds only a stuck batcher, never a disk.
 FLUSH_TIMEOUT_S = 300.0
@@ -74,12 +76,12 @@ def atomic_rrd(path: Path, recording_id: str | None = None) -> Iterator[rr.Recor
 
 
 def write_scene_recording(
-    session: SceneSession, params: PlanParams, path: Path, command_line: str = "", with_metrics: bool = True,
-    result: PlanResult | None = None, recording_id: str | None = None, lidar_colour: str = "height",
+    planned: PlannedScene, path: Path, command_line: str = "", recording_id: str | None = None,
+    lidar_colour: str = "height",
 ) -> Path:
-    """Log one scene to `path` (temp file + rename) and return it; `result` reuses a plan already made."""
+    """Log one planned scene to `path` (temp file + rename) and return it."""
     with atomic_rrd(path, recording_id) as rec:
-        log_scene(rec, session, params, command_line, with_metrics, result, lidar_colour)
+        log_planned_scene(rec, planned, command_line=command_line, lidar_colour=lidar_colour)
     return Path(path)
 
 
@@ -88,27 +90,19 @@ class RecordJob:
     """Everything a worker needs to record scenes (picklable for worker processes).
 
     Attributes:
-        data_root / maps_root / split / filter_yaml: the data source (as the CLI flags give them).
-        checkpoint / navi_checkpoint / vocabulary: the model (see session.load_planner).
+        data / model: the data source and the model, as the flags give them.
         plan_changes: PlanParams fields to change from the model config's defaults.
         out_dir: where `<token>.rrd` files go.
         with_metrics: score trajectories when a map exists.
         torch_threads: intra-op threads per worker (None: torch's default).
-        trust_checkpoint: allow pickled objects in official Lightning checkpoints.
     """
 
-    data_root: Path | None
-    maps_root: Path | None
-    split: str | None
-    filter_yaml: Path | None
-    checkpoint: str
-    navi_checkpoint: Path | None
-    vocabulary: Path | None
+    data: DataSpec
+    model: ModelSpec
     plan_changes: tuple[tuple[str, object], ...]
     out_dir: Path
     with_metrics: bool = True
     torch_threads: int | None = None
-    trust_checkpoint: bool = False
 
 
 @dataclass(frozen=True)
@@ -147,19 +141,15 @@ class BatchSummary:
         return "\n".join(lines)
 
 
-def _open_dataset(job: RecordJob) -> object:
-    from goalflow_viz.data_source import open_dataset
-
-    return open_dataset(job.data_root, job.split, job.maps_root, job.filter_yaml)
-
-
-def _record_one(dataset: object, model: LoadedPlanner, token: str, job: RecordJob) -> tuple[SceneOutcome, bool]:
+def _record_one(
+    opened: OpenedDataset, model: LoadedPlanner, token: str, job: RecordJob
+) -> tuple[SceneOutcome, bool]:
     """Record one scene; (its outcome, whether the disk is full so that the batch should stop)."""
     start = time.perf_counter()
     try:
-        session = open_scene_session(dataset, token, model)
-        params = session.default_params(**dict(job.plan_changes))
-        path = write_scene_recording(session, params, job.out_dir / f"{token}.rrd", with_metrics=job.with_metrics)
+        session = open_scene_session(opened, token, model)
+        planned = plan_scene(session, session.default_params(**dict(job.plan_changes)), with_metrics=job.with_metrics)
+        path = write_scene_recording(planned, job.out_dir / f"{token}.rrd")
         return SceneOutcome(token, path, None, time.perf_counter() - start, path.stat().st_size), False
     except Exception as exc:  # one bad scene must not abort the batch; report it instead
         message = str(exc).splitlines()[0] if str(exc) else ""
@@ -171,10 +161,10 @@ def _not_attempted(tokens: Sequence[str], after: SceneOutcome) -> list[SceneOutc
     return [SceneOutcome(token, None, f"not recorded: the disk is full (see {after.token})", 0.0) for token in tokens]
 
 
-def _record_many(dataset: object, model: LoadedPlanner, tokens: Sequence[str], job: RecordJob,
+def _record_many(opened: OpenedDataset, model: LoadedPlanner, tokens: Sequence[str], job: RecordJob,
                  report: Callable[[SceneOutcome], None]) -> None:
     for i, token in enumerate(tokens):
-        outcome, disk_full = _record_one(dataset, model, token, job)
+        outcome, disk_full = _record_one(opened, model, token, job)
         report(outcome)
         if disk_full:
             for skipped in _not_attempted(tokens[i + 1:], outcome):
@@ -223,13 +213,13 @@ def _worker(job: RecordJob, tokens: Sequence[str], queue: mp.Queue, parent_pid: 
 
         torch.set_num_threads(job.torch_threads)
     try:
-        dataset = _open_dataset(job)
-        model = load_planner(job.checkpoint, job.navi_checkpoint, job.vocabulary, job.trust_checkpoint)
+        opened = open_dataset(job.data)
+        model = load_planner(job.model)
     except Exception as exc:
         for token in tokens:
             queue.put(SceneOutcome(token, None, f"{type(exc).__name__}: {exc}", 0.0))
         return
-    _record_many(dataset, model, tokens, job, queue.put)
+    _record_many(opened, model, tokens, job, queue.put)
 
 
 @contextmanager
@@ -260,7 +250,7 @@ def _stop(processes: Sequence[mp.process.BaseProcess]) -> None:
 
 def record_scenes(
     job: RecordJob, tokens: Sequence[str], workers: int = 1, on_done: Callable[[SceneOutcome], None] | None = None,
-    dataset: object | None = None, model: LoadedPlanner | None = None,
+    opened: OpenedDataset | None = None, model: LoadedPlanner | None = None,
 ) -> BatchSummary:
     """Record `tokens` into `job.out_dir`, in-process (workers=1) or in `workers` spawned processes.
 
@@ -281,10 +271,8 @@ def record_scenes(
             on_done(outcome)
 
     if workers <= 1 or len(tokens) <= 1:
-        dataset = dataset if dataset is not None else _open_dataset(job)
-        if model is None:
-            model = load_planner(job.checkpoint, job.navi_checkpoint, job.vocabulary, job.trust_checkpoint)
-        _record_many(dataset, model, list(tokens), job, report)
+        opened = opened if opened is not None else open_dataset(job.data)
+        _record_many(opened, model if model is not None else load_planner(job.model), list(tokens), job, report)
     else:
         context = mp.get_context("spawn")  # no forked torch/rerun thread state
         queue: mp.Queue = context.Queue()

@@ -158,9 +158,33 @@ def build_blueprint(
     )
 
 
-def send_blueprint(
-    rec: rr.RecordingStream, camera_names: Sequence[str] = CAMERA_NAMES, samples_by_outcome: bool = False
-) -> None:
-    """Send the default blueprint without discarding a layout the user already arranged."""
-    rec.send_blueprint(build_blueprint(camera_names, samples_by_outcome=samples_by_outcome), make_active=False,
-                       make_default=True)
+def interactive_blueprint(camera_names: Sequence[str] = CAMERA_NAMES) -> rrb.Blueprint:
+    """The batch layout as a "Scene" tab plus a "Re-plans" tab (parameter and latency series, the re-plan summary),
+    with the time panel on the `replan` timeline so a reviewer scrubs through what they tried. The scene's streams
+    are stamped at replan 0 (`recording.scene_log`); the per-frame agent and ego boxes show on `frame`."""
+    base = build_blueprint(camera_names)
+    replans = rrb.Horizontal(
+        rrb.Vertical(
+            rrb.TimeSeriesView(name="Parameters", origin=paths.REPLAN_PARAMS),
+            rrb.TimeSeriesView(name="Latency (ms)", origin=paths.REPLAN_LATENCY),
+            rrb.TimeSeriesView(name="Output metrics", origin=f"{paths.METRICS}/output"),
+        ),
+        rrb.Vertical(
+            rrb.TextDocumentView(name="Re-plan", origin=paths.REPLAN_SUMMARY),
+            rrb.TextDocumentView(name="Why it failed", origin=paths.METRICS_WHY_FAILED),
+            row_shares=[4, 1],
+        ),
+        column_shares=[3, 2], name="Re-plans",
+    )
+    return rrb.Blueprint(
+        rrb.Tabs(base.root_container, replans, active_tab=0),
+        rrb.TimePanel(timeline=paths.TIMELINE_REPLAN, play_state="paused"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        collapse_panels=False,
+    )
+
+
+def send_blueprint(rec: rr.RecordingStream, layout: rrb.Blueprint) -> None:
+    """Send `layout` as the recording's default without discarding a layout the user already arranged."""
+    rec.send_blueprint(layout, make_active=False, make_default=True)

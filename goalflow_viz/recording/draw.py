@@ -1,58 +1,11 @@
 """Pure drawing geometry for the Rerun logger: poses to points, quaternions, polygon fills and outlines, BEV image
-orientation, JPEG / PNG header sizes. No I/O and no Rerun calls."""
+orientation. No I/O and no Rerun calls."""
 
 from __future__ import annotations
 
 import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
-
-
-def jpeg_size(data: bytes) -> tuple[int, int]:
-    """(width, height) from a JPEG's SOF header, without decoding the image."""
-    if data[:2] != b"\xff\xd8":
-        raise ValueError("not a JPEG file (no SOI marker)")
-    i = 2
-    while i + 9 < len(data):
-        if data[i] != 0xFF:
-            i += 1
-            continue
-        marker = data[i + 1]
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7 or marker == 0xFF:
-            i += 1 if marker == 0xFF else 2
-            continue
-        length = int.from_bytes(data[i + 2 : i + 4], "big")
-        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            height = int.from_bytes(data[i + 5 : i + 7], "big")
-            width = int.from_bytes(data[i + 7 : i + 9], "big")
-            return width, height
-        i += 2 + length
-    raise ValueError("JPEG has no SOF header")
-
-
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-
-
-def png_size(data: bytes) -> tuple[int, int]:
-    """(width, height) from a PNG's IHDR chunk (the first chunk, right after the 8-byte signature)."""
-    if data[:8] != PNG_SIGNATURE:
-        raise ValueError("not a PNG file (no PNG signature)")
-    if len(data) < 24 or data[12:16] != b"IHDR":
-        raise ValueError("PNG has no IHDR header")
-    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
-
-
-def image_header(data: bytes) -> tuple[str, int, int]:
-    """(media type, width, height) of an encoded camera image, from its header only.
-
-    Camera files are JPEGs by NAVSIM's layout, but its loader (PIL) opens any format, so a PNG under a .jpg name is
-    a valid input; it is shown with its real media type. ValueError for anything else (empty, truncated, unknown).
-    """
-    if data[:8] == PNG_SIGNATURE:
-        return ("image/png", *png_size(data))
-    if data[:2] == b"\xff\xd8":
-        return ("image/jpeg", *jpeg_size(data))
-    raise ValueError("neither a JPEG nor a PNG file" if data else "empty file (0 bytes)")
 
 
 def poses_to_points(poses: np.ndarray, z: float) -> np.ndarray:

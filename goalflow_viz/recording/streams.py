@@ -1,9 +1,10 @@
 """One function per stream: what GoalFlow saw (cameras, LiDAR, map, agents) and decided (BEV, goals, trajectories).
 
 Every function takes a `rr.RecordingStream` and plain data (no file reading), sets its own time (Rerun's time
-context is thread-local, rerun_viser.md §1.3) and logs to the paths of `goalflow_viz.paths`. Calibration, the map,
+context is thread-local) and logs to the paths of `goalflow_viz.paths`. Calibration, the map,
 annotation contexts and scene facts that never change are static; everything a re-plan can change is logged at
-the current frame (and optionally a `replan` index) so a later re-plan can supersede it.
+the current frame, and at a `replan` index when one is given (an interactive recording), so a later re-plan can
+supersede it.
 
 All 3D data is in the current ego frame, Z up; trajectories are lifted slightly above the ground so they do not
 z-fight with the map. Every ego trajectory drawn (samples, chosen, shadow, output, human future, history, x_t) also
@@ -22,10 +23,10 @@ from goalflow_core.data.map_types import MapPatch
 from goalflow_core.data.types import AGENT_CLASSES, Camera, Scene
 from goalflow_core.geometry import EGO_HEIGHT, EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, EGO_WIDTH, global_to_local
 from goalflow_core.model.types import GoalScores, PlanResult, SceneEncoding
+from goalflow_viz.camera_images import image_header
 from goalflow_viz.recording import colormaps, paths
 from goalflow_viz.recording.draw import (
     bev_image,
-    image_header,
     outlines,
     polygons_of,
     poses_to_points,
@@ -34,7 +35,7 @@ from goalflow_viz.recording.draw import (
 )
 from goalflow_viz.recording.trajectory_poses import PLAN_POSE_TIMES_S, frame_times_s, pose_components
 
-# NAVSIM's visualisation palette (navsim_format.md §6).
+# NAVSIM's visualisation palette (navsim/visualization/config.py).
 AGENT_COLOURS: dict[str, tuple[int, int, int]] = {
     "vehicle": (0x69, 0x9C, 0xDB), "pedestrian": (0xB0, 0x7A, 0xA1), "bicycle": (0xE3, 0x8C, 0x47),
     "traffic_cone": (0xED, 0xC9, 0x48), "barrier": (0xED, 0xC9, 0x48), "czone_sign": (0xED, 0xC9, 0x48),
@@ -162,7 +163,7 @@ def log_ego(rec: rr.RecordingStream, scene: Scene) -> None:
 
 def log_cameras(
     rec: rr.RecordingStream, cameras: Mapping[str, Camera], jpegs: Mapping[str, bytes], frame_index: int,
-    timestamp_us: int,
+    timestamp_us: int, replan: int | None = None,
 ) -> None:
     """Each camera's extrinsics + Pinhole (static) and its image exactly as stored (no decode, no re-encode).
 
@@ -179,12 +180,13 @@ def log_cameras(
             rr.Pinhole(image_from_camera=camera.intrinsics, width=width, height=height, image_plane_distance=1.5),
             static=True,
         )
-        set_frame_time(rec, frame_index, timestamp_us)
+        set_frame_time(rec, frame_index, timestamp_us, replan=replan)
         rec.log(paths.camera(name), rr.EncodedImage(contents=data, media_type=media_type))
 
 
 def log_lidar(
-    rec: rr.RecordingStream, points: np.ndarray, frame_index: int, timestamp_us: int, colour_by: str = "height"
+    rec: rr.RecordingStream, points: np.ndarray, frame_index: int, timestamp_us: int, colour_by: str = "height",
+    replan: int | None = None,
 ) -> None:
     """The merged cloud (N, >=4) [x, y, z, intensity, ...], ego frame, coloured by height (or intensity)."""
     points = np.asarray(points, dtype=np.float32)
@@ -194,15 +196,17 @@ def log_lidar(
         colours = colormaps.apply_colormap(intensity, "viridis", rng.low, rng.high)
     else:
         colours = colormaps.apply_colormap(points[:, 2], "turbo", *LIDAR_HEIGHT_RANGE)
-    set_frame_time(rec, frame_index, timestamp_us)
+    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     rec.log(paths.LIDAR, rr.Points3D(points[:, :3], colors=colours, radii=rr.Radius.ui_points(1.0)))
 
 
-def log_lidar_histogram(rec: rr.RecordingStream, histogram: np.ndarray, frame_index: int, timestamp_us: int) -> None:
+def log_lidar_histogram(
+    rec: rr.RecordingStream, histogram: np.ndarray, frame_index: int, timestamp_us: int, replan: int | None = None
+) -> None:
     """The model's LiDAR input (1, X, Y) or (X, Y) in [0, 1], drawn forward-up as an 8-bit grey image."""
     grid = np.asarray(histogram, dtype=np.float32).reshape(histogram.shape[-2:])
     image = np.round(np.clip(bev_image(grid), 0.0, 1.0) * 255.0).astype(np.uint8)
-    set_frame_time(rec, frame_index, timestamp_us)
+    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     rec.log(paths.LIDAR_HISTOGRAM, rr.Image(image, color_model="L"))
 
 
@@ -261,12 +265,14 @@ def log_agents(rec: rr.RecordingStream, scene: Scene) -> None:
 # What the model computed and decided
 
 
-def log_bev(rec: rr.RecordingStream, encoding: SceneEncoding, frame_index: int, timestamp_us: int) -> None:
+def log_bev(
+    rec: rr.RecordingStream, encoding: SceneEncoding, frame_index: int, timestamp_us: int, replan: int | None = None
+) -> None:
     """F_bev as a tensor and a PCA image, the predicted BEV semantic map and the predicted agent boxes.
 
     All BEV images are drawn forward-up with the ego's left on the left (`bev_image`).
     """
-    set_frame_time(rec, frame_index, timestamp_us)
+    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     feature = bev_image(np.asarray(encoding.bev_feature, dtype=np.float32))  # (C, H, W)
     rec.log(paths.BEV_FEATURE, rr.Tensor(feature, dim_names=("C", "H", "W")))
     rec.log(paths.BEV_PCA, rr.Image(colormaps.pca_false_colour(feature), magnification_filter="Nearest"))
@@ -289,16 +295,27 @@ def score_values(scores: GoalScores) -> dict[str, np.ndarray]:
     return {"distance": scores.distance_score, "dac": scores.dac_score, "final": scores.final_score}
 
 
-def log_goal_scores(rec: rr.RecordingStream, scores: GoalScores, frame_index: int, timestamp_us: int) -> None:
+def log_score_map(
+    rec: rr.RecordingStream, kind: str, vocabulary: np.ndarray, values: np.ndarray, frame_index: int,
+    timestamp_us: int, replan: int | None = None,
+) -> colormaps.ValueRange:
+    """One score map: the whole vocabulary (N, 3) coloured by `values` (N,) on the ground, the values attached for
+    hovering. Returns the colour range (the legend's)."""
+    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    rng = colormaps.value_range(values, lower_percentile=1.0)
+    colours = colormaps.apply_colormap(values, SCORE_COLORMAP, rng.low, rng.high)
+    rec.log(paths.score_map(kind), rr.Points3D(poses_to_points(vocabulary, GOAL_Z), colors=colours, radii=0.25),
+            rr.AnyValues(score=np.asarray(values, dtype=np.float32)))
+    return rng
+
+
+def log_goal_scores(
+    rec: rr.RecordingStream, scores: GoalScores, frame_index: int, timestamp_us: int, replan: int | None = None
+) -> None:
     """Each score map as the whole vocabulary coloured on the ground, with a colour bar and a range legend."""
-    set_frame_time(rec, frame_index, timestamp_us)
-    vocabulary = poses_to_points(scores.vocabulary, GOAL_Z)
     bar = colormaps.colorbar_image(SCORE_COLORMAP)
     for kind, values in score_values(scores).items():
-        rng = colormaps.value_range(values, lower_percentile=1.0)
-        colours = colormaps.apply_colormap(values, SCORE_COLORMAP, rng.low, rng.high)
-        rec.log(paths.score_map(kind), rr.Points3D(vocabulary, colors=colours, radii=0.25),
-                rr.AnyValues(score=np.asarray(values, dtype=np.float32)))
+        rng = log_score_map(rec, kind, scores.vocabulary, values, frame_index, timestamp_us, replan)
         rec.log(paths.legend_bar(kind), rr.Image(bar))
         legend = colormaps.legend_markdown(f"{kind} score", SCORE_COLORMAP, rng, SCORE_MEANINGS[kind])
         rec.log(paths.legend_range(kind), rr.TextDocument(legend, media_type=rr.MediaType.MARKDOWN))
@@ -450,10 +467,13 @@ def log_summary(rec: rr.RecordingStream, markdown: str) -> None:
     rec.log(paths.SUMMARY, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN), static=True)
 
 
-def log_text(rec: rr.RecordingStream, text: str, frame_index: int, timestamp_us: int, level: str = "INFO") -> None:
+def log_text(
+    rec: rr.RecordingStream, text: str, frame_index: int, timestamp_us: int, level: str = "INFO",
+    replan: int | None = None,
+) -> None:
     """One line on the recording's TextLog (`level`: TRACE, DEBUG, INFO, WARN, ERROR, CRITICAL).
 
     Logged on the `frame` timeline (data without it would be hidden while that timeline is selected).
     """
-    set_frame_time(rec, frame_index, timestamp_us)
+    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     rec.log(paths.LOG, rr.TextLog(text, level=level))

@@ -1,9 +1,10 @@
 """A small real planner with GoalFlow's interface, and an in-memory scene source, for the interactive tests.
 
 `TinyPlanner` is not a mock: it computes real goal scores over a small vocabulary, picks a goal the way GoalFlow
-does (top-k mean of the weighted final score, ground truth, override or none), samples M straight-ish trajectories
-towards it with seeded noise of scale sigma, selects by the official (1 - lambda) mm(dist) - lambda mm(prog) score
-and applies the shadow rule. It records every call, so tests can count encodes and re-plans.
+does (top-k mean of `goal.final_goal_score` under the weights; ground truth, override or none), samples M
+straight-ish trajectories towards it with seeded noise of scale sigma, selects by the official
+(1 - lambda) mm(dist) - lambda mm(prog) score and applies the shadow rule. It records every call, so tests can count
+encodes and re-plans.
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ import numpy as np
 import torch
 
 from goalflow_core.data.types import Scene
+from goalflow_core.model.goal import final_goal_score
+from goalflow_core.model.scorer import minmax
 from goalflow_core.model.types import GoalScores, GoalSource, PlanParams, PlanResult, SceneEncoding
-from goalflow_viz.interactive.preview import goal_final_score, minmax
 from tests.viz.scene_fixture import make_scene
 
 NUM_POSES = 8
@@ -60,6 +62,17 @@ class TinyPlanner:
             ground_truth_goal=gt,
         )
 
+    @staticmethod
+    def final_score(encoding: SceneEncoding, params: PlanParams) -> np.ndarray | None:
+        """(N,) float32 final goal score under the params' weights (what `plan` returns as `goal_final_score`)."""
+        scores = encoding.goal_scores
+        if scores is None:
+            return None
+        final = final_goal_score(torch.as_tensor(scores.distance_logits), torch.as_tensor(scores.dac_logits),
+                                 torch.as_tensor(scores.vocabulary), params.distance_weight, params.dac_weight,
+                                 params.progress_weight)
+        return final.numpy().astype(np.float32)
+
     def _goal(self, encoding: SceneEncoding, params: PlanParams) -> tuple[np.ndarray | None, np.ndarray]:
         empty = np.zeros((0,), np.int64)
         if params.goal_source is GoalSource.NONE:
@@ -71,7 +84,7 @@ class TinyPlanner:
             assert encoding.ground_truth_goal is not None
             return encoding.ground_truth_goal[:2].copy(), empty
         assert encoding.goal_scores is not None
-        final = goal_final_score(encoding.goal_scores, params)
+        final = self.final_score(encoding, params)
         top = np.argsort(-final)[: params.top_k].astype(np.int64)
         return encoding.goal_scores.vocabulary[top, :2].mean(axis=0).astype(np.float32), top
 
@@ -126,7 +139,7 @@ class TinyPlanner:
             used_shadow=used_shadow, shadow_deviation=deviation, output=output, output_reason=reason,
             goal_xy=goal, goal_source=params.goal_source, top_k_indices=top, selection_scores=scores,
             denoise_steps=None, time_grid=np.linspace(0, 1, params.steps + 1).astype(np.float32), params=params,
-            timings_ms={"selection": 0.01},
+            timings_ms={"selection": 0.01}, goal_final_score=self.final_score(encoding, params),
         )
 
 

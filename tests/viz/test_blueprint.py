@@ -114,7 +114,7 @@ def test_outcome_groups_replace_the_plain_samples_in_the_main_view(tmp_path):
 
 
 def test_interactive_layout_adds_the_replan_views(tmp_path):
-    from goalflow_viz.interactive.scene import interactive_blueprint
+    from goalflow_viz.recording.blueprint import interactive_blueprint
 
     path = tmp_path / "interactive.rbl"
     interactive_blueprint(("CAM_F0",)).save(paths.APPLICATION_ID, str(path))

@@ -47,7 +47,7 @@ def harness(server: viser.ViserServer) -> Harness:
     return Harness(server, PlanParams())
 
 
-def test_widget_defaults_match_the_issue_ranges(harness: Harness) -> None:
+def test_widget_defaults_match_the_slider_ranges(harness: Harness) -> None:
     numeric = harness.plan.numeric
     sigma, steps, samples = numeric["sigma"], numeric["steps"], numeric["samples"]
     assert (sigma.min, sigma.max, sigma.value) == (0.0, 0.5, 0.1)

@@ -1,4 +1,4 @@
-"""Bad input data as a user meets it on the command line (issue 13, part C): a fault that stops a scene is one
+"""Bad input data as a user meets it on the command line: a fault that stops a scene is one
 `error:` line and a non-zero exit; a fault that only degrades it is one `warning:` line on stderr and the recording
 is still written. Never a traceback."""
 
@@ -13,7 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
-from goalflow_viz.recording import draw, paths
+from goalflow_viz import camera_images
+from goalflow_viz.recording import paths
 from tests.data_fixtures import LOCATION, build_small_split
 from tests.viz.scene_fixture import Recording, run_cli
 
@@ -84,7 +85,7 @@ def test_a_png_stored_as_jpg_is_recorded_as_png(monkeypatch, capsys, root: Path)
         path.write_bytes(data.tobytes())
     code, _, stderr, out = _scene(monkeypatch, capsys, root)
     assert code == 0 and out.is_file() and not _errors(stderr)
-    assert draw.image_header(data.tobytes()) == ("image/png", 160, 90)
+    assert camera_images.image_header(data.tobytes()) == ("image/png", 160, 90)
     recording = Recording(out)
     assert recording.last(paths.camera("CAM_F0"), "EncodedImage:media_type") == ["image/png"]
     assert recording.last(paths.camera("CAM_F0"), "Pinhole:resolution") == [[160.0, 90.0]]

@@ -25,9 +25,11 @@ from goalflow_core.model.planner import GoalFlowPlanner
 from goalflow_core.model.types import GoalSource, PlanParams
 from goalflow_core.model.vocabulary import synthetic_vocabulary
 from goalflow_viz.cli import app
-from goalflow_viz.cli.cmd_serve import serve_split
-from goalflow_viz.interactive.servers import ServeConfig, pick_port, serve_interactive
+from goalflow_viz.data_source import DataSpec
+from goalflow_viz.interactive.servers import ServeConfig, serve_interactive, serve_split
 from goalflow_viz.interactive.session import InteractiveSession
+from goalflow_viz.model_source import ModelSpec
+from goalflow_viz.ports import pick_port
 from goalflow_viz.recording import paths
 from tests.viz.replan_fixtures import DictSource, TinyPlanner
 from tests.viz.scene_fixture import Recording
@@ -124,8 +126,10 @@ def test_initial_plan_encodes_once_and_logs_replan_one(session: InteractiveSessi
     assert "; chosen: nc" in session.status.metrics.content
     # the snapshot streams are stamped at replan 0 so they stay visible while the replan timeline is scrubbed
     for entity in (paths.camera("CAM_F0"), paths.LIDAR, paths.BEV_SEMANTIC, paths.score_map("final")):
-        assert any(paths.TIMELINE_REPLAN in b.schema.names and b.column(paths.TIMELINE_REPLAN).to_pylist() == [0]
-                   for b in rec.batches[entity] if b.num_rows == 1), entity
+        stamps = [r for b in rec.batches[entity] if paths.TIMELINE_REPLAN in b.schema.names
+                  for r in b.column(paths.TIMELINE_REPLAN).to_pylist()]
+        assert stamps[0] == 0, entity
+    assert rec.timeline_values(paths.TIMELINE_REPLAN) == {0, 1}
     summary = rec.last(paths.SUMMARY, "TextDocument:text")[0]
     assert f"## Scene `{token}`" in summary and "sigma 0.1, steps 2, samples 8" in summary
 
@@ -352,6 +356,35 @@ def test_initial_params_start_the_page_and_reset_returns_to_the_checkpoint(tmp_p
         server.stop()
 
 
+def test_every_replan_logs_the_final_score_cloud_of_its_own_weights(tmp_path: Path) -> None:
+    """Back at the default weights (reset), the `replan` timeline shows the defaults' cloud, not the last one."""
+    planner, recordings = TinyPlanner(), MemoryRecordings(tmp_path)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    app = InteractiveSession(server, DictSource(tmp_path / "scenes"), planner, recordings,
+                             defaults=PlanParams(samples=8, steps=2)).start()
+    try:
+        assert app.wait_idle(30)
+        app.plan_controls.numeric["distance_weight"].value = 5.0
+        assert app.wait_idle(30)
+        app.actions.reset_button.value = True
+        assert app.wait_idle(30) and [r.reason for r in app.history] == ["start", "distance_weight", "reset"]
+        rec = recordings.read(app.loaded_token)
+        by_replan: dict[int, list[float]] = {}
+        for batch in rec.batches[paths.score_map("final")]:
+            for replan, score in zip(batch.column(paths.TIMELINE_REPLAN).to_pylist(),
+                                     batch.column("score").to_pylist(), strict=True):
+                by_replan[replan] = score
+        assert sorted(by_replan) == [0, 1, 2, 3]
+        for record in app.history:
+            expected = planner.final_score(app.loaded_encoding, record.params)
+            np.testing.assert_allclose(by_replan[record.index], expected, rtol=1e-6)
+        assert app.history[2].params.distance_weight == app.history[0].params.distance_weight != 5.0
+        assert by_replan[3] == by_replan[1] and by_replan[3] != by_replan[2]
+    finally:
+        app.close()
+        server.stop()
+
+
 class _SourceWithABrokenScene(DictSource):
     def load_scene(self, token: str):  # noqa: ANN201
         if token == self.tokens()[1]:
@@ -404,9 +437,9 @@ def test_serve_interactive_prints_both_urls_and_stops_cleanly(dataset: NavsimDat
 def test_serve_rejects_an_unknown_token_before_opening_ports(small_split: tuple[Path, str, Path]) -> None:
     data_root, split, maps_root = small_split
     with pytest.raises(SceneNotFound, match="token 0123456789abcdef is not a scene of this split"):
-        serve_split(token="0123456789abcdef", data_root=data_root, maps_root=maps_root, split=split,
-                    checkpoint="demo", navi_checkpoint=None, vocabulary=None, host="127.0.0.1", port=0,
-                    grpc_port=0, web_port=0, metrics=False, echo=lambda *a, **k: None)
+        serve_split(DataSpec(data_root, maps_root, split), ModelSpec(),
+                    ServeConfig(viser_port=0, grpc_port=0, web_port=0), token="0123456789abcdef", metrics=False,
+                    echo=lambda *a, **k: None)
 
 
 def test_serve_command_is_registered_with_its_port_options() -> None:
@@ -452,17 +485,18 @@ def test_snapshot_streams_use_the_batch_scene_time_convention(session: Interacti
                                                               planner: GoalFlowPlanner, recordings: MemoryRecordings,
                                                               tmp_path: Path) -> None:
     """Interactive and batch `scene` log the current frame's sensors and the model's outputs at the same `frame` /
-    `timestamp` (`rerun_log.snapshot_time`: the scene's first frame, so they show on open); interactive adds
+    `timestamp` (`streams.snapshot_time`: the scene's first frame, so they show on open); interactive adds
     replan 0 (snapshot) or the re-plan index (plans)."""
-    from goalflow_viz.interactive.scene import as_loaded_planner
-    from goalflow_viz.session import SceneSession, log_scene
+    from goalflow_viz.model_source import LoadedPlanner
+    from goalflow_viz.planned_scene import SceneSession, plan_scene
+    from goalflow_viz.recording.scene_log import log_planned_scene
 
     token = session.loaded_token
     interactive = recordings.read(token)
     batch_rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="batch-time", send_properties=False)
     stream = batch_rec.binary_stream()
-    batch_session = SceneSession(dataset.load_scene(token), as_loaded_planner(planner), "test")
-    log_scene(batch_rec, batch_session, TEST_DEFAULTS, with_metrics=False)
+    batch_session = SceneSession(dataset.load_scene(token), LoadedPlanner.in_process(planner), "test")
+    log_planned_scene(batch_rec, plan_scene(batch_session, TEST_DEFAULTS, with_metrics=False))
     batch = Recording(stream.read(flush=True) or b"", tmp_path)
 
     def times(rec: Recording, entity: str) -> set[tuple[int, object]]:

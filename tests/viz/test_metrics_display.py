@@ -1,4 +1,4 @@
-"""Issue 7 "Show it": the batch recording of a hand-built scene whose output is known to leave the road, read back
+"""The batch recording of a hand-built scene whose output is known to leave the road, read back
 with RrdReader: samples by outcome (coloured, one entity per group, metrics per strip), the chosen / shadow / human
 sub-scores as scalars and in the summary, the "why did it fail" line, and `--no-metrics`."""
 
@@ -11,8 +11,10 @@ import rerun as rr
 from goalflow_core.metrics.pdm import MetricsConfig
 from goalflow_core.metrics.scoring import score_plan, scoring_context_from_patches
 from goalflow_core.model.types import GoalSource, PlanParams
-from goalflow_viz import session
+from goalflow_viz import model_source, planned_scene
+from goalflow_viz.planned_scene import SceneSession, plan_scene
 from goalflow_viz.recording import paths, streams
+from goalflow_viz.recording.scene_log import log_planned_scene
 from tests.viz import scene_fixture as sf
 from tests.viz.replan_fixtures import TinyPlanner
 
@@ -22,10 +24,10 @@ OFF_ROAD = PlanParams(samples=SAMPLES, steps=2, sigma=0.05, goal_source=GoalSour
                       goal_override_xy=(30.0, -20.0), shadow=True, shadow_threshold=100.0)
 
 
-def _scene_session(tmp_path) -> session.SceneSession:
+def _scene_session(tmp_path) -> SceneSession:
     scene = sf.make_scene(tmp_path / "scene")
-    model = session.LoadedPlanner(TinyPlanner(), "tiny", "tiny", False, 0.0)
-    scene_session = session.SceneSession(scene, model, "hand-built scene")
+    model = model_source.LoadedPlanner(TinyPlanner(), "tiny", "tiny", False, 0.0)
+    scene_session = SceneSession(scene, model, "hand-built scene")
     patch = sf.make_map_patch()  # the fixture scene has no GPKG; give its patch, to draw and to score on
     scene_session.__dict__["map_patch"] = patch
     # Unsimulated states: the fixture's geometry (every sample leaves the road before it meets an agent) is laid
@@ -35,11 +37,13 @@ def _scene_session(tmp_path) -> session.SceneSession:
     return scene_session
 
 
-def _record(tmp_path, with_metrics: bool) -> tuple[sf.Recording, session.SceneSession, object]:
+def _record(tmp_path, with_metrics: bool) -> tuple[sf.Recording, SceneSession, object]:
     scene_session = _scene_session(tmp_path)
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="metrics-display", send_properties=False)
     stream = rec.binary_stream()
-    result = session.log_scene(rec, scene_session, OFF_ROAD, "goalflow-viz scene (test)", with_metrics)
+    planned = plan_scene(scene_session, OFF_ROAD, with_metrics=with_metrics)
+    log_planned_scene(rec, planned, command_line="goalflow-viz scene (test)")
+    result = planned.result
     data = stream.read(flush=True) or b""
     return sf.Recording(data, tmp_path), scene_session, result
 
@@ -49,7 +53,7 @@ def recorded(tmp_path_factory):
     return _record(tmp_path_factory.mktemp("metrics_display"), True)
 
 
-def _alone(scene_session: session.SceneSession, trajectory: np.ndarray):
+def _alone(scene_session: SceneSession, trajectory: np.ndarray):
     """The trajectory scored on its own (rows never depend on what else is scored)."""
     return score_plan(scene_session.scoring_context, {"alone": trajectory}).scores
 
@@ -81,7 +85,7 @@ def test_each_strip_carries_its_metrics_for_hovering(recorded):
         alone = _alone(scene_session, result.samples[i])
         assert dac[k] == 0.0 and dac_step[k] == alone.dac_step[0] > 0
         assert labels[k].startswith(f"sample {i}: ") and f"DAC=0 at step {alone.dac_step[0]}" in labels[k]
-    for name in session.SAMPLE_METRIC_NAMES:
+    for name in planned_scene.SAMPLE_METRIC_NAMES:
         assert len(rec.last(entity, name)) == len(index), name
 
 
@@ -89,7 +93,7 @@ def test_chosen_shadow_and_human_sub_scores_are_scalars_and_in_the_summary(recor
     rec, scene_session, result = recorded
     summary = rec.last(paths.SUMMARY, "TextDocument:text")[0]
     for trajectory in ("output", "chosen", "shadow", "human"):
-        for metric in session.TRAJECTORY_METRIC_NAMES:
+        for metric in planned_scene.TRAJECTORY_METRIC_NAMES:
             values = rec.column(paths.trajectory_metric(trajectory, metric), "Scalars:scalars")
             assert len(values) == 1, (trajectory, metric)
         assert f"| {trajectory} |" in summary

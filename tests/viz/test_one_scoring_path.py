@@ -1,4 +1,4 @@
-"""Issue 12 point 4: one output trajectory gets identical numbers in the `.rrd` (read back with Rerun's reader), in
+"""One output trajectory gets identical numbers in the `.rrd` (read back with Rerun's reader), in
 the interactive page's status and in an eval row, because all three call `metrics.scoring.score_plan`."""
 
 from __future__ import annotations
@@ -8,10 +8,11 @@ import rerun as rr
 
 from goalflow_core.metrics.scoring import build_scoring_context
 from goalflow_core.training.evaluate import metric_values
-from goalflow_viz import session
-from goalflow_viz.data_source import open_dataset
-from goalflow_viz.interactive.scene import metrics_line, score_named_trajectories
+from goalflow_viz.data_source import DataSpec, open_dataset
+from goalflow_viz.model_source import load_planner
+from goalflow_viz.planned_scene import named_scores, open_scene_session, output_metrics, plan_scene
 from goalflow_viz.recording import paths
+from goalflow_viz.recording.scene_log import log_planned_scene
 from tests.viz.scene_fixture import Recording
 
 EVAL_COLUMN = {"nc": "NC", "dac": "DAC", "ttc": "TTC", "ep": "EP", "comfort": "C", "pdms": "PDMS"}
@@ -20,12 +21,14 @@ EVAL_COLUMN = {"nc": "NC", "dac": "DAC", "ttc": "TTC", "ep": "EP", "comfort": "C
 @pytest.fixture(scope="module")
 def planned(small_split, tmp_path_factory):
     data_root, split, maps_root = small_split
-    dataset = open_dataset(data_root, split, maps_root, None)
-    scene_session = session.open_scene_session(dataset, dataset.tokens()[0], session.load_planner("demo"))
+    opened = open_dataset(DataSpec(data_root, maps_root, split))
+    scene_session = open_scene_session(opened, opened.dataset.tokens()[0], load_planner())
     params = scene_session.default_params(samples=16, steps=2, seed=3)
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="one-scoring-path", send_properties=False)
     stream = rec.binary_stream()
-    result = session.log_scene(rec, scene_session, params, "goalflow-viz scene (test)")
+    planned = plan_scene(scene_session, params)
+    log_planned_scene(rec, planned, command_line="goalflow-viz scene (test)")
+    result = planned.result
     recording = Recording(stream.read(flush=True) or b"", tmp_path_factory.mktemp("one_scoring_path"))
     return scene_session, result, recording
 
@@ -33,7 +36,7 @@ def planned(small_split, tmp_path_factory):
 def test_recording_page_and_eval_agree_on_the_output(planned):
     scene_session, result, recording = planned
     assert scene_session.scoring_context.reference is not None  # scored beside PDM-Closed, not a fallback
-    page = metrics_line(score_named_trajectories(scene_session, result))
+    page = output_metrics(named_scores(scene_session, result))
     evaluated = metric_values(result.output, build_scoring_context(scene_session.scene))
     recorded = {m: recording.last(paths.trajectory_metric("output", m), "Scalars:scalars")[0] for m in page}
     assert set(page) == set(EVAL_COLUMN)

@@ -17,7 +17,7 @@ import pytest
 
 from goalflow_core.data.fileio import remove_stale_temps, temp_owner
 from goalflow_viz.cli.app import INTERRUPTED_MESSAGE
-from goalflow_viz.data_source import open_dataset
+from goalflow_viz.data_source import DataSpec, open_dataset
 from goalflow_viz.recording import batch
 from tests.data_fixtures import build_small_split
 from tests.viz.scene_fixture import Recording, run_cli
@@ -33,7 +33,7 @@ def _split_flags(split_triple) -> list[str]:
 
 def _first_token(split_triple) -> str:
     data_root, split, maps_root = split_triple
-    return open_dataset(data_root, split, maps_root, None).tokens()[0]
+    return open_dataset(DataSpec(data_root, maps_root, split)).dataset.tokens()[0]
 
 
 def _cli_command(*args: str) -> str:
@@ -175,14 +175,14 @@ def test_record_out_that_is_a_file_is_refused_up_front(monkeypatch, capsys, tmp_
 
 def _interrupt_while_logging(monkeypatch):
     """Ctrl-C in the middle of logging a scene (after real data went into the recording)."""
-    real_log_scene = batch.log_scene
+    real_log = batch.log_planned_scene
 
     def log_then_interrupt(rec, *args, **kwargs):
         rec.log("interrupted_here", batch.rr.TextLog("about to be interrupted"))
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(batch, "log_scene", log_then_interrupt)
-    return real_log_scene
+    monkeypatch.setattr(batch, "log_planned_scene", log_then_interrupt)
+    return real_log
 
 
 def test_ctrl_c_during_scene_save_says_interrupted_and_leaves_nothing(monkeypatch, capsys, small_split, tmp_path):

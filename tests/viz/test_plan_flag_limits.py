@@ -15,6 +15,7 @@ import viser
 from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.plan_limits import LIMITS, MAX_STEPS, check_value
 from goalflow_core.model.types import GoalSource, PlanParams
+from goalflow_viz.cli.options import plan_changes_from_flags
 from goalflow_viz.interactive.controls import (
     GOAL_OVERRIDE_LIMIT_M,
     NUMERIC_SPECS,
@@ -25,7 +26,6 @@ from goalflow_viz.interactive.controls import (
     clamp_numeric,
     widened_to,
 )
-from goalflow_viz.session import plan_changes_from_flags
 from tests.viz.scene_fixture import run_cli
 
 STEPS_WHY = LIMITS["steps"].why

@@ -9,7 +9,7 @@ import pytest
 import viser
 from shapely.geometry import box
 
-from goalflow_core.model.types import GoalScores, PlanParams, PlanResult
+from goalflow_core.model.types import PlanParams, PlanResult
 from goalflow_viz.interactive.preview import (
     AgentsElement,
     DrivableAreaElement,
@@ -19,7 +19,6 @@ from goalflow_viz.interactive.preview import (
     TrajectoriesElement,
     VocabularyElement,
     drivable_triangles,
-    goal_final_score,
     outline_segments,
     score_colors,
     trajectory_segments,
@@ -65,20 +64,20 @@ def test_agents_outline_every_box_and_the_ego(server: viser.ViserServer, context
     assert not _exists(server, "/preview/agents") and not _exists(server, "/preview/ego")
 
 
-def test_vocabulary_recolours_only_when_score_weights_change(server: viser.ViserServer,
-                                                            context: PreviewContext) -> None:
+def test_vocabulary_draws_the_final_score_the_plan_ranked(server: viser.ViserServer,
+                                                          context: PreviewContext) -> None:
     element = VocabularyElement()
     element.create(server, context)
     assert element.handle is not None and element.handle.points.shape == (64, 3)
     assert element.handle.points.dtype == np.float32  # float16 would quantise goals by centimetres
-    result = make_plan_result()
-    element.update(result, PlanParams())
-    colours_default = element.handle.colors.copy()
-    element.update(result, PlanParams(sigma=0.3))  # not a score weight
-    assert np.array_equal(element.handle.colors, colours_default)
+    assert np.array_equal(element.handle.colors, score_colors(context.goal_scores.final_score))
+    ranked = np.linspace(-3.0, 1.0, 64).astype(np.float32)  # what a plan under other weights ranked
+    result = dataclasses.replace(make_plan_result(), goal_final_score=ranked)
     element.update(result, PlanParams(distance_weight=5.0, dac_weight=0.0, progress_weight=0.0))
-    expected = score_colors(context.goal_scores.distance_score)
-    assert np.array_equal(element.handle.colors, expected)
+    assert np.array_equal(element.handle.colors, score_colors(ranked))
+    element.update(dataclasses.replace(result, goal_final_score=ranked[::-1].copy()),
+                   PlanParams(distance_weight=5.0, dac_weight=0.0, progress_weight=0.0, sigma=0.3))
+    assert np.array_equal(element.handle.colors, score_colors(ranked))  # same weights: the colours stay
     element.remove()
     assert not _exists(server, "/preview/vocabulary")
 
@@ -137,8 +136,3 @@ def test_pure_helpers() -> None:
     assert np.allclose(segs, [[[0, 0, 0.5], [1, 0, 0.5]], [[1, 0, 0.5], [2, 1, 0.5]]])
     square = outline_segments(np.array([[[0, 0], [1, 0], [1, 1], [0, 1]]]), z=0.0)
     assert square.shape == (4, 2, 3) and np.allclose(square[-1, 1], [0, 0, 0])
-    vocab = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0]], np.float32)
-    scores = GoalScores(vocab, np.zeros(2, np.float32), np.zeros(2, np.float32), np.array([-1.0, -2.0], np.float32),
-                        np.array([-0.5, -0.1], np.float32), np.zeros(2, np.float32))
-    final = goal_final_score(scores, PlanParams(distance_weight=0.1, dac_weight=4.5, progress_weight=0.5))
-    assert final == pytest.approx([0.1 * -1 + 4.5 * -0.5 + 0.0, 0.1 * -2 + 4.5 * -0.1 + 0.5])

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from goalflow_viz.data_source import open_dataset
+from goalflow_viz.data_source import DataSpec, open_dataset
 from goalflow_viz.recording import paths
 from tests.data_fixtures import build_small_split
 from tests.viz.scene_fixture import Recording, run_cli
@@ -15,7 +15,7 @@ from tests.viz.scene_fixture import Recording, run_cli
 @pytest.fixture(scope="module")
 def split_with_a_corrupt_scene(tmp_path_factory):
     info = build_small_split(tmp_path_factory.mktemp("record_split"), num_logs=4)
-    dataset = open_dataset(info.data_root, info.split, info.maps_root, None)
+    dataset = open_dataset(DataSpec(info.data_root, info.maps_root, info.split)).dataset
     tokens = dataset.tokens()
     assert len(tokens) == 3
     bad = tokens[1]

@@ -15,9 +15,10 @@ import viser
 
 from goalflow_core.geometry import local_to_global, wrap_angle
 from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
-from goalflow_viz import session
 from goalflow_viz.interactive.session import InteractiveSession
-from goalflow_viz.recording import paths, streams, trajectory_poses
+from goalflow_viz.model_source import LoadedPlanner
+from goalflow_viz.planned_scene import SceneSession, plan_scene
+from goalflow_viz.recording import paths, scene_log, streams, trajectory_poses
 from goalflow_viz.recording.trajectory_poses import (
     PLAN_POSE_TIMES_S,
     latest_poses,
@@ -83,20 +84,22 @@ def _assert_poses(record, expected: np.ndarray) -> None:
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# The batch `scene` recording (session.log_scene, the path `scene` / `record` take)
+# The batch `scene` recording (scene_log.log_planned_scene, the path `scene` / `record` take)
 
 
 @pytest.fixture(scope="module")
 def batch(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("recorded_poses")
     scene = curved_scene(tmp / "scene")
-    model = session.LoadedPlanner(HeadingPlanner(), "in-process HeadingPlanner", "tiny", False, 0.0)
-    scene_session = session.SceneSession(scene, model, "test scene")
+    model = LoadedPlanner(HeadingPlanner(), "in-process HeadingPlanner", "tiny", False, 0.0)
+    scene_session = SceneSession(scene, model, "test scene")
     # a low shadow threshold makes the output the shadow, so output, chosen and shadow are three different arrays
     params = PlanParams(samples=NUM_SAMPLES, steps=2, keep_denoise_steps=True, shadow_threshold=0.3)
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="recorded-poses", send_properties=False)
     stream = rec.binary_stream()
-    result = session.log_scene(rec, scene_session, params)
+    planned = plan_scene(scene_session, params)
+    scene_log.log_planned_scene(rec, planned)
+    result = planned.result
     assert result.used_shadow and not np.array_equal(result.output, result.chosen)
     path = tmp / "scene.rrd"
     path.write_bytes(stream.read(flush=True) or b"")

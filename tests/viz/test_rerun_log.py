@@ -7,7 +7,8 @@ import pytest
 import rerun as rr
 
 from goalflow_core.data.types import CAMERA_NAMES
-from goalflow_viz.recording import blueprint, colormaps, draw, paths, streams
+from goalflow_viz import camera_images
+from goalflow_viz.recording import blueprint, colormaps, paths, streams
 from tests.viz import scene_fixture as sf
 
 NUM_SAMPLES, STEPS, VOCAB = 6, 2, 64
@@ -21,7 +22,7 @@ def recording(tmp_path_factory):
     result = sf.make_plan_result(NUM_SAMPLES, STEPS)
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="test-rerun-log")
     stream = rec.binary_stream()
-    blueprint.send_blueprint(rec)
+    blueprint.send_blueprint(rec, blueprint.build_blueprint())
     streams.log_setup(rec)
     streams.log_properties(rec, "scene test", {"token": scene.token, "sigma": 0.1, "steps": STEPS})
     frame, ts = streams.snapshot_time(scene)
@@ -145,9 +146,9 @@ def test_recording_properties_and_texts(recording):
 
 def test_jpeg_size_reads_the_header(tmp_path):
     path = sf.write_jpeg(tmp_path / "a.jpg", (1, 2, 3))
-    assert draw.jpeg_size(path.read_bytes()) == sf.IMAGE_SIZE
+    assert camera_images.jpeg_size(path.read_bytes()) == sf.IMAGE_SIZE
     with pytest.raises(ValueError):
-        draw.jpeg_size(b"not a jpeg")
+        camera_images.jpeg_size(b"not a jpeg")
 
 
 def test_lidar_can_be_coloured_by_intensity(tmp_path):

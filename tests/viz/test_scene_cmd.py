@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from goalflow_core.data.types import CAMERA_NAMES
-from goalflow_viz import cli, session
+from goalflow_viz import cli, model_source
 from goalflow_viz.cli.cmd_scene import ViewerMode, choose_mode, has_display, parse_goal
 from goalflow_viz.recording import paths
 from tests.viz.scene_fixture import Recording, run_cli
@@ -56,7 +56,7 @@ def test_every_stream_is_recorded_with_the_right_shapes(saved, small_split):
     assert np.array(strips).shape == (SAMPLES, 8, 3)
     for entity in (paths.PLAN_CHOSEN, paths.PLAN_SHADOW, paths.PLAN_OUTPUT):
         assert np.array(rec.last(entity, "LineStrips3D:strips")).shape == (1, 8, 3)
-    vocabulary_size = session.random_demo_planner().config.goal.vocabulary_size
+    vocabulary_size = model_source.random_demo_planner().config.goal.vocabulary_size
     for kind in paths.SCORE_MAPS:
         assert len(rec.last(paths.score_map(kind), "Points3D:positions")) == vocabulary_size
     assert rec.timeline_values(paths.TIMELINE_FRAME) == set(range(14))  # 4 history + 10 future frames
@@ -93,7 +93,7 @@ def test_recording_is_self_describing(saved):
     summary = rec.last(paths.SUMMARY, "TextDocument:text")[0]
     assert props["token"] in summary and "sigma 0.2, steps 2, samples 16, seed 3" in summary
     assert "| encode |" in summary and "| plan |" in summary and "PDMS" in summary
-    if session.demo_checkpoint_path() is None:  # until the demo checkpoint ships, say loudly that it is random
+    if model_source.demo_checkpoint_path() is None:  # without the demo checkpoint, say loudly that it is random
         assert props["random_weights"] is True and "RANDOM WEIGHTS" in summary
         assert any("RANDOM WEIGHTS" in t[0] for t in rec.column(paths.LOG, "TextLog:text"))
 
@@ -194,7 +194,7 @@ def test_serve_prints_a_working_url_and_stops_on_ctrl_c(small_split, tmp_path):
 def test_checkpoint_file_and_goal_override(monkeypatch, capsys, small_split, tmp_path):
     from goalflow_core.model.checkpoint import save_checkpoint
 
-    planner = session.random_demo_planner(seed=1)
+    planner = model_source.random_demo_planner(seed=1)
     ckpt = save_checkpoint(tmp_path / "mine.pt", planner.config, planner.traj_model, planner.vocabulary,
                            planner.navi_model)
     data_root, split, maps_root = small_split

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from goalflow_core.world import demo
-from goalflow_viz.cli.cmd_demo_data import progress_line
+from goalflow_viz.data_source import progress_line
 from tests.world.conftest import small_config
 
 

@@ -1,0 +1,250 @@
+"""One scene in memory and one plan of it: what the batch recording, the interactive page and the scores share.
+
+`SceneSession` holds a scene, its sensors, its map patch and its encoding (each computed once, on first use) and
+plans on request: a slider move re-enters at `plan`, never at the reader. `PlannedScene` is one plan of that scene
+with NAVSIM's scores of it (`goalflow_core.metrics.scoring.score_plan`); the Rerun logger
+(`goalflow_viz.recording.scene_log`) and the Viser page draw what it holds and compute nothing of their own.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from goalflow_core.data.map_types import MapPatch
+from goalflow_core.data.types import Scene
+from goalflow_core.errors import GoalflowError, SceneNotFound
+from goalflow_core.metrics.pdm import TrajectoryMetrics
+from goalflow_core.metrics.scoring import PlanScores, ScoringContext, build_scoring_context, score_plan
+from goalflow_core.model.features import STRIP_CAMERAS
+from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
+from goalflow_viz.camera_images import read_display_images
+from goalflow_viz.data_source import OpenedDataset
+from goalflow_viz.model_source import LoadedPlanner
+from goalflow_viz.warnings_out import warn
+
+TRAJECTORY_METRIC_NAMES: tuple[str, ...] = ("nc", "dac", "ttc", "ep", "comfort", "pdms")
+SAMPLE_METRIC_NAMES: tuple[str, ...] = (
+    "pdms", "nc", "dac", "ttc", "ep", "comfort", "nc_step", "dac_step", "ttc_step", "comfort_step",
+)  # attached to every sample strip; steps index the 41 scored states (0.1 s), -1 = never failed
+HUMAN_POSES = 8  # 4 s at 2 Hz, the poses every trajectory is scored on
+MAP_RADIUS_M = 64.0  # NAVSIM's BEV plots and GoalFlow's map queries use +-32..64 m around the ego
+NO_METRICS_NOTE = "turned off (--no-metrics)"
+
+
+def _ms(start: float) -> float:
+    return (time.perf_counter() - start) * 1e3
+
+
+@dataclass
+class SceneSensors:
+    """The current frame's sensors as stored.
+
+    Attributes:
+        jpegs: camera name -> encoded image bytes, JPEG (or PNG) as stored; cameras without a readable file are absent.
+        lidar: (N, 6) float32 [x, y, z, intensity, ring, lidar_id] in the ego frame, or None.
+        warnings: one line per camera left out (already printed on stderr).
+    """
+
+    jpegs: dict[str, bytes]
+    lidar: np.ndarray | None
+    warnings: tuple[str, ...] = ()
+
+
+@dataclass
+class SceneSession:
+    """One scene and a planner. Encodes once (cached); `plan` re-enters at the planner only.
+
+    Attributes:
+        scene: the loaded scene.
+        model: the planner and what it is.
+        data_description: where the scene came from (data root / split, or the demo world).
+        timings_ms: stage -> milliseconds, filled as stages run.
+        goal_scores_dir: the release's per-token goal_point_scores (im/, dac/) to use instead of the navi model.
+    """
+
+    scene: Scene
+    model: LoadedPlanner
+    data_description: str = ""
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    goal_scores_dir: Path | None = None
+
+    @cached_property
+    def sensors(self) -> SceneSensors:
+        start = time.perf_counter()
+        frame = self.scene.current_frame
+        jpegs, warnings = read_display_images(frame.cameras, required=STRIP_CAMERAS)
+        for line in warnings:
+            warn(line)
+        lidar = frame.lidar.load() if frame.lidar is not None and frame.lidar.path is not None else None
+        self.timings_ms["sensors"] = _ms(start)
+        return SceneSensors(jpegs, lidar, tuple(warnings))
+
+    @cached_property
+    def map_patch(self) -> MapPatch | None:
+        if self.scene.map is None:
+            return None
+        start = time.perf_counter()
+        frame = self.scene.current_frame
+        patch = self.scene.map.query(frame.ego.pose_global, MAP_RADIUS_M, frame.roadblock_ids)
+        self.timings_ms["map_query"] = _ms(start)
+        return patch
+
+    @cached_property
+    def encoding(self) -> SceneEncoding:
+        start = time.perf_counter()
+        if self.goal_scores_dir is None:  # keep the plain `encode(scene)` protocol for planners without score files
+            encoding = self.model.planner.encode(self.scene)
+        else:
+            encoding = self.model.planner.encode(self.scene, goal_scores_dir=self.goal_scores_dir)
+        self.timings_ms["encode"] = _ms(start)
+        return encoding
+
+    @cached_property
+    def lidar_histogram(self) -> np.ndarray | None:
+        """(1, 256, 256) the LiDAR input the model saw (same function and config as `encode`)."""
+        from goalflow_core.model.features import lidar_histogram
+
+        if self.sensors.lidar is None:
+            return None
+        return lidar_histogram(self.sensors.lidar, self.model.planner.config.features)
+
+    def default_params(self, **changes: object) -> PlanParams:
+        """The model config's PlanParams with `changes` applied."""
+        return self.model.planner.with_defaults(**changes)
+
+    def plan(self, params: PlanParams) -> PlanResult:
+        start = time.perf_counter()
+        result = self.model.planner.plan(self.encoding, params)
+        self.timings_ms["plan"] = _ms(start)
+        return result
+
+    @cached_property
+    def scoring_context(self) -> ScoringContext | None:
+        """NAVSIM's metric cache for this scene (PDM-Closed run once), or None without a map."""
+        if self.scene.map is None:
+            return None
+        start = time.perf_counter()
+        context = build_scoring_context(self.scene)
+        self.timings_ms["scoring_context"] = _ms(start)
+        return context
+
+    def metrics(self, result: PlanResult, with_samples: bool = True) -> PlanScores | None:
+        """NAVSIM v1.1 scores of the output, chosen, shadow and human trajectories (and of every sample), or None
+        without a map. Each row is scored beside PDM-Closed only, so the numbers do not depend on what else is
+        scored with it."""
+        context = self.scoring_context
+        if context is None:
+            return None
+        start = time.perf_counter()
+        scores = score_plan(context, plan_trajectories(result, self.scene),
+                            result.samples if with_samples else None)
+        self.timings_ms["metrics"] = _ms(start)
+        return scores
+
+
+@dataclass(frozen=True)
+class PlannedScene:
+    """One plan of a scene and its scores: everything a view draws.
+
+    Attributes:
+        session: the scene, its sensors, map patch and encoding, and the planner that made the plan.
+        result: the plan (its `params` are the parameters it was made with).
+        scores: NAVSIM's scores of the named trajectories (and of every sample when `scores.num_samples`), or None.
+        metrics_note: why there are no scores when that is worth saying ("turned off (--no-metrics)",
+            "metrics failed: ..."); None: no map, or nothing to say.
+    """
+
+    session: SceneSession
+    result: PlanResult
+    scores: PlanScores | None = None
+    metrics_note: str | None = None
+
+    @property
+    def scene(self) -> Scene:
+        return self.session.scene
+
+    @property
+    def encoding(self) -> SceneEncoding:
+        return self.session.encoding
+
+    @property
+    def params(self) -> PlanParams:
+        return self.result.params
+
+
+def plan_scene(session: SceneSession, params: PlanParams, *, with_metrics: bool = True) -> PlannedScene:
+    """Plan `session` with `params` and score the plan and every sample.
+
+    A scene whose map cannot be scored (e.g. a map without lanes) is still planned; its `metrics_note` says why.
+    """
+    session.sensors  # noqa: B018 - read first: a camera fault is reported before the encoder runs
+    result = session.plan(params)
+    if not with_metrics:
+        return PlannedScene(session, result, None, NO_METRICS_NOTE if session.map_patch is not None else None)
+    try:
+        return PlannedScene(session, result, session.metrics(result))
+    except GoalflowError as exc:
+        first_line = str(exc).splitlines()[0] if str(exc) else ""
+        return PlannedScene(session, result, None, f"metrics failed: {type(exc).__name__}: {first_line}")
+
+
+def named_scores(session: SceneSession, result: PlanResult) -> PlanScores | None:
+    """The output, chosen, shadow and human rows of `score_plan`, without the samples (a row's numbers are the same
+    either way). None without a map, or where the map cannot be scored."""
+    try:
+        return session.metrics(result, with_samples=False)
+    except GoalflowError:
+        return None
+
+
+def open_scene_session(opened: OpenedDataset, token: str | None, model: LoadedPlanner) -> SceneSession:
+    """Load `token` (None: the split's first scene) from an open dataset into a session."""
+    dataset = opened.dataset
+    if token is None:
+        tokens = dataset.tokens()
+        if not tokens:
+            raise SceneNotFound(f"split {dataset.split!r} at {dataset.data_root} has no scenes; check --data-root")
+        token = tokens[0]
+    start = time.perf_counter()
+    scene = dataset.load_scene(token)
+    if not scene.has_map:
+        warn(f"scene {token} has no map ({scene.map_missing_reason}); it loads without map layers and metrics")
+    session = SceneSession(scene, model, opened.description)
+    session.timings_ms["load_scene"] = _ms(start)
+    return session
+
+
+def plan_trajectories(result: PlanResult, scene: Scene) -> dict[str, np.ndarray]:
+    """The named trajectories every view scores: output, chosen, shadow (if any), human (with 4 s of future)."""
+    named: dict[str, np.ndarray] = {"output": result.output, "chosen": result.chosen}
+    if result.shadow is not None:
+        named["shadow"] = result.shadow
+    if scene.metadata.num_future_frames >= HUMAN_POSES:
+        named["human"] = scene.future_trajectory(HUMAN_POSES).astype(np.float32)  # as NAVSIM's Trajectory holds it
+    return named
+
+
+def metric_rows(scores: TrajectoryMetrics, named: Mapping[str, int]) -> dict[str, dict[str, float]]:
+    """Trajectory name -> {nc, dac, ttc, ep, comfort, pdms} of the named rows of a TrajectoryMetrics."""
+    return {name: {m: float(getattr(scores, m)[i]) for m in TRAJECTORY_METRIC_NAMES} for name, i in named.items()}
+
+
+def output_metrics(scores: PlanScores | None) -> dict[str, float] | None:
+    """The output trajectory's {nc, dac, ttc, ep, comfort, pdms}, or None."""
+    return None if scores is None else metric_rows(scores.scores, {"output": scores.named["output"]})["output"]
+
+
+def why_failed_line(scores: TrajectoryMetrics, named: Mapping[str, int], used_shadow: bool) -> str:
+    """The scene's "why did it fail" line: the output trajectory's first failing sub-metric and its time step
+    (and the scorer's chosen trajectory's, when the shadow was output instead)."""
+    which = "shadow" if used_shadow else "chosen"
+    line = f"Why (output = {which}): {scores.why_failed(named['output'])}"
+    if used_shadow and "chosen" in named:
+        line += f" | chosen: {scores.why_failed(named['chosen'])}"
+    return line
