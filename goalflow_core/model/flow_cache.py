@@ -79,6 +79,11 @@ class FlowCache:
         self._runs.move_to_end(key)
         return run
 
+    def contains(self, encoding: SceneEncoding, key: FlowKey, need_steps: bool) -> bool:
+        """Whether `get` would return a run (without touching the recency order)."""
+        run = self._runs.get(key) if encoding is self._encoding else None
+        return run is not None and not (need_steps and run.steps is None)
+
     def put(self, encoding: SceneEncoding, key: FlowKey, run: FlowRun) -> None:
         """Store `run`; a new encoding first empties the cache."""
         if encoding is not self._encoding:

@@ -13,6 +13,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from goalflow_core.model.encodings import pos2posemb2d
+from goalflow_core.model.vocabulary_cache import ComputeContext, VocabularyDecoderCache
 
 DISTANCE_LOG_WEIGHT = 0.1  # w1, hard-coded in the release
 LOG_EPS = 1e-7  # inside log(softmax) / log(sigmoid) of the final score
@@ -31,8 +32,37 @@ class GoalModuleConfig:
     vocabulary_size: int = 8192
 
 
+class SdpaDecoderLayer(nn.TransformerDecoderLayer):
+    """`nn.TransformerDecoderLayer` (same parameters, same keys) whose self-attention always takes the
+    `scaled_dot_product_attention` path of `F.multi_head_attention_forward`.
+
+    Without a gradient, `nn.MultiheadAttention` sends self-attention to its fused `_native_multi_head_attention`
+    instead, which on the CPU is ~1.6x slower over 8192 tokens at D = 1024 and differs from the SDPA path by ~2e-8
+    per layer (float rounding; `benchmarks/bench_goal_scores.py`). The SDPA path is also what training computes, so
+    inference and training now run the same kernels. `native_self_attention = True` restores the fused path.
+    """
+
+    native_self_attention: bool = False
+
+    def _sa_block(
+        self, x: torch.Tensor, attn_mask: torch.Tensor | None, key_padding_mask: torch.Tensor | None,
+        is_causal: bool = False,
+    ) -> torch.Tensor:
+        attn = self.self_attn
+        if self.native_self_attention or not attn.batch_first or not attn._qkv_same_embed_dim or x.is_nested:
+            return super()._sa_block(x, attn_mask, key_padding_mask, is_causal)
+        seq_first = x.transpose(0, 1)  # (N, B, D): the layout F.multi_head_attention_forward takes
+        out, _ = F.multi_head_attention_forward(
+            seq_first, seq_first, seq_first, attn.embed_dim, attn.num_heads, attn.in_proj_weight, attn.in_proj_bias,
+            attn.bias_k, attn.bias_v, attn.add_zero_attn, attn.dropout, attn.out_proj.weight, attn.out_proj.bias,
+            training=attn.training, key_padding_mask=key_padding_mask, need_weights=False, attn_mask=attn_mask,
+            is_causal=is_causal,
+        )
+        return self.dropout1(out.transpose(0, 1))
+
+
 def _decoder(d_model: int, cfg: GoalModuleConfig) -> nn.TransformerDecoder:
-    layer = nn.TransformerDecoderLayer(
+    layer = SdpaDecoderLayer(
         d_model=d_model, nhead=cfg.num_heads, dim_feedforward=cfg.ffn_dim, dropout=cfg.dropout, batch_first=True
     )
     # TransformerDecoder deep-copies the layer, so the two decoders below get independent weights (as released)
@@ -49,6 +79,9 @@ class GoalScorerHead(nn.Module):
     query = voc_decoder(E, E) + status, E = pos2posemb2d(vocabulary); out = tf_decoder2(query, bev + keyval_emb2);
     logits = im_mlp(out), dac_mlp(out). `voc_mlp` exists in the release but is unused (kept for the keys).
     Child names are the release's top-level navi-model keys; `GoalFlowNaviModel` registers them without a prefix.
+
+    `voc_decoder(E, E)` does not depend on the scene: it runs once at batch 1 and is broadcast over the batch, and
+    without a gradient it comes from `vocabulary_cache` (see `vocabulary_cache`; exact, in memory by default).
     """
 
     def __init__(self, d_model: int, cfg: GoalModuleConfig) -> None:
@@ -60,17 +93,57 @@ class GoalScorerHead(nn.Module):
         self.voc_mlp = nn.Sequential(nn.Linear(3, d_model), nn.ReLU(), nn.Linear(d_model, d_model))
         self._im_mlp = _score_mlp(d_model)
         self._dac_mlp = _score_mlp(d_model)
+        self.vocabulary_cache = VocabularyDecoderCache()
+
+    def set_native_self_attention(self, native: bool) -> None:
+        """Run the decoders' self-attention on torch's fused path (True) or the SDPA path (False, the default)."""
+        for decoder in (self._voc_decoder, self._tf_decoder2):
+            for layer in decoder.layers:
+                layer.native_self_attention = native
+
+    def _attention_path(self) -> str:
+        return "native" if self._voc_decoder.layers[0].native_self_attention else "sdpa"
+
+    def vocabulary_context(self, vocabulary: torch.Tensor, dtype: torch.dtype) -> ComputeContext:
+        return ComputeContext.current(dtype, vocabulary.device, self._attention_path())
+
+    def can_use_vocabulary_cache(self) -> bool:
+        """Only without a gradient and in eval mode (training needs the gradients through `_voc_decoder`)."""
+        return not torch.is_grad_enabled() and not self._voc_decoder.training
+
+    def cached_vocabulary_query(self, vocabulary: torch.Tensor, dtype: torch.dtype) -> torch.Tensor | None:
+        """The cached (1, N, D) `voc_decoder(E, E)`, or None when absent or not usable now."""
+        if not self.can_use_vocabulary_cache():
+            return None
+        return self.vocabulary_cache.lookup(self._voc_decoder, vocabulary, self.vocabulary_context(vocabulary, dtype))
+
+    def vocabulary_query(self, vocabulary: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+        """(1, N, D) voc_decoder(E, E) for vocabulary (N, 3): from the cache when usable, else computed (and then
+        stored when usable)."""
+        cached = self.cached_vocabulary_query(vocabulary, dtype)
+        if cached is not None:
+            return cached
+        emb = pos2posemb2d(vocabulary, self.d_model // 2)[None].to(dtype)  # (1, N, D)
+        out = self._voc_decoder(emb, emb)
+        if self.can_use_vocabulary_cache():
+            self.vocabulary_cache.store(self._voc_decoder, vocabulary, self.vocabulary_context(vocabulary, dtype), out)
+        return out
+
+    def score(
+        self, vocabulary_query: torch.Tensor, bev_tokens: torch.Tensor, status_encoding: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The scene part: vocabulary_query (1, N, D), bev_tokens (B, 64, D), status_encoding (B, D) -> im, dac (B, N).
+        """
+        query = vocabulary_query + status_encoding[:, None]  # (B, N, D)
+        keyval = bev_tokens + self._keyval_embedding2.weight[None]  # (B, 64, D)
+        out = self._tf_decoder2(query, keyval)  # (B, N, D)
+        return self._im_mlp(out).squeeze(-1), self._dac_mlp(out).squeeze(-1)  # (B, N) each
 
     def forward(
         self, bev_tokens: torch.Tensor, status_encoding: torch.Tensor, vocabulary: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """bev_tokens (B, 64, D), status_encoding (B, D), vocabulary (N, 3) -> im, dac logits, each (B, N)."""
-        B = bev_tokens.shape[0]
-        emb = pos2posemb2d(vocabulary, self.d_model // 2)[None].expand(B, -1, -1).to(bev_tokens.dtype)  # (B, N, D)
-        query = self._voc_decoder(emb, emb) + status_encoding[:, None]  # (B, N, D)
-        keyval = bev_tokens + self._keyval_embedding2.weight[None]  # (B, 64, D)
-        out = self._tf_decoder2(query, keyval)  # (B, N, D)
-        return self._im_mlp(out).squeeze(-1), self._dac_mlp(out).squeeze(-1)  # (B, N) each
+        return self.score(self.vocabulary_query(vocabulary, bev_tokens.dtype), bev_tokens, status_encoding)
 
 
 def distance_log_score(im_logits: torch.Tensor) -> torch.Tensor:

@@ -217,9 +217,14 @@ class GoalFlowNaviModel(nn.Module):
         points = validate_vocabulary(vocabulary, "navi", self.config.goal.vocabulary_size)
         self.vocabulary = torch.from_numpy(points).to(self.vocabulary.device)
 
+    def perceive(self, camera: torch.Tensor, lidar: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The navi model's own perception trunk: -> bev_tokens (B, 64, D), bev_semantic_logits (B, K, 128, 256)."""
+        _, bev_tokens, semantic = _bev_tokens(self, camera, lidar)
+        return bev_tokens, semantic
+
     def forward(self, camera: torch.Tensor, lidar: torch.Tensor, status: torch.Tensor) -> NaviOutput:
         """camera (B, 3, H, W), lidar (B, 1, 256, 256), status (B, 8) -> per-vocabulary logits."""
-        _, bev_tokens, semantic = _bev_tokens(self, camera, lidar)
+        bev_tokens, semantic = self.perceive(camera, lidar)
         im, dac = self.head(bev_tokens, self._status_encoding(status), self.vocabulary)
         return NaviOutput(im_logits=im, dac_logits=dac, bev_semantic_logits=semantic, bev_tokens=bev_tokens)
 

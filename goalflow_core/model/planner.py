@@ -6,13 +6,15 @@ encode: Scene | ModelInputs -> perception (traj model) + goal logits (navi model
 files) -> SceneEncoding. plan: goal from the chosen source -> M noises from a seeded CPU generator -> shifted
 schedule -> S Euler steps of the denoiser -> decode -> trajectory scorer -> shadow pass from the SAME noise with the
 goal token zeroed -> the shadow rule -> PlanResult. An optional `FlowCache` reuses either flow when its inputs did not
-change since an earlier call (interactive re-plans). Everything runs float32 on the CPU; on CUDA `fp16=True` runs
-the networks under fp16 autocast as the release did.
+change since an earlier call (interactive re-plans); `plan_progressive` first yields the plan of a subset of the
+samples when a plan would be slow (see `plan_cost`). Everything runs float32 on the CPU unless `bf16=True` (opt-in
+bfloat16 autocast); on CUDA `fp16=True` runs the networks under fp16 autocast as the release did.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import replace
 from pathlib import Path
@@ -21,7 +23,7 @@ import numpy as np
 import torch
 
 from goalflow_core.data.types import Scene
-from goalflow_core.errors import InvalidParameter, MissingFileError
+from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.config import GoalFlowConfig
 from goalflow_core.model.features import build_model_inputs
 from goalflow_core.model.flow.denoiser import ConditionDropout
@@ -37,28 +39,29 @@ from goalflow_core.model.flow.schedule import shifted_time_grid
 from goalflow_core.model.flow.solver import euler_solve
 from goalflow_core.model.flow_cache import FlowCache, FlowKey, FlowRun
 from goalflow_core.model.goal import dac_log_score, distance_log_score, final_goal_score, select_goal
+from goalflow_core.model.goal_score_files import read_goal_score_files
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
+from goalflow_core.model.plan_cost import PlanCostEstimate, PlanCostModel, denoiser_flops_per_row
 from goalflow_core.model.plan_limits import check_plan_params
 from goalflow_core.model.scorer import decide_shadow, select_trajectory, selection_scores
-from goalflow_core.model.types import GoalScores, GoalSource, ModelInputs, PlanParams, PlanResult, SceneEncoding
+from goalflow_core.model.types import (
+    EncodeProgress,
+    EncodeProgressCallback,
+    EncodeStage,
+    GoalScores,
+    GoalSource,
+    ModelInputs,
+    PlanParams,
+    PlanResult,
+    SceneEncoding,
+)
 from goalflow_core.model.vocabulary import validate_vocabulary
+from goalflow_core.model.vocabulary_cache import VocabularyDecoderCache
 
 
 def load_official_goal_logits(score_dir: str | Path, token: str, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """The release's `goal_point_scores` files: `{dir}/im/{token}.npy`, `{dir}/dac/{token}.npy`, (N,) raw logits.
-
-    The release silently uses zeros for a missing file (MT:210-217); we raise instead, so a wrong folder shows.
-    """
-    out = []
-    for kind in ("im", "dac"):
-        path = Path(score_dir) / kind / f"{token}.npy"
-        if not path.is_file():
-            raise MissingFileError(f"goal score file {path} does not exist; check the goal_point_scores folder")
-        arr = np.asarray(np.load(path, allow_pickle=False), dtype=np.float32).reshape(-1)
-        if arr.shape != (size,):
-            raise InvalidParameter(f"{path}: expected {size} logits, got shape {arr.shape}; wrong vocabulary size?")
-        out.append(arr)
-    return out[0], out[1]
+    """The release's `goal_point_scores` files for `token` (see `goal_score_files.read_goal_score_files`)."""
+    return read_goal_score_files(score_dir, token, size)
 
 
 def goal_scores_from_logits(
@@ -85,6 +88,35 @@ def _ms(start: float) -> float:
     return (time.perf_counter() - start) * 1e3
 
 
+def autocast_dtype(device_type: str, fp16: bool = False, bf16: bool = False) -> torch.dtype | None:
+    """The autocast dtype the networks run under, or None for plain float32.
+
+    fp16: float16 on CUDA, as the release's `16-mixed` inference (ignored on the CPU, where float16 matmuls are
+    slow and the release never ran). bf16: bfloat16 on any device (opt-in; not the release's numerics).
+    """
+    if fp16 and bf16:
+        raise InvalidParameter("choose fp16 or bf16 autocast, not both")
+    if fp16:
+        return torch.float16 if device_type == "cuda" else None
+    return torch.bfloat16 if bf16 else None
+
+
+class _EncodeReporter:
+    """Calls the progress callback at the start of each stage (nothing at all when there is none)."""
+
+    def __init__(self, callback: EncodeProgressCallback | None, stages: list[EncodeStage], start: float) -> None:
+        self.callback, self.stages, self.start = callback, stages, start
+
+    def __call__(self, stage: EncodeStage, detail: str = "") -> None:
+        if self.callback is None:
+            return
+        index = len(self.stages) if stage is EncodeStage.DONE else self.stages.index(stage)
+        self.callback(EncodeProgress(stage, index, len(self.stages), detail, _ms(self.start)))
+
+
+_CACHE_DETAIL = {"memory": "cached in memory", "disk": "read from the disk cache"}
+
+
 class GoalFlowPlanner:
     """encode/plan facade over a traj model, an optional navi model and the vocabulary.
 
@@ -105,6 +137,8 @@ class GoalFlowPlanner:
         navi_model: GoalFlowNaviModel | None = None,
         device: str | torch.device = "cpu",
         fp16: bool = False,
+        bf16: bool = False,
+        vocabulary_cache_dir: str | Path | None = None,
     ) -> None:
         self.config = config
         self.device = torch.device(device)
@@ -113,20 +147,32 @@ class GoalFlowPlanner:
         self.navi_model = None if navi_model is None else navi_model.to(self.device).eval()
         if self.navi_model is not None:
             self.navi_model.set_vocabulary(self.vocabulary)
-        self.fp16 = fp16 and self.device.type == "cuda"
+            if vocabulary_cache_dir is not None:
+                self.navi_model.head.vocabulary_cache = VocabularyDecoderCache(vocabulary_cache_dir)
+        self.autocast_dtype = autocast_dtype(self.device.type, fp16, bf16)
+        self.fp16 = self.autocast_dtype == torch.float16
+        dc = config.denoiser
+        self.cost_model = PlanCostModel.for_device(
+            denoiser_flops_per_row(config.d_model, dc.num_layers, dc.ffn_dim), self.device.type,
+            torch.get_num_threads(),
+        )
 
     @classmethod
     def from_checkpoint(
-        cls, path: str | Path, device: str | torch.device = "cpu", fp16: bool = False
+        cls, path: str | Path, device: str | torch.device = "cpu", fp16: bool = False, bf16: bool = False,
+        vocabulary_cache_dir: str | Path | None = None,
     ) -> GoalFlowPlanner:
         """A planner from one of our checkpoint files (see `checkpoint.load_checkpoint`)."""
         from goalflow_core.model.checkpoint import load_checkpoint
 
         loaded = load_checkpoint(path)
-        return cls(loaded.config, loaded.traj_model, loaded.vocabulary, loaded.navi_model, device, fp16)
+        return cls(loaded.config, loaded.traj_model, loaded.vocabulary, loaded.navi_model, device, fp16, bf16,
+                   vocabulary_cache_dir)
 
     def _autocast(self) -> AbstractContextManager:
-        return torch.autocast("cuda", dtype=torch.float16) if self.fp16 else nullcontext()
+        if self.autocast_dtype is None:
+            return nullcontext()
+        return torch.autocast(self.device.type, dtype=self.autocast_dtype)
 
     # ------------------------------------------------------------------ encode
     @torch.inference_mode()
@@ -136,6 +182,7 @@ class GoalFlowPlanner:
         token: str | None = None,
         goal_scores_dir: str | Path | None = None,
         ground_truth_goal: np.ndarray | None = None,
+        progress: EncodeProgressCallback | None = None,
     ) -> SceneEncoding:
         """Run perception once and the goal scorer once (or read the official score files).
 
@@ -145,10 +192,20 @@ class GoalFlowPlanner:
             goal_scores_dir: folder with the release's `im/` and `dac/` per-token .npy logits; overrides the
                 navi model.
             ground_truth_goal: (3,) human pose at 4 s; taken from the Scene's future when it has 8 poses.
+            progress: called with an `EncodeProgress` as each stage starts, and once with `EncodeStage.DONE`.
         """
         start = time.perf_counter()
         timings: dict[str, float] = {}
+        stages = [EncodeStage.FEATURES] if isinstance(source, Scene) else []
+        stages.append(EncodeStage.PERCEPTION)
+        if goal_scores_dir is not None:
+            stages.append(EncodeStage.GOAL_SCORE_FILES)
+        elif self.navi_model is not None:
+            stages += [EncodeStage.NAVI_PERCEPTION, EncodeStage.VOCABULARY_DECODER, EncodeStage.SCENE_DECODER]
+        report = _EncodeReporter(progress, stages, start)
+
         if isinstance(source, Scene):
+            report(EncodeStage.FEATURES)
             token = source.token
             if ground_truth_goal is None and source.metadata.num_future_frames > GOAL_POSE_INDEX:
                 ground_truth_goal = source.future_trajectory(GOAL_POSE_INDEX + 1)[GOAL_POSE_INDEX]
@@ -159,6 +216,7 @@ class GoalFlowPlanner:
         token = token or "unknown"
         camera, lidar, status = (x.to(self.device, torch.float32) for x in (inputs.camera, inputs.lidar, inputs.status))
 
+        report(EncodeStage.PERCEPTION)
         t0 = time.perf_counter()
         with self._autocast():
             perception = self.traj_model.perceive(camera, lidar, status)
@@ -167,18 +225,17 @@ class GoalFlowPlanner:
         t0 = time.perf_counter()
         logits: tuple[np.ndarray, np.ndarray] | None = None
         if goal_scores_dir is not None:
+            report(EncodeStage.GOAL_SCORE_FILES)
             logits = load_official_goal_logits(goal_scores_dir, token, self.config.goal.vocabulary_size)
         elif self.navi_model is not None:
-            with self._autocast():
-                navi = self.navi_model(camera, lidar, status)
-            logits = (navi.im_logits[0].float().cpu().numpy(), navi.dac_logits[0].float().cpu().numpy())
+            logits = self._navi_logits(camera, lidar, status, report, timings)
         goal_scores = None
         if logits is not None:
             goal_scores = goal_scores_from_logits(logits[0], logits[1], self.vocabulary, self.config.plan)
             timings["goal_scores"] = _ms(t0)
 
         timings["total"] = _ms(start)
-        return SceneEncoding(
+        encoding = SceneEncoding(
             token=token,
             bev_feature=perception.bev_feature[0].float().cpu().numpy(),
             bev_tokens=perception.bev_tokens[0].float(),
@@ -190,6 +247,39 @@ class GoalFlowPlanner:
             ground_truth_goal=None if ground_truth_goal is None else np.asarray(ground_truth_goal, np.float32),
             timings_ms=timings,
         )
+        report(EncodeStage.DONE)
+        return encoding
+
+    def _navi_logits(
+        self, camera: torch.Tensor, lidar: torch.Tensor, status: torch.Tensor, report: _EncodeReporter,
+        timings: dict[str, float],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The navi model's forward in its three stages (the same operations as `GoalFlowNaviModel.forward`)."""
+        navi = self.navi_model
+        assert navi is not None
+        head = navi.head
+        report(EncodeStage.NAVI_PERCEPTION)
+        t0 = time.perf_counter()
+        with self._autocast():
+            bev_tokens, _ = navi.perceive(camera, lidar)
+            status_encoding = navi._status_encoding(status)
+        timings["navi_perception"] = _ms(t0)
+
+        t0 = time.perf_counter()
+        with self._autocast():
+            query = head.cached_vocabulary_query(navi.vocabulary, bev_tokens.dtype)
+            source = head.vocabulary_cache.last_source if query is not None else None
+            report(EncodeStage.VOCABULARY_DECODER, _CACHE_DETAIL.get(source or "", "computing"))
+            if query is None:
+                query = head.vocabulary_query(navi.vocabulary, bev_tokens.dtype)
+        timings["vocabulary_decoder"] = _ms(t0)
+
+        report(EncodeStage.SCENE_DECODER)
+        t0 = time.perf_counter()
+        with self._autocast():
+            im, dac = head.score(query, bev_tokens, status_encoding)
+        timings["scene_decoder"] = _ms(t0)
+        return im[0].float().cpu().numpy(), dac[0].float().cpu().numpy()
 
     # ------------------------------------------------------------------ plan
     @staticmethod
@@ -228,22 +318,33 @@ class GoalFlowPlanner:
         goal, indices = select_goal(torch.as_tensor(final), vocabulary, params.top_k)
         return goal.numpy().astype(np.float32), indices.numpy().astype(np.int64)
 
+    @staticmethod
+    def _flow_key(params: PlanParams, goal_xy: np.ndarray | None) -> FlowKey:
+        goal_key = None if goal_xy is None else (float(goal_xy[0]), float(goal_xy[1]))
+        return FlowKey(params.samples, params.sigma, params.seed, params.steps, params.alpha, goal_key)
+
     def _flow(
         self, encoding: SceneEncoding, params: PlanParams, goal_xy: np.ndarray | None, keep_path: bool,
-        cache: FlowCache | None,
+        cache: FlowCache | None, rows: int | None = None,
     ) -> tuple[FlowRun, bool]:
         """(the flow conditioned on `goal_xy`, whether it came from `cache`).
 
         goal_xy None is the goal-free flow: the goal token dropped, as the release's shadow pass does. Both flows
-        start from the same seeded noise.
+        start from the same seeded noise. rows K: integrate only the first K rows of that (params.samples-row)
+        noise, or take them from a cached full run; such partial runs are never stored.
         """
-        goal_key = None if goal_xy is None else (float(goal_xy[0]), float(goal_xy[1]))
-        key = FlowKey(params.samples, params.sigma, params.seed, params.steps, params.alpha, goal_key)
+        key = self._flow_key(params, goal_xy)
         if cache is not None and (cached := cache.get(encoding, key, keep_path)) is not None:
-            return cached, True
+            if rows is None:
+                return cached, True
+            steps = None if cached.steps is None else cached.steps[:, :rows]
+            return FlowRun(decoded=cached.decoded[:rows], steps=steps), True
         generator = torch.Generator().manual_seed(params.seed)
         shape = (params.samples, NUM_TRAJECTORY_TOKENS, TOKEN_DIM)
-        x_0 = source_noise(shape, params.sigma, generator).to(self.device)
+        x_0 = source_noise(shape, params.sigma, generator)
+        if rows is not None:
+            x_0 = x_0[:rows].contiguous()
+        x_0 = x_0.to(self.device)
         time_grid = shifted_time_grid(params.steps, params.alpha).to(self.device)
         env = encoding.env_token.to(self.device, torch.float32)[None]  # (1, D)
         goal_t = None if goal_xy is None else torch.as_tensor(goal_xy, device=self.device)[None]  # (1, 2)
@@ -255,19 +356,69 @@ class GoalFlowPlanner:
             with self._autocast():
                 return denoiser(x_t, t, conditions, dropout).float()
 
+        t0 = time.perf_counter()
         solved = euler_solve(velocity, x_0, time_grid, keep_path=keep_path)
         steps = None
         if keep_path:
             path = torch.stack(solved.path)  # (S + 1, M, 12, 30)
             steps = denormalize_trajectory(path)[:, :, OUTPUT_POSES].cpu().numpy()  # (S + 1, M, 8, 3)
         decoded = denormalize_trajectory(solved.x_1).cpu().numpy()  # (M, 12, 3)
+        if rows is None:  # the model estimates full plans; a few-row run pays the per-call overhead on few rows
+            self.cost_model.observe(x_0.shape[0], params.steps, _ms(t0))
         for array in (decoded, steps):
             if array is not None:
                 array.flags.writeable = False  # shared with the cache and later results
         run = FlowRun(decoded=decoded, steps=steps)
-        if cache is not None:
+        if cache is not None and rows is None:
             cache.put(encoding, key, run)
         return run, False
+
+    def estimate_plan(
+        self, encoding: SceneEncoding, params: PlanParams | None = None, cache: FlowCache | None = None
+    ) -> PlanCostEstimate:
+        """How long `plan(encoding, params, cache)` will take, and the K of a provisional stage (see `plan_cost`).
+
+        Cheap (it chooses the goal, ~1 ms at N = 8192, and looks into the cache); raises like `plan` for bad params.
+        """
+        params = self.config.plan if params is None else params
+        validate_plan_params(params, self.vocabulary.shape[0], self.config.d_model)
+        goal_xy, _ = self._goal(encoding, params, self._goal_final_score(encoding, params))
+        needed = [(goal_xy, params.keep_denoise_steps)]
+        if goal_xy is not None and params.shadow:
+            needed.append((None, False))
+        to_run = sum(
+            1 for goal, steps in needed
+            if cache is None or not cache.contains(encoding, self._flow_key(params, goal), steps)
+        )
+        return self.cost_model.estimate(params.samples, params.steps, to_run)
+
+    def plan_progressive(
+        self, encoding: SceneEncoding, params: PlanParams | None = None, cache: FlowCache | None = None,
+        provisional_samples: int | None = None,
+    ) -> Iterator[PlanResult]:
+        """Yield a provisional PlanResult from the first K samples of the seeded noise (`provisional=True`), then
+        the full one, which equals `plan(encoding, params, cache)` exactly.
+
+        provisional_samples: K; None decides from `estimate_plan` (no provisional stage when the plan is fast
+        enough, e.g. every flow it needs is cached); 0 never yields one. Work is done lazily as the caller asks
+        for the next result, so a caller that drops the iterator after the provisional stage (a newer slider value
+        arrived) never pays for the full plan. Bad params raise here, before anything is yielded.
+        """
+        params = self.config.plan if params is None else params
+        validate_plan_params(params, self.vocabulary.shape[0], self.config.d_model)
+        if provisional_samples is None:
+            provisional_samples = self.estimate_plan(encoding, params, cache).provisional_samples or 0
+        if provisional_samples < 0:
+            raise InvalidParameter(f"provisional_samples must be >= 0, got {provisional_samples}")
+        rows = provisional_samples if 0 < provisional_samples < params.samples else None
+        return self._progressive(encoding, params, cache, rows)
+
+    def _progressive(
+        self, encoding: SceneEncoding, params: PlanParams, cache: FlowCache | None, rows: int | None
+    ) -> Iterator[PlanResult]:
+        if rows is not None:
+            yield self._plan(encoding, params, cache, rows)
+        yield self.plan(encoding, params, cache)
 
     @torch.inference_mode()
     def plan(
@@ -280,6 +431,13 @@ class GoalFlowPlanner:
         """
         params = self.config.plan if params is None else params
         validate_plan_params(params, self.vocabulary.shape[0], self.config.d_model)
+        return self._plan(encoding, params, cache, None)
+
+    @torch.inference_mode()
+    def _plan(
+        self, encoding: SceneEncoding, params: PlanParams, cache: FlowCache | None, rows: int | None
+    ) -> PlanResult:
+        """`plan` over all samples (rows None) or a provisional plan over the first `rows` of them."""
         start = time.perf_counter()
         timings: dict[str, float] = {}
         reused: list[str] = []
@@ -288,10 +446,10 @@ class GoalFlowPlanner:
         goal_xy, top_k = self._goal(encoding, params, goal_final)
         timings["goal"] = _ms(start)
 
-        M = params.samples
+        M = params.samples if rows is None else rows
         time_grid = shifted_time_grid(params.steps, params.alpha)
         t0 = time.perf_counter()
-        main, main_reused = self._flow(encoding, params, goal_xy, params.keep_denoise_steps, cache)
+        main, main_reused = self._flow(encoding, params, goal_xy, params.keep_denoise_steps, cache, rows)
         decoded, steps = main.decoded, main.steps
         if main_reused:
             reused.append("flow")
@@ -316,7 +474,7 @@ class GoalFlowPlanner:
             reason = f"scorer pick #{chosen_index} (shadow off)"
         else:
             t0 = time.perf_counter()
-            shadow_run, shadow_reused = self._flow(encoding, params, None, False, cache)
+            shadow_run, shadow_reused = self._flow(encoding, params, None, False, cache, rows)
             shadow_decoded = shadow_run.decoded  # (M, 12, 3)
             if shadow_reused:
                 reused.append("shadow_flow")
@@ -352,6 +510,7 @@ class GoalFlowPlanner:
             timings_ms=timings,
             reused_flows=tuple(reused),
             goal_final_score=goal_final,
+            provisional=rows is not None,
         )
 
     def with_defaults(self, **changes: object) -> PlanParams:

@@ -7,6 +7,7 @@ poses are (x, y, heading) in metres / radians.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import TYPE_CHECKING
@@ -105,6 +106,45 @@ class SceneEncoding:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
+class EncodeStage(StrEnum):
+    """The stages `GoalFlowPlanner.encode` reports, in the order it runs them (absent ones are skipped)."""
+
+    FEATURES = "features"  # Scene -> camera strip, LiDAR histogram, status (only when given a Scene)
+    PERCEPTION = "perception"  # the traj model's trunk and perception decoder
+    GOAL_SCORE_FILES = "goal score files"  # the release's per-token im/dac .npy files (instead of the navi model)
+    NAVI_PERCEPTION = "navi perception"  # the navi model's own trunk
+    VOCABULARY_DECODER = "vocabulary decoder"  # the scene-independent voc_decoder(E, E): cached or computed
+    SCENE_DECODER = "scene decoder"  # tf_decoder2 over the N vocabulary queries + the two score heads
+    DONE = "done"
+
+
+@dataclass(frozen=True)
+class EncodeProgress:
+    """One progress report of `encode`: a stage is starting (or, for DONE, everything has finished).
+
+    Attributes:
+        stage: the stage that starts now.
+        index: its 0-based position among the stages this call runs; DONE has index == total.
+        total: how many stages (DONE not counted) this call runs.
+        detail: e.g. how the vocabulary decoder is obtained ("cached in memory", "read from disk", "computing").
+        elapsed_ms: since `encode` started.
+    """
+
+    stage: EncodeStage
+    index: int
+    total: int
+    detail: str = ""
+    elapsed_ms: float = 0.0
+
+    @property
+    def fraction(self) -> float:
+        """Stages finished / stages run, in [0, 1]."""
+        return self.index / self.total if self.total else 1.0
+
+
+EncodeProgressCallback = Callable[[EncodeProgress], None]
+
+
 @dataclass(frozen=True)
 class PlanParams:
     """Everything a slider can change. Replace with `dataclasses.replace`, never mutate.
@@ -159,6 +199,9 @@ class PlanResult:
         goal_final_score: (N,) float32 the final goal score under `params`' weights (w1, theta, ep_point_weight),
             the one goal selection ranks, or None when the encoding has no goal scores. Computed for every goal
             source, so a viewer can draw the map the weights give even when the goal came from elsewhere.
+        provisional: True for an early result of `GoalFlowPlanner.plan_progressive` made from the first
+            `samples.shape[0]` of the `params.samples` rows of the seeded noise: its chosen trajectory, shadow and
+            shadow decision may change when the full set is in. False for every complete result.
     """
 
     samples: np.ndarray
@@ -180,3 +223,16 @@ class PlanResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
     reused_flows: tuple[str, ...] = ()
     goal_final_score: np.ndarray | None = None
+    provisional: bool = False
+
+    @property
+    def samples_shown(self) -> int:
+        """How many of the `params.samples` samples this result holds."""
+        return int(self.samples.shape[0])
+
+    @property
+    def stage_label(self) -> str:
+        """One line for a viewer: "provisional: 8 of 128 samples" or "128 samples"."""
+        if self.provisional:
+            return f"provisional: {self.samples_shown} of {self.params.samples} samples"
+        return f"{self.samples_shown} samples"
