@@ -16,9 +16,9 @@ import threading
 import time
 from collections import deque
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
-from queue import Empty
+from multiprocessing.connection import Connection, wait
 
 from goalflow_core.batch.outcome import (
     MAX_ATTEMPTS,
@@ -71,13 +71,12 @@ class _Chunk:
     attempt: int = 1
 
 
-# Messages from a worker: ("outcome", worker, chunk id, ItemOutcome) | ("done", worker, chunk id, None).
-def _worker_main(setup: WorkerSetup, worker: int, tasks: mp.Queue, results: mp.Queue, parent_pid: int) -> None:
+# Each worker has its own pipes, so a worker that dies mid-message can only break its own channel (a queue shared by
+# all workers has one write lock, which a worker killed while holding it would keep for ever). Messages to the
+# driver: ("outcome", chunk id, ItemOutcome) | ("done", chunk id, None); to the worker: a _Chunk, or None to stop.
+def _worker_main(setup: WorkerSetup, tasks: Connection, results: Connection, parent_pid: int) -> None:
     def on_term(signum: int, frame: object) -> None:
-        # Unwind normally so that a half-written temp file is removed; the driver may be gone, so do not wait for
-        # queued results to reach it.
-        results.cancel_join_thread()
-        raise SystemExit(128 + signum)
+        raise SystemExit(128 + signum)  # unwind normally, so that a half-written temp file is removed
 
     signal.signal(signal.SIGTERM, on_term)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group; the driver stops us
@@ -89,16 +88,19 @@ def _worker_main(setup: WorkerSetup, worker: int, tasks: mp.Queue, results: mp.Q
     except Exception as exc:  # reported per item of the first chunk; the driver stops the batch
         setup_error = describe_exception(exc)
     while True:
-        chunk: _Chunk | None = tasks.get()
+        try:
+            chunk: _Chunk | None = tasks.recv()
+        except EOFError:  # the driver is gone
+            return
         if chunk is None:
             return
         if setup_error is not None:
             for outcome in setup_failed(chunk.items, setup_error, chunk.attempt):
-                results.put(("outcome", worker, chunk.id, outcome))
+                results.send(("outcome", chunk.id, outcome))
         else:
             for outcome in run_chunk(function, chunk.items, chunk.attempt):
-                results.put(("outcome", worker, chunk.id, outcome))
-        results.put(("done", worker, chunk.id, None))
+                results.send(("outcome", chunk.id, outcome))
+        results.send(("done", chunk.id, None))
 
 
 @contextmanager
@@ -133,8 +135,10 @@ class _Slot:
     """One worker process and the chunk it holds."""
 
     process: mp.process.BaseProcess
-    tasks: mp.Queue
+    tasks: Connection  # the driver's sending end
+    results: Connection  # the driver's receiving end
     chunk: _Chunk | None = None
+    closed: bool = False
 
 
 @dataclass
@@ -172,87 +176,89 @@ class LocalPool:
             yield from setup_failed(items, describe_exception(exc))
             return
         for i, item in enumerate(items):
-            outcomes = list(run_chunk(function, [item]))
-            yield from outcomes
-            if outcomes[-1].fatal:
-                yield from not_attempted(items[i + 1:], outcomes[-1])
+            (outcome,) = run_chunk(function, [item])
+            yield outcome
+            if outcome.fatal:
+                yield from not_attempted(items[i + 1:], outcome)
                 return
 
     def _run_pool(self, setup: WorkerSetup, items: list[str], chunk_size: int) -> Iterator[ItemOutcome]:
         context = mp.get_context(self.start_method)
-        results: mp.Queue = context.Queue()
         queue = deque(_Chunk(i, tuple(chunk)) for i, chunk in enumerate(split_chunks(items, chunk_size)))
         done: set[str] = set()
         slots: list[_Slot] = []
 
         def start_worker() -> _Slot:
-            tasks: mp.Queue = context.Queue()
-            process = context.Process(target=_worker_main, args=(setup, len(slots), tasks, results, os.getpid()),
+            task_recv, task_send = context.Pipe(duplex=False)
+            result_recv, result_send = context.Pipe(duplex=False)
+            process = context.Process(target=_worker_main, args=(setup, task_recv, result_send, os.getpid()),
                                       daemon=True)
             with sigint_ignored():
                 process.start()
-            slot = _Slot(process, tasks)
+            task_recv.close()  # the worker's ends live in the worker now: EOF tells each side the other is gone
+            result_send.close()
+            slot = _Slot(process, task_send, result_recv)
             slots.append(slot)
             return slot
 
         def hand_out(slot: _Slot) -> None:
             slot.chunk = queue.popleft() if queue else None
-            slot.tasks.put(slot.chunk)  # None: nothing left, the worker exits
+            with suppress(OSError):  # it died meanwhile: the death check retries the chunk
+                slot.tasks.send(slot.chunk)  # None: nothing left, the worker exits
 
-        def handle(message: tuple) -> list[ItemOutcome]:
-            kind, worker, chunk_id, outcome = message
-            slot = slots[worker]
-            if slot.chunk is None or slot.chunk.id != chunk_id:
-                return []  # a late message of a chunk already given up on (its retry reports the items)
-            if kind == "done":
-                hand_out(slot)
-                return []
-            if outcome.item in done:
-                return []
-            done.add(outcome.item)
-            return [outcome]
-
-        def replace_dead() -> list[ItemOutcome]:
-            """Workers that died holding a chunk: the items they had not reported run again once, first in the
-            queue, on a fresh worker; after a second death they are reported as lost."""
-            lost: list[ItemOutcome] = []
-            for slot in list(slots):
-                if slot.chunk is None or slot.process.is_alive():
+        def read(slot: _Slot) -> list[ItemOutcome]:
+            """Every message the worker has sent so far."""
+            ready: list[ItemOutcome] = []
+            while not slot.closed and slot.results.poll():
+                try:
+                    kind, chunk_id, outcome = slot.results.recv()
+                except (EOFError, OSError):
+                    slot.closed = True
+                    break
+                if slot.chunk is None or slot.chunk.id != chunk_id:
                     continue
-                chunk, slot.chunk = slot.chunk, None
-                rest = tuple(item for item in chunk.items if item not in done)
-                if rest and chunk.attempt < MAX_ATTEMPTS:
-                    queue.appendleft(_Chunk(chunk.id, rest, chunk.attempt + 1))
-                elif rest:
-                    lost += worker_died(rest, f"exit code {slot.process.exitcode}")
-                    done.update(rest)
-                if queue:
-                    hand_out(start_worker())
+                if kind == "done":
+                    hand_out(slot)
+                elif outcome.item not in done:
+                    done.add(outcome.item)
+                    ready.append(outcome)
+            return ready
+
+        def replace_if_dead(slot: _Slot) -> list[ItemOutcome]:
+            """A worker that died holding a chunk: the items it had not reported run again once, first in the
+            queue, on a fresh worker; after a second death they are reported as lost."""
+            if slot.chunk is None or slot.process.is_alive():
+                return []
+            chunk, slot.chunk = slot.chunk, None
+            rest = tuple(item for item in chunk.items if item not in done)
+            lost: list[ItemOutcome] = []
+            if rest and chunk.attempt < MAX_ATTEMPTS:
+                queue.appendleft(_Chunk(chunk.id, rest, chunk.attempt + 1))
+            elif rest:
+                lost = worker_died(rest, f"exit code {slot.process.exitcode}")
+                done.update(rest)
+            if queue:
+                hand_out(start_worker())
             return lost
 
         try:
             for _ in range(min(self.workers, len(queue))):
                 hand_out(start_worker())
-            last_check = time.monotonic()
             while any(slot.chunk is not None for slot in slots):
-                try:
-                    ready = handle(results.get(timeout=POLL_S))
-                except Empty:
-                    ready = []
-                if time.monotonic() - last_check >= POLL_S:
-                    last_check = time.monotonic()
-                    while True:  # read what dying workers sent before deciding what they lost
-                        try:
-                            ready += handle(results.get_nowait())
-                        except Empty:
-                            break
-                    ready += replace_dead()
-                for outcome in ready:
-                    yield outcome
-                    if outcome.fatal:
-                        rest = [item for item in items if item not in done]
-                        done.update(rest)
-                        yield from not_attempted(rest, outcome)
-                        return
+                busy = [slot for slot in slots if slot.chunk is not None]
+                wait([slot.results for slot in busy if not slot.closed] + [slot.process.sentinel for slot in busy],
+                     timeout=POLL_S)
+                ready: list[ItemOutcome] = []
+                for slot in busy:
+                    ready += read(slot)  # what a dying worker sent counts before deciding what it lost
+                    ready += replace_if_dead(slot)
+                yield from ready
+                fatal = next((outcome for outcome in ready if outcome.fatal), None)
+                if fatal is not None:
+                    yield from not_attempted([item for item in items if item not in done], fatal)
+                    return
         finally:  # normal end, Ctrl-C, a fatal outcome or a consumer that stopped early: no worker outlives us
             stop_processes([slot.process for slot in slots])
+            for slot in slots:
+                slot.tasks.close()
+                slot.results.close()

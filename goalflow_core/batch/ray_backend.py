@@ -183,13 +183,12 @@ class RayBackend:
                         outcomes = []
                     else:
                         outcomes = worker_died(chunk.items, describe_exception(exc))
-                for outcome in outcomes:
-                    done.add(outcome.item)
-                    yield outcome
-                    if outcome.fatal:
-                        rest = [item for item in items if item not in done]
-                        yield from not_attempted(rest, outcome)
-                        return
+                done.update(outcome.item for outcome in outcomes)
+                yield from outcomes
+                fatal = next((outcome for outcome in outcomes if outcome.fatal), None)
+                if fatal is not None:
+                    yield from not_attempted([item for item in items if item not in done], fatal)
+                    return
                 if queue:
                     submit(actor if actor is not None else new_actor())
         finally:  # normal end, Ctrl-C, a fatal outcome or a consumer that stopped early: no actor outlives us
