@@ -1,8 +1,8 @@
 """Viser GUI controllers: plan parameters, goal override, scene navigation, actions and the status panel.
 
-Controllers own widgets and no geometry (the 3D preview lives in `interactive.preview`). Every callback only reads widgets,
-validates, and calls `RequestGate.request`; the gate turns that into one latest-wins request for the worker
-(`interactive.worker`). Nothing here plans, sleeps or renders. Viser does not validate programmatic assignments
+Controllers own widgets and no geometry (the 3D preview lives in `interactive.preview`). Every callback only reads
+widgets, validates, and calls `RequestGate.request`; the gate turns that into one latest-wins request for the
+worker (`interactive.worker`). Nothing here plans, sleeps or renders. Viser does not validate programmatic assignments
 (`handle.value = 5.0` on a 0..0.5 slider is accepted), so every callback clamps or refuses, writes the fixed value
 back, and shows a message.
 
