@@ -132,12 +132,8 @@ class _LoadedScene:
     flows: FlowCache = field(default_factory=FlowCache)  # slider moves that leave a flow's inputs reuse it
 
     @property
-    def scene(self) -> Scene:
-        return self.session.scene
-
-    @property
-    def encoding(self) -> SceneEncoding:
-        return self.session.encoding
+    def token(self) -> str:
+        return self.session.scene.token
 
 
 class InteractiveSession:
@@ -218,11 +214,11 @@ class InteractiveSession:
 
     @property
     def loaded_token(self) -> str | None:
-        return None if self._loaded is None else self._loaded.scene.token
+        return None if self._loaded is None else self._loaded.token
 
     @property
     def loaded_encoding(self) -> SceneEncoding | None:
-        return None if self._loaded is None else self._loaded.encoding
+        return None if self._loaded is None else self._loaded.session.encoding
 
     def recording(self, token: str) -> rr.RecordingStream | None:
         return self._recordings.get(token)
@@ -254,7 +250,7 @@ class InteractiveSession:
 
     def _log(self, loaded: _LoadedScene, planned: PlannedScene, index: int) -> None:
         """The plan into the scene's recording at `index`; the first plan of a scene brings the scene with it."""
-        token = loaded.scene.token
+        token = loaded.token
         if token in self._logged_scenes:
             log_replanned_scene(loaded.recording, planned, replan=index, command_line=COMMAND_LINE)
         else:
@@ -263,11 +259,11 @@ class InteractiveSession:
 
     def _handle(self, request: ReplanRequest) -> None:
         started = time.perf_counter()
-        if self._loaded is None or self._loaded.scene.token != request.token:
+        if self._loaded is None or self._loaded.token != request.token:
             self._loaded = self._load(request.token)
         loaded = self._loaded
         t_plan = time.perf_counter()
-        result = self.planner.plan(loaded.encoding, request.params, cache=loaded.flows)
+        result = self.planner.plan(loaded.session.encoding, request.params, cache=loaded.flows)
         t_planned = time.perf_counter()
         planned = PlannedScene(loaded.session, result, self._metrics_fn(loaded.session, result))
         t_scored = time.perf_counter()
@@ -305,7 +301,7 @@ class InteractiveSession:
             return
         last = loaded.last
         data = snapshot_rrd(PlannedScene(loaded.session, last.result), last)
-        filename = f"goalflow_{loaded.scene.token}_replan{last.index}.rrd"
+        filename = f"goalflow_{loaded.token}_replan{last.index}.rrd"
         target = client if client is not None else self.server
         target.send_file_download(filename, data)
         self.last_saved = (filename, data)
@@ -315,8 +311,8 @@ class InteractiveSession:
         what = "re-plan" if request is not None else "task"
         detail = str(exc) if isinstance(exc, GoalflowError) else f"{type(exc).__name__}: {exc}"
         self.messages.show(f"{what} failed: {detail}")
-        if request is not None and self._loaded is not None and self._loaded.scene.token != request.token:
-            self.navigator.revert_to(self._loaded.scene.token)  # a failed scene switch: stay on the loaded scene
+        if request is not None and self._loaded is not None and self._loaded.token != request.token:
+            self.navigator.revert_to(self._loaded.token)  # a failed scene switch: stay on the loaded scene
 
 
 def snapshot_rrd(planned: PlannedScene, record: ReplanRecord) -> bytes:
