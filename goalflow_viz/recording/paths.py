@@ -32,6 +32,9 @@ z up, metres; `ViewCoordinates.RIGHT_HAND_Z_UP`). Nothing else in the package sp
 /world/plan/denoise                     x_t of every sample at each flow step (`denoise_step` timeline)
 /world/plan/by_outcome/<outcome>        the samples grouped by PDM outcome (safe, collision, off_road,
                                         other_failure), per-sample sub-metrics attached (when metrics exist)
+/world/plan/reference/{output,chosen}   the other plan of an A/B comparison (magenta): the plan pinned on the
+                                        interactive page, or plan B of `scene --compare*`; chosen only when it
+                                        differs from the output
 /model_input/lidar_histogram            the LiDAR histogram the model saw (image, forward up)
 /bev/feature                            F_bev as a (C, H, W) tensor
 /bev/pca                                a PCA false-colour image of F_bev
@@ -42,6 +45,7 @@ z up, metres; `ViewCoordinates.RIGHT_HAND_Z_UP`). Nothing else in the package sp
 /metrics/<trajectory>/<metric>          Scalars: nc, dac, ttc, ep, comfort, pdms of the output, chosen, shadow and
                                         human trajectories (when metrics exist)
 /metrics/why_failed                     one line: the output's first failing sub-metric and its time step
+/metrics/{a,b}/<trajectory>/<metric>    `scene --compare*` only: plan A's and plan B's sub-metrics side by side
 /summary                                the scene summary (markdown)
 /log                                    TextLog: warnings (e.g. random weights) and notes
 /replan/params/<field>                  interactive only: every numeric PlanParams field as Scalars per re-plan
@@ -109,6 +113,9 @@ PLAN_OUTPUT = f"{PLAN}/output"
 PLAN_DENOISE = f"{PLAN}/denoise"
 PLAN_OUTCOMES = f"{PLAN}/by_outcome"
 OUTCOMES: tuple[str, ...] = ("safe", "collision", "off_road", "other_failure")  # metrics.pdm OUTCOME_*
+PLAN_REFERENCE = f"{PLAN}/reference"
+PLAN_REFERENCE_OUTPUT = f"{PLAN_REFERENCE}/output"
+PLAN_REFERENCE_CHOSEN = f"{PLAN_REFERENCE}/chosen"
 
 LIDAR_HISTOGRAM = "/model_input/lidar_histogram"
 
@@ -125,6 +132,7 @@ LOG = "/log"
 METRICS = "/metrics"
 METRIC_TRAJECTORIES: tuple[str, ...] = ("output", "chosen", "shadow", "human")
 METRICS_WHY_FAILED = f"{METRICS}/why_failed"
+COMPARE_SIDES: tuple[str, ...] = ("a", "b")  # plan A (as usual) and plan B (at PLAN_REFERENCE) of a comparison
 
 # Interactive-only entities (goalflow_viz.replan_log), under one root.
 REPLAN_ROOT = "/replan"
@@ -156,6 +164,14 @@ def trajectory_metric(trajectory: str, metric: str) -> str:
     if trajectory not in METRIC_TRAJECTORIES:
         raise ValueError(f"unknown trajectory {trajectory!r}; expected one of {', '.join(METRIC_TRAJECTORIES)}")
     return f"{METRICS}/{trajectory}/{metric}"
+
+
+def compare_metric(side: str, trajectory: str, metric: str) -> str:
+    """One sub-metric of one named trajectory of plan A or B of a comparison, e.g. `/metrics/b/output/pdms`."""
+    if side not in COMPARE_SIDES:
+        raise ValueError(f"unknown comparison side {side!r}; expected one of {', '.join(COMPARE_SIDES)}")
+    trajectory_metric(trajectory, metric)  # checks the trajectory name
+    return f"{METRICS}/{side}/{trajectory}/{metric}"
 
 
 def replan_param(name: str) -> str:
