@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import os
 import shlex
-import shutil
 import socket
 import sys
 import time
@@ -22,7 +21,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
-from urllib.parse import quote, urlparse
+from urllib.parse import urlparse
 
 import typer
 
@@ -49,6 +48,7 @@ from goalflow_viz.cli.options import (
 from goalflow_viz.data_source import DataSpec
 from goalflow_viz.model_source import ModelSpec
 from goalflow_viz.ports import DEFAULT_GRPC_PORT, DEFAULT_VISER_PORT, DEFAULT_WEB_PORT, check_port_free
+from goalflow_viz.rerun_server import exposure_warning, rerun_executable, ssh_hint, start_rerun_server
 
 DEFAULT_CONNECT_URL = f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
 FLUSH_TIMEOUT_S = 60.0  # a viewer that stops reading must not hang the command
@@ -90,15 +90,6 @@ def has_display(environ: dict[str, str] | None = None, platform: str | None = No
     return bool(environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"))
 
 
-def rerun_executable() -> str | None:
-    """The `rerun` viewer binary: on PATH, else next to this interpreter (an un-activated venv)."""
-    found = shutil.which("rerun")
-    if found:
-        return found
-    beside = Path(sys.executable).with_name("rerun")
-    return str(beside) if beside.is_file() else None
-
-
 def choose_mode(save: Path | None, serve: bool, connect: str | None, spawn: bool, display: bool) -> ViewerMode:
     """The viewer mode from the flags (at most one of serve/connect/spawn)."""
     chosen = [name for name, on in (("--serve", serve), ("--connect", connect is not None), ("--spawn", spawn)) if on]
@@ -129,10 +120,6 @@ def check_viewer_reachable(url: str, timeout_s: float = 2.0) -> None:
                                "--save FILE.rrd") from None
 
 
-def web_viewer_url(web_port: int, grpc_uri: str, host: str = "127.0.0.1") -> str:
-    return f"http://{host}:{web_port}/?url={quote(grpc_uri, safe='')}"
-
-
 # ---------------------------------------------------------------------------------------------------- command
 
 
@@ -144,7 +131,8 @@ class SceneOptions:
         token: the scene (None: the split's first).
         data / model: the data and model flags.
         plan_changes: the plan flags given, as PlanParams field -> value (`plan_changes_from_flags`).
-        save / mode / connect_url / web_port / grpc_port: where the recording goes.
+        save / mode / connect_url / web_port / grpc_port: where the recording goes; host: the interface the
+            served viewer (and the interactive page) listens on.
         metrics: score the trajectories (needs a map).
         lidar_colour: "height" or "intensity".
         goal_scores: the release's goal_point_scores folder, instead of the navi model.
@@ -165,6 +153,7 @@ class SceneOptions:
     goal_scores: Path | None = None
     interactive: bool = False
     viser_port: int = DEFAULT_VISER_PORT
+    host: str = "127.0.0.1"
 
 
 def check_interactive_flags(save: Path | None, connect: str | None, spawn: bool, goal_scores: Path | None) -> None:
@@ -181,7 +170,7 @@ def run_interactive(options: SceneOptions, echo=typer.echo) -> None:
     plan flags as the widgets' starting values; blocks until Ctrl-C."""
     from goalflow_viz.interactive.servers import ServeConfig, serve_split
 
-    config = ServeConfig(host="127.0.0.1", viser_port=options.viser_port, grpc_port=options.grpc_port,
+    config = ServeConfig(host=options.host, viser_port=options.viser_port, grpc_port=options.grpc_port,
                          web_port=options.web_port)
     serve_split(options.data, options.model, config, token=options.token, metrics=options.metrics,
                 initial_changes=dict(options.plan_changes), echo=echo)
@@ -201,8 +190,8 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
         run_interactive(options, echo)
         return None
     if options.mode is ViewerMode.SERVE:  # fail before minutes of loading, not after
-        check_port_free(options.grpc_port, "Rerun gRPC", "--grpc-port")
-        check_port_free(options.web_port, "Rerun web viewer", "--web-port")
+        check_port_free(options.grpc_port, "Rerun gRPC", "--grpc-port", options.host)
+        check_port_free(options.web_port, "Rerun web viewer", "--web-port", options.host)
     if options.mode is ViewerMode.CONNECT:
         check_viewer_reachable(options.connect_url)
     if options.mode is ViewerMode.SPAWN and not has_display():
@@ -232,15 +221,15 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
         return path
 
     rec = rr.RecordingStream(paths.APPLICATION_ID)
-    url = None
+    server = None
     if options.mode is ViewerMode.SERVE:
-        server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=options.grpc_port)
-        rec.set_sinks(server)
-        rr.serve_web_viewer(web_port=options.web_port, open_browser=False, connect_to=server.uri)
-        url = web_viewer_url(options.web_port, server.uri)
-        echo(f"Rerun web viewer: {url}")  # before logging: the page fills in as data streams
-        echo(f"  (remote machine: ssh -L {options.web_port}:localhost:{options.web_port} "
-             f"-L {options.grpc_port}:localhost:{options.grpc_port} HOST, then open the URL locally)")
+        warning = exposure_warning(options.host)
+        if warning is not None:
+            echo(f"WARNING: {warning}", err=True)
+        server = start_rerun_server(options.host, options.grpc_port, options.web_port, exact_ports=True)
+        rec.connect_grpc(server.grpc_uri)
+        echo(f"Rerun web viewer: {server.web_url}")  # before logging: the page fills in as data streams
+        echo(f"  {ssh_hint(server.web_port, server.grpc_port)}")
     elif options.mode is ViewerMode.CONNECT:
         rec.connect_grpc(options.connect_url)
     else:
@@ -255,17 +244,19 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
                                             options.lidar_colour)
         echo(f"wrote {saved}")
     echo(f"scene {token}: logged in {time.perf_counter() - start:.1f} s")
-    if url is None:
+    if server is None:
         rec.disconnect()
         return saved
     echo("serving; press Ctrl-C to stop", err=True)
     try:
-        while True:
-            time.sleep(3600)
+        while server.process.poll() is None:
+            time.sleep(0.5)
+        echo("Rerun's server stopped", err=True)
     except KeyboardInterrupt:
         echo("stopped", err=True)
     finally:
         rec.disconnect()
+        server.stop()
     return saved
 
 
@@ -292,8 +283,13 @@ def register(app: typer.Typer) -> None:
         connect: Annotated[str | None, typer.Option(help=f"Stream to a running viewer (e.g. {DEFAULT_CONNECT_URL}).")]
         = None,
         spawn: Annotated[bool, typer.Option(help="Start the native Rerun viewer (needs a display).")] = False,
-        web_port: Annotated[int, typer.Option(help="Web viewer port for --serve.")] = DEFAULT_WEB_PORT,
-        grpc_port: Annotated[int, typer.Option(help="gRPC port for --serve / --spawn.")] = DEFAULT_GRPC_PORT,
+        web_port: Annotated[int, typer.Option(help="Web viewer port for --serve (0 = any free port).")]
+        = DEFAULT_WEB_PORT,
+        grpc_port: Annotated[int, typer.Option(help="gRPC port for --serve / --spawn (0 = any free port).")]
+        = DEFAULT_GRPC_PORT,
+        host: Annotated[str, typer.Option(help="Interface the served viewer (and the --interactive page) listens "
+                                               "on; anything but loopback is reachable from other machines.")]
+        = "127.0.0.1",
         denoise_steps: Annotated[bool | None, typer.Option(
             help="Log every x_t on a denoise_step timeline (default: on; off with --interactive, where every "
                  "re-plan would log them).")] = None,
@@ -328,6 +324,6 @@ def register(app: typer.Typer) -> None:
             model=ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint),
             plan_changes=tuple(changes.items()), save=save, mode=mode, connect_url=connect or DEFAULT_CONNECT_URL,
             web_port=web_port, grpc_port=grpc_port, metrics=metrics, lidar_colour=lidar_colour.value,
-            goal_scores=goal_scores, interactive=interactive, viser_port=viser_port,
+            goal_scores=goal_scores, interactive=interactive, viser_port=viser_port, host=host,
         )
         run_scene(options, "goalflow-viz " + shlex.join(sys.argv[1:]))

@@ -1,16 +1,16 @@
-"""The servers of an interactive session: Viser and Rerun's gRPC + web viewer on free ports, and the blocking
-`serve_interactive` loop that `goalflow-viz serve` and `goalflow-viz scene TOKEN --interactive` run.
+"""The servers of an interactive session: Viser and Rerun's gRPC + web viewer (`rerun_server`) on free ports, all
+bound to `--host` (127.0.0.1 unless told otherwise), and the blocking `serve_interactive` loop that
+`goalflow-viz serve` and `goalflow-viz scene TOKEN --interactive` run.
 
-Ports: the given one or the next free one (0 = any free port); both URLs are printed; Ctrl-C (or `stop`) stops
-the worker and the Viser server and flushes the recordings (Rerun's servers end with the process).
+Ports: the given one or the next free one (0 = any free port); the URLs printed carry the real ports; Ctrl-C (or
+`stop`) stops the worker, flushes the recordings, then stops the Viser and Rerun servers.
 """
 
 from __future__ import annotations
 
 import threading
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
-from urllib.parse import quote
+from dataclasses import dataclass
 
 import rerun as rr
 import viser
@@ -29,6 +29,7 @@ from goalflow_viz.interactive.threads import single_threaded_torch
 from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING, LoadedPlanner, ModelSpec, ScenePlanner, load_planner
 from goalflow_viz.ports import DEFAULT_GRPC_PORT, DEFAULT_VISER_PORT, DEFAULT_WEB_PORT, pick_port
 from goalflow_viz.recording import paths
+from goalflow_viz.rerun_server import RerunServer, exposure_warning, is_loopback, ssh_hint, start_rerun_server, url_host
 
 
 @dataclass(frozen=True)
@@ -48,33 +49,43 @@ class RunningServers:
 
     viser_server: viser.ViserServer
     viser_url: str
-    grpc_uri: str | None = None
-    rerun_url: str | None = None
-    recordings: list[rr.RecordingStream] = field(default_factory=list)
+    rerun: RerunServer | None = None
+
+    @property
+    def grpc_uri(self) -> str | None:
+        return None if self.rerun is None else self.rerun.grpc_uri
+
+    @property
+    def rerun_url(self) -> str | None:
+        return None if self.rerun is None else self.rerun.web_url
+
+    def stop(self) -> None:
+        self.viser_server.stop()
+        if self.rerun is not None:
+            self.rerun.stop()
 
 
 def start_servers(config: ServeConfig) -> RunningServers:
-    """Viser on a free port and, when asked, a Rerun gRPC server plus the bundled web viewer pointing at it."""
+    """Viser on a free port and, when asked, Rerun's gRPC stream and web viewer, all on `config.host`."""
     viser_port = pick_port(config.viser_port, config.host)
     server = viser.ViserServer(host=config.host, port=viser_port, verbose=False)
-    running = RunningServers(server, f"http://{config.host}:{server.get_port()}")
+    running = RunningServers(server, f"http://{url_host(config.host)}:{server.get_port()}")
     if config.serve_rerun:
-        hub = rr.RecordingStream(paths.APPLICATION_ID, recording_id="interactive-hub", send_properties=False)
-        grpc_port = pick_port(config.grpc_port, config.host)
-        running.grpc_uri = hub.serve_grpc(grpc_port=grpc_port)
-        web_port = pick_port(config.web_port, config.host)
-        rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=running.grpc_uri)
-        running.rerun_url = f"http://{config.host}:{web_port}/?url={quote(running.grpc_uri, safe='')}"
-        running.recordings.append(hub)
+        try:
+            running.rerun = start_rerun_server(config.host, config.grpc_port, config.web_port)
+        except BaseException:
+            server.stop()
+            raise
     return running
 
 
 def grpc_recording_factory(grpc_uri: str) -> RecordingFactory:
     """Per-token recordings streaming into one gRPC server (the viewer lists them side by side; the scene logger
-    sends the blueprint and the recording name)."""
+    sends the blueprint and the recording name). The stream flushes often: a re-plan is to reach the page at once."""
 
     def make(token: str) -> rr.RecordingStream:
-        rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"interactive-{token}")
+        rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"interactive-{token}",
+                                 batcher_config=rr.ChunkBatcherConfig.LOW_LATENCY())
         rec.connect_grpc(grpc_uri)
         return rec
 
@@ -97,6 +108,9 @@ def serve_interactive(
     check_initial_token(list(source.tokens()), initial_token)  # fail before any port is opened
     if recording_for is None and not config.serve_rerun:
         raise GoalflowError("serve_interactive needs `recording_for` when it does not serve Rerun itself")
+    warning = exposure_warning(config.host)
+    if warning is not None:
+        echo(f"WARNING: {warning}")
     running = start_servers(config)
     session: InteractiveSession | None = None
     try:
@@ -108,8 +122,13 @@ def serve_interactive(
             initial_params=initial_params, metrics_fn=metrics_fn, data_description=data_description,
         ).start()
         echo(f"Viser controls: {running.viser_url}")
-        if running.rerun_url is not None:
-            echo(f"Rerun viewer:   {running.rerun_url}")
+        if running.rerun is not None:
+            echo(f"Rerun viewer:   {running.rerun.web_url}")
+        if not is_loopback(config.host) or running.rerun is not None:
+            ports = [int(running.viser_url.rsplit(":", 1)[1])]
+            if running.rerun is not None:
+                ports += [running.rerun.web_port, running.rerun.grpc_port]
+            echo(f"  {ssh_hint(*ports)}")
         echo("Press Ctrl-C to stop.")
         stop = stop or threading.Event()
         while not stop.wait(0.25):
@@ -118,10 +137,8 @@ def serve_interactive(
         echo("stopping ...")
     finally:
         if session is not None:
-            session.close()
-        running.viser_server.stop()
-        for rec in running.recordings:
-            rec.flush(timeout_sec=2.0)
+            session.close()  # flushes the recordings while the Rerun server still reads them
+        running.stop()
 
 
 def serve_split(

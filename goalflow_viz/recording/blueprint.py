@@ -11,7 +11,9 @@
 +-------------------------------------------+------------------------------+
 ```
 
-Camera views pull in the 3D trajectories, goals and agent boxes, so Rerun projects them through each Pinhole.
+Camera views pull in the 3D trajectories, goals and agent boxes, so Rerun projects them through each Pinhole; they
+show the output, chosen, shadow and reference (pinned / plan B) trajectories, and the sample batch is one toggle away
+(hidden by default: 128 wide samples would cover every tile).
 The three score maps are separate entities: the main view shows the final score; the distance and DAC clouds
 are hidden there (toggle them in the blueprint panel) and each has its own tab with its colour legend.
 """
@@ -32,10 +34,23 @@ CAMERA_GRID: tuple[tuple[str | None, ...], ...] = (
     ("CAM_L1", None, "CAM_R1"),
     ("CAM_L2", "CAM_B0", "CAM_R2"),
 )
-# What each camera view projects on top of its image.
+# What each camera view projects on top of its image (CAMERA_HIDDEN_OVERLAYS start hidden).
 CAMERA_OVERLAYS: tuple[str, ...] = (
-    paths.PLAN_SAMPLES, paths.PLAN_CHOSEN, paths.PLAN_SHADOW, paths.PLAN_OUTPUT, paths.EGO_HUMAN_FUTURE,
-    paths.AGENT_BOXES, paths.GOAL_SELECTED,
+    paths.PLAN_SAMPLES, paths.PLAN_CHOSEN, paths.PLAN_SHADOW, paths.PLAN_OUTPUT, f"{paths.PLAN_REFERENCE}/**",
+    paths.EGO_HUMAN_FUTURE, paths.AGENT_BOXES, paths.GOAL_SELECTED,
+)
+CAMERA_HIDDEN_OVERLAYS: tuple[str, ...] = (paths.PLAN_SAMPLES,)
+SCENE_TAB_TITLE = "Scene"
+# The re-plan parameter plots: one per unit and scale, so a change of one parameter is not flattened by another's
+# range (seed ~1e19 next to sigma ~0.1). Fields not named here share an "Other" plot.
+PARAMETER_PLOTS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("Noise σ", ("sigma",)),
+    ("Samples M", ("samples",)),
+    ("Steps T, goal top-k", ("steps", "top_k")),
+    ("Schedule α, goal weights", ("alpha", "distance_weight", "dac_weight", "progress_weight")),
+    ("Scorer λ, shadow (on/off, threshold, β)", ("scorer_lambda", "shadow", "shadow_threshold", "shadow_blend_beta")),
+    ("Goal override (m)", ("goal_override_x", "goal_override_y")),
+    ("Seed", ("seed",)),
 )
 _SCENE_CONTEXT: tuple[str, ...] = (
     f"{paths.MAP}/**", paths.EGO_BOX, paths.AGENT_BOXES, paths.EGO_HUMAN_FUTURE, paths.PLAN_OUTPUT,
@@ -67,7 +82,8 @@ def _bev_cell() -> rrb.Spatial3DView:
         name="BEV",
         origin=paths.WORLD,
         contents=[f"+ {paths.MAP}/**", f"+ {paths.AGENTS}/**", paths.EGO_BOX, paths.LIDAR, paths.score_map("final"),
-                  paths.PLAN_SAMPLES, paths.PLAN_OUTPUT, paths.EGO_HUMAN_FUTURE, paths.GOAL_SELECTED],
+                  paths.PLAN_SAMPLES, paths.PLAN_OUTPUT, f"{paths.PLAN_REFERENCE}/**", paths.EGO_HUMAN_FUTURE,
+                  paths.GOAL_SELECTED],
         eye_controls=rrb.EyeControls3D(position=(12.0, 0.0, 55.0), look_target=(12.0, 0.0, 0.0), eye_up=(1, 0, 0)),
         background=(20, 20, 25),
         line_grid=rrb.LineGrid3D(visible=False),
@@ -75,7 +91,8 @@ def _bev_cell() -> rrb.Spatial3DView:
 
 
 def _camera_view(name: str) -> rrb.Spatial2DView:
-    return rrb.Spatial2DView(name=name, origin=paths.camera(name), contents=["$origin/**", *CAMERA_OVERLAYS])
+    return rrb.Spatial2DView(name=name, origin=paths.camera(name), contents=["$origin/**", *CAMERA_OVERLAYS],
+                             overrides={path: _HIDDEN for path in CAMERA_HIDDEN_OVERLAYS})
 
 
 def camera_grid(camera_names: Sequence[str] = CAMERA_NAMES) -> rrb.Grid:
@@ -150,7 +167,7 @@ def build_blueprint(
         row_shares=[3, 2],
     )
     return rrb.Blueprint(
-        rrb.Horizontal(left, right, column_shares=[3, 2]),
+        rrb.Horizontal(left, right, column_shares=[3, 2], name=SCENE_TAB_TITLE),
         rrb.TimePanel(timeline=paths.TIMELINE_FRAME, play_state="paused", state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
@@ -158,16 +175,37 @@ def build_blueprint(
     )
 
 
+def _series_view(name: str, origin: str, contents: Sequence[str] | None = None) -> rrb.TimeSeriesView:
+    # The legend sits top right, away from the oldest re-plans on the left; the newest are where the cursor is.
+    return rrb.TimeSeriesView(name=name, origin=origin, contents=list(contents) if contents else "$origin/**",
+                              plot_legend=rrb.PlotLegend(corner="RightTop"))
+
+
+def parameter_plots() -> rrb.Grid:
+    """One plot per PARAMETER_PLOTS group, plus "Other" for every parameter series no group names."""
+    grouped = [paths.replan_param(name) for _, names in PARAMETER_PLOTS for name in names]
+    views = [_series_view(title, paths.REPLAN_PARAMS, [paths.replan_param(name) for name in names])
+             for title, names in PARAMETER_PLOTS]
+    views.append(_series_view("Other parameters", paths.REPLAN_PARAMS,
+                              [f"+ {paths.REPLAN_PARAMS}/**", *(f"- {path}" for path in grouped)]))
+    return rrb.Grid(*views, grid_columns=2, name="Parameters")
+
+
 def interactive_blueprint(camera_names: Sequence[str] = CAMERA_NAMES) -> rrb.Blueprint:
-    """The batch layout as a "Scene" tab plus a "Re-plans" tab (parameter and latency series, the re-plan summary),
-    with the time panel on the `replan` timeline so a reviewer scrubs through what they tried. The scene's streams
-    are stamped at replan 0 (`recording.scene_log`); the per-frame agent and ego boxes show on `frame`."""
+    """The batch layout as a "Scene" tab plus a "Re-plans" tab (parameter plots by unit and scale, latency, output
+    metrics, the re-plan summary). The time panel is on the `replan` timeline and follows the newest re-plan, so
+    every view shows the plan just made; clicking or dragging the time cursor stops following and scrubs back
+    through what was tried. The scene's streams are stamped at replan 0 (`recording.scene_log`); the per-frame
+    agent and ego boxes show on `frame`."""
     base = build_blueprint(camera_names)
     replans = rrb.Horizontal(
         rrb.Vertical(
-            rrb.TimeSeriesView(name="Parameters", origin=paths.REPLAN_PARAMS),
-            rrb.TimeSeriesView(name="Latency (ms)", origin=paths.REPLAN_LATENCY),
-            rrb.TimeSeriesView(name="Output metrics", origin=f"{paths.METRICS}/output"),
+            parameter_plots(),
+            rrb.Horizontal(
+                _series_view("Latency (ms)", paths.REPLAN_LATENCY),
+                _series_view("Output metrics", f"{paths.METRICS}/output"),
+            ),
+            row_shares=[3, 1],
         ),
         rrb.Vertical(
             rrb.TextDocumentView(name="Re-plan", origin=paths.REPLAN_SUMMARY),
@@ -178,7 +216,7 @@ def interactive_blueprint(camera_names: Sequence[str] = CAMERA_NAMES) -> rrb.Blu
     )
     return rrb.Blueprint(
         rrb.Tabs(base.root_container, replans, active_tab=0),
-        rrb.TimePanel(timeline=paths.TIMELINE_REPLAN, play_state="paused"),
+        rrb.TimePanel(timeline=paths.TIMELINE_REPLAN, play_state="following"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         collapse_panels=False,

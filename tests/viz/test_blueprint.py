@@ -120,7 +120,50 @@ def test_interactive_layout_adds_the_replan_views(tmp_path):
     interactive_blueprint(("CAM_F0",)).save(paths.APPLICATION_ID, str(path))
     views, _, _ = _read_blueprint(path)
     origins = {_name(v): v["ViewBlueprint:space_origin"][0] for v in views.values()}
-    assert origins["Parameters"] == paths.REPLAN_PARAMS and origins["Latency (ms)"] == paths.REPLAN_LATENCY
+    assert origins["Noise σ"] == paths.REPLAN_PARAMS and origins["Latency (ms)"] == paths.REPLAN_LATENCY
     assert origins["Re-plan"] == paths.REPLAN_SUMMARY and origins["Why it failed"] == paths.METRICS_WHY_FAILED
     assert origins["Output metrics"] == paths.trajectory_metric("output", "pdms").rsplit("/", 1)[0]
     assert origins["Summary"] == paths.SUMMARY  # the batch layout is the first tab
+
+
+def test_interactive_layout_is_named_scene_follows_the_newest_replan_and_plots_parameters_by_scale(tmp_path):
+    from goalflow_viz.interactive.replan_log import SCALAR_PARAM_FIELDS
+
+    path = tmp_path / "interactive.rbl"
+    blueprint.interactive_blueprint(("CAM_F0",)).save(paths.APPLICATION_ID, str(path))
+    views, containers, _ = _read_blueprint(path)
+    tabs = [c for c in containers.values() if c.get("ContainerBlueprint:active_tab")
+            and any(child.startswith("container/") for child in c["ContainerBlueprint:contents"])
+            and len(c["ContainerBlueprint:contents"]) == 2]
+    titles = [containers[child.split("/")[1]].get("ContainerBlueprint:display_name") for child in
+              tabs[0]["ContainerBlueprint:contents"]]
+    assert titles == [[blueprint.SCENE_TAB_TITLE], ["Re-plans"]]
+    reader = RrdReader(str(path))
+    panel = [chunk.to_record_batch() for chunk in reader.store(store=reader.blueprints()[0]).stream().to_chunks()
+             if chunk.entity_path == "/time_panel"]
+    columns = {name: batch.column(name).to_pylist()[-1] for batch in panel for name in batch.schema.names
+               if name.startswith("TimePanelBlueprint:")}
+    assert columns["TimePanelBlueprint:timeline"] == [paths.TIMELINE_REPLAN]
+    assert columns["TimePanelBlueprint:play_state"] == [3]  # PlayState.Following
+    # Every parameter series is in exactly one plot, and sigma has an axis of its own.
+    queries = {_name(v): v["ViewContents:query"] for v in views.values()
+               if v["ViewBlueprint:class_identifier"] == ["TimeSeries"] and v["ViewBlueprint:space_origin"]
+               == [paths.REPLAN_PARAMS]}
+    assert queries["Noise σ"] == [paths.replan_param("sigma")]
+    named = [p for title, query in queries.items() if title != "Other parameters" for p in query]
+    assert len(named) == len(set(named))
+    other = queries["Other parameters"]
+    for field in (*SCALAR_PARAM_FIELDS, "goal_override_x", "goal_override_y"):
+        assert paths.replan_param(field) in named or f"- {paths.replan_param(field)}" not in other
+    assert f"+ {paths.REPLAN_PARAMS}/**" in other
+
+
+def test_camera_views_show_output_chosen_shadow_and_reference_and_hide_the_samples(layout):
+    views, _, overrides = layout
+    cameras = {view_id: v for view_id, v in views.items() if _name(v).startswith("CAM_")}
+    for view_id, view in cameras.items():
+        query = view["ViewContents:query"]
+        for path in (paths.PLAN_OUTPUT, paths.PLAN_CHOSEN, paths.PLAN_SHADOW, f"{paths.PLAN_REFERENCE}/**"):
+            assert path in query
+        assert paths.PLAN_SAMPLES in query  # one toggle away ...
+        assert overrides[view_id] == {paths.PLAN_SAMPLES}  # ... hidden at open
