@@ -105,10 +105,18 @@ def _worker_main(setup: WorkerSetup, tasks: Connection, results: Connection, par
 
 @contextmanager
 def sigint_ignored() -> Iterator[None]:
-    """Ignore SIGINT while starting workers: an ignored signal stays ignored across exec, so a Ctrl-C during a
-    worker's start-up cannot print its traceback (the worker itself keeps ignoring it)."""
+    """Keep SIGINT from a worker's start-up: the signal mask (POSIX) or an ignored disposition survives exec, so a
+    Ctrl-C while a worker imports cannot print its traceback (the worker then ignores it). Blocking, where there is
+    a signal mask, also keeps the driver's Ctrl-C pending until the block ends, instead of losing it."""
     if threading.current_thread() is not threading.main_thread():
         yield
+        return
+    if hasattr(signal, "pthread_sigmask"):
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            yield
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
         return
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:

@@ -30,9 +30,18 @@ def _root() -> None:
 
 
 def _register_commands() -> None:
-    from goalflow_viz.cli import cmd_demo_data, cmd_eval, cmd_list, cmd_record, cmd_scene, cmd_serve, cmd_train
+    from goalflow_viz.cli import (
+        cmd_demo_data,
+        cmd_eval,
+        cmd_list,
+        cmd_record,
+        cmd_scene,
+        cmd_serve,
+        cmd_train,
+        cmd_triage,
+    )
 
-    for command in (cmd_list, cmd_scene, cmd_record, cmd_serve, cmd_demo_data, cmd_train, cmd_eval):
+    for command in (cmd_list, cmd_scene, cmd_record, cmd_triage, cmd_serve, cmd_demo_data, cmd_train, cmd_eval):
         command.register(app)
 
 

@@ -11,6 +11,7 @@ from typing import Annotated
 
 import typer
 
+from goalflow_core.batch import make_backend
 from goalflow_core.data.fileio import check_output_folder
 from goalflow_core.errors import InvalidParameter
 from goalflow_viz.cli.options import (
@@ -19,6 +20,7 @@ from goalflow_viz.cli.options import (
     MapsRootOption,
     MetricsOption,
     NaviCheckpointOption,
+    RayOption,
     SamplesOption,
     SeedOption,
     SigmaOption,
@@ -39,7 +41,10 @@ def register(app: typer.Typer) -> None:
                                                                           "every scene it selects.")] = None,
         all_scenes: Annotated[bool, typer.Option("--all", help="Record every scene of the split.")] = False,
         out: Annotated[Path, typer.Option(help="Output folder (one <token>.rrd per scene).")] = Path("recordings"),
-        workers: Annotated[int, typer.Option(help="Worker processes.")] = 1,
+        workers: Annotated[int | None, typer.Option(help="Worker processes (default 1, in this process); with "
+                                                         "--ray, actors (default one per CPU of the cluster).")]
+        = None,
+        ray: RayOption = None,
         data_root: DataRootOption = None,
         maps_root: MapsRootOption = None,
         split: SplitOption = None,
@@ -64,8 +69,7 @@ def register(app: typer.Typer) -> None:
         if len(chosen) != 1:
             raise InvalidParameter("give exactly one of TOKENS..., --filter YAML or --all"
                                    + (f" (got {', '.join(chosen)})" if chosen else ""))
-        if workers < 1:
-            raise InvalidParameter(f"--workers must be >= 1, got {workers}")
+        backend = make_backend(workers, ray)  # a bad --workers or a missing Ray: one line, before anything loads
         check_output_folder(out, "--out")  # before the split and the model load, not after
         data = DataSpec(data_root, maps_root, split, filter_yaml)
         opened = open_dataset(data)
@@ -74,13 +78,14 @@ def register(app: typer.Typer) -> None:
             raise InvalidParameter(f"no scenes selected in split {opened.dataset.split!r}")
         changes = plan_changes_from_flags(sigma=sigma, steps=steps, samples=samples, seed=seed, goal_xy=None,
                                           goal_source=None, keep_denoise_steps=denoise_steps)
+        parallel = ray is not None or (workers or 1) > 1
         job = batch.RecordJob(
             data=data, model=ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint),
             plan_changes=tuple(changes.items()), out_dir=out, with_metrics=metrics,
-            torch_threads=1 if workers > 1 else None,
+            torch_threads=1 if parallel else None,
         )
         model = None
-        if workers == 1:
+        if not parallel:
             model = load_planner(job.model)
             if model.random_weights:
                 typer.echo(loud_warning(RANDOM_WEIGHTS_WARNING), err=True)
@@ -90,8 +95,7 @@ def register(app: typer.Typer) -> None:
                     typer.echo(f"\nskipped {outcome.token}: {outcome.error}", err=True)
                 bar.update(1)
 
-            summary = batch.record_scenes(job, todo, workers, done, opened=opened if workers == 1 else None,
-                                           model=model)
+            summary = batch.record_scenes(job, todo, backend, done, opened=opened, model=model)
         typer.echo(summary.text())
         if summary.failed:
             raise typer.Exit(code=1)

@@ -89,3 +89,7 @@ SamplesOption = Annotated[int | None, typer.Option(
 SeedOption = Annotated[int | None, typer.Option(
     help="Noise seed, 0 .. 2^64 - 1 (config default 0).", callback=plan_flag_check("seed", "--seed"))]
 MetricsOption = Annotated[bool, typer.Option(help="Score every trajectory with the PDM-style metrics (needs a map).")]
+RayOption = Annotated[str | None, typer.Option(
+    "--ray", metavar="auto|local|ADDRESS",
+    help="Run on Ray (the optional [cluster] extra): 'auto' joins a running Ray or starts a local one, 'local' "
+         "always starts a local one, else a cluster address (HOST:6379 or ray://HOST:10001).")]

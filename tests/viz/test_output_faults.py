@@ -270,10 +270,10 @@ def test_workers_die_with_a_killed_record_parent(worker_split, tmp_path):
 
 ARMED_CHILD = """
 import multiprocessing as mp, os, sys, time
-from goalflow_viz.recording import batch
+from goalflow_core.batch.local import die_with_parent
 
 def child(parent_pid, ready):
-    batch._die_with_parent(parent_pid)
+    die_with_parent(parent_pid)
     ready.put(os.getpid())
     time.sleep(600)
 
