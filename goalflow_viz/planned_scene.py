@@ -8,6 +8,7 @@ with NAVSIM's scores of it (`goalflow_core.metrics.scoring.score_plan`); the Rer
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -248,3 +249,43 @@ def why_failed_line(scores: TrajectoryMetrics, named: Mapping[str, int], used_sh
     if used_shadow and "chosen" in named:
         line += f" | chosen: {scores.why_failed(named['chosen'])}"
     return line
+
+
+COMPARED_METRICS: tuple[tuple[str, str], ...] = (
+    ("pdms", "PDMS"), ("nc", "NC"), ("dac", "DAC"), ("ttc", "TTC"), ("ep", "EP"), ("comfort", "C"),
+)
+
+
+def param_differences(base: PlanParams, other: PlanParams) -> list[str]:
+    """One "field base -> other" line per PlanParams field that differs (what changed between two plans)."""
+    def show(value: object) -> str:
+        if isinstance(value, float):
+            return f"{value:g}"
+        return str(getattr(value, "value", value))
+
+    return [f"{f.name} {show(getattr(base, f.name))} → {show(getattr(other, f.name))}"
+            for f in dataclasses.fields(PlanParams) if getattr(base, f.name) != getattr(other, f.name)]
+
+
+def comparison_markdown(
+    base_label: str, base: Mapping[str, float] | None, other_label: str, other: Mapping[str, float] | None,
+    changes: list[str] | None = None,
+) -> str:
+    """Two plans' output metrics side by side with Δ = other - base, as markdown: a "Δ PDMS" headline, then one
+    row per metric (COMPARED_METRICS). `base` / `other`: {nc, dac, ttc, ep, comfort, pdms} of the output
+    trajectory, or None (no map). `changes`: the parameter differences to list (`param_differences`)."""
+    lines = []
+    if base is not None and other is not None:
+        lines.append(f"**Δ PDMS ({other_label} − {base_label}): {other['pdms'] - base['pdms']:+.3f}**")
+    else:
+        lines.append("**Δ PDMS: n/a** (no metrics without a map)")
+    if changes is not None:
+        lines += ["", "changed: " + ("; ".join(changes) if changes else "nothing (same parameters)")]
+    lines += ["", f"| metric | {base_label} | {other_label} | Δ |", "|---|---|---|---|"]
+    for key, name in COMPARED_METRICS:
+        a = None if base is None else base.get(key)
+        b = None if other is None else other.get(key)
+        delta = "-" if a is None or b is None else f"{b - a:+.3f}"
+        lines.append(f"| {name} | {'-' if a is None else f'{a:.3f}'} | {'-' if b is None else f'{b:.3f}'} | "
+                     f"{delta} |")
+    return "\n".join(lines) + "\n"

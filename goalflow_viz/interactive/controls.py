@@ -221,6 +221,7 @@ class PlanControls:
     ) -> None:
         self._server, self._gate, self._messages = server, gate, messages
         self._vocabulary_xy: np.ndarray | None = None
+        self._local = threading.local()  # per callback thread: a goal write that must not switch the source
         gui = server.gui
         self.numeric: dict[str, viser.GuiInputHandle] = {}
         self.specs = {spec.field: widened_to(spec, getattr(defaults, spec.field)) for spec in NUMERIC_SPECS}
@@ -358,7 +359,30 @@ class PlanControls:
             return
         self._last_goal_xy = accepted
         self.goal_handle.position = (accepted[0], accepted[1], 0.0)
-        self._gate.request("goal_override")
+        if getattr(self._local, "keep_source", False):
+            self._gate.request("goal_override")
+            return
+        # Typing a goal means "plan to this goal": the source follows, and both writes make one request.
+        with self._gate.batch("goal_override"):
+            if self.goal_source.value != GoalSource.OVERRIDE.value:
+                self.goal_source.value = GoalSource.OVERRIDE.value
+
+    def reset_goal_override(self, defaults: PlanParams) -> str:
+        """Back to the checkpoint's goal (an override is in the ego frame of the scene it was set on, so it means
+        nothing in another scene); the other parameters stay. Makes no request of its own (call it inside a
+        batch). Returns what it did, for the page."""
+        xy = tuple(float(v) for v in (defaults.goal_override_xy or (0.0, 0.0)))
+        was_override = self.goal_source.value == GoalSource.OVERRIDE.value
+        with self._gate.suppressed():
+            if was_override:
+                self.goal_source.value = defaults.goal_source.value
+            self._local.keep_source = True  # this write resets the goal; it does not choose the override
+            try:
+                self.goal_xy.value = xy
+            finally:
+                self._local.keep_source = False
+        source = f"; goal source back to {defaults.goal_source.value}" if was_override else ""
+        return f"goal override reset to ({xy[0]:g}, {xy[1]:g}){source}; plan parameters kept"
 
     def _on_scene_click(self, event: viser.SceneClickEvent) -> None:
         hit = ray_ground_intersection(event.ray_origin, event.ray_direction)
@@ -380,9 +404,10 @@ class SceneNavigator:
 
     def __init__(
         self, server: viser.ViserServer, gate: RequestGate, messages: MessageBoard, tokens: Sequence[str],
-        initial_token: str,
+        initial_token: str, on_switch: Callable[[str], None] | None = None,
     ) -> None:
         self._gate, self._messages = gate, messages
+        self._on_switch = on_switch  # runs inside the switch's one request (resets what is scene-specific)
         self.tokens = list(tokens)
         self._index_of = {token: i for i, token in enumerate(self.tokens)}
         gui = server.gui
@@ -409,8 +434,17 @@ class SceneNavigator:
 
     def revert_to(self, token: str) -> None:
         """Show `token` again without requesting (a scene that failed to load)."""
+        self._token = token
+        self.position.content = self._position_text(token)
         with self._gate.suppressed():
             self.token_box.value = token
+
+    def set_tokens(self, tokens: Sequence[str], token: str) -> None:
+        """Walk only `tokens` from now on (e.g. a filtered list) and move to `token`, one of them."""
+        self.tokens = list(tokens)
+        self._index_of = {t: i for i, t in enumerate(self.tokens)}
+        self.position.content = self._position_text(self._token)
+        self.token_box.value = token
 
     def _position_text(self, token: str) -> str:
         index = self._index_of.get(token)
@@ -426,9 +460,13 @@ class SceneNavigator:
         if token != self.token_box.value:
             self.token_box.value = token
             return
-        self._token = token
-        self.position.content = self._position_text(token)
-        self._gate.request("scene")
+        if token == self._token:
+            return  # the scene shown (a refused token written back, or the same one typed again)
+        with self._gate.batch("scene"):
+            self._token = token
+            self.position.content = self._position_text(token)
+            if self._on_switch is not None:
+                self._on_switch(token)
 
 
 class ActionButtons:
@@ -446,6 +484,36 @@ class ActionButtons:
         self.rerun_button.on_click(lambda _e: gate.request("re-run"))
         self.reset_button.on_click(lambda _e: plan_controls.apply(defaults, "reset"))
         self.save_button.on_click(lambda event: on_save(event.client))
+
+
+PIN_LABEL = "Pin as reference"
+UNPIN_LABEL = "Unpin"
+NO_PIN_TEXT = ("reference: none. **Pin as reference** keeps the current plan (magenta) and compares every later "
+               "re-plan with it; a scene change unpins.")
+
+
+class PinControls:
+    """Pin the current plan as the reference of an A/B comparison, unpin it, and the comparison table."""
+
+    def __init__(
+        self, server: viser.ViserServer, on_pin: Callable[[], None], on_unpin: Callable[[], None]
+    ) -> None:
+        gui = server.gui
+        with gui.add_folder("Compare (A/B)"):
+            self.pin_button = gui.add_button(PIN_LABEL, icon=viser.Icon.PIN,
+                                             hint="keep the current plan and compare later re-plans with it")
+            self.unpin_button = gui.add_button(UNPIN_LABEL, icon=viser.Icon.PINNED_OFF, disabled=True)
+            self.table = gui.add_markdown(NO_PIN_TEXT)
+        self.pin_button.on_click(lambda _e: on_pin())
+        self.unpin_button.on_click(lambda _e: on_unpin())
+
+    def show_comparison(self, markdown: str) -> None:
+        self.table.content = markdown
+        self.unpin_button.disabled = False
+
+    def show_unpinned(self, note: str = "") -> None:
+        self.table.content = NO_PIN_TEXT + (f" ({note})" if note else "")
+        self.unpin_button.disabled = True
 
 
 class StatusPanel:

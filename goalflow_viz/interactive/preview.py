@@ -32,6 +32,34 @@ SHADOW_COLOR = (255, 170, 0)
 AGENT_COLOR = (230, 230, 230)
 EGO_COLOR = (60, 220, 120)
 DRIVABLE_COLOR = (70, 70, 80)
+REFERENCE_COLOR = (255, 0, 255)  # the pinned plan, magenta as in the Rerun recording
+GOAL_COLOR = CHOSEN_COLOR
+
+# (what, colour, how it is drawn): the preview's legend, in drawing order.
+LEGEND_ENTRIES: tuple[tuple[str, tuple[int, int, int], str], ...] = (
+    ("samples (all M)", SAMPLE_COLOR, "thin lines"),
+    ("chosen (the scorer's pick)", CHOSEN_COLOR, "thick line"),
+    ("goal used by the plan", GOAL_COLOR, "ball"),
+    ("shadow (goal-free)", SHADOW_COLOR, "line, when on"),
+    ("pinned reference output", REFERENCE_COLOR, "line, when pinned"),
+    ("ego footprint", EGO_COLOR, "outline"),
+    ("agents", AGENT_COLOR, "outlines"),
+    ("drivable area", DRIVABLE_COLOR, "ground"),
+)
+# Viser's keyboard camera (CameraControls.tsx) moves on arrow keys unless the key's target is a text field
+# (`isFormElement`: INPUT / TEXTAREA / SELECT / contentEditable); a slider's thumb is a `div role="slider"`, so a
+# focused slider's arrow keys would also rotate the preview. The camera listens on `document` in the bubble phase;
+# stopping arrow keys from a slider at `document.body` lets the slider (React's root, inside body) handle them first
+# and keeps them from the camera. Viser renders GUI HTML with innerHTML, which runs no <script>; an image's error
+# handler does run, once per page (guarded by a window flag).
+SLIDER_KEY_GUARD_FLAG = "__goalflowSliderKeysKeptFromCamera"
+SLIDER_KEY_GUARD_JS = (
+    f"if(!window.{SLIDER_KEY_GUARD_FLAG}){{window.{SLIDER_KEY_GUARD_FLAG}=true;"
+    "document.body.addEventListener('keydown',function(e){var t=e.target;"
+    "if(t instanceof Element&&t.closest('[role=slider]')&&String(e.key).indexOf('Arrow')===0){e.stopPropagation();}"
+    "});}"
+)
+SLIDER_KEY_GUARD_HTML = f'<img src="data:," alt="" style="display:none" onerror="{SLIDER_KEY_GUARD_JS}">'
 
 
 # -- pure helpers ------------------------------------------------------------------------------------------------
@@ -278,6 +306,52 @@ class TrajectoriesElement(PreviewElement):
         self.samples = self.chosen = self.shadow = self.goal = None
 
 
+def legend_html(entries: Sequence[tuple[str, tuple[int, int, int], str]] = LEGEND_ENTRIES) -> str:
+    """The preview's colours as a small HTML list of swatches (and the vocabulary's colour scale)."""
+    rows = "".join(
+        f'<div><span style="display:inline-block;width:1.6em;height:0.6em;margin-right:0.5em;'
+        f'background:rgb({r},{g},{b})"></span>{name} <span style="opacity:0.6">({how})</span></div>'
+        for name, (r, g, b), how in entries
+    )
+    scale = colormaps.colormap_unit(np.linspace(0.0, 1.0, 5), SCORE_COLORMAP)
+    stops = ",".join(f"rgb({r},{g},{b})" for r, g, b in scale[:, :3])
+    vocab = (f'<div><span style="display:inline-block;width:1.6em;height:0.6em;margin-right:0.5em;'
+             f'background:linear-gradient(to right,{stops})"></span>goal vocabulary: final score, low → high '
+             f'({SCORE_COLORMAP}, under the plan\'s weights)</div>')
+    return f'<div style="font-size:0.8em;line-height:1.5">{rows}{vocab}</div>'
+
+
+class PreviewLegend:
+    """A legend of the preview's colours in the control panel, and the guard that keeps a focused slider's arrow
+    keys from rotating the preview's camera (`SLIDER_KEY_GUARD_JS`)."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        with server.gui.add_folder("Preview legend", expand_by_default=False):
+            self.html = server.gui.add_html(legend_html())
+        self.key_guard = server.gui.add_html(SLIDER_KEY_GUARD_HTML)
+
+
+class ReferenceLine:
+    """The pinned plan's output trajectory in the preview (magenta), shown until cleared."""
+
+    def __init__(self, server: viser.ViserServer) -> None:
+        self._server = server
+        self.handle: viser.LineSegmentsHandle | None = None
+
+    def show(self, result: PlanResult) -> None:
+        if self.handle is not None:
+            self.handle.remove()
+        self.handle = self._server.scene.add_line_segments(
+            paths.preview_node("reference"), trajectory_segments(result.output, 0.3), colors=REFERENCE_COLOR,
+            thickness=4.0, thickness_units="screen",
+        )
+
+    def clear(self) -> None:
+        if self.handle is not None:
+            self.handle.remove()
+            self.handle = None
+
+
 def default_elements() -> list[PreviewElement]:
     return [DrivableAreaElement(), AgentsElement(), VocabularyElement(), TrajectoriesElement()]
 
@@ -290,10 +364,13 @@ class PreviewManager:
         self._candidates = list(elements) if elements is not None else default_elements()
         self.active: list[PreviewElement] = []
         self.errors: list[str] = []
+        self.reference = ReferenceLine(server)
 
     def set_scene(self, context: PreviewContext) -> None:
-        """Remove the previous scene's nodes and create the elements whose data this scene has."""
+        """Remove the previous scene's nodes (the pinned reference too) and create the elements whose data this
+        scene has."""
         self.clear()
+        self.reference.clear()
         with self._server.atomic():
             for element in self._candidates:
                 if element.applies(context) and self._guard(element, "create", element.create, self._server, context):
@@ -303,6 +380,14 @@ class PreviewManager:
         with self._server.atomic():
             for element in self.active:
                 self._guard(element, "update", element.update, result, params)
+
+    def show_reference(self, result: PlanResult | None) -> None:
+        """Draw the pinned plan (None: remove it)."""
+        with self._server.atomic():
+            if result is None:
+                self.reference.clear()
+            else:
+                self.reference.show(result)
 
     def clear(self) -> None:
         for element in self.active:

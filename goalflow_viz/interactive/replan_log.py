@@ -15,6 +15,7 @@ from collections.abc import Mapping
 
 import rerun as rr
 
+from goalflow_core.data.types import Scene
 from goalflow_core.model.types import PlanParams, PlanResult
 from goalflow_viz.planned_scene import PlannedScene
 from goalflow_viz.recording import paths, streams
@@ -78,3 +79,12 @@ def log_latency(
     streams.set_frame_time(rec, *streams.snapshot_time(planned.scene), replan=replan)
     for stage, ms in latency_ms.items():
         rec.log(paths.replan_latency(stage), rr.Scalars(float(ms)))
+
+
+def log_reference(
+    rec: rr.RecordingStream, scene: Scene, pinned: PlanResult | None, pinned_index: int | None, replan: int
+) -> None:
+    """The pinned plan at `paths.PLAN_REFERENCE`, at re-plan `replan` (logged again on every re-plan, so the newest
+    re-plan always shows it); `pinned=None` clears it from `replan` on (unpinned)."""
+    frame_index, timestamp_us = streams.snapshot_time(scene)
+    streams.log_reference_plan(rec, pinned, f"pinned #{pinned_index}", frame_index, timestamp_us, replan=replan)

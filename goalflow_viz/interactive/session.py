@@ -32,15 +32,24 @@ from goalflow_viz.interactive import replan_log
 from goalflow_viz.interactive.controls import (
     ActionButtons,
     MessageBoard,
+    PinControls,
     PlanControls,
     RequestGate,
     SceneNavigator,
     StatusPanel,
 )
-from goalflow_viz.interactive.preview import PreviewContext, PreviewManager
+from goalflow_viz.interactive.preview import PreviewContext, PreviewLegend, PreviewManager
 from goalflow_viz.interactive.worker import ReplanWorker
 from goalflow_viz.model_source import LoadedPlanner, ScenePlanner
-from goalflow_viz.planned_scene import PlannedScene, SceneSession, metric_rows, named_scores, output_metrics
+from goalflow_viz.planned_scene import (
+    PlannedScene,
+    SceneSession,
+    comparison_markdown,
+    metric_rows,
+    named_scores,
+    output_metrics,
+    param_differences,
+)
 from goalflow_viz.recording import paths
 from goalflow_viz.recording.scene_log import log_planned_scene, log_replanned_scene
 
@@ -189,10 +198,14 @@ class InteractiveSession:
         # What a re-plan did comes first on the page; the widgets that start one follow.
         self.status = StatusPanel(server)
         self.messages = MessageBoard(server)
-        self.navigator = SceneNavigator(server, self.gate, self.messages, tokens, token)
+        self.navigator = SceneNavigator(server, self.gate, self.messages, tokens, token, on_switch=self._on_switch)
         self.plan_controls = PlanControls(server, self.gate, self.messages, initial_params or self.defaults)
         self.actions = ActionButtons(server, self.gate, self.plan_controls, self.defaults, self._request_save)
+        self.pin = PinControls(server, on_pin=lambda: self.worker.run_task(self._pin_current),
+                               on_unpin=lambda: self.worker.run_task(self._unpin))
+        self.pinned: ReplanRecord | None = None  # the reference plan of the loaded scene (worker thread writes)
         self.preview = PreviewManager(server)
+        self.legend = PreviewLegend(server)
         self.worker: ReplanWorker[ReplanRequest] = ReplanWorker(self._handle, on_error=self._on_worker_error)
 
     # -- lifecycle ---------------------------------------------------------------------------------------------
@@ -231,6 +244,13 @@ class InteractiveSession:
             request = ReplanRequest(self.navigator.token, self.plan_controls.params(), reason, time.perf_counter())
             self.worker.submit(request)
 
+    def _on_switch(self, token: str) -> None:
+        """A scene change (inside its one request): the goal override is of the old scene's ego frame, so it goes;
+        the plan parameters stay; the pin goes with the scene (`_load`)."""
+        what = self.plan_controls.reset_goal_override(self.defaults)
+        pin = "; the pinned reference is cleared (it belongs to the previous scene)" if self.pinned else ""
+        self.messages.show(f"scene changed to {token}: {what}{pin}")
+
     def _request_save(self, client: viser.ClientHandle | None) -> None:
         self.worker.run_task(lambda: self._save_current(client))
 
@@ -243,6 +263,9 @@ class InteractiveSession:
         if token not in self._recordings:
             self._recordings[token] = self._recording_for(token)
         loaded = _LoadedScene(scene_session, self._recordings[token])
+        if self.pinned is not None:
+            self.pinned = None
+            self.pin.show_unpinned("the last pin was cleared by the scene change")
         self.preview.set_scene(PreviewContext.of_scene(scene_session))
         scores = scene_session.encoding.goal_scores
         self.plan_controls.set_vocabulary(None if scores is None else scores.vocabulary)
@@ -276,6 +299,8 @@ class InteractiveSession:
             latency["selection"] = sel
         row = output_metrics(planned.scores)
         self._log(loaded, planned, index)
+        if self.pinned is not None:
+            replan_log.log_reference(loaded.recording, planned.scene, self.pinned.result, self.pinned.index, index)
         replan_log.log_replan(loaded.recording, planned, index, request.reason, latency, metrics=row)
         t_logged = time.perf_counter()
         latency["rerun"] = (t_logged - t_scored) * 1e3
@@ -290,8 +315,42 @@ class InteractiveSession:
         self.status.show_plan(index, result, latency)
         replan_log.log_latency(loaded.recording, planned, index, latency)
         loaded.last = ReplanRecord(index, request.token, request.reason, request.params, result, latency, row)
+        if self.pinned is not None:
+            self.pin.show_comparison(self.comparison_text(loaded.last))
         self.history.append(loaded.last)
         del self.history[:-HISTORY_LIMIT]  # results can hold every x_t: keep memory bounded in long sessions
+
+    def comparison_text(self, current: ReplanRecord) -> str:
+        """The pinned plan against `current`: Δ PDMS, what changed, and a metrics table with deltas (markdown)."""
+        assert self.pinned is not None
+        pinned = self.pinned
+        return (f"reference: re-plan **#{pinned.index}** (magenta in both viewers)\n\n"
+                + comparison_markdown(f"pinned #{pinned.index}", pinned.metrics, f"current #{current.index}",
+                                      current.metrics, param_differences(pinned.params, current.params)))
+
+    def _pin_current(self) -> None:
+        """Keep the loaded scene's last plan as the reference (worker thread: serialised with re-plans)."""
+        loaded = self._loaded
+        if loaded is None or loaded.last is None:
+            self.messages.show("nothing to pin yet: wait for the first plan")
+            return
+        self.pinned = loaded.last
+        replan_log.log_reference(loaded.recording, loaded.session.scene, loaded.last.result, loaded.last.index,
+                                 loaded.last.index)
+        self.preview.show_reference(loaded.last.result)
+        self.pin.show_comparison(self.comparison_text(loaded.last))
+        self.messages.show(f"pinned re-plan #{loaded.last.index} as the reference; later re-plans are compared "
+                           "with it until Unpin (a scene change unpins)")
+
+    def _unpin(self) -> None:
+        loaded = self._loaded
+        if self.pinned is None:
+            return
+        self.pinned = None
+        if loaded is not None and loaded.last is not None:
+            replan_log.log_reference(loaded.recording, loaded.session.scene, None, None, loaded.last.index)
+        self.preview.show_reference(None)
+        self.pin.show_unpinned()
 
     def _save_current(self, client: viser.ClientHandle | None) -> None:
         """Log the loaded scene and its last plan into a fresh in-memory recording and send it to the browser."""

@@ -14,8 +14,16 @@ import time
 import rerun as rr
 
 from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING
-from goalflow_viz.planned_scene import SAMPLE_METRIC_NAMES, PlannedScene, metric_rows, why_failed_line
-from goalflow_viz.recording import blueprint, streams
+from goalflow_viz.planned_scene import (
+    SAMPLE_METRIC_NAMES,
+    PlannedScene,
+    comparison_markdown,
+    metric_rows,
+    output_metrics,
+    param_differences,
+    why_failed_line,
+)
+from goalflow_viz.recording import blueprint, paths, streams
 from goalflow_viz.recording.summary import recording_name, recording_properties, summary_markdown
 
 SCENE_STREAMS_REPLAN = 0  # the `replan` index an interactive recording stamps the scene's streams at
@@ -55,9 +63,8 @@ def log_scene_streams(
         note(planned.metrics_note)
     if not scene.has_map:
         note(f"map missing: {scene.map_missing_reason}")
-    if replan is None:  # interactive sessions print camera warnings on stderr only
-        for line in sensors.warnings:
-            note(line)
+    for line in sensors.warnings:  # batch and interactive alike: the Log view lists every camera left out
+        note(line)
     streams.log_ego(rec, scene)
     streams.log_cameras(rec, scene.current_frame.cameras, sensors.jpegs, frame_index, timestamp_us, replan=replan)
     if sensors.lidar is not None:
@@ -90,9 +97,10 @@ def log_plan_streams(rec: rr.RecordingStream, planned: PlannedScene, *, replan: 
                                        why_failed_line(scores.scores, scores.named, result.used_shadow),
                                        frame_index, timestamp_us, replan=replan)
     streams.log_denoise_steps(rec, result, frame_index, timestamp_us)
-    if replan is None:  # an interactive recording states each re-plan's decision in its re-plan summary instead
-        streams.log_text(rec, f"output = {'shadow' if result.used_shadow else 'chosen'}: {result.output_reason}",
-                         frame_index, timestamp_us)
+    decision = f"output = {'shadow' if result.used_shadow else 'chosen'}: {result.output_reason}"
+    if replan is not None:  # each re-plan's line sits at its own index, so the Log view reads as the history
+        decision = f"re-plan #{replan}: {decision}"
+    streams.log_text(rec, decision, frame_index, timestamp_us, replan=replan)
 
 
 def log_planned_scene(
@@ -121,3 +129,29 @@ def log_replanned_scene(rec: rr.RecordingStream, planned: PlannedScene, *, repla
     streams.log_summary(rec, summary_markdown(planned, command_line))
 
 
+
+
+def log_compared_scenes(
+    rec: rr.RecordingStream, plan_a: PlannedScene, plan_b: PlannedScene, *, label_a: str, label_b: str,
+    command_line: str = "", lidar_colour: str = "height",
+) -> None:
+    """Two plans of one scene in one recording: plan A exactly as `log_planned_scene` logs it, plan B's output
+    (and chosen) at `paths.PLAN_REFERENCE`, both plans' sub-metrics under `/metrics/a/...` and `/metrics/b/...`,
+    and a summary that names both and tabulates the deltas. A batch recording (no `replan` timeline)."""
+    log_planned_scene(rec, plan_a, command_line=command_line, lidar_colour=lidar_colour)
+    frame_index, timestamp_us = streams.snapshot_time(plan_a.scene)
+    streams.log_reference_plan(rec, plan_b.result, f"B: {label_b}", frame_index, timestamp_us)
+    streams.set_frame_time(rec, frame_index, timestamp_us)
+    for side, planned in zip(paths.COMPARE_SIDES, (plan_a, plan_b), strict=True):
+        if planned.scores is None:
+            continue
+        for trajectory, row in metric_rows(planned.scores.scores, planned.scores.named).items():
+            for metric, value in row.items():
+                rec.log(paths.compare_metric(side, trajectory, metric), rr.Scalars(float(value)))
+    table = comparison_markdown(f"A: {label_a}", output_metrics(plan_a.scores), f"B: {label_b}",
+                                output_metrics(plan_b.scores), param_differences(plan_a.params, plan_b.params))
+    which_b = "shadow" if plan_b.result.used_shadow else "chosen"
+    compare = ["## Comparison (A/B)", "", f"- **A**: {label_a}: drawn as usual (`{paths.PLAN_OUTPUT}`)",
+               f"- **B**: {label_b}: drawn in magenta at `{paths.PLAN_REFERENCE_OUTPUT}`; output = {which_b}, "
+               f"{plan_b.result.output_reason}", "", table]
+    streams.log_summary(rec, "\n".join(compare) + "\n" + summary_markdown(plan_a, command_line))

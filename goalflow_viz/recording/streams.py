@@ -47,6 +47,7 @@ SAMPLE_COLOUR = (90, 140, 255, 80)
 CHOSEN_COLOUR = (255, 150, 0)
 SHADOW_COLOUR = (200, 80, 230)
 OUTPUT_COLOUR = (230, 30, 30)
+REFERENCE_COLOUR = (255, 0, 255)  # the other plan of an A/B comparison: magenta, unlike every colour above
 PREDICTED_AGENT_COLOUR = (255, 60, 60)
 # BEV semantic classes (official order, goalflow_core.model.targets.BEV_CLASS_NAMES) and NAVSIM colours.
 BEV_CLASSES: tuple[tuple[str, tuple[int, int, int]], ...] = (
@@ -399,6 +400,33 @@ def log_plan(
                                                labels=[f"output = {which}"]),
             pose_components(result.output, PLAN_POSE_TIMES_S))
     rec.log(paths.PLAN_DECISION, rr.TextDocument(decision_markdown(result), media_type=rr.MediaType.MARKDOWN))
+
+
+def log_reference_plan(
+    rec: rr.RecordingStream, result: PlanResult | None, label: str, frame_index: int, timestamp_us: int,
+    replan: int | None = None,
+) -> None:
+    """The other plan of an A/B comparison at `paths.PLAN_REFERENCE`: its output (magenta, as wide as the output)
+    and its chosen trajectory when that differs from the output (the shadow was output). `label` names the plan
+    (e.g. "pinned #3", "B: sigma=0.2"). `result=None` clears both (unpinned)."""
+    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    if result is None:
+        rec.log(paths.PLAN_REFERENCE, rr.Clear(recursive=True))
+        return
+    which = "shadow" if result.used_shadow else "chosen"
+    output = poses_to_points(result.output, TRAJECTORY_Z + 0.035)[None]
+    rec.log(paths.PLAN_REFERENCE_OUTPUT,
+            rr.LineStrips3D(output, colors=[REFERENCE_COLOUR], radii=rr.Radius.ui_points(4.0),
+                            labels=[f"{label}: output = {which}"]),
+            pose_components(result.output, PLAN_POSE_TIMES_S))
+    if result.used_shadow:
+        chosen = poses_to_points(result.chosen, TRAJECTORY_Z + 0.025)[None]
+        rec.log(paths.PLAN_REFERENCE_CHOSEN,
+                rr.LineStrips3D(chosen, colors=[REFERENCE_COLOUR], radii=rr.Radius.ui_points(2.0),
+                                labels=[f"{label}: chosen"]),
+                pose_components(result.chosen, PLAN_POSE_TIMES_S))
+    else:
+        rec.log(paths.PLAN_REFERENCE_CHOSEN, rr.Clear(recursive=False))
 
 
 def log_sample_outcomes(

@@ -84,9 +84,35 @@ def test_toggles_goal_source_and_override_each_make_one_request(harness: Harness
     assert reasons == ["shadow", "goal_source", "goal_override"]
     last = harness.requests[-1][1]
     assert last.shadow is False
-    assert last.goal_source is GoalSource.GROUND_TRUTH
+    assert harness.requests[-2][1].goal_source is GoalSource.GROUND_TRUTH
+    assert last.goal_source is GoalSource.OVERRIDE  # typing a goal chose it: the source follows
+    assert harness.plan.goal_source.value == "override"
     assert last.goal_override_xy == (12.0, -3.0)
     assert tuple(harness.plan.goal_handle.position) == (12.0, -3.0, 0.0)  # the draggable handle follows
+
+
+@pytest.mark.parametrize("source", ["predicted", "ground_truth", "none"])
+def test_typing_a_goal_override_switches_the_source_in_one_request(harness: Harness, source: str) -> None:
+    harness.plan.goal_source.value = source
+    harness.requests.clear()
+    harness.plan.goal_xy.value = (20.0, 2.5)
+    assert [r for r, _, _ in harness.requests] == ["goal_override"]
+    params = harness.requests[0][1]
+    assert params.goal_source is GoalSource.OVERRIDE and params.goal_override_xy == (20.0, 2.5)
+    harness.plan.goal_xy.value = (21.0, 2.5)  # already on override: still one request per move
+    assert len(harness.requests) == 2 and harness.requests[1][1].goal_override_xy == (21.0, 2.5)
+
+
+def test_resetting_the_goal_override_for_a_new_scene_keeps_the_other_parameters(harness: Harness) -> None:
+    harness.plan.numeric["sigma"].value = 0.3
+    harness.plan.goal_xy.value = (44.8, 15.3)
+    harness.requests.clear()
+    note = harness.plan.reset_goal_override(PlanParams())
+    assert harness.requests == []  # the scene change makes the one request
+    params = harness.plan.params()
+    assert params.goal_source is GoalSource.PREDICTED and params.goal_override_xy == (0.0, 0.0)
+    assert params.sigma == 0.3
+    assert "goal override reset" in note and "plan parameters kept" in note
 
 
 def test_out_of_range_values_are_clamped_once_with_a_visible_message(harness: Harness) -> None:
