@@ -35,9 +35,6 @@ z up, metres; `ViewCoordinates.RIGHT_HAND_Z_UP`). Nothing else in the package sp
 /world/plan/reference/output            the plan compared against (a pinned plan, or plan B of a compare
                                         recording): its output trajectory, magenta
 /world/plan/reference/chosen            ... its chosen trajectory, when that differs from its output
-/world/plan/reference/{output,chosen}   the other plan of an A/B comparison (magenta): the plan pinned on the
-                                        interactive page, or plan B of `scene --compare*`; chosen only when it
-                                        differs from the output
 /model_input/lidar_histogram            the LiDAR histogram the model saw (image, forward up)
 /bev/feature                            F_bev as a (C, H, W) tensor
 /bev/pca                                a PCA false-colour image of F_bev
@@ -116,9 +113,6 @@ PLAN_OUTPUT = f"{PLAN}/output"
 PLAN_DENOISE = f"{PLAN}/denoise"
 PLAN_OUTCOMES = f"{PLAN}/by_outcome"
 OUTCOMES: tuple[str, ...] = ("safe", "collision", "off_road", "other_failure")  # metrics.pdm OUTCOME_*
-PLAN_REFERENCE = f"{PLAN}/reference"
-PLAN_REFERENCE_OUTPUT = f"{PLAN_REFERENCE}/output"
-PLAN_REFERENCE_CHOSEN = f"{PLAN_REFERENCE}/chosen"
 PLAN_REFERENCE = f"{PLAN}/reference"
 PLAN_REFERENCE_OUTPUT = f"{PLAN_REFERENCE}/output"
 PLAN_REFERENCE_CHOSEN = f"{PLAN_REFERENCE}/chosen"
