@@ -9,9 +9,11 @@ given one or the next free one (0 = any free port); both URLs are printed. Ctrl-
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
+from click.core import ParameterSource
 
 from goalflow_viz.cli.options import (
     CheckpointOption,
@@ -28,6 +30,7 @@ from goalflow_viz.ports import DEFAULT_GRPC_PORT, DEFAULT_VISER_PORT, DEFAULT_WE
 def register(app: typer.Typer) -> None:
     @app.command("serve")
     def serve_command(
+        ctx: typer.Context,
         token: Annotated[str | None, typer.Option(help="The first scene (default: the split's first).")] = None,
         data_root: DataRootOption = None,
         maps_root: MapsRootOption = None,
@@ -45,13 +48,35 @@ def register(app: typer.Typer) -> None:
         metrics: Annotated[bool, typer.Option(help="Score the output trajectory on every re-plan (needs a map).")]
         = True,
         trust_checkpoint: TrustCheckpointOption = False,
+        triage: Annotated[Path | None, typer.Option(
+            help="A `goalflow-viz triage` output folder: walk only its scenes, worst first, with the cause on the "
+                 "page and filters by cause and command; data, checkpoint and plan default to the triage's.")]
+        = None,
     ) -> None:
         """Serve the interactive debugger: Viser sliders re-plan live into the Rerun web viewer."""
         from goalflow_viz.data_source import DataSpec
         from goalflow_viz.interactive.servers import ServeConfig, serve_split
         from goalflow_viz.model_source import ModelSpec
 
+        walk = None
+        changes = None
+        if triage is not None:
+            from goalflow_core.triage import load_triage
+            from goalflow_viz.interactive.triage_walk import TriageRun, TriageWalk
+
+            results = load_triage(triage)  # a missing or foreign folder: one line, before anything loads
+            run = TriageRun.of(results)
+
+            def given(name: str) -> bool:
+                return ctx.get_parameter_source(name) not in (ParameterSource.DEFAULT, None)
+
+            data_root = data_root if given("data_root") or run.data_root is None else Path(run.data_root)
+            maps_root = maps_root if given("maps_root") or run.maps_root is None else Path(run.maps_root)
+            split = split if given("split") else run.split or split
+            checkpoint = checkpoint if given("checkpoint") else run.checkpoint or checkpoint
+            walk, changes = TriageWalk(results), run.plan_changes or None
+            typer.echo(f"walking {len(results.records)} triaged scenes of {triage}, worst first", err=True)
         serve_split(DataSpec(data_root, maps_root, split),
                     ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint),
                     ServeConfig(host=host, viser_port=port, grpc_port=grpc_port, web_port=web_port),
-                    token=token, metrics=metrics, echo=typer.echo)
+                    token=token, metrics=metrics, initial_changes=changes, echo=typer.echo, walk=walk)

@@ -11,10 +11,12 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Protocol
 
 import rerun as rr
 import viser
 
+from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.errors import GoalflowError
 from goalflow_core.model.types import PlanParams
 from goalflow_viz.data_source import DataSpec, open_dataset
@@ -98,8 +100,11 @@ def serve_interactive(
     recording_for: RecordingFactory | None = None, metrics_fn: MetricsFn | None = None,
     data_description: str | None = None,
     echo: Callable[[str], None] = print, stop: threading.Event | None = None,
+    on_page: Callable[[InteractiveSession], object] | None = None,
 ) -> None:
     """Serve the control page (and Rerun) until Ctrl-C or `stop` is set; then shut everything down cleanly.
+
+    `on_page(session)` adds to the page before the first plan (e.g. the triage panel of `serve --triage`).
 
     `goalflow-viz serve` calls this with a whole split; `goalflow-viz scene TOKEN --interactive` calls it with its
     own recording factory (`recording_for`) and `config.serve_rerun=False` when it already serves Rerun.
@@ -120,7 +125,10 @@ def serve_interactive(
         session = InteractiveSession(
             running.viser_server, source, planner, recording_for, initial_token=initial_token, defaults=defaults,
             initial_params=initial_params, metrics_fn=metrics_fn, data_description=data_description,
-        ).start()
+        )
+        if on_page is not None:
+            on_page(session)
+        session.start()
         echo(f"Viser controls: {running.viser_url}")
         if running.rerun is not None:
             echo(f"Rerun viewer:   {running.rerun.web_url}")
@@ -141,14 +149,26 @@ def serve_interactive(
         running.stop()
 
 
+class SceneWalk(Protocol):
+    """Which scenes of the split a session walks, from which one, and what it adds to the page (e.g.
+    `interactive.triage_walk.TriageWalk`: the triaged scenes, worst first)."""
+
+    def source(self, dataset: NavsimDataset) -> SceneSource: ...
+
+    def first_token(self, dataset: NavsimDataset) -> str: ...
+
+    def add_to_page(self, session: InteractiveSession) -> object: ...
+
+
 def serve_split(
     data: DataSpec, model_spec: ModelSpec, config: ServeConfig, *, token: str | None = None, metrics: bool = True,
-    initial_changes: Mapping[str, object] | None = None, echo: Callable[..., None],
+    initial_changes: Mapping[str, object] | None = None, echo: Callable[..., None], walk: SceneWalk | None = None,
 ) -> None:
     """Load the planner and the split, then serve the interactive session until Ctrl-C.
 
     `initial_changes` (PlanParams field -> value, e.g. from `scene` flags) set where the widgets start; "reset to
-    checkpoint defaults" still returns to the checkpoint's own parameters.
+    checkpoint defaults" still returns to the checkpoint's own parameters. `walk`: walk only some scenes (default:
+    every scene of the split).
     """
     with single_threaded_torch():  # the re-plan worker is to be the only thread with an OpenMP team
         model = load_planner(model_spec)
@@ -158,8 +178,11 @@ def serve_split(
     echo(f"{len(opened.dataset)} scenes from {opened.description}; planner {model.checkpoint} "
          f"({model.config_name})")
     initial = model.planner.with_defaults(**initial_changes) if initial_changes else None
+    source = opened.dataset if walk is None else walk.source(opened.dataset)
+    if walk is not None and token is None:
+        token = walk.first_token(opened.dataset)
     serve_interactive(
-        opened.dataset, model, initial_token=token, initial_params=initial, config=config,
+        source, model, initial_token=token, initial_params=initial, config=config,
         metrics_fn=None if metrics else (lambda _session, _result: None), data_description=opened.description,
-        echo=echo,
+        echo=echo, on_page=None if walk is None else walk.add_to_page,
     )

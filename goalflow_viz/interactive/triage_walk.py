@@ -1,0 +1,162 @@
+"""`serve --triage DIR`: walk only the triaged scenes of a triage, worst first, with the cause on the page.
+
+`TriageWalk` is the scene list the session walks (`TriageSource`: the ranked tokens of triage.json that the split
+holds) and a page panel (`TriagePanel`): the triage's cause, first failure and scores of the scene on show (plan B's
+beside A's for an A/B triage), and two dropdowns that filter the walk by cause and by driving command. Choosing a
+filter moves to the worst scene it keeps. The scores shown are the triage's own (what the report lists); the page's
+live metrics are those of the plan on show.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from goalflow_core.data.types import Scene
+from goalflow_core.errors import InvalidParameter
+from goalflow_core.model.types import GoalSource
+from goalflow_core.triage import FailureCause, TriageRecord, TriageResults
+from goalflow_core.triage.ranking import COMMANDS
+from goalflow_core.triage.report import SCORE_LABELS
+from goalflow_viz.interactive.session import InteractiveSession, SceneSource
+
+ALL = "all"
+SHOWN_SCORES = ("nc", "dac", "ttc", "ep", "comfort", "pdms")
+
+
+@dataclass(frozen=True)
+class TriageSource:
+    """The triaged scenes of a split in rank order (worst or most regressed first)."""
+
+    dataset: SceneSource
+    results: TriageResults
+
+    def tokens(self) -> list[str]:
+        known = set(self.dataset.tokens())
+        return [r.token for r in self.results.records if r.token in known]
+
+    def load_scene(self, token: str) -> Scene:
+        return self.dataset.load_scene(token)
+
+
+def triage_source(dataset: SceneSource, results: TriageResults) -> TriageSource:
+    """The walk over `results` in `dataset`; one line when none of its scenes is in the split."""
+    source = TriageSource(dataset, results)
+    if not source.tokens():
+        split = getattr(dataset, "split", "this split")
+        raise InvalidParameter(f"none of the {len(results.records)} triaged scenes is in split {split!r}; pass the "
+                               "--data-root / --split the triage ran on")
+    return source
+
+
+def filtered_tokens(results: TriageResults, cause: str, command: str, known: set[str]) -> list[str]:
+    """The ranked tokens of `cause` and `command` ("all" = any) that the split holds (pure)."""
+    causes = None if cause == ALL else [FailureCause(cause)]
+    commands = None if command == ALL else [command]
+    return [r.token for r in results.select(causes, commands) if r.token in known]
+
+
+def scene_line(record: TriageRecord, rank: int, total: int) -> str:
+    """The page's triage line of one scene: rank, cause, first failure, command and scores (B's beside A's)."""
+    plan = record.plan
+    first = "nothing failed" if plan.first_failure is None else \
+        f"first failure {SCORE_LABELS[plan.first_failure]} at step {plan.first_failure_step} " \
+        f"({plan.first_failure_s:.1f} s)"
+    lines = [f"triage rank **{rank} of {total}** · cause **{record.cause.label}** · {first} · "
+             f"command {record.command}"]
+    if record.compare is None:
+        lines.append("scores: " + _scores(plan))
+    else:
+        drop = record.regression("pdms") or 0.0
+        lines += [f"A: {_scores(plan)}", f"B: {_scores(record.compare)} (cause {record.compare.cause.label}; "
+                  f"B − A PDMS {-drop:+.3f})"]
+    lines.append(f"why: {plan.why_failed}")
+    return "  \n".join(lines)
+
+
+def _scores(outcome) -> str:
+    return ", ".join(f"{SCORE_LABELS[name]} {outcome.score(name):.3f}" for name in SHOWN_SCORES)
+
+
+class TriagePanel:
+    """The Triage folder of the page: the scene's triage line and the cause / command filters."""
+
+    def __init__(self, session: InteractiveSession, results: TriageResults, known: Sequence[str]) -> None:
+        self.session, self.results = session, results
+        self._known = set(known)
+        self._records = {r.token: r for r in results.records}
+        self._rank = {r.token: i for i, r in enumerate(results.records, 1)}
+        causes = [c.value for c in FailureCause if any(r.cause is c for r in results.records)]
+        commands = [c for c in COMMANDS if any(r.command == c for r in results.records)]
+        gui = session.server.gui
+        with gui.add_folder("Triage"):
+            self.line = gui.add_markdown("")
+            self.cause = gui.add_dropdown("cause", (ALL, *causes), initial_value=ALL)
+            self.command = gui.add_dropdown("command", (ALL, *commands), initial_value=ALL)
+            self.count = gui.add_markdown("")
+        self.cause.on_update(self._on_filter)
+        self.command.on_update(self._on_filter)
+        session.navigator.token_box.on_update(lambda _event: self.show(session.navigator.token))
+        self._shown = list(session.navigator.tokens)
+        self.show(session.navigator.token)
+
+    def show(self, token: str) -> None:
+        record = self._records.get(token)
+        if record is None:
+            self.line.content = f"`{token}` was not triaged"
+        else:
+            self.line.content = scene_line(record, self._rank[token], len(self.results.records))
+        self.count.content = f"{len(self._shown)} of {len(self.results.records)} triaged scenes shown"
+
+    def _on_filter(self, _event: Any) -> None:
+        tokens = filtered_tokens(self.results, self.cause.value, self.command.value, self._known)
+        if not tokens:
+            self.session.messages.show(f"no triaged scene has cause {self.cause.value} and command "
+                                       f"{self.command.value}; the walk is unchanged")
+            return
+        self._shown = tokens
+        self.session.navigator.set_tokens(tokens, tokens[0])  # the worst scene the filter keeps
+        self.show(self.session.navigator.token)
+
+
+@dataclass(frozen=True)
+class TriageWalk:
+    """What `serve_split` needs to walk a triage instead of the whole split."""
+
+    results: TriageResults
+
+    def source(self, dataset: SceneSource) -> TriageSource:
+        return triage_source(dataset, self.results)
+
+    def first_token(self, dataset: SceneSource) -> str:
+        return self.source(dataset).tokens()[0]
+
+    def add_to_page(self, session: InteractiveSession) -> TriagePanel:
+        return TriagePanel(session, self.results, session.navigator.tokens)
+
+
+@dataclass(frozen=True)
+class TriageRun:
+    """What a triage ran on, from triage.json's "run" (None where it is not recorded): the defaults of
+    `serve --triage` for the flags not given, so the page opens on the data, checkpoint and plan the triage scored."""
+
+    data_root: str | None
+    maps_root: str | None
+    split: str | None
+    checkpoint: str | None
+    plan_changes: dict[str, object]
+
+    @staticmethod
+    def of(results: TriageResults) -> TriageRun:
+        run = results.run
+        changes = run.get("plan_changes")
+
+        def text(name: str) -> str | None:
+            value = run.get(name)
+            return None if value is None else str(value)
+
+        plan_changes = dict(changes) if isinstance(changes, dict) else {}
+        if isinstance(plan_changes.get("goal_source"), str):  # JSON holds the enum's value
+            plan_changes["goal_source"] = GoalSource(plan_changes["goal_source"])
+        return TriageRun(text("data_root"), text("maps_root"), text("split"), text("checkpoint"), plan_changes)
