@@ -68,7 +68,8 @@ def failure_note(scene: WorstScene, results: TriageResults) -> RecordingNote:
     if scene.record.compare is not None:
         lines.append(f"- B: PDMS {scene.record.compare.pdms:.3f} ({scene.record.compare.cause.label})")
     properties = (("cause", scene.cause.value), ("cause_label", scene.cause.label), ("rank", scene.rank),
-                  ("rank_overall", overall), ("output_pdms", plan.pdms), ("first_failure", plan.first_failure or "none"),
+                  ("rank_overall", overall), ("output_pdms", plan.pdms),
+                  ("first_failure", plan.first_failure or "none"),
                   ("first_failure_step", plan.first_failure_step), ("why_failed", plan.why_failed),
                   ("fingerprint", results.fingerprint))
     return RecordingNote("\n".join(lines), PROPERTY_NAME, properties)
