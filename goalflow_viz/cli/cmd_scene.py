@@ -17,10 +17,10 @@ import shlex
 import socket
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 from urllib.parse import urlparse
 
 import typer
@@ -42,13 +42,22 @@ from goalflow_viz.cli.options import (
     StepsOption,
     TrustCheckpointOption,
     VocabularyOption,
+    compare_flag_check,
     loud_warning,
+    parse_compare_params,
     plan_changes_from_flags,
 )
 from goalflow_viz.data_source import DataSpec
 from goalflow_viz.model_source import ModelSpec
 from goalflow_viz.ports import DEFAULT_GRPC_PORT, DEFAULT_VISER_PORT, DEFAULT_WEB_PORT, check_port_free
 from goalflow_viz.rerun_server import exposure_warning, rerun_executable, ssh_hint, start_rerun_server
+
+if TYPE_CHECKING:  # the heavy modules load when a command runs, not when the CLI parses
+    import rerun as rr
+
+    from goalflow_core.model.types import PlanParams
+    from goalflow_viz.model_source import LoadedPlanner
+    from goalflow_viz.planned_scene import PlannedScene, SceneSession
 
 DEFAULT_CONNECT_URL = f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
 FLUSH_TIMEOUT_S = 60.0  # a viewer that stops reading must not hang the command
@@ -154,6 +163,68 @@ class SceneOptions:
     interactive: bool = False
     viser_port: int = DEFAULT_VISER_PORT
     host: str = "127.0.0.1"
+    compare_checkpoint: str | None = None
+    compare_changes: tuple[tuple[str, object], ...] | None = None
+
+
+# ---------------------------------------------------------------------------------------------------- compare (A/B)
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Plan B of `--compare-checkpoint` / `--compare`, recorded beside plan A (the usual plan)."""
+
+    planned_b: PlannedScene
+    label_a: str
+    label_b: str
+
+
+def plan_label(model: LoadedPlanner, params: PlanParams) -> str:
+    """How a compared plan is named: its checkpoint and the parameters that matter most."""
+    return (f"{model.checkpoint} sigma={params.sigma:g} steps={params.steps} M={params.samples} "
+            f"seed={params.seed} goal={params.goal_source.value}")
+
+
+def plan_comparison(options: SceneOptions, session_a: SceneSession, planned_a: PlannedScene) -> Comparison | None:
+    """Plan B on the same scene: another checkpoint (its own encoding) and/or plan A's parameters with the
+    `--compare` changes. None when neither flag was given."""
+    from goalflow_viz.model_source import load_planner
+    from goalflow_viz.planned_scene import SceneSession, plan_scene
+
+    if options.compare_checkpoint is None and options.compare_changes is None:
+        return None
+    changes = dict(options.compare_changes or ())
+    if options.compare_checkpoint is not None:
+        model_b = load_planner(replace(options.model, checkpoint=options.compare_checkpoint))
+        session_b = SceneSession(session_a.scene, model_b, session_a.data_description)
+        params_b = model_b.planner.with_defaults(**{**dict(options.plan_changes), **changes,
+                                                    "keep_denoise_steps": False})
+    else:
+        session_b, params_b = session_a, replace(planned_a.params, keep_denoise_steps=False, **changes)
+    planned_b = plan_scene(session_b, params_b, with_metrics=options.metrics)
+    return Comparison(planned_b, plan_label(session_a.model, planned_a.params), plan_label(session_b.model, params_b))
+
+
+def log_recording(rec: rr.RecordingStream, planned: PlannedScene, comparison: Comparison | None, command_line: str,
+                  lidar_colour: str) -> None:
+    """The scene into `rec`: one plan, or plans A and B side by side."""
+    from goalflow_viz.recording.scene_log import log_compared_scenes, log_planned_scene
+
+    if comparison is None:
+        log_planned_scene(rec, planned, command_line=command_line, lidar_colour=lidar_colour)
+    else:
+        log_compared_scenes(rec, planned, comparison.planned_b, label_a=comparison.label_a,
+                            label_b=comparison.label_b, command_line=command_line, lidar_colour=lidar_colour)
+
+
+def write_recording(planned: PlannedScene, comparison: Comparison | None, path: Path, command_line: str,
+                    recording_id: str | None = None, lidar_colour: str = "height") -> Path:
+    """`log_recording` into a finished .rrd file (temp file + rename)."""
+    from goalflow_viz.recording import batch
+
+    with batch.atomic_rrd(path, recording_id) as rec:
+        log_recording(rec, planned, comparison, command_line, lidar_colour)
+    return Path(path)
 
 
 def check_interactive_flags(save: Path | None, connect: str | None, spawn: bool, goal_scores: Path | None) -> None:
@@ -183,8 +254,7 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     from goalflow_viz.data_source import open_dataset
     from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING, load_planner
     from goalflow_viz.planned_scene import open_scene_session, plan_scene
-    from goalflow_viz.recording import batch, paths
-    from goalflow_viz.recording.scene_log import log_planned_scene
+    from goalflow_viz.recording import paths
 
     if options.interactive:
         run_interactive(options, echo)
@@ -215,7 +285,8 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     if options.mode is ViewerMode.SAVE:
         assert options.save is not None
         planned = plan_scene(scene_session, params, with_metrics=options.metrics)
-        path = batch.write_scene_recording(planned, options.save, command_line, lidar_colour=options.lidar_colour)
+        comparison = plan_comparison(options, scene_session, planned)
+        path = write_recording(planned, comparison, options.save, command_line, lidar_colour=options.lidar_colour)
         echo(f"scene {token}: wrote {path} ({path.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - start:.1f} s"
              f"; open it with `rerun {path}`")
         return path
@@ -236,12 +307,13 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
         rr.spawn(port=options.grpc_port, connect=False, executable_path=rerun_executable(), recording=rec)
         rec.connect_grpc(f"rerun+http://127.0.0.1:{options.grpc_port}/proxy")
     planned = plan_scene(scene_session, params, with_metrics=options.metrics)
-    log_planned_scene(rec, planned, command_line=command_line, lidar_colour=options.lidar_colour)
+    comparison = plan_comparison(options, scene_session, planned)
+    log_recording(rec, planned, comparison, command_line, options.lidar_colour)
     rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
     saved = None
     if options.save is not None:  # the same recording (id and plan) as the viewer got, written as a finished file
-        saved = batch.write_scene_recording(planned, options.save, command_line, rec.get_recording_id(),
-                                            options.lidar_colour)
+        saved = write_recording(planned, comparison, options.save, command_line, rec.get_recording_id(),
+                                options.lidar_colour)
         echo(f"wrote {saved}")
     echo(f"scene {token}: logged in {time.perf_counter() - start:.1f} s")
     if server is None:
@@ -303,6 +375,13 @@ def register(app: typer.Typer) -> None:
                                                        "the served Rerun viewer); Ctrl-C stops.")] = False,
         viser_port: Annotated[int, typer.Option(help="Viser control page port for --interactive (next free one "
                                                      "if taken; 0 = any).")] = DEFAULT_VISER_PORT,
+        compare_checkpoint: Annotated[str | None, typer.Option(
+            help="Plan B's checkpoint ('demo' or a file): record it beside plan A on the same scene (B in magenta "
+                 "at /world/plan/reference, both plans' metrics under /metrics/a|b).")] = None,
+        compare: Annotated[str | None, typer.Option(
+            help="Plan B's parameter changes from plan A's, FIELD=VALUE,... (e.g. sigma=0.2,steps=1; shadow=off, "
+                 "goal_source=none, goal=X;Y): record both plans side by side.", callback=compare_flag_check)]
+        = None,
     ) -> None:
         """Stream everything GoalFlow saw and decided for one scene to Rerun (and/or save an .rrd)."""
         goal_xy = parse_goal(goal)
@@ -316,6 +395,9 @@ def register(app: typer.Typer) -> None:
             check_output_file(save, "--save")
         if interactive:
             check_interactive_flags(save, connect, spawn, goal_scores)
+            if compare_checkpoint is not None or compare is not None:
+                raise InvalidParameter("--compare/--compare-checkpoint record two plans into one recording; with "
+                                       "--interactive use the page's \"Pin as reference\" button instead")
         mode = ViewerMode.SERVE if interactive else choose_mode(save, serve, connect, spawn, has_display())
         changes = plan_changes_from_flags(sigma=sigma, steps=steps, samples=samples, seed=seed, goal_xy=goal_xy,
                                           goal_source=goal_source, keep_denoise_steps=denoise_steps)
@@ -325,5 +407,7 @@ def register(app: typer.Typer) -> None:
             plan_changes=tuple(changes.items()), save=save, mode=mode, connect_url=connect or DEFAULT_CONNECT_URL,
             web_port=web_port, grpc_port=grpc_port, metrics=metrics, lidar_colour=lidar_colour.value,
             goal_scores=goal_scores, interactive=interactive, viser_port=viser_port, host=host,
+            compare_checkpoint=compare_checkpoint,
+            compare_changes=None if compare is None else tuple(parse_compare_params(compare).items()),
         )
         run_scene(options, "goalflow-viz " + shlex.join(sys.argv[1:]))

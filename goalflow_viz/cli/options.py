@@ -13,6 +13,7 @@ from typing import Annotated
 
 import typer
 
+from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.plan_limits import LIMITS, check_goal_xy, check_value
 from goalflow_core.model.types import GoalSource
 
@@ -49,6 +50,69 @@ def plan_changes_from_flags(
     elif goal_source is not None:
         changes["goal_source"] = goal_source
     return changes
+
+
+COMPARE_SWITCHES: tuple[str, ...] = ("shadow",)  # on/off fields a --compare set may change
+COMPARE_EXAMPLE = "--compare sigma=0.2,steps=1"
+
+
+def _compare_number(field: str, text: str, flag: str) -> int | float:
+    try:
+        value: int | float = int(text) if LIMITS[field].integer else float(text)
+    except ValueError:
+        kind = "an integer" if LIMITS[field].integer else "a number"
+        raise InvalidParameter(f"{flag}: {field} must be {kind}, got {text!r} (e.g. {COMPARE_EXAMPLE})") from None
+    return check_value(field, value, f"{flag} {field}")
+
+
+def parse_compare_params(text: str, flag: str = "--compare") -> dict[str, object]:
+    """`FIELD=VALUE,...` (plan B's parameter changes from plan A's) -> PlanParams field -> value, each checked by
+    the same limits as the plan flags (InvalidParameter, one line, naming the field). Fields: the numeric plan
+    fields (sigma, steps, samples, seed, alpha, top_k, the weights, scorer_lambda, shadow_threshold ...), shadow
+    (on/off), goal_source (predicted, ground_truth, none) and goal=X;Y (an override goal, metres)."""
+    changes: dict[str, object] = {}
+    for item in (part.strip() for part in text.split(",")):
+        field, sep, raw = item.partition("=")
+        field, raw = field.strip().replace("-", "_"), raw.strip()
+        if not sep or not field or not raw:
+            raise InvalidParameter(f"{flag} {text!r}: expected FIELD=VALUE pairs separated by commas, e.g. "
+                                   f"{COMPARE_EXAMPLE}")
+        if field in changes or (field == "goal" and "goal_override_xy" in changes):
+            raise InvalidParameter(f"{flag}: {field} is given twice")
+        if field in LIMITS:
+            changes[field] = _compare_number(field, raw, flag)
+        elif field in COMPARE_SWITCHES:
+            if raw.lower() not in ("on", "off", "true", "false", "1", "0"):
+                raise InvalidParameter(f"{flag}: {field} must be on or off, got {raw!r}")
+            changes[field] = raw.lower() in ("on", "true", "1")
+        elif field == "goal_source":
+            options = [s.value for s in GoalSource if s is not GoalSource.OVERRIDE]
+            if raw not in options:
+                raise InvalidParameter(f"{flag}: goal_source must be one of {', '.join(options)} (an override is "
+                                       f"goal=X;Y), got {raw!r}")
+            changes[field] = GoalSource(raw)
+        elif field == "goal":
+            try:
+                xy = tuple(float(v) for v in raw.split(";"))
+            except ValueError:
+                xy = ()
+            if len(xy) != 2:
+                raise InvalidParameter(f"{flag}: goal must be X;Y in metres, e.g. goal=25;-3.5, got {raw!r}")
+            changes["goal_source"] = GoalSource.OVERRIDE
+            changes["goal_override_xy"] = check_goal_xy(xy, f"{flag} goal")
+        else:
+            known = ", ".join([*LIMITS, *COMPARE_SWITCHES, "goal_source", "goal"])
+            raise InvalidParameter(f"{flag}: {field!r} is not a plan parameter; use one of {known}")
+    if "goal_override_xy" in changes and changes.get("goal_source") is not GoalSource.OVERRIDE:
+        raise InvalidParameter(f"{flag}: goal=X;Y sets an override goal; it contradicts goal_source")
+    return changes
+
+
+def compare_flag_check(value: str | None) -> str | None:
+    """The Typer callback of `--compare`: refuse a bad parameter set while the command line is parsed."""
+    if value is not None:
+        parse_compare_params(value)
+    return value
 
 
 def loud_warning(text: str) -> str:
