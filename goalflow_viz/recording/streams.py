@@ -411,7 +411,8 @@ def log_reference_plan(
     (e.g. "pinned #3", "B: sigma=0.2"). `result=None` clears both (unpinned)."""
     set_frame_time(rec, frame_index, timestamp_us, replan=replan)
     if result is None:
-        rec.log(paths.PLAN_REFERENCE, rr.Clear(recursive=True))
+        for entity in (paths.PLAN_REFERENCE_OUTPUT, paths.PLAN_REFERENCE_CHOSEN):  # each, as the pose reader sees
+            rec.log(entity, rr.Clear(recursive=False))
         return
     which = "shadow" if result.used_shadow else "chosen"
     output = poses_to_points(result.output, TRAJECTORY_Z + 0.035)[None]

@@ -510,3 +510,153 @@ def test_snapshot_streams_use_the_batch_scene_time_convention(session: Interacti
                    paths.score_map("final"), paths.PLAN_SAMPLES, paths.PLAN_OUTPUT, paths.GOAL_SELECTED):
         assert times(batch, entity) == first, entity
         assert times(interactive, entity) == first, entity
+
+
+# -- the page as a user meets it: goal source, scene change, pin (A/B), Log view, legend -------------------------
+
+
+def test_typing_a_goal_in_the_browser_switches_the_source_and_plans_once(session: InteractiveSession) -> None:
+    assert session.plan_controls.goal_source.value == "predicted"
+    before = len(session.history)
+    with probe(_url(session)) as client:
+        client.set_value("goal override", (18.0, 1.0))
+        _wait_for_replans(session, before + 1)
+        assert client.receive_until(lambda s: s.value_of("goal source") == "override", 10)
+    new = session.history[before:]
+    assert len(new) == 1 and new[0].reason == "goal_override"
+    assert new[0].params.goal_source is GoalSource.OVERRIDE and new[0].params.goal_override_xy == (18.0, 1.0)
+    assert new[0].result.reused_flows == ("shadow_flow",)  # the goal changed: the conditioned flow ran
+    assert new[0].result.goal_xy == pytest.approx([18.0, 1.0])
+
+
+def test_a_scene_change_resets_the_goal_override_keeps_the_parameters_and_says_so(
+        session: InteractiveSession) -> None:
+    controls = session.plan_controls
+    controls.numeric["sigma"].value = 0.3
+    controls.goal_xy.value = (44.8, 15.3)  # an ego-frame goal of this scene
+    assert session.wait_idle(60) and session.history[-1].params.goal_source is GoalSource.OVERRIDE
+    before = len(session.history)
+    session.navigator.next_button.value = True
+    assert session.wait_idle(60)
+    assert len(session.history) == before + 1 and session.history[-1].reason == "scene"
+    params = session.history[-1].params
+    assert session.history[-1].token == session.navigator.tokens[1]
+    assert params.goal_source is TEST_DEFAULTS.goal_source and params.goal_override_xy == (0.0, 0.0)
+    assert params.sigma == 0.3 and params.samples == TEST_DEFAULTS.samples  # the plan parameters are kept
+    with probe(_url(session)) as client:
+        client.drain(0.3)
+        notes = [m for m in client.state.markdown() if m.startswith("**note:**")]
+    assert notes and "goal override reset" in notes[-1] and "plan parameters kept" in notes[-1]
+
+
+def test_the_pinned_plan_stays_beside_later_replans_until_unpin(session: InteractiveSession,
+                                                                recordings: MemoryRecordings,
+                                                                tmp_path: Path) -> None:
+    from goalflow_viz.recording import streams
+    from goalflow_viz.recording.trajectory_poses import latest_poses, read_recorded_poses
+
+    token = session.loaded_token
+    pinned = session.history[-1]
+    with probe(_url(session)) as client:
+        client.click_button("Pin as reference")  # runs on Viser's pool, then as a task on the worker
+        deadline = time.monotonic() + 30
+        while session.pinned is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert session.wait_idle(60) and session.pinned is pinned
+        for sigma in (0.25, 0.35):
+            client.set_value("noise sigma", sigma)
+            deadline = time.monotonic() + 30
+            while session.history[-1].params.sigma != sigma and time.monotonic() < deadline:
+                time.sleep(0.02)
+            assert session.wait_idle(60)
+        current = session.history[-1]
+        assert current.index == pinned.index + 2 and session.pinned is pinned  # re-plans keep the pin
+        assert client.receive_until(lambda s: any(f"current #{current.index}" in m for m in s.markdown()), 10)
+        table = next(m for m in client.state.markdown() if "Δ PDMS" in m)
+        assert f"{current.metrics['pdms'] - pinned.metrics['pdms']:+.3f}" in table
+        assert "sigma 0.1 → 0.35" in table and f"pinned #{pinned.index}" in table
+        assert paths.preview_node("reference") in client.state.scene_nodes()
+    session.pin.unpin_button.value = True
+    assert session.wait_idle(60) and session.pinned is None
+    assert "Δ PDMS" not in session.pin.table.content and session.pin.unpin_button.disabled
+    session.plan_controls.numeric["sigma"].value = 0.2  # unpinned: a re-plan draws no reference
+    assert session.wait_idle(60) and "Δ PDMS" not in session.pin.table.content
+    rec = recordings.read(token)  # one read: a binary stream read twice does not concatenate into one file
+    rrd = tmp_path / "pinned.rrd"
+    rrd.write_bytes(recordings.data[token])
+    records = read_recorded_poses(rrd)
+    for index in (pinned.index, pinned.index + 1):  # the pinned re-plan and the next one show the pin
+        shown = latest_poses(records, paths.PLAN_REFERENCE_OUTPUT, replan=index)
+        assert shown is not None
+        np.testing.assert_allclose(shown.poses[0], pinned.result.output, atol=1e-6)
+    assert not np.allclose(latest_poses(records, paths.PLAN_OUTPUT, replan=pinned.index + 1).poses[0],
+                           pinned.result.output)
+    assert rec.last(paths.PLAN_REFERENCE_OUTPUT, "LineStrips3D:colors") == [
+        int.from_bytes(bytes((*streams.REFERENCE_COLOUR, 255)), "big")]
+    # Unpin cleared it at the newest re-plan (the one the view follows), and later re-plans draw none
+    assert _latest_row_is_a_clear(rec, paths.PLAN_REFERENCE_OUTPUT, current.index)
+    assert _latest_row_is_a_clear(rec, paths.PLAN_REFERENCE_OUTPUT, current.index + 1)
+    assert not _latest_row_is_a_clear(rec, paths.PLAN_REFERENCE_OUTPUT, current.index - 1)
+
+
+def _latest_row_is_a_clear(rec: Recording, entity: str, replan: int) -> bool:
+    """Whether Rerun's latest-at at `replan` on `entity` is a Clear (ties broken by RowId, as the viewer does)."""
+    rows = []
+    for batch in rec.batches[entity]:
+        cleared = "Clear:is_recursive" in batch.schema.names
+        for row_id, index in zip(batch.column("rerun.controls.RowId").to_pylist(),
+                                 batch.column(paths.TIMELINE_REPLAN).to_pylist(), strict=True):
+            if index is not None and index <= replan:
+                rows.append((index, bytes(row_id), cleared))
+    assert rows, f"nothing logged at {entity} up to replan {replan}"
+    return max(rows)[2]
+
+
+def test_a_scene_change_clears_the_pin_and_the_page_says_so(session: InteractiveSession) -> None:
+    session.pin.pin_button.value = True
+    assert session.wait_idle(60) and session.pinned is not None
+    assert "Δ PDMS" in session.pin.table.content
+    session.navigator.next_button.value = True
+    assert session.wait_idle(60)
+    assert session.pinned is None and "cleared by the scene change" in session.pin.table.content
+    assert "pinned reference is cleared" in session.messages.last_message
+
+
+def test_the_log_view_lists_camera_warnings_and_each_replan_decision(tmp_path: Path) -> None:
+    source = DictSource(tmp_path / "scenes")
+    token = source.tokens()[0]
+    (tmp_path / "scenes" / token / "CAM_B0.jpg").write_bytes(b"")  # a camera the model does not need
+    recordings = MemoryRecordings(tmp_path)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    app = InteractiveSession(server, source, TinyPlanner(), recordings, defaults=TEST_DEFAULTS).start()
+    try:
+        assert app.wait_idle(30)
+        app.plan_controls.numeric["seed"].value = 4
+        assert app.wait_idle(30)
+        rec = recordings.read(token)
+        lines = {}
+        for batch in rec.batches[paths.LOG]:
+            for replan, text in zip(batch.column(paths.TIMELINE_REPLAN).to_pylist(),
+                                    batch.column("TextLog:text").to_pylist(), strict=True):
+                lines.setdefault(replan, []).append(text[0] if isinstance(text, list) else text)
+        assert any("camera CAM_B0 left out" in line for line in lines[0])  # with the scene, at replan 0
+        for record in app.history:
+            which = "shadow" if record.result.used_shadow else "chosen"
+            assert lines[record.index] == [f"re-plan #{record.index}: output = {which}: "
+                                           f"{record.result.output_reason}"]
+    finally:
+        app.close()
+        server.stop()
+
+
+def test_the_preview_has_a_legend_of_its_colours(session: InteractiveSession) -> None:
+    from goalflow_viz.interactive import preview
+
+    with probe(_url(session)) as client:
+        client.drain(0.3)
+        html = [m["props"]["content"] for m in client.state.messages if m.get("type") == "GuiHtmlMessage"]
+    legend = next(h for h in html if "samples (all M)" in h)
+    for name, (r, g, b), _how in preview.LEGEND_ENTRIES:
+        assert name in legend and f"rgb({r},{g},{b})" in legend, name
+    assert "goal vocabulary: final score" in legend
+    assert any(preview.SLIDER_KEY_GUARD_FLAG in h for h in html)  # see test_slider_keys_browser.py
