@@ -12,13 +12,17 @@ still asks of the network, and Rerun offers no switch for, is listed in README "
 
 from __future__ import annotations
 
+import atexit
+import ctypes
 import ipaddress
 import shutil
+import signal
 import socket
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -41,6 +45,18 @@ def rerun_executable() -> str | None:
         return found
     beside = Path(sys.executable).with_name("rerun")
     return str(beside) if beside.is_file() else None
+
+
+def rerun_binary() -> str | None:
+    """The native `rerun` binary inside the rerun-sdk wheel. The `rerun` on PATH is a Python launcher that runs it
+    as a child, which would outlive a terminated launcher."""
+    import rerun_cli
+
+    folder = Path(rerun_cli.__file__).parent
+    for candidate in (folder / "Rerun.app" / "Contents" / "MacOS" / "Rerun", folder / "rerun", folder / "rerun.exe"):
+        if candidate.is_file():
+            return str(candidate)
+    return None
 
 
 def is_loopback(host: str) -> bool:
@@ -134,10 +150,9 @@ def start_rerun_server(
     Ports: 0 = any free port; otherwise that port, or (unless `exact_ports`) the next free one. The returned
     server knows the real ports. PortInUse / GoalflowError (one line) when it cannot start.
     """
-    executable = rerun_executable()
+    executable = rerun_binary()
     if executable is None:
-        raise GoalflowError("the `rerun` binary of rerun-sdk was not found (neither on PATH nor next to this Python); "
-                            "reinstall rerun-sdk")
+        raise GoalflowError("the `rerun` binary of rerun-sdk (rerun_cli/rerun) was not found; reinstall rerun-sdk")
     chosen_grpc = pick_port(grpc_port, host, attempts=1 if exact_ports else 100)
     chosen_web = pick_port(web_port, host, attempts=1 if exact_ports else 100)
     if chosen_web == chosen_grpc:  # two "any free port" picks can coincide once the first socket is closed
@@ -147,10 +162,29 @@ def start_rerun_server(
     # The server's log goes to a file, not a pipe: nothing reads it once the server runs, and a full pipe would
     # block it. The file is only read back to explain a failed start.
     with tempfile.TemporaryFile() as log:
-        process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=log)
+        # Its own session: a Ctrl-C in the terminal reaches only this process, which flushes the recordings into
+        # the server before it stops it (`RerunServer.stop`), instead of the server dying under them.
+        process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=log,
+                                   start_new_session=True, preexec_fn=_die_with_parent())
         server = RerunServer(process, host, chosen_grpc, chosen_web)
         _wait_until_listening(server, log)
+    atexit.register(server.stop)  # also when the caller never reaches its own clean-up
     return server
+
+
+def _die_with_parent() -> Callable[[], None] | None:
+    """On Linux, a child set-up that ends the server when this process dies, however it dies (a killed process
+    runs no clean-up). The signal fires when the thread that started the server ends: start it from a thread that
+    lives as long as the servers do."""
+    if not sys.platform.startswith("linux"):
+        return None
+    libc = ctypes.CDLL(None, use_errno=True)  # looked up before the fork: the child only makes one call
+    set_parent_death_signal = 1  # PR_SET_PDEATHSIG
+
+    def arm() -> None:
+        libc.prctl(set_parent_death_signal, signal.SIGTERM)
+
+    return arm
 
 
 def _last_line(log: IO[bytes]) -> str:

@@ -83,12 +83,20 @@ def start_servers(config: ServeConfig) -> RunningServers:
 
 def grpc_recording_factory(grpc_uri: str) -> RecordingFactory:
     """Per-token recordings streaming into one gRPC server (the viewer lists them side by side; the scene logger
-    sends the blueprint and the recording name). The stream flushes often: a re-plan is to reach the page at once."""
+    sends the blueprint and the recording name)."""
 
     def make(token: str) -> rr.RecordingStream:
-        rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"interactive-{token}",
-                                 batcher_config=rr.ChunkBatcherConfig.LOW_LATENCY())
+        rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"interactive-{token}")
         rec.connect_grpc(grpc_uri)
+        return rec
+
+    return make
+
+
+def _tracked(factory: RecordingFactory, made: list[rr.RecordingStream]) -> RecordingFactory:
+    def make(token: str) -> rr.RecordingStream:
+        rec = factory(token)
+        made.append(rec)
         return rec
 
     return make
@@ -118,10 +126,11 @@ def serve_interactive(
         echo(f"WARNING: {warning}")
     running = start_servers(config)
     session: InteractiveSession | None = None
+    streaming: list[rr.RecordingStream] = []  # the recordings connected to our own Rerun server
     try:
         if recording_for is None:
             assert running.grpc_uri is not None
-            recording_for = grpc_recording_factory(running.grpc_uri)
+            recording_for = _tracked(grpc_recording_factory(running.grpc_uri), streaming)
         session = InteractiveSession(
             running.viser_server, source, planner, recording_for, initial_token=initial_token, defaults=defaults,
             initial_params=initial_params, metrics_fn=metrics_fn, data_description=data_description,
@@ -146,6 +155,8 @@ def serve_interactive(
     finally:
         if session is not None:
             session.close()  # flushes the recordings while the Rerun server still reads them
+        for rec in streaming:
+            rec.disconnect()
         running.stop()
 
 

@@ -224,5 +224,10 @@ def interactive_blueprint(camera_names: Sequence[str] = CAMERA_NAMES) -> rrb.Blu
 
 
 def send_blueprint(rec: rr.RecordingStream, layout: rrb.Blueprint) -> None:
-    """Send `layout` as the recording's default without discarding a layout the user already arranged."""
-    rec.send_blueprint(layout, make_active=False, make_default=True)
+    """Send `layout` as the recording's default and make it the active one.
+
+    A default alone does not win in a live viewer: the blueprint travels on its own stream, the viewer sees the
+    recording's data first and builds its automatic layout, and a default only replaces a missing one. Each
+    recording sends this once (batch: once; interactive: once per scene), so re-plans keep what the user arranged;
+    a new scene opens in the designed layout."""
+    rec.send_blueprint(layout, make_active=True, make_default=True)
