@@ -186,3 +186,20 @@ def test_serve_triage_of_a_folder_without_a_triage_is_one_line(monkeypatch, caps
     assert code != 0
     assert err.strip() == f"error: {tmp_path / 'triage.json'} does not exist; run `goalflow-viz triage --out " \
                           f"{tmp_path}` first"
+
+
+def test_triage_compare_set_scores_plan_b_and_ranks_by_regression(split_with_a_bad_scene, tmp_path, monkeypatch,
+                                                                  capsys):
+    data, tokens, bad = split_with_a_bad_scene
+    out = tmp_path / "ab"
+    code, stdout, _ = run_cli(monkeypatch, capsys, "triage", *_flags(data), *FAST, "--limit", "1",
+                              "--compare-set", "goal_source=ground_truth", "--no-record-worst", "--out", str(out))
+    assert code == 0, stdout  # the first scene is a good one
+    results = load_triage(out)
+    assert results.has_compare and results.records[0].compare.goal_source == "ground_truth"
+    assert results.records[0].plan.goal_source == "predicted"
+    assert "## A/B: where B (demo (goal_source=ground_truth)) is worse than A (demo (samples=8, steps=1))" in \
+        (out / "triage.md").read_text()
+    code, _, err = run_cli(monkeypatch, capsys, "triage", *_flags(data), "--compare-set", "steps=1000", "--out",
+                           str(out))
+    assert code == 9 and err.strip().splitlines()[-1].startswith("error: --compare-set steps must be in [1, 100]")
