@@ -4,12 +4,20 @@ Usage:
     .venv/bin/python benchmarks/bench_model.py                 # demo table + official (2 runs each)
     .venv/bin/python benchmarks/bench_model.py --official-runs 0   # demo only
     .venv/bin/python benchmarks/bench_model.py --runs 0 --official-runs 1    # official only
+    .venv/bin/python benchmarks/bench_model.py --runs 0 --official-runs 1 --bf16    # ... and opt-in bf16
 
 Demo: `plan` with 128 samples at T = 1, 5, 10, 20, shadow on and off, median of --runs; `encode` median of --runs.
 Denoiser pass (demo, 128 samples x 14 tokens): our forward against the release's forward written out
 (`tests/model/literal_denoiser.py`, the baseline), interleaved in one loop, with the ratio.
-Official (D 1024, VoVNet-99 / ResNet-34, vocabulary 8192): encode and plan (T = 5, 128 samples, shadow on) for
---official-runs runs each. Prints one table; all numbers are milliseconds.
+Official (D 1024, VoVNet-99 / ResNet-34, vocabulary 8192), --official-runs runs of each row, interleaved so that
+load changes hit every row alike:
+- encode as before (baseline: no vocabulary-decoder cache, torch's fused self-attention) against encode of a second
+  scene once the vocabulary decoder is cached (in memory; and read from a fresh disk cache), with the per-stage
+  breakdown and the ratio; the largest logit difference of the SDPA path (with --bf16 also of opt-in bf16
+  autocast) against the baseline;
+- plan T = 5, M = 128, shadow on, and a sigma re-plan through `plan_progressive`: time to the provisional result
+  (first visible) and to the final one, against a plain `plan` (baseline).
+Prints one table; all numbers are milliseconds.
 """
 
 from __future__ import annotations
@@ -18,18 +26,21 @@ import argparse
 import os
 import statistics
 import sys
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from goalflow_core.model.config import GoalFlowConfig
 from goalflow_core.model.flow.denoiser import ConditionDropout
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.model.planner import GoalFlowPlanner
-from goalflow_core.model.types import ModelInputs
+from goalflow_core.model.types import ModelInputs, SceneEncoding
 from goalflow_core.model.vocabulary import synthetic_vocabulary
+from goalflow_core.model.vocabulary_cache import VocabularyDecoderCache
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tests.model.literal_denoiser import literal_release_forward  # noqa: E402
@@ -41,8 +52,8 @@ def _planner(config: GoalFlowConfig) -> GoalFlowPlanner:
     return GoalFlowPlanner(config, GoalFlowTrajModel(config), vocabulary, GoalFlowNaviModel(config, vocabulary))
 
 
-def _inputs(config: GoalFlowConfig) -> ModelInputs:
-    gen = torch.Generator().manual_seed(0)
+def _inputs(config: GoalFlowConfig, seed: int = 0) -> ModelInputs:
+    gen = torch.Generator().manual_seed(seed)
     h, w = config.perception.camera_size
     return ModelInputs(
         torch.rand(1, 3, h, w, generator=gen), (torch.rand(1, 1, 256, 256, generator=gen) > 0.97).float(),
@@ -90,11 +101,128 @@ def _denoiser_rows(planner: GoalFlowPlanner, runs: int) -> list[tuple[str, str, 
     return rows
 
 
+Row = tuple[str, str, float, float]
+
+
+def _timed(fn):
+    start = time.perf_counter()
+    out = fn()
+    return (time.perf_counter() - start) * 1e3, out
+
+
+def _row(stage: str, times: list[float]) -> Row:
+    return ("official", stage, statistics.median(times), min(times))
+
+
+def _text(stage: str) -> Row:
+    return ("official", stage, float("nan"), float("nan"))
+
+
+def _max_diff(a: SceneEncoding, b: SceneEncoding) -> float:
+    sa, sb = a.goal_scores, b.goal_scores
+    im = np.abs(sa.distance_logits - sb.distance_logits).max()
+    return float(max(im, np.abs(sa.dac_logits - sb.dac_logits).max()))
+
+
+class _EchoedRows(list):
+    """Rows that are also printed to stderr as they come (official runs take minutes)."""
+
+    def append(self, row: Row) -> None:
+        super().append(row)
+        print(f"  ... {row[1]}: {row[2]:.0f} ms (load {os.getloadavg()[0]:.1f})", file=sys.stderr, flush=True)
+
+
+def _official_rows(runs: int, official: GoalFlowConfig | None = None, bf16: bool = False) -> list[Row]:
+    official = GoalFlowConfig.official() if official is None else official
+    build_ms, planner = _timed(lambda: _planner(official))
+    rows: list[Row] = _EchoedRows()
+    rows.append(("official", "build both models (random init)", build_ms, build_ms))
+    head = planner.navi_model.head
+    scene_a, scene_b = _inputs(official, 0), _inputs(official, 1)
+
+    def baseline() -> SceneEncoding:  # the code before the cache: no cache, fused (native) self-attention
+        head.vocabulary_cache = VocabularyDecoderCache()
+        head.set_native_self_attention(True)
+        try:
+            return planner.encode(scene_b)
+        finally:
+            head.set_native_self_attention(False)
+
+    cold_ms, _ = _timed(lambda: planner.encode(scene_a))  # computes and caches the vocabulary decoder (SDPA)
+    rows.append(("official", "encode, first scene (vocabulary decoder computed)", cold_ms, cold_ms))
+    warm_cache = head.vocabulary_cache
+    base_times, warm_times, base_enc, warm_enc = [], [], None, None
+    for _ in range(runs):
+        ms, base_enc = _timed(baseline)
+        base_times.append(ms)
+        head.vocabulary_cache = warm_cache  # what the first scene left
+        ms, warm_enc = _timed(lambda: planner.encode(scene_b))
+        warm_times.append(ms)
+    rows.append(_row("encode, baseline (no cache, fused self-attention)", base_times))
+    rows.append(_row("encode, second scene, vocabulary decoder cached", warm_times))
+    ratio = statistics.median(base_times) / statistics.median(warm_times)
+    rows.append(_text(f"  speed-up vs baseline: {ratio:.2f}x"))
+    for label, enc in (("baseline", base_enc), ("cached", warm_enc)):
+        for stage in ("perception", "navi_perception", "vocabulary_decoder", "scene_decoder"):
+            ms = enc.timings_ms[stage]
+            rows.append(("official", f"  {label}: {stage}", ms, ms))
+    rows.append(_text(f"  max |logit diff| cached SDPA vs baseline: {_max_diff(warm_enc, base_enc):.2e}"))
+    with tempfile.TemporaryDirectory() as folder:
+        vocabulary, decoder = planner.navi_model.vocabulary, head._voc_decoder
+        context = head.vocabulary_context(vocabulary, torch.float32)
+        value = warm_cache.lookup(decoder, vocabulary, context)
+        write_ms, _ = _timed(lambda: VocabularyDecoderCache(folder).store(decoder, vocabulary, context, value))
+        head.vocabulary_cache = VocabularyDecoderCache(folder)  # a new process: only the file is there
+        read_ms, disk_enc = _timed(lambda: planner.encode(scene_b))
+        rows.append(("official", "  write the disk cache file (digest + 32 MB)", write_ms, write_ms))
+        rows.append(("official", "encode, second scene, reading the disk cache", read_ms, read_ms))
+        same = all(np.array_equal(getattr(disk_enc.goal_scores, f), getattr(warm_enc.goal_scores, f))
+                   for f in ("distance_logits", "dac_logits"))
+        rows.append(_text(f"  disk-cached logits bit-identical to memory-cached: {same}"))
+        head.vocabulary_cache = warm_cache
+    if bf16:
+        planner.autocast_dtype = torch.bfloat16
+        try:
+            planner.encode(scene_a)  # the bf16 vocabulary decoder (its own cache entry)
+            bf16_ms, bf16_enc = _timed(lambda: planner.encode(scene_b))
+        finally:
+            planner.autocast_dtype = None
+        rows.append(("official", "encode, second scene, bf16 autocast (opt-in)", bf16_ms, bf16_ms))
+        rows.append(_text(f"  max |logit diff| bf16 vs float32: {_max_diff(bf16_enc, warm_enc):.2e}"))
+
+    encoding = warm_enc
+    params = replace(official.plan, steps=5, samples=128, shadow=True)
+    planner.plan(encoding, params)  # measures this machine's denoiser throughput for the estimate
+    plain_times, first_times, final_times, ks = [], [], [], []
+    for i in range(runs):
+        p = replace(params, sigma=0.1 + 0.01 * (i + 1))  # a sigma move: both flows run again
+        ms, plain = _timed(lambda p=p: planner.plan(encoding, p))
+        plain_times.append(ms)
+        start = time.perf_counter()
+        stream = planner.plan_progressive(encoding, p)
+        provisional = next(stream)
+        first_times.append((time.perf_counter() - start) * 1e3)
+        final = next(stream)
+        final_times.append((time.perf_counter() - start) * 1e3)
+        ks.append(provisional.samples_shown if provisional.provisional else params.samples)
+        assert np.array_equal(final.samples, plain.samples) and np.array_equal(final.output, plain.output)
+    estimate = planner.estimate_plan(encoding, params)
+    rows.append(_row("plan T=5 M=128 shadow on (baseline)", plain_times))
+    rows.append(_row(f"progressive sigma re-plan: first visible (K={ks[-1]})", first_times))
+    rows.append(_row("progressive sigma re-plan: final (= plan, checked)", final_times))
+    sooner = statistics.median(plain_times) / statistics.median(first_times)
+    rows.append(_text(f"  first visible {sooner:.1f}x sooner than a plain plan; estimate {estimate.full_ms:.0f} ms "
+                      f"full, {estimate.provisional_ms or 0:.0f} ms provisional"))
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=10, help="timed runs per demo row (median reported); 0 skips")
     parser.add_argument("--official-runs", type=int, default=2, help="timed runs per official row; 0 skips")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
+    parser.add_argument("--bf16", action="store_true", help="official: also encode under bf16 autocast (slow "
+                        "without AVX-512 BF16 / AMX) and report its logit error")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -115,29 +243,14 @@ def main() -> None:
                 rows.append(("demo", f"plan T={steps:<2d} M=128 shadow={'on ' if shadow else 'off'}", med, best))
 
     if args.official_runs > 0:
-        official = GoalFlowConfig.official()
-        start = time.perf_counter()
-        planner = _planner(official)
-        build_ms = (time.perf_counter() - start) * 1e3
-        rows.append(("official", "build both models (random init)", build_ms, build_ms))
-        inputs = _inputs(official)
-        encodings = []
-        med, best = _median_ms(lambda: encodings.append(planner.encode(inputs)), args.official_runs, warmup=0)
-        rows.append(("official", "encode (perception + goal scores, N=8192)", med, best))
-        stages = encodings[-1].timings_ms
-        rows.append(("official", "  of which perception (traj trunk)", stages["perception"], stages["perception"]))
-        rows.append(("official", "  of which goal scores (navi model)", stages["goal_scores"], stages["goal_scores"]))
-        for shadow in (False, True):
-            params = replace(official.plan, steps=5, samples=128, shadow=shadow)
-            med, best = _median_ms(lambda p=params: planner.plan(encodings[-1], p), args.official_runs, warmup=0)
-            rows.append(("official", f"plan T=5  M=128 shadow={'on ' if shadow else 'off'}", med, best))
+        rows.extend(_official_rows(args.official_runs, bf16=args.bf16))
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, CPU float32, load average {load:.2f}")
-    print(f"{'config':<9} {'stage':<46} {'median ms':>10} {'min ms':>9}")
+    print(f"{'config':<9} {'stage':<62} {'median ms':>10} {'min ms':>9}")
     for config_name, stage, med, best in rows:
         figures = "" if med != med else f"{med:>10.1f} {best:>9.1f}"  # NaN: a text-only row
-        print(f"{config_name:<9} {stage:<46} {figures}")
+        print(f"{config_name:<9} {stage:<62} {figures}")
 
 
 if __name__ == "__main__":

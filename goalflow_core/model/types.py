@@ -88,7 +88,8 @@ class SceneEncoding:
         env_token: (D,) float32 F_env, the first query of the perception decoder (trajectory query).
         goal_scores: per-vocabulary scores, or None when no goal model is loaded.
         ground_truth_goal: (3,) float32 human pose at 4 s, or None (test splits have no future).
-        timings_ms: stage name -> milliseconds (features, perception, goal_scores, total).
+        timings_ms: stage name -> milliseconds (features, perception, goal_scores, and with a navi model its parts
+            navi_perception, vocabulary_decoder, scene_decoder; total).
 
     The two torch fields live on the planner's device and were made under `torch.inference_mode()`: use them for
     `plan`, not for training.
