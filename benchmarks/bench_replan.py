@@ -20,6 +20,10 @@ time is at least cpu / 2.
     .venv/bin/python benchmarks/bench_replan.py --sliders sigma           # only the full re-plan
     .venv/bin/python benchmarks/bench_replan.py --main-thread-team        # load with 2 threads (see torch_threads.py)
 
+The sigma slider also times a baseline after each run: the bare `plan` call for the same parameters (uncached, on the
+worker thread, nothing around it), so `total / baseline` compares the whole slider path with the model alone under
+the same load.
+
 `steal %` is the share of CPU time the hypervisor gave to other guests while the runs went (from /proc/stat): on a
 shared host the wall times grow with it.
 """
@@ -49,7 +53,7 @@ from goalflow_viz.model_source import load_planner  # noqa: E402
 from goalflow_viz.recording import paths  # noqa: E402
 
 STAGES = ("queue", "plan", "plan/flow", "plan/shadow_flow", "selection", "metrics", "rerun", "viser", "total",
-          "cpu")
+          "cpu", "baseline")
 
 
 def open_scenes(data_root: str | None, maps_root: str | None) -> OpenedDataset:
@@ -92,7 +96,24 @@ def slider_value(slider: str, run: int) -> object:
     return round(0.05 + 0.01 * (run % 90) + 0.0001 * (run // 90), 4)
 
 
-def measure(app: InteractiveSession, client: object | None, slider: str, warmup: int, runs: int) -> list[dict]:
+def baseline_plan_ms(app: InteractiveSession, params: object) -> float:
+    """The bare planner call for the same parameters, uncached, on the worker thread (the thread with the OpenMP
+    team), with nothing else around it: the baseline each slider run is compared with, measured right after it,
+    so a loaded machine slows both alike."""
+    timing: list[float] = []
+
+    def plan_alone() -> None:
+        start = time.perf_counter()
+        app.planner.plan(app.loaded_encoding, params)
+        timing.append((time.perf_counter() - start) * 1e3)
+
+    app.worker.run_task(plan_alone)
+    assert app.wait_idle(120) and timing
+    return timing[0]
+
+
+def measure(app: InteractiveSession, client: object | None, slider: str, warmup: int, runs: int,
+            with_baseline: bool = False) -> list[dict]:
     controls = app.plan_controls
     handle = {"sigma": controls.numeric["sigma"], "goal": controls.goal_xy,
               "lambda": controls.numeric["scorer_lambda"]}[slider]
@@ -117,6 +138,8 @@ def measure(app: InteractiveSession, client: object | None, slider: str, warmup:
         if run >= warmup:
             row = dict(record.latency_ms)
             row["cpu"] = cpu_ms
+            if with_baseline:
+                row["baseline"] = baseline_plan_ms(app, record.params)
             for name in ("flow", "shadow_flow"):
                 if name in record.result.timings_ms:
                     row[f"plan/{name}"] = record.result.timings_ms[name]
@@ -159,6 +182,7 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
 
+    load_at_start = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     dataset = open_scenes(args.data_root, args.maps_root).dataset
     if args.main_thread_team:
         model = load_planner()
@@ -186,8 +210,12 @@ def main() -> None:
             app.plan_controls.goal_source.value = GoalSource.OVERRIDE.value
             assert app.wait_idle(120)
         steal_start = cpu_steal_ticks()
-        records = measure(app, client, slider, args.warmup, args.runs)
+        records = measure(app, client, slider, args.warmup, args.runs, with_baseline=slider == "sigma")
         tables[slider] = percentile_table(records)
+        if slider == "sigma":
+            ratios = np.array([r["total"] / r["baseline"] for r in records])
+            tables[slider]["total / baseline"] = {"median": float(np.median(ratios)),
+                                                  "p90": float(np.percentile(ratios, 90))}
         tables[slider]["steal %"] = {"median": steal_percent(steal_start, cpu_steal_ticks()), "p90": float("nan")}
         app.plan_controls.goal_source.value = GoalSource.PREDICTED.value
         assert app.wait_idle(120)
@@ -201,14 +229,18 @@ def main() -> None:
           f"shadow {params.shadow}, metrics {'off' if args.no_metrics else 'on'}, torch threads "
           f"{torch.get_num_threads()}, planner {model.checkpoint}, via {'websocket' if client else 'handle.value'}")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"machine: {os.cpu_count()} CPUs, load average {load:.1f} at the end; planner loaded "
+    print(f"machine: {os.cpu_count()} CPUs, load average {load_at_start:.1f} at the start, {load:.1f} at the end; "
+          "planner loaded "
           f"{'with torch threads on the main thread' if args.main_thread_team else 'single-threaded (as the CLI)'}")
     for slider, table in tables.items():
         print(f"\nslider {slider} ({SLIDER_NOTES[slider]})")
         print(f"{'stage':<18}{'median ms':>12}{'p90 ms':>12}")
         for stage, row in table.items():
-            p90 = "" if np.isnan(row["p90"]) else f"{row['p90']:>12.1f}"
-            print(f"{stage:<18}{row['median']:>12.1f}{p90}")
+            p90 = "" if np.isnan(row["p90"]) else f"{row['p90']:>12.2f}"
+            print(f"{stage:<18}{row['median']:>12.2f}{p90}")
+        if "baseline" in table:
+            print("  baseline = the bare plan call for the same parameters (uncached, worker thread), right after "
+                  "each run; total / baseline is the per-run ratio")
     if args.json:
         args.json.write_text(json.dumps({"runs": args.runs, "sliders": tables}, indent=2))
 
