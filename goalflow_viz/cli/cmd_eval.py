@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from goalflow_viz.cli.options import plan_flag_check
+from goalflow_viz.cli.options import RayOption, plan_flag_check
 
 
 def register(app: typer.Typer) -> None:
@@ -33,11 +33,16 @@ def register(app: typer.Typer) -> None:
             "instead of simulating them with NAVSIM's LQR tracker + kinematic bicycle (the default).")] = False,
         output: Annotated[Path | None, typer.Option(help="Also write the Markdown tables to this file.")] = None,
         threads: Annotated[int | None, typer.Option(min=1, help="torch CPU threads.")] = None,
+        workers: Annotated[int | None, typer.Option(help="Worker processes (default 1, in this process); with "
+                                                         "--ray, actors (default one per CPU of the cluster).")]
+        = None,
+        ray: RayOption = None,
     ) -> None:
         """Evaluate constant velocity, the ego-status MLP, GoalFlow (+ GT goal) and the human; ablations T and sigma."""
         import torch
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+        from goalflow_core.batch import make_backend
         from goalflow_core.data.openscene import NavsimDataset
         from goalflow_core.data.scene_filter import SceneFilter
         from goalflow_core.errors import InvalidParameter
@@ -47,6 +52,7 @@ def register(app: typer.Typer) -> None:
         from goalflow_viz.data_source import resolve_root_or_demo, resolve_split
         from goalflow_viz.model_source import ModelSpec, demo_checkpoint_path, load_planner
 
+        backend = make_backend(workers, ray) if (ray is not None or (workers or 1) > 1) else None
         if threads is not None:
             torch.set_num_threads(threads)
         loaded = load_planner(ModelSpec(checkpoint))
@@ -76,8 +82,26 @@ def register(app: typer.Typer) -> None:
                    TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
         with Progress(*columns, transient=True) as progress:
             task = progress.add_task("eval", total=len(tokens))
-            report = evaluate_planner(loaded.planner, dataset, tokens, mlp, settings,
-                                      lambda done, _total: progress.update(task, completed=done))
+            if backend is None:
+                report = evaluate_planner(loaded.planner, dataset, tokens, mlp, settings,
+                                          lambda done, _total: progress.update(task, completed=done))
+            else:  # one scene per item; the per-scene reports are joined here, in token order
+                from goalflow_core.training.eval_job import EvalJob, join_reports
+
+                if loaded.random_weights:
+                    raise InvalidParameter("--workers / --ray need a checkpoint file (no demo checkpoint is installed)")
+                job = EvalJob(Path(loaded.checkpoint), root, split_name, maps_root, mlp_path if mlp else None,
+                              settings, torch_threads=threads or 1)
+                reports = {}
+                for outcome in backend.run(job, tokens):
+                    if outcome.ok:
+                        reports[outcome.item] = outcome.value
+                    else:
+                        progress.console.print(f"skipped {outcome.item}: {outcome.error}")
+                    progress.advance(task)
+                if not reports:
+                    raise InvalidParameter(f"no scene of split {split_name!r} could be evaluated")
+                report = join_reports([reports[t] for t in tokens if t in reports])
         text = f"Checkpoint: {loaded.checkpoint}; split {split_name!r}\n\n" + report.to_markdown()
         typer.echo(text)
         if output is not None:
