@@ -71,6 +71,9 @@ def register(app: typer.Typer) -> None:
                                    + (f" (got {', '.join(chosen)})" if chosen else ""))
         backend = make_backend(workers, ray)  # a bad --workers or a missing Ray: one line, before anything loads
         check_output_folder(out, "--out")  # before the split and the model load, not after
+        # absolute: workers (a Ray actor may run in another folder) read and write the same paths
+        out, data_root, maps_root, filter_yaml = (None if p is None else p.absolute()
+                                                  for p in (out, data_root, maps_root, filter_yaml))
         data = DataSpec(data_root, maps_root, split, filter_yaml)
         opened = open_dataset(data)
         todo = list(dict.fromkeys(tokens)) if tokens else opened.dataset.tokens()

@@ -126,6 +126,9 @@ def register(app: typer.Typer) -> None:
         compare_changes = parse_plan_settings(compare_set or [], "--compare-set")
         backend = make_backend(workers, ray)  # a bad --workers or a missing Ray: one line, before anything loads
         check_output_folder(out, "--out")
+        # absolute: workers (a Ray actor may run in another folder) read and write the same paths
+        out, data_root, maps_root, filter_yaml = (None if p is None else p.absolute()
+                                                  for p in (out, data_root, maps_root, filter_yaml))
         parallel = ray is not None or (workers or 1) > 1
 
         data = DataSpec(data_root, maps_root, split, filter_yaml)
