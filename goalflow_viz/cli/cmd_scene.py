@@ -222,6 +222,8 @@ def write_recording(planned: PlannedScene, comparison: Comparison | None, path: 
     """`log_recording` into a finished .rrd file (temp file + rename)."""
     from goalflow_viz.recording import batch
 
+    if comparison is None:  # one plan: the batch writer, as `record` writes it
+        return batch.write_scene_recording(planned, path, command_line, recording_id, lidar_colour)
     with batch.atomic_rrd(path, recording_id) as rec:
         log_recording(rec, planned, comparison, command_line, lidar_colour)
     return Path(path)
