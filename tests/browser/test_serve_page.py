@@ -105,22 +105,32 @@ def test_the_designed_layout_is_active_at_open(pages: Pages) -> None:
 def test_a_sigma_drag_shows_a_new_plan_in_the_scene_view_by_itself(pages: Pages) -> None:
     viser_slider_thumb(pages.viser, SIGMA)  # the control page is up
     wait_for(lambda: replan_number(pages.viser) >= 1, "the first plan on the Viser page")
-    latencies_ms = []
+    latencies_ms: list[float] = []
+    screenshot_ms: list[float] = []
     for _ in range(DRAGS):
         before = settled_screenshot(pages.rerun, SCENE_3D_REGION, "the Scene view to settle before a drag")
         number, value = replan_number(pages.viser), viser_slider_thumb(pages.viser, SIGMA)["value"]
         released = drag_slider(pages.viser, SIGMA, 16)
-        changed = wait_for(lambda b=before: changed_fraction(b, screenshot_rgb(pages.rerun, SCENE_3D_REGION))
-                           > CHANGED, "a new plan in the Rerun Scene view after a σ drag", poll_s=0.0)
+        shot_ms: list[float] = []
+
+        def redrawn(before=before, shot_ms=shot_ms) -> bool:  # noqa: ANN001 - bound per drag
+            start = time.monotonic()
+            after = screenshot_rgb(pages.rerun, SCENE_3D_REGION)
+            shot_ms.append((time.monotonic() - start) * 1e3)
+            return changed_fraction(before, after) > CHANGED
+
+        wait_for(redrawn, "a new plan in the Rerun Scene view after a σ drag", poll_s=0.0)
         latencies_ms.append((time.monotonic() - released) * 1e3)
-        assert changed
+        screenshot_ms.append(shot_ms[-1])  # the figure's resolution: the frame came within the last screenshot
         assert viser_slider_thumb(pages.viser, SIGMA)["value"] != value, "the drag did not move σ"
         wait_for(lambda n=number: replan_number(pages.viser) > n, "the Viser page to report the re-plan")
     median = statistics.median(latencies_ms)
-    record = {"slider_to_visible_plan_ms": latencies_ms, "median_ms": median, "load_average": _load()}
+    record = {"slider_to_visible_plan_ms": latencies_ms, "median_ms": median, "load_average": _load(),
+              "last_screenshot_ms": screenshot_ms}
     (pages.out_dir / "slider_to_visible_plan.json").write_text(json.dumps(record, indent=1))
     print(f"\nslider -> new plan visible in the browser: median {median:.0f} ms over {DRAGS} drags "
-          f"({', '.join(f'{v:.0f}' for v in latencies_ms)} ms), load average {record['load_average']}; "
+          f"({', '.join(f'{v:.0f}' for v in latencies_ms)} ms; the detecting screenshot took "
+          f"{statistics.median(screenshot_ms):.0f} ms), load average {record['load_average']}; "
           f"written to {pages.out_dir / 'slider_to_visible_plan.json'}")
 
 
