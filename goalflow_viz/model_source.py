@@ -47,12 +47,15 @@ class ModelSpec:
         navi_checkpoint: --navi-checkpoint, the official goal-point (navi) checkpoint.
         vocabulary: --vocabulary, the goal vocabulary .npy (N, 3) the official files need.
         trust_pickle: --trust-checkpoint: official Lightning files may carry pickled objects (trusted files only).
+        vocabulary_cache_dir: the folder of the navi model's exact vocabulary-decoder cache on disk
+            (`--cache-dir`, default `default_cache_dir()`); None keeps it in memory only (`--no-cache`).
     """
 
     checkpoint: str = DEMO_CHECKPOINT
     navi_checkpoint: Path | None = None
     vocabulary: Path | None = None
     trust_pickle: bool = False
+    vocabulary_cache_dir: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -117,7 +120,7 @@ def load_planner(spec: ModelSpec | None = None) -> LoadedPlanner:
         if path is None:
             planner = random_demo_planner()
             return LoadedPlanner(planner, "demo (random weights)", planner.config.name, True, _ms(start))
-        planner = GoalFlowPlanner.from_checkpoint(path)
+        planner = GoalFlowPlanner.from_checkpoint(path, vocabulary_cache_dir=spec.vocabulary_cache_dir)
         return LoadedPlanner(planner, str(path), planner.config.name, False, _ms(start))
     path = Path(spec.checkpoint)
     if not path.is_file():
@@ -131,7 +134,8 @@ def load_planner(spec: ModelSpec | None = None) -> LoadedPlanner:
         from goalflow_core.model.checkpoint import load_official_models
 
         loaded = load_official_models(path, spec.vocabulary, spec.navi_checkpoint, trust_pickle=spec.trust_pickle)
-        planner = GoalFlowPlanner(loaded.config, loaded.traj_model, loaded.vocabulary, loaded.navi_model)
+        planner = GoalFlowPlanner(loaded.config, loaded.traj_model, loaded.vocabulary, loaded.navi_model,
+                                  vocabulary_cache_dir=spec.vocabulary_cache_dir)
     else:
-        planner = GoalFlowPlanner.from_checkpoint(path)
+        planner = GoalFlowPlanner.from_checkpoint(path, vocabulary_cache_dir=spec.vocabulary_cache_dir)
     return LoadedPlanner(planner, str(path), planner.config.name, False, _ms(start))

@@ -23,9 +23,10 @@ from goalflow_core.errors import GoalflowError, SceneNotFound
 from goalflow_core.metrics.pdm import TrajectoryMetrics
 from goalflow_core.metrics.scoring import PlanScores, ScoringContext, build_scoring_context, score_plan
 from goalflow_core.model.features import STRIP_CAMERAS
-from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
+from goalflow_core.model.types import EncodeProgressCallback, PlanParams, PlanResult, SceneEncoding
 from goalflow_viz.camera_images import read_display_images
 from goalflow_viz.data_source import OpenedDataset
+from goalflow_viz.encode_progress import accepts_progress
 from goalflow_viz.model_source import LoadedPlanner
 from goalflow_viz.warnings_out import warn
 
@@ -67,6 +68,8 @@ class SceneSession:
         data_description: where the scene came from (data root / split, or the demo world).
         timings_ms: stage -> milliseconds, filled as stages run.
         goal_scores_dir: the release's per-token goal_point_scores (im/, dac/) to use instead of the navi model.
+        encode_progress: called as each stage of `encode` starts (`goalflow_viz.encode_progress`), when the
+            planner's `encode` takes a progress callback.
     """
 
     scene: Scene
@@ -74,6 +77,7 @@ class SceneSession:
     data_description: str = ""
     timings_ms: dict[str, float] = field(default_factory=dict)
     goal_scores_dir: Path | None = None
+    encode_progress: EncodeProgressCallback | None = None
 
     @cached_property
     def sensors(self) -> SceneSensors:
@@ -99,10 +103,13 @@ class SceneSession:
     @cached_property
     def encoding(self) -> SceneEncoding:
         start = time.perf_counter()
-        if self.goal_scores_dir is None:  # keep the plain `encode(scene)` protocol for planners without score files
-            encoding = self.model.planner.encode(self.scene)
-        else:
-            encoding = self.model.planner.encode(self.scene, goal_scores_dir=self.goal_scores_dir)
+        # keep the plain `encode(scene)` protocol for planners that take neither score files nor a progress callback
+        extra: dict[str, object] = {}
+        if self.goal_scores_dir is not None:
+            extra["goal_scores_dir"] = self.goal_scores_dir
+        if self.encode_progress is not None and accepts_progress(self.model.planner.encode):
+            extra["progress"] = self.encode_progress
+        encoding = self.model.planner.encode(self.scene, **extra)
         self.timings_ms["encode"] = _ms(start)
         return encoding
 

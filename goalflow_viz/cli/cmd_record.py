@@ -15,11 +15,13 @@ from goalflow_core.batch import make_backend
 from goalflow_core.data.fileio import check_output_folder
 from goalflow_core.errors import InvalidParameter
 from goalflow_viz.cli.options import (
+    CacheDirOption,
     CheckpointOption,
     DataRootOption,
     MapsRootOption,
     MetricsOption,
     NaviCheckpointOption,
+    NoCacheOption,
     RayOption,
     SamplesOption,
     SeedOption,
@@ -28,8 +30,10 @@ from goalflow_viz.cli.options import (
     StepsOption,
     TrustCheckpointOption,
     VocabularyOption,
+    WriteGoalScoresOption,
     loud_warning,
     plan_changes_from_flags,
+    vocabulary_cache_dir,
 )
 
 
@@ -58,6 +62,9 @@ def register(app: typer.Typer) -> None:
         denoise_steps: Annotated[bool, typer.Option(help="Log every x_t on a denoise_step timeline.")] = True,
         metrics: MetricsOption = True,
         trust_checkpoint: TrustCheckpointOption = False,
+        cache_dir: CacheDirOption = None,
+        no_cache: NoCacheOption = False,
+        write_goal_scores: WriteGoalScoresOption = None,
     ) -> None:
         """Write one .rrd per scene for reviews; bad scenes are reported and skipped."""
         from goalflow_viz.data_source import DataSpec, open_dataset
@@ -71,9 +78,11 @@ def register(app: typer.Typer) -> None:
                                    + (f" (got {', '.join(chosen)})" if chosen else ""))
         backend = make_backend(workers, ray)  # a bad --workers or a missing Ray: one line, before anything loads
         check_output_folder(out, "--out")  # before the split and the model load, not after
+        if write_goal_scores is not None:
+            check_output_folder(write_goal_scores, "--write-goal-scores")
         # absolute: workers (a Ray actor may run in another folder) read and write the same paths
-        out, data_root, maps_root, filter_yaml = (None if p is None else p.absolute()
-                                                  for p in (out, data_root, maps_root, filter_yaml))
+        out, data_root, maps_root, filter_yaml, write_goal_scores = (
+            None if p is None else p.absolute() for p in (out, data_root, maps_root, filter_yaml, write_goal_scores))
         data = DataSpec(data_root, maps_root, split, filter_yaml)
         opened = open_dataset(data)
         todo = list(dict.fromkeys(tokens)) if tokens else opened.dataset.tokens()
@@ -83,9 +92,10 @@ def register(app: typer.Typer) -> None:
                                           goal_source=None, keep_denoise_steps=denoise_steps)
         parallel = ray is not None or (workers or 1) > 1
         job = batch.RecordJob(
-            data=data, model=ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint),
+            data=data, model=ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint,
+                                       vocabulary_cache_dir(cache_dir, no_cache)),
             plan_changes=tuple(changes.items()), out_dir=out, with_metrics=metrics,
-            torch_threads=1 if parallel else None,
+            torch_threads=1 if parallel else None, goal_scores_out=write_goal_scores,
         )
         model = None
         if not parallel:

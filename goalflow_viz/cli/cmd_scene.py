@@ -30,11 +30,13 @@ from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.plan_limits import check_goal_xy
 from goalflow_core.model.types import GoalSource
 from goalflow_viz.cli.options import (
+    CacheDirOption,
     CheckpointOption,
     DataRootOption,
     MapsRootOption,
     MetricsOption,
     NaviCheckpointOption,
+    NoCacheOption,
     SamplesOption,
     SeedOption,
     SigmaOption,
@@ -46,6 +48,7 @@ from goalflow_viz.cli.options import (
     loud_warning,
     parse_compare_params,
     plan_changes_from_flags,
+    vocabulary_cache_dir,
 )
 from goalflow_viz.data_source import DataSpec
 from goalflow_viz.model_source import ModelSpec
@@ -254,6 +257,7 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     import rerun as rr
 
     from goalflow_viz.data_source import open_dataset
+    from goalflow_viz.encode_progress import TerminalEncodeProgress
     from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING, load_planner
     from goalflow_viz.planned_scene import open_scene_session, plan_scene
     from goalflow_viz.recording import paths
@@ -280,6 +284,10 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     scene_session = open_scene_session(opened, options.token, model)
     scene_session.timings_ms = {"model_load": model.load_ms, "index": index_ms, **scene_session.timings_ms}
     scene_session.goal_scores_dir = options.goal_scores
+    with TerminalEncodeProgress(sys.stderr) as progress:  # the official model takes tens of seconds on a CPU
+        scene_session.encode_progress = progress.callback
+        scene_session.sensors  # noqa: B018 - read first: a camera fault is reported before the encoder runs
+        scene_session.encoding  # noqa: B018
     changes = dict(options.plan_changes)
     changes.setdefault("keep_denoise_steps", True)  # a recording is scrubbed at leisure: keep every x_t
     params = scene_session.default_params(**changes)
@@ -371,6 +379,8 @@ def register(app: typer.Typer) -> None:
         lidar_colour: Annotated[LidarColour, typer.Option(help="Colour the LiDAR cloud by height or intensity.")]
         = LidarColour.HEIGHT,
         trust_checkpoint: TrustCheckpointOption = False,
+        cache_dir: CacheDirOption = None,
+        no_cache: NoCacheOption = False,
         goal_scores: Annotated[Path | None, typer.Option(help="The release's goal_point_scores folder (im/, dac/ "
                                                               "per-token .npy) instead of the navi model.")] = None,
         interactive: Annotated[bool, typer.Option(help="Open the Viser control page (sliders re-plan live into "
@@ -405,7 +415,8 @@ def register(app: typer.Typer) -> None:
                                           goal_source=goal_source, keep_denoise_steps=denoise_steps)
         options = SceneOptions(
             token=token, data=DataSpec(data_root, maps_root, split),
-            model=ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint),
+            model=ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint,
+                            vocabulary_cache_dir(cache_dir, no_cache)),
             plan_changes=tuple(changes.items()), save=save, mode=mode, connect_url=connect or DEFAULT_CONNECT_URL,
             web_port=web_port, grpc_port=grpc_port, metrics=metrics, lidar_colour=lidar_colour.value,
             goal_scores=goal_scores, interactive=interactive, viser_port=viser_port, host=host,

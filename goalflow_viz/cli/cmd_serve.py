@@ -16,13 +16,16 @@ import typer
 from click.core import ParameterSource
 
 from goalflow_viz.cli.options import (
+    CacheDirOption,
     CheckpointOption,
     DataRootOption,
     MapsRootOption,
     NaviCheckpointOption,
+    NoCacheOption,
     SplitOption,
     TrustCheckpointOption,
     VocabularyOption,
+    vocabulary_cache_dir,
 )
 from goalflow_viz.ports import DEFAULT_GRPC_PORT, DEFAULT_VISER_PORT, DEFAULT_WEB_PORT
 
@@ -48,6 +51,8 @@ def register(app: typer.Typer) -> None:
         metrics: Annotated[bool, typer.Option(help="Score the output trajectory on every re-plan (needs a map).")]
         = True,
         trust_checkpoint: TrustCheckpointOption = False,
+        cache_dir: CacheDirOption = None,
+        no_cache: NoCacheOption = False,
         triage: Annotated[Path | None, typer.Option(
             help="A `goalflow-viz triage` output folder: walk only its scenes, worst first, with the cause on the "
                  "page and filters by cause and command; data, checkpoint and plan default to the triage's.")]
@@ -77,6 +82,7 @@ def register(app: typer.Typer) -> None:
             walk, changes = TriageWalk(results), run.plan_changes or None
             typer.echo(f"walking {len(results.records)} triaged scenes of {triage}, worst first", err=True)
         serve_split(DataSpec(data_root, maps_root, split),
-                    ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint),
+                    ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint,
+                              vocabulary_cache_dir(cache_dir, no_cache)),
                     ServeConfig(host=host, viser_port=port, grpc_port=grpc_port, web_port=web_port),
                     token=token, metrics=metrics, initial_changes=changes, echo=typer.echo, walk=walk)

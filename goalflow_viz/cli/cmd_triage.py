@@ -10,7 +10,6 @@ over the same OUT resumes: scenes already scored by the same checkpoint, paramet
 
 from __future__ import annotations
 
-import dataclasses
 from contextlib import ExitStack
 from enum import Enum
 from pathlib import Path
@@ -21,7 +20,7 @@ import typer
 from goalflow_core.batch import make_backend
 from goalflow_core.data.fileio import check_output_folder
 from goalflow_core.errors import InvalidParameter
-from goalflow_core.model.types import GoalSource, PlanParams
+from goalflow_core.model.types import GoalSource
 from goalflow_viz.cli.options import (
     CheckpointOption,
     DataRootOption,
@@ -35,38 +34,11 @@ from goalflow_viz.cli.options import (
     StepsOption,
     TrustCheckpointOption,
     VocabularyOption,
+    parse_plan_settings,
     plan_changes_from_flags,
 )
 
 COMMAND_LINE = "goalflow-viz triage"
-
-
-def parse_plan_settings(settings: list[str], flag: str) -> dict[str, object]:
-    """`NAME=VALUE` pairs -> PlanParams changes, each checked against plan_limits (one line naming the flag)."""
-    from goalflow_core.model.plan_limits import LIMITS, check_value
-
-    fields = {f.name: type(getattr(PlanParams(), f.name)) for f in dataclasses.fields(PlanParams)}
-    changes: dict[str, object] = {}
-    for setting in settings:
-        name, sep, text = setting.partition("=")
-        name = name.strip().replace("-", "_")
-        if not sep or name not in fields:
-            raise InvalidParameter(f"{flag} {setting!r}: give NAME=VALUE with NAME a plan parameter "
-                                   f"({', '.join(sorted(fields))})")
-        kind = fields[name]
-        try:
-            if kind is bool:
-                value: object = {"true": True, "1": True, "false": False, "0": False}[text.strip().lower()]
-            elif kind in (int, float):
-                value = kind(text)
-            elif issubclass(kind, Enum):
-                value = kind(text.strip()).value
-            else:
-                value = text.strip()
-        except (KeyError, ValueError):
-            raise InvalidParameter(f"{flag} {setting!r}: {text!r} is not a valid {name}") from None
-        changes[name] = check_value(name, value, f"{flag} {name}") if name in LIMITS else value
-    return changes
 
 
 def register(app: typer.Typer) -> None:
@@ -93,8 +65,9 @@ def register(app: typer.Typer) -> None:
         compare_checkpoint: Annotated[str | None, typer.Option(
             help="A/B: score plan B with this checkpoint too and rank scenes by B's regression.")] = None,
         compare_set: Annotated[list[str] | None, typer.Option(
-            help="A/B: a plan parameter of B as NAME=VALUE (repeatable), e.g. seed=1 or goal_source=ground_truth; "
-                 "B starts from A's parameters.")] = None,
+            help="A/B: plan B's parameter changes from A's as FIELD=VALUE (repeatable, or several separated by "
+                 "commas, as scene --compare takes them), e.g. seed=1 or goal_source=ground_truth,sigma=0.2.")]
+        = None,
         worst: Annotated[int, typer.Option(min=0, help="Worst scenes per cause listed and recorded as .rrd.")] = 5,
         record_worst: Annotated[bool, typer.Option(help="Record the worst scenes per cause as .rrd.")] = True,
         metrics_version: Annotated[str, typer.Option(help="PDMS version: v1.1 or v1.0.")] = "v1.1",
@@ -123,7 +96,8 @@ def register(app: typer.Typer) -> None:
         changes = plan_changes_from_flags(sigma=sigma, steps=steps, samples=samples, seed=seed, goal_xy=None,
                                           goal_source=goal_source, keep_denoise_steps=None)
         plain_changes = {k: v.value if isinstance(v, GoalSource) else v for k, v in changes.items()}
-        compare_changes = parse_plan_settings(compare_set or [], "--compare-set")
+        compare_changes = {k: v.value if isinstance(v, Enum) else v  # as the run's JSON description holds them
+                           for k, v in parse_plan_settings(compare_set or [], "--compare-set").items()}
         backend = make_backend(workers, ray)  # a bad --workers or a missing Ray: one line, before anything loads
         check_output_folder(out, "--out")
         # absolute: workers (a Ray actor may run in another folder) read and write the same paths

@@ -7,7 +7,8 @@ is one line before anything is loaded (the same limits bound the sliders and the
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Annotated
 
@@ -15,7 +16,7 @@ import typer
 
 from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.plan_limits import LIMITS, check_goal_xy, check_value
-from goalflow_core.model.types import GoalSource
+from goalflow_core.model.types import GoalSource, PlanParams, ShadowRule
 
 
 def plan_flag_check(field: str, flag: str) -> Callable[[float | None], float | None]:
@@ -52,8 +53,15 @@ def plan_changes_from_flags(
     return changes
 
 
-COMPARE_SWITCHES: tuple[str, ...] = ("shadow",)  # on/off fields a --compare set may change
+# The plan parameters a second parameter set (plan B) may change, by the kind of value they take.
+COMPARE_SWITCHES: tuple[str, ...] = tuple(  # on/off fields (keeping every x_t is how a plan is logged, not planned)
+    f.name for f in dataclasses.fields(PlanParams) if f.type == "bool" and f.name != "keep_denoise_steps")
+COMPARE_CHOICES: dict[str, tuple[str, ...]] = {  # enum fields and their values (an override goal is goal=X;Y)
+    "goal_source": tuple(s.value for s in GoalSource if s is not GoalSource.OVERRIDE),
+    "shadow_rule": tuple(r.value for r in ShadowRule),
+}
 COMPARE_EXAMPLE = "--compare sigma=0.2,steps=1"
+_ON, _OFF = ("on", "true", "1"), ("off", "false", "0")
 
 
 def _compare_number(field: str, text: str, flag: str) -> int | float:
@@ -65,47 +73,62 @@ def _compare_number(field: str, text: str, flag: str) -> int | float:
     return check_value(field, value, f"{flag} {field}")
 
 
-def parse_compare_params(text: str, flag: str = "--compare") -> dict[str, object]:
-    """`FIELD=VALUE,...` (plan B's parameter changes from plan A's) -> PlanParams field -> value, each checked by
-    the same limits as the plan flags (InvalidParameter, one line, naming the field). Fields: the numeric plan
-    fields (sigma, steps, samples, seed, alpha, top_k, the weights, scorer_lambda, shadow_threshold ...), shadow
-    (on/off), goal_source (predicted, ground_truth, none) and goal=X;Y (an override goal, metres)."""
+def _compare_setting(field: str, raw: str, flag: str, changes: dict[str, object]) -> None:
+    """One FIELD=VALUE of a parameter set into `changes` (checked; InvalidParameter naming the flag)."""
+    if field in LIMITS:
+        changes[field] = _compare_number(field, raw, flag)
+    elif field in COMPARE_SWITCHES:
+        if raw.lower() not in (*_ON, *_OFF):
+            raise InvalidParameter(f"{flag}: {field} must be on or off, got {raw!r}")
+        changes[field] = raw.lower() in _ON
+    elif field in COMPARE_CHOICES:
+        options = COMPARE_CHOICES[field]
+        if raw not in options:
+            extra = " (an override is goal=X;Y)" if field == "goal_source" else ""
+            raise InvalidParameter(f"{flag}: {field} must be one of {', '.join(options)}{extra}, got {raw!r}")
+        changes[field] = GoalSource(raw) if field == "goal_source" else ShadowRule(raw)
+    elif field == "goal":
+        try:
+            xy = tuple(float(v) for v in raw.split(";"))
+        except ValueError:
+            xy = ()
+        if len(xy) != 2:
+            raise InvalidParameter(f"{flag}: goal must be X;Y in metres, e.g. goal=25;-3.5, got {raw!r}")
+        changes["goal_source"] = GoalSource.OVERRIDE
+        changes["goal_override_xy"] = check_goal_xy(xy, f"{flag} goal")
+    else:
+        known = ", ".join([*LIMITS, *COMPARE_SWITCHES, *COMPARE_CHOICES, "goal"])
+        raise InvalidParameter(f"{flag}: {field!r} is not a plan parameter; use one of {known}")
+
+
+def parse_plan_settings(items: Iterable[str], flag: str = "--compare") -> dict[str, object]:
+    """A second parameter set (plan B's changes from plan A's) -> PlanParams field -> value, each checked by the
+    same limits as the plan flags (InvalidParameter, one line, naming the flag and the field).
+
+    `items`: `FIELD=VALUE` settings, each of which may hold several separated by commas (`scene --compare
+    sigma=0.2,steps=1` gives one item, `triage --compare-set sigma=0.2 --compare-set steps=1` two; both mean the
+    same). Fields: the numeric plan fields (sigma, steps, samples, seed, alpha, top_k, the weights, scorer_lambda,
+    shadow_threshold ...), shadow (on/off), goal_source (predicted, ground_truth,
+    none), shadow_rule, and goal=X;Y (an override goal, metres)."""
     changes: dict[str, object] = {}
-    for item in (part.strip() for part in text.split(",")):
-        field, sep, raw = item.partition("=")
-        field, raw = field.strip().replace("-", "_"), raw.strip()
-        if not sep or not field or not raw:
-            raise InvalidParameter(f"{flag} {text!r}: expected FIELD=VALUE pairs separated by commas, e.g. "
-                                   f"{COMPARE_EXAMPLE}")
-        if field in changes or (field == "goal" and "goal_override_xy" in changes):
-            raise InvalidParameter(f"{flag}: {field} is given twice")
-        if field in LIMITS:
-            changes[field] = _compare_number(field, raw, flag)
-        elif field in COMPARE_SWITCHES:
-            if raw.lower() not in ("on", "off", "true", "false", "1", "0"):
-                raise InvalidParameter(f"{flag}: {field} must be on or off, got {raw!r}")
-            changes[field] = raw.lower() in ("on", "true", "1")
-        elif field == "goal_source":
-            options = [s.value for s in GoalSource if s is not GoalSource.OVERRIDE]
-            if raw not in options:
-                raise InvalidParameter(f"{flag}: goal_source must be one of {', '.join(options)} (an override is "
-                                       f"goal=X;Y), got {raw!r}")
-            changes[field] = GoalSource(raw)
-        elif field == "goal":
-            try:
-                xy = tuple(float(v) for v in raw.split(";"))
-            except ValueError:
-                xy = ()
-            if len(xy) != 2:
-                raise InvalidParameter(f"{flag}: goal must be X;Y in metres, e.g. goal=25;-3.5, got {raw!r}")
-            changes["goal_source"] = GoalSource.OVERRIDE
-            changes["goal_override_xy"] = check_goal_xy(xy, f"{flag} goal")
-        else:
-            known = ", ".join([*LIMITS, *COMPARE_SWITCHES, "goal_source", "goal"])
-            raise InvalidParameter(f"{flag}: {field!r} is not a plan parameter; use one of {known}")
+    for text in items:
+        for item in (part.strip() for part in text.split(",")):
+            field, sep, raw = item.partition("=")
+            field, raw = field.strip().replace("-", "_"), raw.strip()
+            if not sep or not field or not raw:
+                raise InvalidParameter(f"{flag} {text!r}: expected FIELD=VALUE pairs separated by commas, e.g. "
+                                       f"{COMPARE_EXAMPLE}")
+            if field in changes or (field == "goal" and "goal_override_xy" in changes):
+                raise InvalidParameter(f"{flag}: {field} is given twice")
+            _compare_setting(field, raw, flag, changes)
     if "goal_override_xy" in changes and changes.get("goal_source") is not GoalSource.OVERRIDE:
         raise InvalidParameter(f"{flag}: goal=X;Y sets an override goal; it contradicts goal_source")
     return changes
+
+
+def parse_compare_params(text: str, flag: str = "--compare") -> dict[str, object]:
+    """`FIELD=VALUE,...` -> PlanParams changes (`parse_plan_settings` of one item)."""
+    return parse_plan_settings([text], flag)
 
 
 def compare_flag_check(value: str | None) -> str | None:
@@ -157,3 +180,25 @@ RayOption = Annotated[str | None, typer.Option(
     "--ray", metavar="auto|local|ADDRESS",
     help="Run on Ray (the optional [cluster] extra): 'auto' joins a running Ray or starts a local one, 'local' "
          "always starts a local one, else a cluster address (HOST:6379 or ray://HOST:10001).")]
+CacheDirOption = Annotated[Path | None, typer.Option(
+    "--cache-dir", metavar="DIR",
+    help="Where the navi model's vocabulary-decoder cache lives (exact: a pure function of the weights and the "
+         "vocabulary, computed once per checkpoint); default $GOALFLOW_VIZ_CACHE_DIR, else "
+         "$XDG_CACHE_HOME/goalflow-viz, else ~/.cache/goalflow-viz.")]
+NoCacheOption = Annotated[bool, typer.Option(
+    "--no-cache", help="Keep the vocabulary-decoder cache in memory only (nothing read from or written to disk).")]
+WriteGoalScoresOption = Annotated[Path | None, typer.Option(
+    "--write-goal-scores", metavar="DIR",
+    help="After encoding each scene, write its navi logits as the release's per-token goal-score files "
+         "(DIR/im/<token>.npy, DIR/dac/<token>.npy), which a later run reads with --goal-scores DIR.")]
+
+
+def vocabulary_cache_dir(cache_dir: Path | None, no_cache: bool) -> Path | None:
+    """The disk cache folder the flags ask for: `--cache-dir`, else the default one; None with `--no-cache`."""
+    if no_cache:
+        if cache_dir is not None:
+            raise InvalidParameter("--cache-dir and --no-cache contradict each other; give one")
+        return None
+    from goalflow_core.model.vocabulary_cache import default_cache_dir
+
+    return cache_dir if cache_dir is not None else default_cache_dir()

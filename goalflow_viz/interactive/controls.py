@@ -521,9 +521,14 @@ class StatusPanel:
 
     def __init__(self, server: viser.ViserServer) -> None:
         with server.gui.add_folder("Status"):
+            self.stage = server.gui.add_markdown("starting ...")  # loading a scene / which plan stage is shown
             self.latency = server.gui.add_markdown("latency: -")
             self.output = server.gui.add_markdown("output: -")
             self.metrics = server.gui.add_markdown("metrics: -")
+
+    def show_loading(self, token: str, line: str) -> None:
+        """A scene load in progress: "loading scene T: encoding: navi perception (3/6) 4.1 s"."""
+        self.stage.content = f"loading scene `{token}`: {line}"
 
     def show_plan(self, replan_index: int, result: PlanResult, latency_ms: Mapping[str, float]) -> None:
         parts = ", ".join(f"{name} {ms:.1f}" for name, ms in latency_ms.items() if name != "total")
@@ -532,6 +537,12 @@ class StatusPanel:
         self.latency.content = f"re-plan #{replan_index}: **{total:.1f} ms** ({parts}{reused})"
         which = "shadow" if result.used_shadow else f"chosen (sample {result.chosen_index})"
         self.output.content = f"output: **{which}**, {result.output_reason}"
+        if result.provisional:
+            self.output.content = f"**{result.stage_label}** (the full plan follows) | " + self.output.content
+            self.stage.content = (f"showing re-plan #{replan_index}: **{result.stage_label}**; the full plan "
+                                  "follows")
+        else:
+            self.stage.content = f"showing re-plan #{replan_index}: final, {result.stage_label}"
 
     def show_metrics(self, metrics: Mapping[str, Mapping[str, float]] | None) -> None:
         """metrics: trajectory name ("output", "chosen", ...) -> metric name -> value, or None (no map)."""

@@ -43,6 +43,8 @@ def replan_summary_markdown(
     rows = [f"| {name} | {value:g} |" for name, value in param_scalars(params).items()]
     lines = [
         f"### Re-plan #{replan} of scene `{token}` ({reason})", "",
+        f"- stage: **{result.stage_label}**" + (" (the full plan follows at this index)" if result.provisional
+                                                else ""),
         f"- goal source **{params.goal_source.value}**, goal used: "
         + ("none" if result.goal_xy is None else f"({float(result.goal_xy[0]):.2f}, {float(result.goal_xy[1]):.2f})"),
         f"- output: **{'shadow' if result.used_shadow else 'chosen'}**: {result.output_reason}",

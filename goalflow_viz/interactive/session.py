@@ -1,8 +1,17 @@
 """The interactive session: a scene source, a planner, Rerun recordings and a Viser control page, wired together.
 
 Data flow (one way): a widget changes -> `RequestGate` -> `ReplanWorker.submit(ReplanRequest)` (latest wins) ->
-on the worker thread: load + `encode` only when the token changed, then `plan`, Rerun logging on the `replan`
-timeline, and the Viser preview/status update. A slider move therefore re-enters at `plan`, never at the reader.
+on the worker thread: load + `encode` only when the token changed (its stages shown on the page as they run), then
+`plan`, Rerun logging on the `replan` timeline, and the Viser preview/status update. A slider move therefore
+re-enters at `plan`, never at the reader.
+
+Progressive re-plans: when a plan would be slow (`GoalFlowPlanner.estimate_plan(...).progressive`, e.g. the
+official model on a CPU or a large M), `plan_progressive` first gives the plan of the first K samples. It is
+scored, logged and shown at the re-plan's own index, labelled provisional ("provisional: 8 of 128 samples") on
+the page, in `/plan_decision`, the summary and the Log view; the full plan follows at the same index, so it is the
+latest row there and the timeline ends with final plans. A newer request waiting after the provisional stage drops
+the full plan (the iterator is closed; that index keeps its labelled provisional). Only full plans become
+`history`, the pin and the saved snapshot.
 
 Each scene gets its own Rerun recording (one per token, one shared application id and blueprint), made by
 `recording_for(token)`, so a scene switch never mixes static map data of two scenes and every scene keeps its own
@@ -14,7 +23,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -28,6 +37,7 @@ from goalflow_core.metrics.scoring import PlanScores
 from goalflow_core.model.flow_cache import FlowCache
 from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
 from goalflow_viz.data_source import describe_dataset
+from goalflow_viz.encode_progress import EncodeProgressDisplay
 from goalflow_viz.interactive import replan_log
 from goalflow_viz.interactive.controls import (
     ActionButtons,
@@ -160,13 +170,15 @@ class InteractiveSession:
         metrics_fn: the plan's scores (None while no metrics exist for the scene); default: the named
             trajectories' rows of `score_plan`.
         data_description: where the scenes come from, for the summary (default: from the source).
+        provisional_samples: K of a progressive re-plan's provisional stage: None lets the planner's
+            `estimate_plan` decide (provisional only for slow plans), 0 never, K > 0 always (when K < M).
     """
 
     def __init__(
         self, server: viser.ViserServer, source: SceneSource, planner: ScenePlanner | LoadedPlanner,
         recording_for: RecordingFactory, *, initial_token: str | None = None, defaults: PlanParams | None = None,
         initial_params: PlanParams | None = None, metrics_fn: MetricsFn | None = None,
-        data_description: str | None = None,
+        data_description: str | None = None, provisional_samples: int | None = None,
     ) -> None:
         tokens = list(source.tokens())
         token = check_initial_token(tokens, initial_token)
@@ -178,6 +190,7 @@ class InteractiveSession:
             is_dataset = isinstance(source, NavsimDataset)
             data_description = describe_dataset(source, False) if is_dataset else type(source).__name__
         self._data_description = data_description
+        self._provisional_samples = provisional_samples
         self.defaults = defaults or getattr(getattr(self.planner, "config", None), "plan", None) or PlanParams()
         self.history: list[ReplanRecord] = []  # the newest HISTORY_LIMIT re-plans, oldest first
         self._replan_counts: dict[str, int] = {}  # token -> last index on its `replan` timeline
@@ -257,8 +270,14 @@ class InteractiveSession:
     # -- worker thread ---------------------------------------------------------------------------------------
 
     def _load(self, token: str) -> _LoadedScene:
-        scene_session = SceneSession(self.source.load_scene(token), self.model, self._data_description)
-        scene_session.encoding  # noqa: B018 - encode now, once per scene visit
+        self.status.show_loading(token, "reading the scene")
+        scene = self.source.load_scene(token)
+        # every stage on the page from the start: a page that says nothing for seconds looks broken
+        with EncodeProgressDisplay(lambda line, _final: self.status.show_loading(token, line),
+                                   show_after_s=0.0) as progress:
+            scene_session = SceneSession(scene, self.model, self._data_description,
+                                         encode_progress=progress.callback)
+            scene_session.encoding  # noqa: B018 - encode now, once per scene visit
         self.encode_count += 1
         if token not in self._recordings:
             self._recordings[token] = self._recording_for(token)
@@ -280,21 +299,55 @@ class InteractiveSession:
             log_planned_scene(loaded.recording, planned, replan=index, command_line=COMMAND_LINE)
             self._logged_scenes.add(token)
 
+    def _plan_stages(self, loaded: _LoadedScene, params: PlanParams) -> Iterator[PlanResult]:
+        """The plan of `params`: a provisional result first when the planner splits it, then the full one."""
+        progressive = getattr(self.planner, "plan_progressive", None)
+        if progressive is None:  # a planner without stages: one full plan
+            return iter([self.planner.plan(loaded.session.encoding, params, cache=loaded.flows)])
+        return progressive(loaded.session.encoding, params, cache=loaded.flows,
+                           provisional_samples=self._provisional_samples)
+
     def _handle(self, request: ReplanRequest) -> None:
         started = time.perf_counter()
         if self._loaded is None or self._loaded.token != request.token:
             self._loaded = self._load(request.token)
         loaded = self._loaded
+        load_ms = (time.perf_counter() - started) * 1e3
         t_plan = time.perf_counter()
-        result = self.planner.plan(loaded.session.encoding, request.params, cache=loaded.flows)
+        stages = self._plan_stages(loaded, request.params)
+        index: int | None = None
+        first_shown_ms: float | None = None
+        try:
+            while True:
+                result = next(stages, None)
+                if result is None:
+                    return
+                if index is None:  # a scene seen before continues its timeline; one index per request
+                    index = self._replan_counts.get(request.token, 0) + 1
+                    self._replan_counts[request.token] = index
+                latency = {"queue": (started - request.submitted_s) * 1e3, "load": load_ms,
+                           "plan": (time.perf_counter() - t_plan) * 1e3}
+                if first_shown_ms is not None:
+                    latency["provisional_shown"] = first_shown_ms
+                self._show(loaded, request, index, result, latency)
+                if not result.provisional:
+                    return
+                first_shown_ms = latency["total"]
+                if self.worker.newer_request_waiting:  # a newer slider value: the full plan is not wanted
+                    return
+                load_ms, t_plan = 0.0, time.perf_counter()
+        finally:
+            close = getattr(stages, "close", None)
+            if close is not None:
+                close()
+
+    def _show(self, loaded: _LoadedScene, request: ReplanRequest, index: int, result: PlanResult,
+              latency: dict[str, float]) -> None:
+        """Score one plan stage, log it at `index` and update the page; a full plan becomes the scene's last."""
         t_planned = time.perf_counter()
         planned = PlannedScene(loaded.session, result, self._metrics_fn(loaded.session, result))
         t_scored = time.perf_counter()
-
-        index = self._replan_counts.get(request.token, 0) + 1  # a scene seen before continues its timeline
-        self._replan_counts[request.token] = index
-        latency = {"queue": (started - request.submitted_s) * 1e3, "load": (t_plan - started) * 1e3,
-                   "plan": (t_planned - t_plan) * 1e3, "metrics": (t_scored - t_planned) * 1e3}
+        latency["metrics"] = (t_scored - t_planned) * 1e3
         if (sel := selection_ms(result)) is not None:
             latency["selection"] = sel
         row = output_metrics(planned.scores)
@@ -314,6 +367,8 @@ class InteractiveSession:
         latency["total"] = (t_shown - request.submitted_s) * 1e3
         self.status.show_plan(index, result, latency)
         replan_log.log_latency(loaded.recording, planned, index, latency)
+        if result.provisional:
+            return
         loaded.last = ReplanRecord(index, request.token, request.reason, request.params, result, latency, row)
         if self.pinned is not None:
             self.pin.show_comparison(self.comparison_text(loaded.last))

@@ -146,6 +146,13 @@ class ReplanWorker(Generic[RequestT]):
             return self._slot.pending or bool(self._tasks)
 
     @property
+    def newer_request_waiting(self) -> bool:
+        """A request waits behind the running one (or the worker stops): a handler may drop the rest of its work
+        (e.g. the full plan after a provisional one)."""
+        with self._state:
+            return self._slot.pending or self._stopping
+
+    @property
     def stats(self) -> WorkerStats:
         with self._state:
             return WorkerStats(

@@ -122,6 +122,8 @@ class RecordJob:
         torch_threads: intra-op threads per worker (None: torch's default).
         targets: token -> RecordTarget for tokens recorded elsewhere or with a note (e.g. triage's worst scenes).
         command_line: what the recordings' summaries name as the command.
+        goal_scores_out: also write each scene's navi logits as the release's per-token goal-score files here
+            (`--write-goal-scores`; a later run reads them with `--goal-scores`), or None.
     """
 
     data: DataSpec
@@ -132,6 +134,7 @@ class RecordJob:
     torch_threads: int | None = None
     targets: Mapping[str, RecordTarget] = field(default_factory=dict)
     command_line: str = ""
+    goal_scores_out: Path | None = None
 
     def target(self, token: str) -> RecordTarget:
         return self.targets.get(token) or RecordTarget(self.out_dir / f"{token}.rrd")
@@ -156,6 +159,10 @@ class RecordSceneFunction:
         session = open_scene_session(self.opened, token, self.model)
         params = session.default_params(**dict(self.job.plan_changes))
         planned = plan_scene(session, params, with_metrics=self.job.with_metrics)
+        if self.job.goal_scores_out is not None:
+            from goalflow_core.model.goal_score_files import write_encoding_goal_scores
+
+            write_encoding_goal_scores(self.job.goal_scores_out, session.encoding)
         target = self.job.target(token)
         path = write_scene_recording(planned, target.path, self.job.command_line, note=target.note)
         return path, path.stat().st_size

@@ -99,7 +99,8 @@ def log_plan_streams(rec: rr.RecordingStream, planned: PlannedScene, *, replan: 
     streams.log_denoise_steps(rec, result, frame_index, timestamp_us)
     decision = f"output = {'shadow' if result.used_shadow else 'chosen'}: {result.output_reason}"
     if replan is not None:  # each re-plan's line sits at its own index, so the Log view reads as the history
-        decision = f"re-plan #{replan}: {decision}"
+        stage = f" ({result.stage_label})" if result.provisional else ""
+        decision = f"re-plan #{replan}{stage}: {decision}"
     streams.log_text(rec, decision, frame_index, timestamp_us, replan=replan)
 
 

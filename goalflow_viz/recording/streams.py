@@ -348,6 +348,8 @@ def decision_markdown(result: PlanResult) -> str:
     """Which trajectory was output and why (deviation ratio vs threshold)."""
     which = "shadow" if result.used_shadow else "chosen"
     lines = [f"### Output: **{which}** trajectory", "", result.output_reason, ""]
+    if result.provisional:  # an early stage of a progressive re-plan: the full plan may still change the pick
+        lines[:0] = [f"## PROVISIONAL ({result.stage_label}): the full plan follows", ""]
     if result.shadow_deviation is not None:
         lines.append(f"- shadow deviation ||shadow_end - goal|| / ||shadow_end|| = **{result.shadow_deviation:.3f}** "
                      f"vs threshold **{result.params.shadow_threshold:.3f}**")
@@ -396,8 +398,9 @@ def log_plan(
         rec.log(paths.PLAN_SHADOW_SAMPLES, rr.Clear(recursive=False))
     which = "shadow" if result.used_shadow else "chosen"
     output = poses_to_points(result.output, TRAJECTORY_Z + 0.03)[None]
+    provisional = " (provisional)" if result.provisional else ""
     rec.log(paths.PLAN_OUTPUT, rr.LineStrips3D(output, colors=[OUTPUT_COLOUR], radii=rr.Radius.ui_points(4.0),
-                                               labels=[f"output = {which}"]),
+                                               labels=[f"output = {which}{provisional}"]),
             pose_components(result.output, PLAN_POSE_TIMES_S))
     rec.log(paths.PLAN_DECISION, rr.TextDocument(decision_markdown(result), media_type=rr.MediaType.MARKDOWN))
 
