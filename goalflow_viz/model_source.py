@@ -139,3 +139,21 @@ def load_planner(spec: ModelSpec | None = None) -> LoadedPlanner:
     else:
         planner = GoalFlowPlanner.from_checkpoint(path, vocabulary_cache_dir=spec.vocabulary_cache_dir)
     return LoadedPlanner(planner, str(path), planner.config.name, False, _ms(start))
+
+
+class GoalScoreWritingPlanner:
+    """A planner whose every `encode` also writes the scene's navi logits as the release's per-token goal-score
+    files in `score_dir` (`--write-goal-scores`); everything else is the wrapped planner's own."""
+
+    def __init__(self, planner: ScenePlanner, score_dir: Path) -> None:
+        self._planner, self._score_dir = planner, Path(score_dir)
+
+    def encode(self, *args: object, **kwargs: object) -> SceneEncoding:
+        from goalflow_core.model.goal_score_files import write_encoding_goal_scores
+
+        encoding = self._planner.encode(*args, **kwargs)
+        write_encoding_goal_scores(self._score_dir, encoding)
+        return encoding
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._planner, name)

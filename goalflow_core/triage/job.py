@@ -84,7 +84,8 @@ class TriageJob:
 
 def _variant(spec: PlannerSpec, planner) -> PlanVariant:
     goal_scores = None if spec.goal_scores_dir is None else Path(spec.goal_scores_dir)
-    return PlanVariant(planner, plan_params(planner, spec), goal_scores)
+    write_to = None if spec.write_goal_scores_dir is None else Path(spec.write_goal_scores_dir)
+    return PlanVariant(planner, plan_params(planner, spec), goal_scores, write_to)
 
 
 @dataclass(frozen=True)

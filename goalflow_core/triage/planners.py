@@ -41,6 +41,9 @@ class PlannerSpec:
         plan_changes: PlanParams fields changed from the checkpoint config's defaults, as (name, value) pairs.
         goal_scores_dir: the release's per-token goal logits (`im/`, `dac/`) instead of the navi model.
         label: how reports name this plan ("A", "B", or a checkpoint name).
+        vocabulary_cache_dir: the navi model's exact vocabulary-decoder disk cache folder, or None (memory only);
+            not part of the fingerprint: cached and computed logits are identical.
+        write_goal_scores_dir: also write each encoded scene's navi logits there as the release's goal-score files.
     """
 
     checkpoint: str = DEMO_CHECKPOINT
@@ -50,6 +53,8 @@ class PlannerSpec:
     plan_changes: tuple[tuple[str, Any], ...] = ()
     goal_scores_dir: str | None = None
     label: str = "A"
+    vocabulary_cache_dir: str | None = None
+    write_goal_scores_dir: str | None = None
 
     def checkpoint_path(self) -> Path:
         """The checkpoint file ("demo" resolved to the shipped one)."""
@@ -79,13 +84,14 @@ def load_planner(spec: PlannerSpec) -> GoalFlowPlanner:
         if path is not None and not path.is_file():
             raise MissingFileError(f"{flag} {path} does not exist")
     if navi is None and vocabulary is None:
-        return GoalFlowPlanner.from_checkpoint(checkpoint)
+        return GoalFlowPlanner.from_checkpoint(checkpoint, vocabulary_cache_dir=spec.vocabulary_cache_dir)
     if vocabulary is None:
         raise CheckpointMismatch("official checkpoints need the goal vocabulary: pass --vocabulary FILE.npy")
     from goalflow_core.model.checkpoint import load_official_models
 
     loaded = load_official_models(checkpoint, vocabulary, navi, trust_pickle=spec.trust_checkpoint)
-    return GoalFlowPlanner(loaded.config, loaded.traj_model, loaded.vocabulary, loaded.navi_model)
+    return GoalFlowPlanner(loaded.config, loaded.traj_model, loaded.vocabulary, loaded.navi_model,
+                           vocabulary_cache_dir=spec.vocabulary_cache_dir)
 
 
 def plan_params(planner: GoalFlowPlanner, spec: PlannerSpec) -> PlanParams:

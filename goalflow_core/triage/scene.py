@@ -32,16 +32,24 @@ class PlanVariant:
         planner: the planner.
         params: its PlanParams (`planner.with_defaults(...)`).
         goal_scores_dir: the release's per-token goal logits instead of the navi model, or None.
+        write_goal_scores_dir: write each scene's navi logits there as goal-score files (a later run reads them
+            as `goal_scores_dir`), or None.
     """
 
     planner: GoalFlowPlanner
     params: PlanParams
     goal_scores_dir: Path | None = None
+    write_goal_scores_dir: Path | None = None
 
     def encode(self, scene: Scene) -> SceneEncoding:
-        if self.goal_scores_dir is None:
-            return self.planner.encode(scene)
-        return self.planner.encode(scene, goal_scores_dir=self.goal_scores_dir)
+        if self.goal_scores_dir is not None:
+            return self.planner.encode(scene, goal_scores_dir=self.goal_scores_dir)
+        encoding = self.planner.encode(scene)
+        if self.write_goal_scores_dir is not None:
+            from goalflow_core.model.goal_score_files import write_encoding_goal_scores
+
+            write_encoding_goal_scores(self.write_goal_scores_dir, encoding)
+        return encoding
 
     def shares_encoding_with(self, other: PlanVariant) -> bool:
         return self.planner is other.planner and self.goal_scores_dir == other.goal_scores_dir

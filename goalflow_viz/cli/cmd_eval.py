@@ -7,7 +7,14 @@ from typing import Annotated
 
 import typer
 
-from goalflow_viz.cli.options import RayOption, plan_flag_check
+from goalflow_viz.cli.options import (
+    CacheDirOption,
+    NoCacheOption,
+    RayOption,
+    WriteGoalScoresOption,
+    plan_flag_check,
+    vocabulary_cache_dir,
+)
 
 
 def register(app: typer.Typer) -> None:
@@ -37,6 +44,9 @@ def register(app: typer.Typer) -> None:
                                                          "--ray, actors (default one per CPU of the cluster).")]
         = None,
         ray: RayOption = None,
+        cache_dir: CacheDirOption = None,
+        no_cache: NoCacheOption = False,
+        write_goal_scores: WriteGoalScoresOption = None,
     ) -> None:
         """Evaluate constant velocity, the ego-status MLP, GoalFlow (+ GT goal) and the human; ablations T and sigma."""
         import torch
@@ -50,12 +60,19 @@ def register(app: typer.Typer) -> None:
         from goalflow_core.training.evaluate import EvalSettings, evaluate_planner
         from goalflow_core.training.train import load_ego_mlp
         from goalflow_viz.data_source import resolve_root_or_demo, resolve_split
-        from goalflow_viz.model_source import ModelSpec, demo_checkpoint_path, load_planner
+        from goalflow_viz.model_source import GoalScoreWritingPlanner, ModelSpec, demo_checkpoint_path, load_planner
 
         backend = make_backend(workers, ray) if (ray is not None or (workers or 1) > 1) else None
+        if write_goal_scores is not None:
+            if backend is not None:
+                raise InvalidParameter("--write-goal-scores writes from this process; drop --workers / --ray (or "
+                                       "write the files with `record` or `triage`)")
+            from goalflow_core.data.fileio import check_output_folder
+
+            check_output_folder(write_goal_scores, "--write-goal-scores")
         if threads is not None:
             torch.set_num_threads(threads)
-        loaded = load_planner(ModelSpec(checkpoint))
+        loaded = load_planner(ModelSpec(checkpoint, vocabulary_cache_dir=vocabulary_cache_dir(cache_dir, no_cache)))
         if loaded.random_weights:
             typer.echo("warning: no shipped demo checkpoint; evaluating random weights", err=True)
         mlp_path = ego_mlp
@@ -83,7 +100,9 @@ def register(app: typer.Typer) -> None:
         with Progress(*columns, transient=True) as progress:
             task = progress.add_task("eval", total=len(tokens))
             if backend is None:
-                report = evaluate_planner(loaded.planner, dataset, tokens, mlp, settings,
+                planner = loaded.planner if write_goal_scores is None else \
+                    GoalScoreWritingPlanner(loaded.planner, write_goal_scores)
+                report = evaluate_planner(planner, dataset, tokens, mlp, settings,
                                           lambda done, _total: progress.update(task, completed=done))
             else:  # one scene per item; the per-scene reports are joined here, in token order
                 from goalflow_core.training.eval_job import EvalJob, join_reports

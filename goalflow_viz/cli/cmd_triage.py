@@ -22,10 +22,12 @@ from goalflow_core.data.fileio import check_output_folder
 from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.types import GoalSource
 from goalflow_viz.cli.options import (
+    CacheDirOption,
     CheckpointOption,
     DataRootOption,
     MapsRootOption,
     NaviCheckpointOption,
+    NoCacheOption,
     RayOption,
     SamplesOption,
     SeedOption,
@@ -34,8 +36,10 @@ from goalflow_viz.cli.options import (
     StepsOption,
     TrustCheckpointOption,
     VocabularyOption,
+    WriteGoalScoresOption,
     parse_plan_settings,
     plan_changes_from_flags,
+    vocabulary_cache_dir,
 )
 
 COMMAND_LINE = "goalflow-viz triage"
@@ -55,6 +59,9 @@ def register(app: typer.Typer) -> None:
         navi_checkpoint: NaviCheckpointOption = None,
         vocabulary: VocabularyOption = None,
         trust_checkpoint: TrustCheckpointOption = False,
+        cache_dir: CacheDirOption = None,
+        no_cache: NoCacheOption = False,
+        write_goal_scores: WriteGoalScoresOption = None,
         goal_scores: Annotated[Path | None, typer.Option(
             help="The release's per-token goal logits (im/, dac/) instead of the navi model.")] = None,
         sigma: SigmaOption = None,
@@ -100,9 +107,13 @@ def register(app: typer.Typer) -> None:
                            for k, v in parse_plan_settings(compare_set or [], "--compare-set").items()}
         backend = make_backend(workers, ray)  # a bad --workers or a missing Ray: one line, before anything loads
         check_output_folder(out, "--out")
+        if write_goal_scores is not None:
+            check_output_folder(write_goal_scores, "--write-goal-scores")
+        cache = vocabulary_cache_dir(cache_dir, no_cache)
         # absolute: workers (a Ray actor may run in another folder) read and write the same paths
-        out, data_root, maps_root, filter_yaml = (None if p is None else p.absolute()
-                                                  for p in (out, data_root, maps_root, filter_yaml))
+        out, data_root, maps_root, filter_yaml, write_goal_scores, cache = (
+            None if p is None else p.absolute()
+            for p in (out, data_root, maps_root, filter_yaml, write_goal_scores, cache))
         parallel = ray is not None or (workers or 1) > 1
 
         data = DataSpec(data_root, maps_root, split, filter_yaml)
@@ -112,12 +123,14 @@ def register(app: typer.Typer) -> None:
         if not tokens:
             raise InvalidParameter(f"no scenes selected in split {dataset.split!r}")
         plan_a = PlannerSpec(checkpoint, _path(navi_checkpoint), _path(vocabulary), trust_checkpoint,
-                             tuple(sorted(plain_changes.items())), _path(goal_scores), "A")
+                             tuple(sorted(plain_changes.items())), _path(goal_scores), "A", _path(cache),
+                             _path(write_goal_scores))
         plan_b = None
         if compare_checkpoint is not None or compare_changes:
             both = {**plain_changes, **compare_changes}
             plan_b = PlannerSpec(compare_checkpoint or checkpoint, plan_a.navi_checkpoint, plan_a.vocabulary,
-                                 trust_checkpoint, tuple(sorted(both.items())), plan_a.goal_scores_dir, "B")
+                                 trust_checkpoint, tuple(sorted(both.items())), plan_a.goal_scores_dir, "B",
+                                 plan_a.vocabulary_cache_dir)
         state_mode = "interpolated" if interpolated_states else "lqr_bicycle"
         job = TriageJob(TriageData(dataset.data_root, dataset.split, dataset.maps_root, filter_yaml), plan_a,
                         plan_b, MetricsConfig(version=metrics_version, state_mode=state_mode), progress_threshold,
@@ -155,7 +168,7 @@ def register(app: typer.Typer) -> None:
 
         recorded_text = ""
         if record_worst and worst > 0 and results.records:
-            record_job = RecordJob(data, ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint),
+            record_job = RecordJob(data, ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint, cache),
                                    tuple(changes.items()), out, torch_threads=1 if parallel else None,
                                    command_line=COMMAND_LINE)
             with ExitStack() as bars:

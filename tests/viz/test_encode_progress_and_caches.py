@@ -140,3 +140,19 @@ def test_write_goal_scores_refuses_a_file_in_the_way(monkeypatch, capsys, small_
     code, _, err = run_cli(monkeypatch, capsys, "record", "--all", *_data_flags(small_split), "--out",
                            str(tmp_path / "recs"), "--write-goal-scores", str(blocker))
     assert code != 0 and "--write-goal-scores" in err and len(err.strip().splitlines()) == 1
+
+
+def test_triage_writes_the_goal_scores_of_the_scenes_it_encodes(monkeypatch, capsys, small_split, tmp_path):
+    data = DataSpec(small_split[0], small_split[2], small_split[1])
+    token = open_dataset(data).dataset.tokens()[0]
+    scores, cache = tmp_path / "scores", tmp_path / "cache"
+    code, out, err = run_cli(monkeypatch, capsys, "triage", *_data_flags(small_split), "--samples", "8", "--steps",
+                             "2", "--limit", "1", "--no-record-worst", "--out", str(tmp_path / "triage"),
+                             "--cache-dir", str(cache), "--write-goal-scores", str(scores))
+    assert code == 0, out + err
+    planner = load_planner(ModelSpec()).planner
+    encoding = planner.encode(open_dataset(data).dataset.load_scene(token))
+    im, dac = read_goal_score_files(scores, token, planner.vocabulary.shape[0])
+    assert np.array_equal(im, encoding.goal_scores.distance_logits)
+    assert np.array_equal(dac, encoding.goal_scores.dac_logits)
+    assert list((cache / "vocabulary-decoder").glob("*.pt"))
