@@ -11,6 +11,8 @@ Rows (every number is the mean over scenes x 100, as the paper prints them):
 - Table 3: Euler steps T in {1, 5, 10, 20}, with the median wall time of one `plan` call per scene (CPU, this run).
 - Table 4: start-noise scale sigma in {0.05, 0.1, 0.2, 0.3}.
 - Goal accuracy: ||selected goal - human 4-s endpoint|| (xy, m), median and 90th percentile.
+- Sample smoothness: the mean absolute second difference of the single samples of the main plan (release
+  settings, sigma 0.1) next to the human trajectory's (see `mean_abs_second_difference`).
 Columns: NC, DAC, TTC, C (comfort), EP, PDMS. Every trajectory goes through `metrics.scoring.score_plan`, the one
 scoring path of the viewer too: NAVSIM v1.1's PDM score with LQR-simulated states and EP normalised by PDM-Closed's
 progress (computed once per scene), unless EvalSettings.metrics names a deviation.
@@ -44,6 +46,7 @@ class EvalSettings:
     seed: the sampling seed of every plan.
     steps_grid / sigma_grid: Tables 3 and 4.
     metrics: the metrics configuration.
+    sigma_smoothness: the start-noise scale of the sample-smoothness line.
     """
 
     samples: int = 128
@@ -51,6 +54,7 @@ class EvalSettings:
     steps_grid: tuple[int, ...] = (1, 5, 10, 20)
     sigma_grid: tuple[float, ...] = (0.05, 0.1, 0.2, 0.3)
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
+    sigma_smoothness: float = 0.1
 
 
 @dataclass
@@ -79,6 +83,8 @@ class EvalReport:
     goal_errors_m: list[float]
     tokens: list[str]
     settings: EvalSettings
+    sample_second_diff_m: list[float] = field(default_factory=list)
+    human_second_diff_m: list[float] = field(default_factory=list)
 
     def row(self, table: str, name: str) -> MethodScores:
         return next(r for r in self.tables[table] if r.name == name)
@@ -104,7 +110,21 @@ class EvalReport:
         median, p90 = self.goal_accuracy()
         lines += ["", f"**Goal accuracy** (selected goal vs human 4-s endpoint): median {median:.2f} m, "
                       f"p90 {p90:.2f} m"]
+        if self.sample_second_diff_m:
+            samples, human = np.mean(self.sample_second_diff_m), np.mean(self.human_second_diff_m)
+            lines += ["", f"**Sample smoothness** (mean absolute second difference of the xy poses, origin "
+                          f"included, σ = {self.settings.sigma_smoothness:g}): single samples {samples:.3f} m, "
+                          f"human {human:.3f} m"]
         return "\n".join(lines)
+
+
+def mean_abs_second_difference(poses: np.ndarray) -> float:
+    """Mean over trajectories and poses of ||p[k+1] - 2 p[k] + p[k-1]|| (m) for (..., P, 3) ego-frame poses at
+    0.5 s, with the origin (the current rear axle) prepended as p[0]: how much a trajectory zig-zags."""
+    xy = np.asarray(poses, dtype=np.float64)[..., :2]
+    path = np.concatenate((np.zeros_like(xy[..., :1, :]), xy), axis=-2)
+    second = path[..., 2:, :] - 2.0 * path[..., 1:-1, :] + path[..., :-2, :]
+    return float(np.linalg.norm(second, axis=-1).mean())
 
 
 def metric_values(trajectory: np.ndarray, context: ScoringContext) -> dict[str, float]:
@@ -142,25 +162,30 @@ def evaluate_planner(
     t3 = {f"T = {s}": MethodScores(f"T = {s}") for s in settings.steps_grid}
     t4 = {f"σ = {s:g}": MethodScores(f"σ = {s:g}") for s in settings.sigma_grid}
     goal_errors: list[float] = []
+    smoothness: list[tuple[float, float]] = []
     plan_defaults = planner.config.plan
     base: PlanParams = replace(plan_defaults, samples=settings.samples, seed=settings.seed,
                                top_k=min(plan_defaults.top_k, len(planner.vocabulary)))
     for i, token in enumerate(tokens):
         scene = dataset.load_scene(token)
-        goal_errors.append(_evaluate_scene(planner, scene, ego_mlp, settings, base, rows, t3, t4))
+        goal_error, samples_sd, human_sd = _evaluate_scene(planner, scene, ego_mlp, settings, base, rows, t3, t4)
+        goal_errors.append(goal_error)
+        smoothness.append((samples_sd, human_sd))
         if on_progress is not None:
             on_progress(i + 1, len(tokens))
     tables = {t: [r for r in rs.values() if r.values["PDMS"]] for t, rs in rows.items()}
     tables["Table 3: denoising steps"] = list(t3.values())
     tables["Table 4: start-noise scale"] = list(t4.values())
-    return EvalReport(tables=tables, goal_errors_m=goal_errors, tokens=list(tokens), settings=settings)
+    return EvalReport(tables=tables, goal_errors_m=goal_errors, tokens=list(tokens), settings=settings,
+                      sample_second_diff_m=[s for s, _ in smoothness], human_second_diff_m=[h for _, h in smoothness])
 
 
 def _evaluate_scene(
     planner: GoalFlowPlanner, scene, ego_mlp: EgoStatusMLP | None, settings: EvalSettings, base: PlanParams,
     rows: dict[str, dict[str, MethodScores]], t3: dict[str, MethodScores], t4: dict[str, MethodScores],
-) -> float:
-    """Add one scene to every row; returns its goal error (m)."""
+) -> tuple[float, float, float]:
+    """Add one scene to every row; returns its goal error (m) and the second differences (m) of the samples at
+    `settings.sigma_smoothness` and of the human trajectory."""
     context = build_scoring_context(scene, settings.metrics)
     human = scene.future_trajectory(NUM_OUTPUT_POSES).astype(np.float32)
     inputs = build_model_inputs(scene, planner.config.features)
@@ -189,6 +214,11 @@ def _evaluate_scene(
         start = time.perf_counter()
         result = plan(steps=steps)
         t3[f"T = {steps}"].add(score(result.output), (time.perf_counter() - start) * 1e3)
+    by_sigma = {}
     for sigma in settings.sigma_grid:
-        t4[f"σ = {sigma:g}"].add(score(plan(sigma=sigma).output))
-    return float(np.linalg.norm(main.goal_xy - human[GOAL_POSE_INDEX, :2]))
+        by_sigma[sigma] = plan(sigma=sigma)
+        t4[f"σ = {sigma:g}"].add(score(by_sigma[sigma].output))
+    smooth_plan = (by_sigma[settings.sigma_smoothness] if settings.sigma_smoothness in by_sigma
+                   else plan(sigma=settings.sigma_smoothness))
+    goal_error = float(np.linalg.norm(main.goal_xy - human[GOAL_POSE_INDEX, :2]))
+    return goal_error, mean_abs_second_difference(smooth_plan.samples), mean_abs_second_difference(human)

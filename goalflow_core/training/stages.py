@@ -54,6 +54,7 @@ NAVI_HEAD_MODULES = ("_keyval_embedding2", "_tf_decoder2", "_voc_decoder", "_im_
 # release `random.randint` over three outcomes with has_navi=True (MT:272-286)
 FLOW_DROPOUT_CHOICES = (ConditionDropout.NONE, ConditionDropout.FORCE, ConditionDropout.GOAL)
 STATE_FORMAT = "goalflow-viz-train-state"
+LR_SCHEDULES = ("step", "cosine")
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,12 @@ class StageSettings:
         save_every_steps / save_every_s: training-state save interval (whichever comes first).
         seed: epoch permutations, noise, t and condition-dropout draws.
         max_steps: stop the stage after this many optimisation steps (None: run every epoch).
+        lr_schedule: "step" (the release's StepLR(lr_step_epochs, lr_gamma), stepped per epoch) or "cosine" (a
+            per-step cosine decay from `lr` to `lr * lr_final_ratio` over the stage's steps, after a linear warm-up
+            of `warmup_steps`).
+        lr_final_ratio / warmup_steps: the cosine schedule's floor and warm-up.
+        ema_decay: 0 for none, else an exponential moving average of the trained parameters with this decay per
+            step (weight averaging); the stage's output weights are then the average's.
     """
 
     epochs: int
@@ -79,10 +86,32 @@ class StageSettings:
     save_every_s: float = 120.0
     seed: int = 0
     max_steps: int | None = None
+    lr_schedule: str = "step"
+    lr_final_ratio: float = 0.01
+    warmup_steps: int = 0
+    ema_decay: float = 0.0
 
     def __post_init__(self) -> None:
         if self.epochs < 0 or self.batch_size < 1:
             raise InvalidParameter(f"epochs must be >= 0 and batch_size >= 1, got {self.epochs}, {self.batch_size}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise InvalidParameter(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {self.lr_schedule!r}")
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise InvalidParameter(f"ema_decay must be in [0, 1), got {self.ema_decay}")
+
+    def total_steps(self, num_samples: int) -> int:
+        """Optimisation steps of the whole stage over `num_samples` (max_steps caps the epochs)."""
+        steps = math.ceil(num_samples / self.batch_size) * self.epochs
+        return steps if self.max_steps is None else min(steps, self.max_steps)
+
+
+def cosine_lr_factor(step: int, total_steps: int, final_ratio: float, warmup_steps: int = 0) -> float:
+    """The lr multiplier before optimisation step `step` (0-based): linear warm-up, then cosine to `final_ratio`."""
+    if step < warmup_steps:
+        return (step + 1) / warmup_steps
+    span = max(total_steps - warmup_steps, 1)
+    progress = min(max(step - warmup_steps, 0) / span, 1.0)
+    return final_ratio + (1.0 - final_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
 @dataclass(frozen=True)
@@ -166,11 +195,15 @@ def run_stage(
     if not params:
         raise InvalidParameter(f"stage {stage}: nothing to train")
     optimizer = torch.optim.Adam(params, lr=settings.lr)
-    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=settings.lr_step_epochs, gamma=settings.lr_gamma)
+    cosine = settings.lr_schedule == "cosine"
+    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=settings.lr_step_epochs,
+                                                gamma=1.0 if cosine else settings.lr_gamma)
+    ema = [p.detach().clone() for p in params] if settings.ema_decay > 0 else None
     py_rng = random.Random(settings.seed)
     generator = torch.Generator().manual_seed(settings.seed)
     steps_per_epoch = math.ceil(num_samples / settings.batch_size)
-    total_steps = steps_per_epoch * settings.epochs
+    schedule_steps = settings.total_steps(num_samples)  # a run stopped early by `max_steps` keeps the schedule
+    total_steps = schedule_steps if max_steps is None else min(schedule_steps, max_steps)  # this run's last step
     epoch, step_in_epoch, global_step = 0, 0, 0
     result = StageResult(stage)
 
@@ -186,6 +219,12 @@ def run_stage(
         generator.set_state(state["torch_rng"])
         torch.set_rng_state(state["global_torch_rng"])  # dropout draws from the global generator
         epoch, step_in_epoch, global_step = state["epoch"], state["step_in_epoch"], state["global_step"]
+        if ema is not None:
+            if state.get("ema") is None:
+                raise CheckpointMismatch(f"{state_path} has no weight average but ema_decay is "
+                                         f"{settings.ema_decay}; delete it to restart the stage")
+            for avg, saved in zip(ema, state["ema"], strict=True):
+                avg.copy_(saved)
         result.history = list(state["history"])
         result.resumed_from = global_step
 
@@ -197,6 +236,7 @@ def run_stage(
             "python_rng": py_rng.getstate(), "torch_rng": generator.get_state(),
             "global_torch_rng": torch.get_rng_state(), "history": result.history,
             "done": epoch >= settings.epochs,
+            "ema": ema, "ema_modules": None if ema is None else _averaged_states(modules, params, ema),
         }, state_path)
 
     start = time.perf_counter()
@@ -210,12 +250,22 @@ def run_stage(
                 result.seconds = time.perf_counter() - start
                 return result
             index = order[step_in_epoch * settings.batch_size : (step_in_epoch + 1) * settings.batch_size]
+            if cosine:
+                factor = cosine_lr_factor(global_step, schedule_steps, settings.lr_final_ratio,
+                                          settings.warmup_steps)
+                for group in optimizer.param_groups:
+                    group["lr"] = settings.lr * factor
             loss, parts = step_fn(index, py_rng, generator)
             if not torch.isfinite(loss):
                 raise InvalidParameter(f"stage {stage}: loss became {float(loss)} at step {global_step + 1}")
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
+            if ema is not None:
+                # the average starts as the initial weights; an early warm-up of the decay keeps it from lagging
+                decay = min(settings.ema_decay, (1.0 + global_step) / (10.0 + global_step))
+                with torch.no_grad():
+                    torch._foreach_lerp_(ema, [p.detach() for p in params], 1.0 - decay)
             step_in_epoch += 1
             global_step += 1
             steps_this_run += 1
@@ -238,6 +288,26 @@ def run_stage(
         save()
     result.seconds = time.perf_counter() - start
     return result
+
+
+def _averaged_states(modules: dict[str, nn.Module], params: Sequence[nn.Parameter], ema: Sequence[torch.Tensor]
+                     ) -> dict[str, dict[str, torch.Tensor]]:
+    """Every module's state dict with its trained parameters replaced by their moving averages."""
+    average_of = {id(p): avg for p, avg in zip(params, ema, strict=True)}
+    out = {}
+    for key, module in modules.items():
+        state = module.state_dict()
+        for name, p in module.named_parameters():
+            if id(p) in average_of:
+                state[name] = average_of[id(p)].clone()
+        out[key] = state
+    return out
+
+
+def stage_weights(state: dict, key: str) -> dict[str, torch.Tensor]:
+    """The `key` module's output weights of a stage state: the weight average when the stage kept one."""
+    averaged = state.get("ema_modules")
+    return (averaged or state["modules"])[key]
 
 
 # ---------------------------------------------------------------------------------------------------- stage steps

@@ -37,6 +37,7 @@ from goalflow_core.training.baselines import MLP_HIDDEN, EgoStatusMLP
 from goalflow_core.training.dataset import FeatureCache, TrainingSet, build_cache
 from goalflow_core.training.stages import (
     STAGES,
+    STATE_FORMAT,
     ProgressEvent,
     SceneEncodings,
     StageResult,
@@ -54,6 +55,7 @@ from goalflow_core.training.stages import (
     perception_parameters,
     perception_step_fn,
     run_stage,
+    stage_weights,
 )
 from goalflow_core.training.vocabulary import DEFAULT_HEADING_SCALE, build_vocabulary, save_vocabulary, with_mirrored
 
@@ -66,11 +68,12 @@ class TrainPlan:
 
     Attributes:
         config: the model configuration (GoalFlowConfig.demo() for the shipped checkpoint).
-        perception / flow / goal / ego_mlp: per-stage settings. The demo defaults fit the 60-minute budget on a
-            shared 2-core machine: perception 160 steps of batch 8 (~1.2 epochs of 1040 scenes) at lr 1e-3
-            (release 1e-4 over ~18k steps; 10x is needed to learn anything in 160), 400 flow epochs (6800 cheap
-            steps on cached F_env) and 3 goal epochs at 1e-3, StepLR(20, 0.8) as released; the ego-status MLP
-            keeps NAVSIM's 1e-4, 150 epochs.
+        perception / flow / goal / ego_mlp: per-stage settings (named training choices, not model changes; see
+            the README model card). The defaults are the base demo run, sized for a shared 2-core CPU: perception
+            160 steps of batch 8 at lr 1e-3 (release 1e-4 over ~18k steps; 10x is needed to learn anything in 160),
+            400 flow epochs of batch 64 on cached F_env and 3 goal epochs at 1e-3, StepLR(20, 0.8) as released;
+            the ego-status MLP keeps NAVSIM's 1e-4, 150 epochs. `warm_start()` is the flow fine-tuning that
+            follows it.
         num_history_frames / num_future_frames / frame_interval: how scenes are cut from the logs (frame_interval 1:
             every frame with enough history and future is a training scene).
         heading_scale: vocabulary k-means feature scaling (metres per radian).
@@ -91,6 +94,18 @@ class TrainPlan:
     mirror_endpoints: bool = True
     seed: int = 0
     max_scenes: int | None = None
+
+    @classmethod
+    def warm_start(cls) -> TrainPlan:
+        """Fine-tuning a trained demo checkpoint's denoiser (after `seed_perception_state(..., keep_denoiser=True)`):
+        2400 flow steps of batch 64 at lr 2e-4 with a cosine decay to 1 % and a weight average (decay 0.998); the
+        ego-status MLP trained as long as a long flow run (12000 steps at lr 1e-3, same schedule, average 0.999)."""
+        return cls(
+            flow=StageSettings(epochs=2000, batch_size=64, lr=2e-4, max_steps=2400, lr_schedule="cosine",
+                               ema_decay=0.998, save_every_steps=2000),
+            ego_mlp=StageSettings(epochs=2000, batch_size=64, lr=1e-3, max_steps=12000, lr_schedule="cosine",
+                                  warmup_steps=200, ema_decay=0.999, save_every_steps=2000),
+        )
 
     def settings(self, stage: str) -> StageSettings:
         return getattr(self, stage)
@@ -139,7 +154,7 @@ def stage_model_state(out_dir: Path, stage: str, key: str) -> dict[str, torch.Te
     state = load_state(out_dir / f"state_{stage}.pt")
     if state is None:
         raise MissingFileError(f"{out_dir / f'state_{stage}.pt'} does not exist; run the {stage} stage first")
-    return state["modules"][key]
+    return stage_weights(state, key)
 
 
 def _save_encodings(path: Path, enc: SceneEncodings, tokens: Sequence[str]) -> None:
@@ -154,6 +169,27 @@ def _load_encodings(path: Path, tokens: Sequence[str]) -> SceneEncodings | None:
     if blob.get("tokens") != list(tokens):
         return None
     return SceneEncodings(blob["env_token"], blob["bev_tokens"], blob["status_encoding"])
+
+
+def seed_perception_state(out_dir: Path, checkpoint: str | Path, seed: int = 0, keep_denoiser: bool = False) -> Path:
+    """Write `out_dir/state_perception.pt` as a finished stage 1 holding `checkpoint`'s perception (warm start: the
+    later stages then train on that perception instead of a new one). With `keep_denoiser` the checkpoint's
+    denoiser comes along, so the flow stage fine-tunes it; otherwise the denoiser is a fresh initialisation with
+    `seed`, exactly what `train_goalflow` builds before stage 1. Returns the state path."""
+    from goalflow_core.model.checkpoint import load_checkpoint
+
+    loaded = load_checkpoint(checkpoint)
+    torch.manual_seed(seed)
+    fresh = GoalFlowTrajModel(loaded.config)
+    denoiser_keys = set() if keep_denoiser else set(fresh.denoiser.state_dict())
+    trained = {k: v for k, v in loaded.traj_model.state_dict().items() if k not in denoiser_keys}
+    fresh.load_state_dict(trained, strict=False)
+    path = Path(out_dir) / "state_perception.pt"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_torch_save({"format": STATE_FORMAT, "stage": "perception", "epoch": 0, "step_in_epoch": 0,
+                        "global_step": 0, "modules": {"traj": fresh.state_dict()}, "history": [],
+                        "done": True, "seeded_from": str(checkpoint)}, path)
+    return path
 
 
 def save_ego_mlp(path: Path, model: EgoStatusMLP) -> Path:

@@ -5,7 +5,11 @@ The demo checkpoint was trained on seed 1000 (see the README model card). Two lo
 - the predicted goal (release goal selection, top-15 mean) lies within GOAL_RADIUS_M of the human 4-s endpoint for
   at least MIN_GOAL_FRACTION of the scenes;
 - the planner's output trajectory keeps the Pacifica footprint on the drivable area at all 8 poses in at least
-  MIN_ON_ROAD_FRACTION of the scenes.
+  MIN_ON_ROAD_FRACTION of the scenes;
+- on a default demo scene (seed 0, one log, 640-px cameras), the single samples at the release's sigma 0.1 are
+  smooth: their mean absolute second difference stays under MAX_SAMPLE_SECOND_DIFF_M (the human's is ~0.3 m there;
+  a flow that leaves the start noise's residual in its samples zig-zags by metres). The current checkpoint does
+  not meet it yet, so the test is a strict expected failure (see the README model card).
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ HELD_OUT_SEED = 777
 GOAL_RADIUS_M = 8.0
 MIN_GOAL_FRACTION = 0.6
 MIN_ON_ROAD_FRACTION = 0.8
+MAX_SAMPLE_SECOND_DIFF_M = 0.5
 
 pytestmark = pytest.mark.skipif(not ASSET.is_file(), reason="no shipped demo checkpoint")
 
@@ -85,3 +90,32 @@ def test_shipped_checkpoint_follows_a_goal_override(held_out: NavsimDataset) -> 
             ends_y[side] = float(result.samples[:, 7, 1].mean())
         pulled.append(ends_y[1.0] - ends_y[-1.0])
     assert min(pulled) > lane_m, f"left-minus-right mean 4-s endpoint y per scene (m): {np.round(pulled, 2)}"
+
+
+@pytest.fixture(scope="module")
+def default_demo_scenes(tmp_path_factory: pytest.TempPathFactory) -> NavsimDataset:
+    from goalflow_core.world.generate import GenerationConfig, generate_dataset
+
+    root = tmp_path_factory.mktemp("default_demo")  # the first log of `demo-data` with its default seed and width
+    generate_dataset(root, GenerationConfig(n_logs=1, frames_per_log=16, image_width=640, workers=1))
+    return NavsimDataset(root, GenerationConfig().split, scene_filter=SceneFilter(
+        num_history_frames=4, num_future_frames=8, frame_interval=4))
+
+
+@pytest.mark.xfail(strict=True, reason="open target: the shipped flow's single samples still carry the start noise "
+                                       "(~3.1 m on this scene against the human's ~0.3 m); strict, so a checkpoint "
+                                       "that meets the bound turns this into a failure until the mark is removed")
+def test_shipped_checkpoint_single_samples_are_smooth(default_demo_scenes: NavsimDataset) -> None:
+    from goalflow_core.model.planner import GoalFlowPlanner
+    from goalflow_core.training.evaluate import mean_abs_second_difference
+
+    planner = GoalFlowPlanner.from_checkpoint(ASSET)
+    assert planner.config.plan.sigma == pytest.approx(0.1)
+    tokens = default_demo_scenes.tokens()
+    assert tokens
+    roughness = []
+    for token in tokens:
+        result = planner.plan(planner.encode(default_demo_scenes.load_scene(token)))
+        assert result.samples.shape == (planner.config.plan.samples, 8, 3)
+        roughness.append(mean_abs_second_difference(result.samples))
+    assert max(roughness) < MAX_SAMPLE_SECOND_DIFF_M, f"per-scene sample second difference (m): {roughness}"

@@ -13,7 +13,12 @@ from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.model.planner import GoalFlowPlanner
 from goalflow_core.training.baselines import EgoStatusMLP, constant_velocity_trajectory
-from goalflow_core.training.evaluate import METRIC_COLUMNS, EvalSettings, evaluate_planner
+from goalflow_core.training.evaluate import (
+    METRIC_COLUMNS,
+    EvalSettings,
+    evaluate_planner,
+    mean_abs_second_difference,
+)
 from tests.training.fixtures import tiny_config, tiny_vocabulary
 
 
@@ -22,6 +27,18 @@ def test_constant_velocity_drives_straight_at_the_current_speed() -> None:
     assert poses.shape == (8, 3)
     np.testing.assert_allclose(poses[:, 0], 5.0 * 0.5 * np.arange(1, 9))
     assert not poses[:, 1:].any()
+
+
+def test_second_difference_is_zero_at_constant_velocity_and_measures_a_zig_zag() -> None:
+    t = 0.5 * np.arange(1, 9)
+    straight = np.stack([8.0 * t, 0.5 * t, np.zeros(8)], -1)
+    assert mean_abs_second_difference(straight) == pytest.approx(0.0, abs=1e-12)
+    zig = straight.copy()
+    zig[:, 1] += 0.3 * (-1.0) ** np.arange(8)  # lateral +-0.3 m alternating (the origin stays at 0)
+    # interior second differences of +-0.3 alternation are 4 x 0.3; the first one (from the origin) is 3 x 0.3
+    assert mean_abs_second_difference(zig) == pytest.approx((0.9 + 6 * 1.2) / 7)
+    batch = np.stack([straight, zig])  # (2, 8, 3): the mean over both trajectories
+    assert mean_abs_second_difference(batch) == pytest.approx((0.9 + 6 * 1.2) / 14)
 
 
 def test_ego_mlp_shapes() -> None:
@@ -59,6 +76,8 @@ def test_eval_tables_have_the_paper_shape(small_split, random_planner) -> None:
     assert len(report.goal_errors_m) == 2 and report.goal_accuracy()[0] >= 0.0
     text = report.to_markdown()
     assert "| Method | NC | DAC | TTC | C | EP | PDMS |" in text and "Goal accuracy" in text
+    assert len(report.sample_second_diff_m) == 2 and len(report.human_second_diff_m) == 2
+    assert "Sample smoothness" in text and all(v >= 0.0 for v in report.sample_second_diff_m)
     # a fixed seed reproduces every figure
     again = evaluate_planner(random_planner, dataset, tokens[:1], EgoStatusMLP(),
                              EvalSettings(samples=4, steps_grid=(1,), sigma_grid=(0.1,)))

@@ -11,6 +11,7 @@ from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.training.baselines import EgoStatusMLP
 from goalflow_core.training.stages import (
     StageSettings,
+    cosine_lr_factor,
     draw_condition_dropout,
     ego_mlp_parameters,
     ego_mlp_step_fn,
@@ -25,6 +26,7 @@ from goalflow_core.training.stages import (
     perception_parameters,
     perception_step_fn,
     run_stage,
+    stage_weights,
 )
 from tests.training.fixtures import tiny_config, tiny_training_set, tiny_vocabulary
 
@@ -146,3 +148,42 @@ def test_resume_restores_optimizer_step_and_rng(setup, tmp_path) -> None:
     for a, b in zip(straight.denoiser.parameters(), resumed_model.denoiser.parameters(), strict=True):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
     assert load_state(tmp_path / "b.pt")["done"]
+
+
+def test_cosine_schedule_warms_up_then_decays_to_its_floor() -> None:
+    factors = [cosine_lr_factor(step, 100, 0.01, warmup_steps=10) for step in range(101)]
+    assert factors[0] == pytest.approx(0.1) and factors[9] == pytest.approx(1.0)
+    assert all(a >= b for a, b in zip(factors[10:], factors[11:], strict=False))  # non-increasing after warm-up
+    assert factors[55] == pytest.approx(0.505, abs=1e-3)  # half-way through the cosine
+    assert factors[100] == pytest.approx(0.01)
+
+
+def test_weight_average_and_cosine_lr_survive_a_resume(setup, tmp_path) -> None:
+    """With ema_decay the stage's output weights are the average (not the last iterate), a resumed run reproduces
+    an uninterrupted one, average included, and the cosine lr reaches its floor at the last step."""
+    cfg, data, traj = setup
+    enc = encode_training_set(traj, data)
+    settings = StageSettings(epochs=4, batch_size=1, save_every_steps=2, lr=1e-3, lr_schedule="cosine",
+                             lr_final_ratio=0.1, ema_decay=0.9)
+
+    def fresh() -> GoalFlowTrajModel:
+        torch.manual_seed(1)
+        return GoalFlowTrajModel(cfg)
+
+    straight = fresh()
+    run_stage("flow", {"traj": straight}, flow_parameters(straight), flow_step_fn(straight, data, enc), 2,
+              settings, tmp_path / "a.pt")
+    interrupted = fresh()
+    run_stage("flow", {"traj": interrupted}, flow_parameters(interrupted), flow_step_fn(interrupted, data, enc), 2,
+              settings, tmp_path / "b.pt", max_steps=3)
+    resumed = fresh()
+    run_stage("flow", {"traj": resumed}, flow_parameters(resumed), flow_step_fn(resumed, data, enc), 2, settings,
+              tmp_path / "b.pt", resume=True)
+    full, again = load_state(tmp_path / "a.pt"), load_state(tmp_path / "b.pt")
+    assert full["optimizer"]["param_groups"][0]["lr"] == pytest.approx(1e-3 * cosine_lr_factor(7, 8, 0.1))
+    name = "trajectory_encoder.weight"  # a denoiser weight (the official key names have no prefix)
+    averaged, last = stage_weights(full, "traj")[name], full["modules"]["traj"][name]
+    assert not torch.allclose(averaged, last)  # the output is the average
+    torch.testing.assert_close(stage_weights(again, "traj")[name], averaged, rtol=1e-5, atol=1e-6)
+    frozen = "_status_encoding.weight"  # not trained in the flow stage: the average leaves it alone
+    torch.testing.assert_close(stage_weights(full, "traj")[frozen], full["modules"]["traj"][frozen])
