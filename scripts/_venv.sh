@@ -11,5 +11,6 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 "$VENV/bin/python" -m pip install -q --upgrade pip >/dev/null
 "$VENV/bin/python" -m pip install -q "torch==2.13.0"
-"$VENV/bin/python" -m pip install -q -e ".[dev,test]"  # test: Playwright for tests/browser (no browser download)
+# test: Playwright for tests/browser (no browser download); scripts/test adds cluster (Ray) for the Ray tests.
+"$VENV/bin/python" -m pip install -q -e ".[${GOALFLOW_EXTRAS:-dev,test}]"
 export PATH="$PWD/$VENV/bin:$PATH"

@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from click.core import ParameterSource
 
 from goalflow_viz.cli.options import (
     CacheDirOption,
@@ -55,7 +54,8 @@ def register(app: typer.Typer) -> None:
         no_cache: NoCacheOption = False,
         triage: Annotated[Path | None, typer.Option(
             help="A `goalflow-viz triage` output folder: walk only its scenes, worst first, with the cause on the "
-                 "page and filters by cause and command; data, checkpoint and plan default to the triage's.")]
+                 "page and filters by cause and command; data, checkpoint and plan default to the triage's. An A/B "
+                 "triage's plan B is each scene's pinned reference.")]
         = None,
     ) -> None:
         """Serve the interactive debugger: Viser sliders re-plan live into the Rerun web viewer."""
@@ -65,24 +65,27 @@ def register(app: typer.Typer) -> None:
 
         walk = None
         changes = None
+        cache = vocabulary_cache_dir(cache_dir, no_cache)
         if triage is not None:
             from goalflow_core.triage import load_triage
-            from goalflow_viz.interactive.triage_walk import TriageRun, TriageWalk
+            from goalflow_viz.interactive.triage_walk import TriageRun, TriageWalk, plan_b_of
 
             results = load_triage(triage)  # a missing or foreign folder: one line, before anything loads
             run = TriageRun.of(results)
 
             def given(name: str) -> bool:
-                return ctx.get_parameter_source(name) not in (ParameterSource.DEFAULT, None)
+                source = ctx.get_parameter_source(name)  # typer bundles click privately: compare the enum by name
+                return source is not None and source.name != "DEFAULT"
 
             data_root = data_root if given("data_root") or run.data_root is None else Path(run.data_root)
             maps_root = maps_root if given("maps_root") or run.maps_root is None else Path(run.maps_root)
             split = split if given("split") else run.split or split
             checkpoint = checkpoint if given("checkpoint") else run.checkpoint or checkpoint
-            walk, changes = TriageWalk(results), run.plan_changes or None
-            typer.echo(f"walking {len(results.records)} triaged scenes of {triage}, worst first", err=True)
+            plan_b = plan_b_of(run, ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint, cache))
+            walk, changes = TriageWalk(results, plan_b), run.plan_changes or None
+            beside = "" if plan_b is None else f", {plan_b.label} pinned beside each"
+            typer.echo(f"walking {len(results.records)} triaged scenes of {triage}, worst first{beside}", err=True)
         serve_split(DataSpec(data_root, maps_root, split),
-                    ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint,
-                              vocabulary_cache_dir(cache_dir, no_cache)),
+                    ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint, cache),
                     ServeConfig(host=host, viser_port=port, grpc_port=grpc_port, web_port=web_port),
                     token=token, metrics=metrics, initial_changes=changes, echo=typer.echo, walk=walk)
