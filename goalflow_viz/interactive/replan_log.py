@@ -84,9 +84,10 @@ def log_latency(
 
 
 def log_reference(
-    rec: rr.RecordingStream, scene: Scene, pinned: PlanResult | None, pinned_index: int | None, replan: int
+    rec: rr.RecordingStream, scene: Scene, pinned: PlanResult | None, label: str, replan: int
 ) -> None:
-    """The pinned plan at `paths.PLAN_REFERENCE`, at re-plan `replan` (logged again on every re-plan, so the newest
-    re-plan always shows it); `pinned=None` clears it from `replan` on (unpinned)."""
+    """The reference plan named `label` ("pinned #3", "B (...)") at `paths.PLAN_REFERENCE`, at re-plan `replan`
+    (logged again on every re-plan, so the newest re-plan always shows it); `pinned=None` clears it from `replan`
+    on (unpinned)."""
     frame_index, timestamp_us = streams.snapshot_time(scene)
-    streams.log_reference_plan(rec, pinned, f"pinned #{pinned_index}", frame_index, timestamp_us, replan=replan)
+    streams.log_reference_plan(rec, pinned, label, frame_index, timestamp_us, replan=replan)

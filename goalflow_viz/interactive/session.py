@@ -74,6 +74,8 @@ class SceneSource(Protocol):
 
 RecordingFactory = Callable[[str], rr.RecordingStream]
 MetricsFn = Callable[[SceneSession, PlanResult], "PlanScores | None"]
+# A plan to install as each loaded scene's reference, and its label (e.g. "B (demo (sigma=0.3))"), or None.
+SceneReferenceFn = Callable[[SceneSession], "tuple[PlanResult, str] | None"]
 COMMAND_LINE = "goalflow-viz (interactive)"  # what the scene summary names as the command
 HISTORY_LIMIT = 500
 BEV_CAMERA_POSITION = (-22.0, 0.0, 38.0)
@@ -102,7 +104,8 @@ class ReplanRecord:
     """One finished re-plan, as the session remembers it.
 
     Attributes:
-        index: the value on the `replan` timeline (1-based, per scene).
+        index: the value on the `replan` timeline (1-based, per scene); 0 for a plan made outside this page's
+            re-plans (the reference plan B of `serve --triage`).
         token / reason / params: from the request.
         result: the planner's output.
         latency_ms: queue, load (+ encode on a scene change), plan, selection (the planner's own scorer timing),
@@ -217,6 +220,9 @@ class InteractiveSession:
         self.pin = PinControls(server, on_pin=lambda: self.worker.run_task(self._pin_current),
                                on_unpin=lambda: self.worker.run_task(self._unpin))
         self.pinned: ReplanRecord | None = None  # the reference plan of the loaded scene (worker thread writes)
+        self.pinned_label = ""  # how the views and the comparison table name it ("pinned #3", "B (...)")
+        # set before `start`: made on the worker thread right after each scene load (`set_reference`)
+        self.reference_for_scene: SceneReferenceFn | None = None
         self.preview = PreviewManager(server)
         self.legend = PreviewLegend(server)
         self.worker: ReplanWorker[ReplanRequest] = ReplanWorker(self._handle, on_error=self._on_worker_error)
@@ -262,6 +268,8 @@ class InteractiveSession:
         the plan parameters stay; the pin goes with the scene (`_load`)."""
         what = self.plan_controls.reset_goal_override(self.defaults)
         pin = "; the pinned reference is cleared (it belongs to the previous scene)" if self.pinned else ""
+        if self.reference_for_scene is not None:
+            pin = "; the reference plan is made again for this scene"
         self.messages.show(f"scene changed to {token}: {what}{pin}")
 
     def _request_save(self, client: viser.ClientHandle | None) -> None:
@@ -311,6 +319,7 @@ class InteractiveSession:
         started = time.perf_counter()
         if self._loaded is None or self._loaded.token != request.token:
             self._loaded = self._load(request.token)
+            self._install_scene_reference(self._loaded)
         loaded = self._loaded
         load_ms = (time.perf_counter() - started) * 1e3
         t_plan = time.perf_counter()
@@ -353,7 +362,7 @@ class InteractiveSession:
         row = output_metrics(planned.scores)
         self._log(loaded, planned, index)
         if self.pinned is not None:
-            replan_log.log_reference(loaded.recording, planned.scene, self.pinned.result, self.pinned.index, index)
+            replan_log.log_reference(loaded.recording, planned.scene, self.pinned.result, self.pinned_label, index)
         replan_log.log_replan(loaded.recording, planned, index, request.reason, latency, metrics=row)
         t_logged = time.perf_counter()
         latency["rerun"] = (t_logged - t_scored) * 1e3
@@ -379,9 +388,38 @@ class InteractiveSession:
         """The pinned plan against `current`: Δ PDMS, what changed, and a metrics table with deltas (markdown)."""
         assert self.pinned is not None
         pinned = self.pinned
-        return (f"reference: re-plan **#{pinned.index}** (magenta in both viewers)\n\n"
-                + comparison_markdown(f"pinned #{pinned.index}", pinned.metrics, f"current #{current.index}",
+        what = f"re-plan **#{pinned.index}**" if pinned.index else f"**{self.pinned_label}**"
+        return (f"reference: {what} (magenta in both viewers)\n\n"
+                + comparison_markdown(self.pinned_label, pinned.metrics, f"current #{current.index}",
                                       current.metrics, param_differences(pinned.params, current.params)))
+
+    def set_reference(self, reference: ReplanRecord, label: str) -> None:
+        """Make `reference` the loaded scene's reference plan, named `label`: drawn in magenta in both viewers and
+        compared with every later re-plan until Unpin, another pin or a scene change (worker thread)."""
+        loaded = self._loaded
+        self.pinned, self.pinned_label = reference, label
+        self.preview.show_reference(reference.result)
+        if loaded is None or loaded.last is None:  # the scene's first plan logs it and fills the table
+            self.pin.show_comparison(f"reference: **{label}**; compared with the first plan once it is made")
+            return
+        replan_log.log_reference(loaded.recording, loaded.session.scene, reference.result, label, loaded.last.index)
+        self.pin.show_comparison(self.comparison_text(loaded.last))
+
+    def _install_scene_reference(self, loaded: _LoadedScene) -> None:
+        """The reference plan `reference_for_scene` makes for a freshly loaded scene, scored as the page scores."""
+        if self.reference_for_scene is None:
+            return
+        self.status.show_loading(loaded.token, "planning the reference plan")
+        try:
+            made = self.reference_for_scene(loaded.session)
+        except GoalflowError as exc:  # the page's own plan still follows
+            self.messages.show(f"the reference plan failed: {exc}")
+            return
+        if made is None:
+            return
+        result, label = made
+        metrics = output_metrics(self._metrics_fn(loaded.session, result))
+        self.set_reference(ReplanRecord(0, loaded.token, label, result.params, result, {}, metrics), label)
 
     def _pin_current(self) -> None:
         """Keep the loaded scene's last plan as the reference (worker thread: serialised with re-plans)."""
@@ -389,11 +427,7 @@ class InteractiveSession:
         if loaded is None or loaded.last is None:
             self.messages.show("nothing to pin yet: wait for the first plan")
             return
-        self.pinned = loaded.last
-        replan_log.log_reference(loaded.recording, loaded.session.scene, loaded.last.result, loaded.last.index,
-                                 loaded.last.index)
-        self.preview.show_reference(loaded.last.result)
-        self.pin.show_comparison(self.comparison_text(loaded.last))
+        self.set_reference(loaded.last, f"pinned #{loaded.last.index}")
         self.messages.show(f"pinned re-plan #{loaded.last.index} as the reference; later re-plans are compared "
                            "with it until Unpin (a scene change unpins)")
 
@@ -403,7 +437,7 @@ class InteractiveSession:
             return
         self.pinned = None
         if loaded is not None and loaded.last is not None:
-            replan_log.log_reference(loaded.recording, loaded.session.scene, None, None, loaded.last.index)
+            replan_log.log_reference(loaded.recording, loaded.session.scene, None, "", loaded.last.index)
         self.preview.show_reference(None)
         self.pin.show_unpinned()
 

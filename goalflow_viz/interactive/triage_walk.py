@@ -5,21 +5,30 @@ holds) and a page panel (`TriagePanel`): the triage's cause, first failure and s
 beside A's for an A/B triage), and two dropdowns that filter the walk by cause and by driving command. Choosing a
 filter moves to the worst scene it keeps. The scores shown are the triage's own (what the report lists); the page's
 live metrics are those of the plan on show.
+
+For an A/B triage, `PlanB` makes B's plan of each scene as it loads (B's parameter set, on B's own checkpoint when
+the triage compared checkpoints) and the session installs it as the pinned reference, labelled "B (...)": drawn in
+magenta beside A's plan in both viewers, with the Δ table comparing A's current plan against it. Unpin and Pin work
+as on any page; the next scene brings its own B.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from goalflow_core.data.types import Scene
 from goalflow_core.errors import InvalidParameter
-from goalflow_core.model.types import GoalSource
+from goalflow_core.model.types import GoalSource, PlanResult
 from goalflow_core.triage import FailureCause, TriageRecord, TriageResults
+from goalflow_core.triage.planners import PlannerSpec, plan_params
 from goalflow_core.triage.ranking import COMMANDS
 from goalflow_core.triage.report import SCORE_LABELS
 from goalflow_viz.interactive.session import InteractiveSession, SceneSource
+from goalflow_viz.interactive.threads import single_threaded_torch
+from goalflow_viz.model_source import LoadedPlanner, ModelSpec, load_planner
+from goalflow_viz.planned_scene import SceneSession
 
 ALL = "all"
 SHOWN_SCORES = ("nc", "dac", "ttc", "ep", "comfort", "pdms")
@@ -121,10 +130,52 @@ class TriagePanel:
 
 
 @dataclass(frozen=True)
+class PlanB:
+    """Plan B of an A/B triage, made again on each scene `serve --triage` loads.
+
+    Attributes:
+        label: how the views and the Δ table name it: "B (<the triage's label of B>)".
+        plan_changes: B's PlanParams changes from its checkpoint config's defaults, as (name, value) pairs (enum
+            fields may hold their string values, as triage.json does).
+        model: B's own planner (the triage compared checkpoints), or None: B is planned by the page's planner,
+            on the page's encoding of the scene.
+    """
+
+    label: str
+    plan_changes: tuple[tuple[str, object], ...]
+    model: LoadedPlanner | None = None
+
+    def plan(self, session: SceneSession) -> tuple[PlanResult, str]:
+        """B's plan of the scene of `session` (A's), and its label."""
+        if self.model is None:
+            planner, encoding = session.model.planner, session.encoding
+        else:
+            planner = self.model.planner
+            encoding = planner.encode(session.scene)
+        params = plan_params(planner, PlannerSpec(plan_changes=self.plan_changes))
+        return planner.plan(encoding, params), self.label
+
+
+def plan_b_of(run: TriageRun, spec: ModelSpec) -> PlanB | None:
+    """Plan B of an A/B triage (None for a plain one). B's checkpoint, when the triage compared checkpoints, loads
+    here once with `spec`'s other model flags and cache folder; a parameter-set B reuses the page's planner."""
+    if run.compare_checkpoint is None:
+        return None
+    model = None
+    if run.compare_checkpoint != run.checkpoint:
+        with single_threaded_torch():  # the re-plan worker is to be the only thread with an OpenMP team
+            model = load_planner(ModelSpec(run.compare_checkpoint, spec.navi_checkpoint, spec.vocabulary,
+                                           spec.trust_pickle, spec.vocabulary_cache_dir))
+    return PlanB(f"B ({run.label_b or run.compare_checkpoint})", tuple(sorted(run.compare_changes.items())), model)
+
+
+@dataclass(frozen=True)
 class TriageWalk:
-    """What `serve_split` needs to walk a triage instead of the whole split."""
+    """What `serve_split` needs to walk a triage instead of the whole split (and, for an A/B triage, B's plan of
+    each scene as the pinned reference)."""
 
     results: TriageResults
+    plan_b: PlanB | None = None
 
     def source(self, dataset: SceneSource) -> TriageSource:
         return triage_source(dataset, self.results)
@@ -133,6 +184,8 @@ class TriageWalk:
         return self.source(dataset).tokens()[0]
 
     def add_to_page(self, session: InteractiveSession) -> TriagePanel:
+        if self.plan_b is not None:
+            session.reference_for_scene = self.plan_b.plan
         return TriagePanel(session, self.results, session.navigator.tokens)
 
 
@@ -146,6 +199,9 @@ class TriageRun:
     split: str | None
     checkpoint: str | None
     plan_changes: dict[str, object]
+    compare_checkpoint: str | None = None  # an A/B triage's B: its checkpoint, all its plan changes, its label
+    compare_changes: dict[str, object] = field(default_factory=dict)
+    label_b: str | None = None
 
     @staticmethod
     def of(results: TriageResults) -> TriageRun:
@@ -159,4 +215,7 @@ class TriageRun:
         plan_changes = dict(changes) if isinstance(changes, dict) else {}
         if isinstance(plan_changes.get("goal_source"), str):  # JSON holds the enum's value
             plan_changes["goal_source"] = GoalSource(plan_changes["goal_source"])
-        return TriageRun(text("data_root"), text("maps_root"), text("split"), text("checkpoint"), plan_changes)
+        compare = run.get("compare_changes")
+        return TriageRun(text("data_root"), text("maps_root"), text("split"), text("checkpoint"), plan_changes,
+                         text("compare_checkpoint"), dict(compare) if isinstance(compare, dict) else {},
+                         text("label_b"))

@@ -1,6 +1,7 @@
 """`goalflow-viz triage` on a small real-format split (4 scenes of 2 logs, one with an undecodable camera): the
 report, the histogram and the worst recordings (read back, the failure named), a resumed rerun, an interrupted run
-that leaves no half-written file, and `serve --triage` opening on the worst scene with its cause and filters."""
+that leaves no half-written file, and `serve --triage` opening on the worst scene with its cause and filters (and,
+for an A/B triage, plan B pinned beside A on each scene)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import sys
 import time
 
 import cv2
+import numpy as np
 import pytest
 import viser
 
@@ -19,7 +21,7 @@ from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.triage import FailureCause, load_triage, worst_recording_path
 from goalflow_core.triage.store import PARTS_FOLDER
 from goalflow_viz.interactive.session import InteractiveSession
-from goalflow_viz.interactive.triage_walk import TriageRun, TriageWalk, filtered_tokens
+from goalflow_viz.interactive.triage_walk import TriageRun, TriageWalk, filtered_tokens, plan_b_of
 from goalflow_viz.model_source import ModelSpec, load_planner
 from goalflow_viz.recording import paths
 from tests.triage.fixtures import build_triage_split
@@ -179,6 +181,116 @@ def test_serve_triage_opens_on_the_worst_scene_with_its_cause_and_filters(triage
     finally:
         session.close()
         server.stop()
+
+
+def test_serve_triage_of_an_ab_triage_pins_plan_b_beside_a_on_every_scene(split_with_a_bad_scene, tmp_path,
+                                                                          monkeypatch, capsys):
+    data, tokens, bad = split_with_a_bad_scene
+    out = tmp_path / "ab"
+    code, _, _ = run_cli(monkeypatch, capsys, "triage", *_flags(data), *FAST, "--limit", "3", "--compare-set",
+                         "sigma=0.3", "--no-record-worst", "--out", str(out))
+    assert code == 1  # the bad scene is among the first 3
+    results = load_triage(out)
+    assert results.has_compare and len(results.records) == 2
+    run = TriageRun.of(results)
+    plan_b = plan_b_of(run, ModelSpec(run.checkpoint))
+    assert plan_b is not None and plan_b.model is None  # a parameter set: B plans with the page's planner
+    assert plan_b.label == f"B ({results.run['label_b']})" and "sigma=0.3" in plan_b.label
+    dataset = NavsimDataset(data.data_root, data.split, data.maps_root)
+    walk = TriageWalk(results, plan_b)
+    model = load_planner(ModelSpec(run.checkpoint))
+    params_a = model.planner.with_defaults(**run.plan_changes)
+    params_b = model.planner.with_defaults(**run.plan_changes, sigma=0.3)
+    assert params_a.sigma != 0.3
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    streams: dict[str, object] = {}
+
+    def recording_for(token: str):
+        import rerun as rr
+
+        rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"ab-{token}", send_properties=False)
+        streams[token] = rec.binary_stream()
+        return rec
+
+    session = InteractiveSession(server, walk.source(dataset), model, recording_for,
+                                 initial_token=walk.first_token(dataset), initial_params=params_a)
+    try:
+        walk.add_to_page(session)
+        session.start()
+        assert session.wait_idle(120)
+        first, second = (r.token for r in results.records)
+        assert session.loaded_token == first and session.pinned_label == plan_b.label
+        expected = model.planner.plan(session.loaded_encoding, params_b)  # B as the triage planned it
+        np.testing.assert_allclose(session.pinned.result.output, expected.output, atol=1e-6)
+        assert session.pinned.metrics["pdms"] == pytest.approx(results.records[0].compare.pdms, abs=1e-6)
+        table = session.pin.table.content
+        current = session.history[-1]
+        assert current.params.sigma == params_a.sigma  # the page plans A; B is the reference
+        assert f"| metric | {plan_b.label} | current #{current.index} |" in table
+        assert f"Δ PDMS (current #{current.index} − {plan_b.label}): " \
+               f"{current.metrics['pdms'] - session.pinned.metrics['pdms']:+.3f}" in table
+        assert "sigma 0.3 →" in table
+        _assert_reference_logged(streams[first].read(flush=True), tmp_path / "first", expected.output, plan_b.label,
+                                 current.index)
+
+        session.pin.unpin_button.value = True  # Unpin still works
+        assert session.wait_idle(60) and session.pinned is None and "Δ PDMS" not in session.pin.table.content
+        session.navigator.next_button.value = True  # the next scene brings its own B
+        assert session.wait_idle(120) and session.loaded_token == second
+        assert session.pinned is not None and session.pinned.token == second
+        assert session.pinned_label == plan_b.label and plan_b.label in session.pin.table.content
+        expected = model.planner.plan(session.loaded_encoding, params_b)
+        np.testing.assert_allclose(session.pinned.result.output, expected.output, atol=1e-6)
+        _assert_reference_logged(streams[second].read(flush=True), tmp_path / "second", expected.output,
+                                 plan_b.label, session.history[-1].index)
+    finally:
+        session.close()
+        server.stop()
+
+
+def test_plan_b_of_a_compare_checkpoint_loads_it_once_and_plans_b_on_its_own_encoding(split_with_a_bad_scene,
+                                                                                       tmp_path):
+    from goalflow_core.errors import MissingFileError
+    from goalflow_core.model.types import GoalSource
+    from goalflow_viz.model_source import demo_checkpoint_path
+    from goalflow_viz.planned_scene import SceneSession
+
+    data, tokens, _ = split_with_a_bad_scene
+    other = tmp_path / "other.pt"
+    shutil.copyfile(demo_checkpoint_path(), other)
+    run = TriageRun(None, None, None, "demo", {}, str(other),
+                    {"samples": 8, "steps": 1, "goal_source": "ground_truth"}, "other.pt (goal_source=ground_truth)")
+    plan_b = plan_b_of(run, ModelSpec("demo"))
+    model_a = load_planner(ModelSpec("demo"))
+    assert plan_b is not None and plan_b.model is not None and plan_b.model.checkpoint == str(other)
+    assert plan_b.model.planner is not model_a.planner
+    scene = NavsimDataset(data.data_root, data.split, data.maps_root).load_scene(tokens[0])
+    result, label = plan_b.plan(SceneSession(scene, model_a))
+    assert label == "B (other.pt (goal_source=ground_truth))"
+    assert result.params.goal_source is GoalSource.GROUND_TRUTH and result.params.samples == 8
+    b_planner = plan_b.model.planner
+    expected = b_planner.plan(b_planner.encode(scene), b_planner.with_defaults(
+        samples=8, steps=1, goal_source=GoalSource.GROUND_TRUTH))
+    np.testing.assert_allclose(result.output, expected.output, atol=1e-6)
+    with pytest.raises(MissingFileError, match="does not exist"):
+        plan_b_of(TriageRun(None, None, None, "demo", {}, str(tmp_path / "gone.pt"), {}, None), ModelSpec("demo"))
+
+
+def _assert_reference_logged(data: bytes, folder, output, label: str, replan: int) -> None:
+    """The recording shows `output` at the reference entity, labelled `label`, at re-plan `replan`."""
+    from goalflow_viz.recording import streams as rerun_streams
+    from goalflow_viz.recording.trajectory_poses import latest_poses, read_recorded_poses
+
+    folder.mkdir()
+    rrd = folder / "scene.rrd"
+    rrd.write_bytes(data)
+    shown = latest_poses(read_recorded_poses(rrd), paths.PLAN_REFERENCE_OUTPUT, replan=replan)
+    assert shown is not None
+    np.testing.assert_allclose(shown.poses[0], output, atol=1e-6)
+    rec = Recording(rrd)
+    assert rec.last(paths.PLAN_REFERENCE_OUTPUT, "LineStrips3D:labels")[0].startswith(f"{label}: output = ")
+    assert rec.last(paths.PLAN_REFERENCE_OUTPUT, "LineStrips3D:colors") == [
+        int.from_bytes(bytes((*rerun_streams.REFERENCE_COLOUR, 255)), "big")]
 
 
 def test_serve_triage_of_a_folder_without_a_triage_is_one_line(monkeypatch, capsys, tmp_path):
