@@ -23,7 +23,7 @@ from goalflow_core.errors import GoalflowError, SceneNotFound
 from goalflow_core.metrics.pdm import TrajectoryMetrics
 from goalflow_core.metrics.scoring import PlanScores, ScoringContext, build_scoring_context, score_plan
 from goalflow_core.model.features import STRIP_CAMERAS
-from goalflow_core.model.types import EncodeProgressCallback, PlanParams, PlanResult, SceneEncoding
+from goalflow_core.model.types import EncodeProgressCallback, GoalSource, PlanParams, PlanResult, SceneEncoding
 from goalflow_viz.camera_images import read_display_images
 from goalflow_viz.data_source import OpenedDataset
 from goalflow_viz.encode_progress import accepts_progress
@@ -270,8 +270,14 @@ def param_differences(base: PlanParams, other: PlanParams) -> list[str]:
             return f"{value:g}"
         return str(getattr(value, "value", value))
 
-    return [f"{f.name} {show(getattr(base, f.name))} → {show(getattr(other, f.name))}"
-            for f in dataclasses.fields(PlanParams) if getattr(base, f.name) != getattr(other, f.name)]
+    def effective(params: PlanParams, name: str) -> object:
+        # The page always holds an override point; it only steers the plan when the goal source is override.
+        if name == "goal_override_xy" and params.goal_source is not GoalSource.OVERRIDE:
+            return None
+        return getattr(params, name)
+
+    return [f"{f.name} {show(effective(base, f.name))} → {show(effective(other, f.name))}"
+            for f in dataclasses.fields(PlanParams) if effective(base, f.name) != effective(other, f.name)]
 
 
 def comparison_markdown(

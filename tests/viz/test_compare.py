@@ -89,3 +89,15 @@ def test_compare_sets_parse_into_checked_plan_changes():
     assert parse_compare_params("goal_source=none,top_k=4") == {"goal_source": GoalSource.NONE, "top_k": 4}
     with pytest.raises(InvalidParameter, match="given twice"):
         parse_compare_params("seed=1,seed=2")
+
+
+def test_param_differences_ignore_an_override_point_the_goal_source_does_not_use() -> None:
+    from goalflow_core.model.types import GoalSource, PlanParams
+    from goalflow_viz.planned_scene import param_differences
+
+    predicted = PlanParams(goal_source=GoalSource.PREDICTED)
+    held_point = PlanParams(goal_source=GoalSource.PREDICTED, goal_override_xy=(0.0, 0.0), sigma=0.3)
+    assert param_differences(predicted, held_point) == ["sigma 0.1 → 0.3"]
+    steered = PlanParams(goal_source=GoalSource.OVERRIDE, goal_override_xy=(5.0, 1.0))
+    changes = param_differences(predicted, steered)
+    assert "goal_override_xy None → (5.0, 1.0)" in changes and any(c.startswith("goal_source") for c in changes)
