@@ -6,7 +6,6 @@ Skipped, with the reason, where Playwright or Chromium is missing."""
 
 from __future__ import annotations
 
-import shutil
 import time
 
 import numpy as np
@@ -14,11 +13,6 @@ import pytest
 import viser
 
 from goalflow_viz.interactive.preview import PreviewLegend
-
-playwright_sync = pytest.importorskip("playwright.sync_api", reason="Playwright is not installed (test extra)")
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no system Chromium (apt install chromium)")
-CHROMIUM_ARGS = ["--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
 
 
 def _camera(server: viser.ViserServer) -> np.ndarray | None:
@@ -50,11 +44,8 @@ def _wait(condition, timeout: float = 30.0) -> bool:  # noqa: ANN001
 
 
 @pytest.fixture(scope="module")
-def browser():  # noqa: ANN201 - one Chromium for both cases (its start is most of the cost)
-    with playwright_sync.sync_playwright() as pw:
-        chromium = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
-        yield chromium
-        chromium.close()
+def browser(chromium):  # noqa: ANN001, ANN201 - the suite's one Chromium (conftest)
+    return chromium
 
 
 @pytest.mark.parametrize("guarded", [True, False], ids=["with-guard", "control-without-guard"])
