@@ -43,8 +43,10 @@ def test_full_disk_stops_the_batch(workers):
     outcomes = list(LocalPool(workers).run(FakeSetup(disk_full=frozenset({"t1"})), ITEMS, chunk_size=2))
     found = by_item(outcomes)
     assert set(found) == set(ITEMS) and found["t1"].fatal and "No space left" in found["t1"].error
-    assert outcomes[-1].error.startswith("not attempted: the batch stopped at t1")
-    assert any(o.error and o.error.startswith("not attempted") for o in outcomes)
+    skipped = [o for o in outcomes if o.error and o.error.startswith("not attempted")]
+    assert skipped and all(o.error.startswith("not attempted: the batch stopped at t1") for o in skipped)
+    if workers == 1:  # with two, the other worker's chunk in flight may report after the skipped list
+        assert outcomes[-1] is skipped[-1]
 
 
 def test_failed_setup_stops_the_batch():
