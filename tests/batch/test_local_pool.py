@@ -44,9 +44,9 @@ def test_full_disk_stops_the_batch(workers):
     found = by_item(outcomes)
     assert set(found) == set(ITEMS) and found["t1"].fatal and "No space left" in found["t1"].error
     skipped = [o for o in outcomes if o.error and o.error.startswith("not attempted")]
-    assert skipped and all(o.error.startswith("not attempted: the batch stopped at t1") for o in skipped)
-    if workers == 1:  # with two, the other worker's chunk in flight may report after the skipped list
-        assert outcomes[-1] is skipped[-1]
+    assert all(o.error.startswith("not attempted: the batch stopped at t1") for o in skipped)
+    if workers == 1:  # with two, the other worker may have finished every other chunk before the stop
+        assert skipped and outcomes[-1] is skipped[-1]
 
 
 def test_failed_setup_stops_the_batch():
