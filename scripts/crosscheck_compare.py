@@ -21,10 +21,12 @@ Variants (ours; NAVSIM's numbers are always those in the JSON):
 - score_plan:  our one scoring path end to end (goalflow_core.metrics.scoring.build_scoring_context + score_plan:
                our PDM-Closed port as the EP reference), when that module is importable.
 Mismatch: a discrete sub-metric (NC, DAC, DDC, TTC, C) that differs at all, EP or PDMS that differ by more than
---tol. Also printed: max |d raw progress|, max distance between our and NAVSIM's simulated (LQR + bicycle) poses,
-the scenes whose human trajectory gets DAC = 0 under NAVSIM and under us, and, when goalflow_core.metrics.pdm_closed
-exists, PDM-Closed per scene (ours vs NAVSIM's): max pose distance over the 41 poses at 0..4 s, max heading
-difference, raw progress difference, and how far NAVSIM's centerline runs from ours.
+--tol. For score_plan also the failing sub-metrics as TrajectoryMetrics.failing_metrics names them (the rule
+why_failed and triage classify by) against the ones NAVSIM scores below 1 (NC, DAC, TTC, C; DDC is not part of the
+v1.1 PDMS, so neither side counts it). Also printed: max |d raw progress|, max distance between our and NAVSIM's
+simulated (LQR + bicycle) poses, the scenes whose human trajectory gets DAC = 0 under NAVSIM and under us, and, when
+goalflow_core.metrics.pdm_closed exists, PDM-Closed per scene (ours vs NAVSIM's): max pose distance over the 41
+poses at 0..4 s, max heading difference, raw progress difference, and how far NAVSIM's centerline runs from ours.
 """
 
 from __future__ import annotations
@@ -47,6 +49,8 @@ from goalflow_core.metrics.observation import observation_from_scene
 DISCRETE = ("nc", "dac", "ddc", "ttc", "c")
 CONTINUOUS = ("ep", "pdms")
 METRICS = DISCRETE + CONTINUOUS
+# TrajectoryMetrics.failing_metrics' row keys -> the JSON's keys; v1.1 leaves DDC out of the PDMS and of the failures
+FAILING_KEYS = {"nc": "nc", "dac": "dac", "ttc": "ttc", "comfort": "c"}
 NAVSIM_MAP_RADIUS_M = 100.0  # MetricCacheProcessor._map_radius
 PDM_CLOSED_RADIUS_M = 200.0  # route lanes for our PDM-Closed (NAVSIM reads the whole map)
 CENTERLINE_COMPARE_M = 60.0  # compare centerlines over the first metres ahead (NAVSIM's runs much further)
@@ -113,7 +117,8 @@ def score_scene(scene: Any, record: dict[str, Any], names: list[str], poses: np.
         variants["score_plan"] = {
             "nc": s.nc[order], "dac": s.dac[order], "ddc": s.ddc[order], "ttc": s.ttc[order],
             "c": s.comfort[order], "ep": s.ep[order], "pdms": s.pdms[order], "progress_raw_m": s.ep_raw_m[order],
-            "simulated_poses": s.states.poses[order]}
+            "simulated_poses": s.states.poses[order],
+            "failing": [sorted(FAILING_KEYS[m] for _, m, _ in s.failing_metrics(row)) for row in order]}
     return variants
 
 
@@ -162,6 +167,8 @@ class Tally:
     max_state_m: float = 0.0
     human_dac0: list[str] = field(default_factory=list)
     examples: list[str] = field(default_factory=list)
+    failing_checked: int = 0  # trajectories whose failing_metrics were compared (score_plan only)
+    failing_mismatches: int = 0
 
     def add(self, token: str, names: list[str], ours: dict[str, np.ndarray], theirs: dict[str, dict[str, Any]],
             tol: float) -> None:
@@ -183,12 +190,19 @@ class Tally:
                                    float(np.hypot(*(ours["simulated_poses"][i, :n, :2] - sim[:n]).T).max()))
             if name == "human" and float(ours["dac"][i]) == 0.0:
                 self.human_dac0.append(token)
+            if "failing" in ours:  # the sub-metrics why_failed / triage name, against NAVSIM's values below 1
+                navsim_failing = sorted(key for key in FAILING_KEYS.values() if float(ref[key]) < 1.0)
+                self.failing_checked += 1
+                if ours["failing"][i] != navsim_failing:
+                    self.failing_mismatches += 1
+                    bad.append(f"failing {ours['failing'][i]}/{navsim_failing}")
             if bad:
                 self.examples.append(f"{token} {name}: " + ", ".join(bad) + " (ours/NAVSIM)")
 
     def summary(self) -> dict[str, Any]:
         return {"trajectories": self.trajectories, "mismatches": self.mismatches, "max_abs": self.max_abs,
                 "max_simulated_pose_m": self.max_state_m, "human_dac0": self.human_dac0,
+                "failing_checked": self.failing_checked, "failing_mismatches": self.failing_mismatches,
                 "mismatching": self.examples}
 
 
@@ -208,6 +222,10 @@ def print_report(tallies: dict[str, Tally], navsim_human_dac0: list[str], pdm_ro
         print(f"{name:<12}{t.trajectories:>6}" + "".join(f"{t.mismatches[k]:>6}" for k in METRICS)
               + figure(t.max_abs["pdms"], 12) + figure(t.max_abs["ep"], 10)
               + figure(t.max_abs["progress_raw_m"], 13) + figure(t.max_state_m, 14))
+    for name, t in tallies.items():
+        if t.failing_checked:
+            print(f"\n{name}: failing_metrics vs NAVSIM's sub-metrics below 1: {t.failing_mismatches} of "
+                  f"{t.failing_checked} trajectories differ")
     print(f"\nhuman trajectory, NAVSIM's loader vs ours: max |d pose| {human_gap_m:.2e}")
     print(f"human DAC = 0 under NAVSIM: {len(navsim_human_dac0)} scene(s) {navsim_human_dac0}")
     for name, t in tallies.items():
