@@ -17,6 +17,10 @@ load changes hit every row alike:
   autocast) against the baseline;
 - plan T = 5, M = 128, shadow on, and a sigma re-plan through `plan_progressive`: time to the provisional result
   (first visible) and to the final one, against a plain `plan` (baseline).
+Compute floor (both configs): the float32 FLOPs of the cached encode (official) and of a T = 5, M = 128, shadow-on
+plan (demo), counted with torch.profiler (convolutions and matrix products; attention from its shapes), divided
+by this machine's float32 matrix-product rate measured in the same run (a 2048^3 matmul at the same thread count):
+no exact float32 implementation of the same maths runs faster than that here.
 Prints one table; all numbers are milliseconds.
 """
 
@@ -44,6 +48,51 @@ from goalflow_core.model.vocabulary_cache import VocabularyDecoderCache
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tests.model.literal_denoiser import literal_release_forward  # noqa: E402
+
+
+def counted_flops(fn) -> float:
+    """Float32 FLOPs of `fn()`: torch.profiler's count for convolutions and matrix products, plus attention from its
+    shapes (4 B H L S E per `scaled_dot_product_attention`, which the profiler does not count)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU], with_flops=True, record_shapes=True) as prof:
+        fn()
+    total = 0.0
+    for event in prof.events():
+        if event.name == "aten::scaled_dot_product_attention":
+            (b, h, q_len, e), (_, _, kv_len, _) = event.input_shapes[:2]
+            total += 4.0 * b * h * q_len * kv_len * e
+        elif event.flops:
+            total += float(event.flops)
+    return total
+
+
+def matmul_gflops(size: int = 2048, runs: int = 5) -> float:
+    """This machine's float32 matrix-product rate at torch's current thread count (median of `runs`)."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    a @ b
+    times = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - start)
+    return 2.0 * size**3 / statistics.median(times) / 1e9
+
+
+def _floor_rows(config: str, what: str, fn, measured_ms: float) -> list[Row]:
+    flops = counted_flops(fn)
+    rate = matmul_gflops()
+    floor_ms = flops / (rate * 1e6)
+    return [
+        _text_row(config, f"compute floor of {what}: {flops / 1e9:.0f} GFLOP at {rate:.0f} GFLOP/s "
+                          f"(2048^3 matmul, {torch.get_num_threads()} threads)"),
+        (config, f"  floor: {what}", floor_ms, floor_ms),
+        _text_row(config, f"  measured / floor: {measured_ms / floor_ms:.2f}"),
+    ]
+
+
+def _text_row(config: str, stage: str) -> Row:
+    return (config, stage, float("nan"), float("nan"))
 
 
 def _planner(config: GoalFlowConfig) -> GoalFlowPlanner:
@@ -167,6 +216,8 @@ def _official_rows(runs: int, official: GoalFlowConfig | None = None, bf16: bool
             ms = enc.timings_ms[stage]
             rows.append(("official", f"  {label}: {stage}", ms, ms))
     rows.append(_text(f"  max |logit diff| cached SDPA vs baseline: {_max_diff(warm_enc, base_enc):.2e}"))
+    rows.extend(_floor_rows("official", "encode, second scene", lambda: planner.encode(scene_b),
+                            statistics.median(warm_times)))
     with tempfile.TemporaryDirectory() as folder:
         vocabulary, decoder = planner.navi_model.vocabulary, head._voc_decoder
         context = head.vocabulary_context(vocabulary, torch.float32)
@@ -241,6 +292,9 @@ def main() -> None:
                 params = replace(demo.plan, steps=steps, samples=128, shadow=shadow)
                 med, best = _median_ms(lambda p=params: planner.plan(encoding, p), args.runs)
                 rows.append(("demo", f"plan T={steps:<2d} M=128 shadow={'on ' if shadow else 'off'}", med, best))
+                if steps == 5 and shadow:
+                    rows.extend(_floor_rows("demo", "plan T=5 M=128 shadow on",
+                                            lambda p=params: planner.plan(encoding, p), med))
 
     if args.official_runs > 0:
         rows.extend(_official_rows(args.official_runs, bf16=args.bf16))

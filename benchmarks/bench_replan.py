@@ -9,7 +9,10 @@ would, then the worker plans) and waits for the page update. Three sliders, thre
 - lambda: the trajectory scorer's lambda, so both flows are reused (also the shadow threshold and toggle).
 Figures per stage: queue (slider -> worker), plan (the planner call; its own flow / shadow flow / selection timings
 beside it), metrics, Rerun logging, Viser update, and total (slider -> page updated; the Rerun log is complete before
-the Viser update starts). `cpu` is the process CPU time of one re-plan over all threads (torch's included): on a
+the Viser update starts). When the plan is shown in two stages (a progressive re-plan: the planner estimates more than
+150 ms), provisional_shown is slider -> the provisional plan of the first K samples on the page, and the other stages
+are those of the final plan (plan counts from the end of the provisional stage). `cpu` is the process CPU time of
+one re-plan over all threads (torch's included): on a
 shared, loaded machine wall times grow with the other jobs, CPU time much less; on an idle 2-core machine the wall
 time is at least cpu / 2.
 
@@ -18,6 +21,7 @@ time is at least cpu / 2.
     .venv/bin/python benchmarks/bench_replan.py --via-websocket           # slider moves sent as a browser does
     .venv/bin/python benchmarks/bench_replan.py --samples 16              # how the plan stage scales
     .venv/bin/python benchmarks/bench_replan.py --sliders sigma           # only the full re-plan
+    .venv/bin/python benchmarks/bench_replan.py --provisional-samples 0   # never two stages (the plain plan)
     .venv/bin/python benchmarks/bench_replan.py --main-thread-team        # load with 2 threads (see torch_threads.py)
 
 The sigma slider also times a baseline after each run: the bare `plan` call for the same parameters (uncached, on the
@@ -52,8 +56,8 @@ from goalflow_viz.interactive.threads import single_threaded_torch  # noqa: E402
 from goalflow_viz.model_source import load_planner  # noqa: E402
 from goalflow_viz.recording import paths  # noqa: E402
 
-STAGES = ("queue", "plan", "plan/flow", "plan/shadow_flow", "selection", "metrics", "rerun", "viser", "total",
-          "cpu", "baseline")
+STAGES = ("queue", "provisional_shown", "plan", "plan/flow", "plan/shadow_flow", "selection", "metrics", "rerun",
+          "viser", "total", "cpu", "baseline")
 
 
 def open_scenes(data_root: str | None, maps_root: str | None) -> OpenedDataset:
@@ -177,6 +181,9 @@ def main() -> None:
                         help="comma-separated, from sigma, goal, lambda")
     parser.add_argument("--main-thread-team", action="store_true",
                         help="load the planner with torch's threads on the main thread, as the CLI does not")
+    parser.add_argument("--provisional-samples", type=int, default=None,
+                        help="K of a progressive re-plan's first stage: default the planner's cost estimate decides "
+                             "(two stages only when a plan would take > 150 ms), 0 never, K > 0 always")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if args.threads:
@@ -196,7 +203,8 @@ def main() -> None:
     changes = {k: v for k, v in (("samples", args.samples), ("steps", args.steps)) if v is not None}
     defaults = model.planner.with_defaults(**changes) if changes else defaults
     app = InteractiveSession(server, dataset, model, lambda _token: rec, defaults=defaults,
-                             metrics_fn=(lambda _s, _r: None) if args.no_metrics else None).start()
+                             metrics_fn=(lambda _s, _r: None) if args.no_metrics else None,
+                             provisional_samples=args.provisional_samples).start()
     assert app.wait_idle(300), "the first plan did not finish"
     client = None
     if args.via_websocket:
