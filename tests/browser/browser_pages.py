@@ -2,9 +2,12 @@
 with its printed URLs, an offline network guard with a record of what the pages tried to reach, and readers for
 the two pages (the Rerun web viewer's canvas and state, the Viser page's DOM).
 
-The Rerun viewer is one WebGL canvas (egui), so what it shows is read from screenshots of the region where the
-blueprint puts a view, and which layout is active from `window._handle.viewer_state()` (protobuf bytes that carry
-the active recording, timeline and the names of the views in use).
+The Rerun viewer is one WebGL canvas (egui). What its widgets say (view titles and where they sit, tab buttons, the
+text of markdown and log views) is read from its AccessKit tree, which `window._handle.inspect()` answers for an
+egui_inspection `GetTree` request (MessagePack); which layout is active from `window._handle.viewer_state()`
+(protobuf bytes that carry the active recording, timeline and the names of the views in use); what a 3D view draws
+from screenshots of the region the tree gives for it. Reading the tree costs no frame of SwiftShader drawing, a
+screenshot of a busy viewer costs seconds on 2 loaded cores, so the tests read the tree wherever text will do.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import os
 import re
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import threading
@@ -39,6 +43,7 @@ WAIT_S = 180.0  # one condition on a 2-core machine shared with other jobs: the 
 UNAVOIDABLE_HOSTS = frozenset({"fonts.googleapis.com", "fonts.gstatic.com", "tel.rerun.io", "api.github.com"})
 # The wasm's failed fetch of one of those requests surfaces as this console error, with no URL attached.
 _WASM_FETCH_ERROR = re.compile(r"^TypeError: Failed to fetch\s+at __wbg_fetch_\w+ \(http://127\.0\.0\.1:\d+/re_viewer\.js")
+_REPO = Path(__file__).resolve().parents[2]  # the served command runs here (`python -m tests.browser...`)
 _LOCAL_URL = re.compile(r"^(https?|wss?)://(127\.0\.0\.1|localhost|\[::1\])(:\d+)?(/|$)")
 
 
@@ -51,12 +56,19 @@ def find_chromium() -> str | None:
     return None
 
 
+# GOALFLOW_BROWSER_TRACE=1: print how long each wait took (where the suite's minutes go on a given machine).
+_TRACE = os.environ.get("GOALFLOW_BROWSER_TRACE") == "1"
+
+
 def wait_for(condition: Callable[[], Any], what: str, timeout: float = WAIT_S, poll_s: float = 0.2) -> Any:
     """The first truthy value of `condition()`; AssertionError naming `what` after `timeout` seconds."""
-    deadline = time.monotonic() + timeout
+    start = time.monotonic()
+    deadline = start + timeout
     while True:
         value = condition()
         if value:
+            if _TRACE:
+                print(f"[browser] {time.monotonic() - start:6.1f} s  {what}", flush=True)
             return value
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
@@ -87,13 +99,16 @@ class ServedCommand:
         return self.process.returncode
 
 
-def start_served(arguments: Sequence[str], timeout: float = WAIT_S) -> ServedCommand:
-    """Run `goalflow-viz ARGUMENTS` on free ports and wait for both printed URLs."""
-    executable = Path(sys.executable).with_name("goalflow-viz")
-    command = [str(executable), *arguments, "--port" if arguments[0] == "serve" else "--viser-port", "0",
+def start_served(arguments: Sequence[str], timeout: float = WAIT_S,
+                 provisional_samples: int | None = None) -> ServedCommand:
+    """Run `goalflow-viz ARGUMENTS` on free ports and wait for both printed URLs. `provisional_samples` K: the
+    session shows every re-plan in two stages, K samples first (`tests.browser.progressive_cli`)."""
+    program = [str(Path(sys.executable).with_name("goalflow-viz"))] if provisional_samples is None else [
+        sys.executable, "-m", "tests.browser.progressive_cli", str(provisional_samples)]
+    command = [*program, *arguments, "--port" if arguments[0] == "serve" else "--viser-port", "0",
                "--grpc-port", "0", "--web-port", "0"]
     process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               text=True, bufsize=1)
+                               text=True, bufsize=1, cwd=_REPO)
     lines: list[str] = []
     assert process.stdout is not None
     stdout = process.stdout
@@ -212,6 +227,136 @@ def settled_screenshot(page: Any, region: tuple[int, int, int, int], what: str,
         return [current] if same else None
 
     return wait_for(settled, what, timeout, poll_s=0.5)[0]
+
+
+# -- the Rerun viewer's widget tree (egui_inspection over `WebHandle.inspect`) ---------------------------------------
+
+# egui_inspection's `Request::GetTree` as rmp-serde writes a unit variant: its name as a MessagePack string.
+_GET_TREE = bytes([0xA0 | len(b"GetTree")]) + b"GetTree"
+
+
+def unpack_msgpack(data: bytes) -> Any:
+    """Decode one MessagePack value (the subset rmp-serde writes: no extension types). Small and local, so the
+    browser tests need no MessagePack package beyond the `test` extra."""
+    value, end = _unpack(data, 0)
+    if end != len(data):
+        raise ValueError(f"{len(data) - end} bytes after the MessagePack value")
+    return value
+
+
+_FIXED = {0xCA: ">f", 0xCB: ">d", 0xCC: ">B", 0xCD: ">H", 0xCE: ">I", 0xCF: ">Q", 0xD0: ">b", 0xD1: ">h",
+          0xD2: ">i", 0xD3: ">q"}
+_LENGTH = {0xC4: ">B", 0xC5: ">H", 0xC6: ">I", 0xD9: ">B", 0xDA: ">H", 0xDB: ">I", 0xDC: ">H", 0xDD: ">I",
+           0xDE: ">H", 0xDF: ">I"}
+
+
+def _unpack(data: bytes, at: int) -> tuple[Any, int]:
+    tag = data[at]
+    at += 1
+    if tag <= 0x7F:
+        return tag, at
+    if tag >= 0xE0:
+        return tag - 0x100, at
+    if 0x80 <= tag <= 0x8F:  # fixmap, fixarray, fixstr: the length is in the tag
+        kind, count = "map", tag & 0x0F
+    elif 0x90 <= tag <= 0x9F:
+        kind, count = "array", tag & 0x0F
+    elif 0xA0 <= tag <= 0xBF:
+        kind, count = "str", tag & 0x1F
+    elif tag in (0xC0, 0xC2, 0xC3):
+        return {0xC0: None, 0xC2: False, 0xC3: True}[tag], at
+    elif tag in _FIXED:
+        fmt = _FIXED[tag]
+        return struct.unpack_from(fmt, data, at)[0], at + struct.calcsize(fmt)
+    elif tag in _LENGTH:
+        fmt = _LENGTH[tag]
+        count, at = struct.unpack_from(fmt, data, at)[0], at + struct.calcsize(fmt)
+        kind = "bin" if tag <= 0xC6 else "str" if tag <= 0xDB else "array" if tag <= 0xDD else "map"
+    else:
+        raise ValueError(f"MessagePack type 0x{tag:02x} is not decoded here")
+    if kind in ("str", "bin"):
+        raw = data[at:at + count]
+        return (raw.decode("utf-8") if kind == "str" else bytes(raw)), at + count
+    items = []
+    for _ in range(count * (2 if kind == "map" else 1)):
+        item, at = _unpack(data, at)
+        items.append(item)
+    if kind == "array":
+        return items, at
+    return {_hashable(k): v for k, v in zip(items[::2], items[1::2], strict=True)}, at
+
+
+def _hashable(key: Any) -> Any:
+    return tuple(key) if isinstance(key, list) else key
+
+
+@dataclass(frozen=True)
+class UiNode:
+    """One node of the viewer's AccessKit tree: its role, its text (label or value, "" when none) and its bounds
+    (x, y, width, height in CSS px; None when egui gave none)."""
+
+    role: str
+    text: str
+    bounds: tuple[float, float, float, float] | None
+
+    def centre(self) -> tuple[float, float]:
+        assert self.bounds is not None, f"{self.role} {self.text!r} has no bounds"
+        x, y, width, height = self.bounds
+        return x + width / 2, y + height / 2
+
+
+def rerun_ui(page: Any) -> list[UiNode]:
+    """The Rerun viewer's widgets as egui built them in its last frame; [] before the viewer has started."""
+    raw = page.evaluate("""async (request) => {
+      const handle = window._handle;
+      if (!handle || !handle.inspect) return null;
+      return {tree: Array.from(await handle.inspect(new Uint8Array(request))), dpr: window.devicePixelRatio};
+    }""", list(_GET_TREE))
+    if not raw:
+        return []
+    response = unpack_msgpack(bytes(raw["tree"]))
+    if not isinstance(response, dict) or "Tree" not in response:
+        raise AssertionError(f"the viewer answered GetTree with {str(response)[:200]}")
+    _step, pixels_per_point, update = response["Tree"]
+    if update is None:  # AccessKit has not produced a tree yet
+        return []
+    scale = float(pixels_per_point) / float(raw["dpr"] or 1.0)  # AccessKit bounds are in egui points
+    nodes = []
+    for _id, node in update[0]:
+        props = node[-1] if isinstance(node[-1], dict) else {}
+        text = next((props[k] for k in ("label", "value") if isinstance(props.get(k), str)), "")
+        box = props.get("bounds")
+        bounds = None if box is None else (box[0] * scale, box[1] * scale, (box[2] - box[0]) * scale,
+                                           (box[3] - box[1]) * scale)
+        nodes.append(UiNode(str(node[0]), text, bounds))
+    return nodes
+
+
+def rerun_texts(page: Any) -> list[str]:
+    """Every non-empty text the viewer shows (markdown is split into one node per styled run)."""
+    return [node.text for node in rerun_ui(page) if node.text.strip()]
+
+
+def rerun_view_region(page: Any, name: str, inset: int = 4) -> tuple[int, int, int, int] | None:
+    """The region (x, y, width, height; CSS px) of the view titled `name` below its title bar, or None while no such
+    view is shown. The view's pane spans title and content; its tab / title button marks where the content starts."""
+    nodes = rerun_ui(page)
+    pane = next((n for n in nodes if n.role == "pane" and n.text == name and n.bounds), None)
+    if pane is None or pane.bounds is None:
+        return None
+    x, y, width, height = pane.bounds
+    titles = [n.bounds for n in nodes if n.role == "button" and n.text == name and n.bounds
+              and x - 1 <= n.bounds[0] <= x + width and y - 1 <= n.bounds[1] <= y + height]
+    top = max([y, *(b[1] + b[3] for b in titles)])
+    region = (round(x) + inset, round(top) + inset, round(width) - 2 * inset, round(y + height - top) - 2 * inset)
+    return region if region[2] > 0 and region[3] > 0 else None
+
+
+def click_rerun_button(page: Any, label: str) -> None:
+    """A real mouse click on the viewer's button (e.g. a tab) labelled `label`."""
+    button = wait_for(lambda: next((n for n in rerun_ui(page) if n.role == "button" and n.text == label
+                                    and n.bounds), None), f"the Rerun viewer's {label!r} button")
+    page.mouse.click(*button.centre())
 
 
 # -- the Viser page -------------------------------------------------------------------------------------------------

@@ -43,9 +43,16 @@ def chromium() -> Iterator[Any]:
         browser.close()
 
 
+# SwiftShader draws every pixel on the CPU, so the page size is most of what a frame costs: the Rerun page at
+# 1024 x 640 (the blueprint's views are found in its widget tree, not at fixed pixels) and the Viser page, whose
+# 3D preview draws without pause while it is open, at 800 x 500 (~20 % of a core instead of ~55 % at 1280 x 800).
+RERUN_VIEWPORT = {"width": 1024, "height": 640}
+VISER_VIEWPORT = {"width": 800, "height": 500}
+
+
 def open_context(chromium: Any) -> tuple[Any, PageLog]:
     """A fresh browser context whose requests leave the machine only as recorded, blocked attempts."""
-    context = chromium.new_context(viewport={"width": 1280, "height": 800})
+    context = chromium.new_context(viewport=RERUN_VIEWPORT)
     log = PageLog()
     log.guard(context)
     return context, log

@@ -30,6 +30,7 @@ from tests.browser.browser_pages import (
     fraction_near,
     magenta_pixels,
     replan_number,
+    rerun_view_region,
     screenshot_rgb,
     settled_screenshot,
     start_served,
@@ -39,11 +40,9 @@ from tests.browser.browser_pages import (
     viser_text,
     wait_for,
 )
-from tests.browser.conftest import open_context
+from tests.browser.conftest import RERUN_VIEWPORT, VISER_VIEWPORT, open_context
 
-# Where the interactive blueprint puts the 3D view in a 1280 x 800 page: the left 3/5 of the Scene tab, below the
-# top bar and the two tab rows, above the time panel (x, y, width, height in CSS px).
-SCENE_3D_REGION = (12, 110, 720, 440)
+SCENE_3D = "Scene 3D / BEV"  # the interactive blueprint's 3D view: the left 3/5 of the Scene tab
 BACKGROUND = (20, 20, 25)  # the blueprint's 3D-view background
 SIGMA = "noise sigma"
 DRAGS = 3
@@ -57,6 +56,15 @@ def view_names(node: Container | View) -> set[str]:
     return {node.name} if node.name else set()
 
 
+def scene_3d_region(rerun_page: Any) -> tuple[int, int, int, int]:
+    """Where the viewer draws the 3D view (from its widget tree), checked to be where the blueprint puts it."""
+    region = wait_for(lambda: rerun_view_region(rerun_page, SCENE_3D), f"the {SCENE_3D!r} view on the Rerun page")
+    x, _, width, height = region
+    assert x + width <= 0.65 * RERUN_VIEWPORT["width"] and width >= 0.5 * RERUN_VIEWPORT["width"], region
+    assert height >= 0.4 * RERUN_VIEWPORT["height"], region
+    return region
+
+
 @dataclass
 class Pages:
     served: ServedCommand
@@ -65,6 +73,14 @@ class Pages:
     log: PageLog
     out_dir: Path
     opened_at: float
+    _region: tuple[int, int, int, int] | None = None
+
+    @property
+    def region(self) -> tuple[int, int, int, int]:
+        """The 3D view's region on the Rerun page (found once; the layout does not move)."""
+        if self._region is None:
+            self._region = scene_3d_region(self.rerun)
+        return self._region
 
 
 @pytest.fixture(scope="module")
@@ -78,6 +94,7 @@ def pages(chromium: Any, small_split: tuple[Path, str, Path],
         opened_at = time.monotonic()
         rerun_page.goto(served.rerun_url, timeout=180_000)
         viser_page = context.new_page()
+        viser_page.set_viewport_size(VISER_VIEWPORT)
         viser_page.goto(served.viser_url, timeout=180_000)
         yield Pages(served, rerun_page, viser_page, log, tmp_path_factory.mktemp("browser_serve"), opened_at)
     finally:
@@ -96,10 +113,9 @@ def test_the_designed_layout_is_active_at_open(pages: Pages) -> None:
 
     wait_for(designed_layout, "the viewer state to hold the interactive blueprint's views and the replan timeline")
     print(f"\nthe designed layout was active {time.monotonic() - pages.opened_at:.0f} s after the page was opened")
-    shot = settled_screenshot(pages.rerun, SCENE_3D_REGION, "the Scene view to finish drawing")
-    pages.out_dir.joinpath("layout.png").write_bytes(pages.rerun.screenshot())
-    share = fraction_near(shot, BACKGROUND)
-    assert share > 0.05, f"only {share:.1%} of the 3D view's region has its background colour {BACKGROUND}"
+    # Any frame will do (the background shows around the scene from the first one): no wait for a settled view.
+    wait_for(lambda: fraction_near(screenshot_rgb(pages.rerun, pages.region), BACKGROUND) > 0.05,
+             f"over 5 % of the 3D view's region in its background colour {BACKGROUND}")
 
 
 def test_a_sigma_drag_shows_a_new_plan_in_the_scene_view_by_itself(pages: Pages) -> None:
@@ -108,14 +124,14 @@ def test_a_sigma_drag_shows_a_new_plan_in_the_scene_view_by_itself(pages: Pages)
     latencies_ms: list[float] = []
     screenshot_ms: list[float] = []
     for _ in range(DRAGS):
-        before = settled_screenshot(pages.rerun, SCENE_3D_REGION, "the Scene view to settle before a drag")
+        before = settled_screenshot(pages.rerun, pages.region, "the Scene view to settle before a drag")
         number, value = replan_number(pages.viser), viser_slider_thumb(pages.viser, SIGMA)["value"]
         released = drag_slider(pages.viser, SIGMA, 16)
         shot_ms: list[float] = []
 
         def redrawn(before=before, shot_ms=shot_ms) -> bool:  # noqa: ANN001 - bound per drag
             start = time.monotonic()
-            after = screenshot_rgb(pages.rerun, SCENE_3D_REGION)
+            after = screenshot_rgb(pages.rerun, pages.region)
             shot_ms.append((time.monotonic() - start) * 1e3)
             return changed_fraction(before, after) > CHANGED
 
@@ -137,15 +153,15 @@ def test_a_sigma_drag_shows_a_new_plan_in_the_scene_view_by_itself(pages: Pages)
 def test_a_ground_click_in_the_preview_switches_the_goal_source(pages: Pages) -> None:
     assert viser_input_value(pages.viser, "goal source") != "override"
     number = replan_number(pages.viser)
-    # The preview camera looks down the road ahead of the ego: above the canvas centre is ground.
-    pages.viser.mouse.click(480, 330)
+    # The preview camera looks down the road ahead of the ego: left of and above the canvas centre is ground.
+    pages.viser.mouse.click(0.375 * VISER_VIEWPORT["width"], 0.41 * VISER_VIEWPORT["height"])
     wait_for(lambda: viser_input_value(pages.viser, "goal source") == "override",
              "the goal source dropdown to read 'override'")
     wait_for(lambda: replan_number(pages.viser) > number, "the re-plan at the clicked goal")
 
 
 def test_the_pinned_plan_stays_visible_after_a_replan(pages: Pages) -> None:
-    unpinned = settled_screenshot(pages.rerun, SCENE_3D_REGION, "the Scene view to settle before pinning")
+    unpinned = settled_screenshot(pages.rerun, pages.region, "the Scene view to settle before pinning")
     baseline = magenta_pixels(unpinned)
     pages.viser.get_by_role("button", name="Pin as reference").click()
     wait_for(lambda: "reference: re-plan" in viser_text(pages.viser), "the page to name the pinned re-plan")
@@ -154,9 +170,8 @@ def test_the_pinned_plan_stays_visible_after_a_replan(pages: Pages) -> None:
     wait_for(lambda: replan_number(pages.viser) > number, "the re-plan after the pin")
     wait_for(lambda: "Δ PDMS" in viser_text(pages.viser), "the Δ table on the Viser page")
     needed = max(60, 3 * baseline)
-    wait_for(lambda: magenta_pixels(screenshot_rgb(pages.rerun, SCENE_3D_REGION)) > needed,
+    wait_for(lambda: magenta_pixels(screenshot_rgb(pages.rerun, pages.region)) > needed,
              f"more than {needed} magenta pixels (the pinned plan) in the Scene view; {baseline} before the pin")
-    pages.out_dir.joinpath("pinned.png").write_bytes(pages.rerun.screenshot())
 
 
 def test_no_console_errors_but_the_requests_rerun_cannot_turn_off(pages: Pages) -> None:
