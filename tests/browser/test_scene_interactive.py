@@ -108,10 +108,18 @@ def test_scene_interactive_opens_in_the_designed_layout_and_ends_each_replan_on_
     assert replan_number(viser_page) == latest
     final_decision_on_rerun(rerun_page, latest, samples)
 
-    # The stages did reach the viewer: its Log view lists re-plan #latest's provisional line and then its final one.
+    # The stages did reach the viewer: its Log view lists re-plan #latest's provisional line and its final one (the
+    # line is logged after the decision, so it may arrive a moment after the Decision view shows the final plan).
     click_rerun_button(rerun_page, "Log")
-    stage = f"re-plan #{latest} (provisional: {PROVISIONAL} of {samples} samples): output = "
-    lines = wait_for(lambda: {t for t in rerun_texts(rerun_page) if t.startswith(f"re-plan #{latest}")} or None,
-                     f"re-plan #{latest}'s lines in the Rerun Log view")
-    assert any(line.startswith(stage) for line in lines), lines
-    assert any(line.startswith(f"re-plan #{latest}: output = ") for line in lines), lines
+    stages = (f"re-plan #{latest} (provisional: {PROVISIONAL} of {samples} samples): output = ",
+              f"re-plan #{latest}: output = ")
+
+    def both_lines() -> bool:
+        lines = [text for text in rerun_texts(rerun_page) if text.startswith(f"re-plan #{latest}")]
+        return all(any(line.startswith(stage) for line in lines) for stage in stages)
+
+    try:
+        wait_for(both_lines, f"re-plan #{latest}'s provisional and final lines in the Rerun Log view", timeout=60)
+    except AssertionError as exc:
+        shown = sorted({text for text in rerun_texts(rerun_page) if text.startswith("re-plan #")})
+        raise AssertionError(f"{exc}; the Log view shows {shown}") from None
