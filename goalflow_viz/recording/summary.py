@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from goalflow_core.metrics.scoring import PlanScores
-from goalflow_core.model.types import PlanParams
+from goalflow_core.model.types import PlanParams, PlanResult
 from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING
 from goalflow_viz.planned_scene import PlannedScene, SceneSession, why_failed_line
 
@@ -25,6 +25,13 @@ def _metrics_markdown(metrics: PlanScores | None, note: str | None = None, used_
         outcomes, counts = np.unique(scores.outcome[: metrics.num_samples], return_counts=True)
         lines.append("Samples by outcome: " + ", ".join(f"{o} {c}" for o, c in zip(outcomes, counts, strict=True)))
     return lines
+
+
+def _provisional_note(result: PlanResult) -> list[str]:
+    """A progressive re-plan's early stage scores only its first K samples: say so above its metrics."""
+    if not result.provisional:
+        return []
+    return [f"> **PROVISIONAL ({result.stage_label}): the full plan and its metrics follow**", ""]
 
 
 def summary_markdown(planned: PlannedScene, command_line: str) -> str:
@@ -55,7 +62,8 @@ def summary_markdown(planned: PlannedScene, command_line: str) -> str:
         f"alpha {params.alpha:g}, top-k {params.top_k}",
         f"- goal source: **{result.goal_source.value}**, goal {goal}",
         f"- output: **{'shadow' if result.used_shadow else 'chosen'}** — {result.output_reason}",
-        "", "## Metrics", "", *_metrics_markdown(planned.scores, planned.metrics_note, result.used_shadow),
+        "", "## Metrics", "", *_provisional_note(result),
+        *_metrics_markdown(planned.scores, planned.metrics_note, result.used_shadow),
         "", "## Timings (ms)", "", "| stage | ms |", "|---|---|",
     ]
     stage_times = {**session.timings_ms, **{f"encode/{k}": v for k, v in session.encoding.timings_ms.items()},

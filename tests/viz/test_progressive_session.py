@@ -81,6 +81,9 @@ def test_a_slow_replan_shows_a_labelled_provisional_then_the_exact_final(shown, 
     decisions = rec.column(paths.PLAN_DECISION, "TextDocument:text")
     assert any(f"PROVISIONAL (provisional: {PROVISIONAL} of 16 samples)" in text[0] for text in decisions)
     assert "PROVISIONAL" not in decisions[-1][0]  # the latest row at #1, what scrubbing to #1 shows, is final
+    summaries = rec.column(paths.SUMMARY, "TextDocument:text")  # the scene summary's metrics are the stage's too
+    assert any(f"PROVISIONAL (provisional: {PROVISIONAL} of 16 samples)" in text[0] for text in summaries)
+    assert "PROVISIONAL" not in summaries[-1][0]
     assert "stage: **16 samples**" in rec.last(paths.REPLAN_SUMMARY, "TextDocument:text")[0]
     rrd = tmp_path / "session.rrd"
     rrd.write_bytes(recordings.data[session.loaded_token])
