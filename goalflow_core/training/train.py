@@ -107,6 +107,18 @@ class TrainPlan:
                                   warmup_steps=200, ema_decay=0.999, save_every_steps=2000),
         )
 
+    @classmethod
+    def long_flow(cls, steps: int = 12000) -> TrainPlan:
+        """The shipped checkpoint's flow stage (after `seed_perception_state(..., keep_denoiser=False)`): the
+        denoiser from scratch for `steps` steps of batch 64 at lr 1e-3, a cosine decay to 1 % and a weight average
+        (decay 0.999); the ego-status MLP trained as long, on the same scenes (as in `warm_start`)."""
+        return cls(
+            flow=StageSettings(epochs=10_000, batch_size=64, lr=1e-3, max_steps=steps, lr_schedule="cosine",
+                               ema_decay=0.999, save_every_steps=2000),
+            ego_mlp=StageSettings(epochs=2000, batch_size=64, lr=1e-3, max_steps=12000, lr_schedule="cosine",
+                                  warmup_steps=200, ema_decay=0.999, save_every_steps=2000),
+        )
+
     def settings(self, stage: str) -> StageSettings:
         return getattr(self, stage)
 
