@@ -204,6 +204,31 @@ def seed_perception_state(out_dir: Path, checkpoint: str | Path, seed: int = 0, 
     return path
 
 
+def replace_denoiser(checkpoint: str | Path, flow_state: str | Path, out: str | Path) -> Path:
+    """Write `out`: `checkpoint` (config, perception, navi model, vocabulary) with its denoiser taken from a flow
+    stage's state (its weight average when it kept one): how a long flow run on another scene set becomes a
+    checkpoint without retraining the rest. Raises InvalidParameter when the state's perception is not the
+    checkpoint's (the flow was trained on other F_env) or it is not a flow state."""
+    from goalflow_core.model.checkpoint import load_checkpoint
+
+    loaded = load_checkpoint(checkpoint)
+    state = load_state(Path(flow_state))
+    if state is None:
+        raise MissingFileError(f"no flow state at {flow_state}; train the flow stage first")
+    if state.get("stage") != "flow":
+        raise InvalidParameter(f"{flow_state} is a {state.get('stage')!r} state, not a flow stage's")
+    weights = stage_weights(state, "traj")
+    traj = loaded.traj_model
+    denoiser_keys = set(traj.denoiser.state_dict())
+    current = traj.state_dict()
+    changed = [k for k in current if k not in denoiser_keys and not torch.equal(current[k], weights[k])]
+    if changed:
+        raise InvalidParameter(f"{flow_state} was trained on another perception than {checkpoint} "
+                               f"({len(changed)} perception tensors differ, e.g. {changed[0]})")
+    traj.load_state_dict(weights)
+    return save_checkpoint(out, loaded.config, traj.eval(), loaded.vocabulary, loaded.navi_model)
+
+
 def save_ego_mlp(path: Path, model: EgoStatusMLP) -> Path:
     _atomic_torch_save({"format": EGO_MLP_FORMAT, "num_poses": model.num_poses, "hidden": MLP_HIDDEN,
                         "state_dict": model.state_dict()}, path)

@@ -1,15 +1,19 @@
-"""A warm start writes a finished stage 1 from a checkpoint: its perception, and its denoiser only on request."""
+"""A warm start writes a finished stage 1 from a checkpoint: its perception, and its denoiser only on request; a flow
+state's denoiser goes back into that checkpoint only when it was trained on the same perception."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+import pytest
 import torch
 
-from goalflow_core.model.checkpoint import save_checkpoint
+from goalflow_core.errors import InvalidParameter
+from goalflow_core.model.checkpoint import load_checkpoint, save_checkpoint
 from goalflow_core.model.goalflow import GoalFlowTrajModel
-from goalflow_core.training.stages import load_state, stage_weights
-from goalflow_core.training.train import seed_perception_state
+from goalflow_core.training.stages import STATE_FORMAT, load_state, stage_weights
+from goalflow_core.training.train import replace_denoiser, seed_perception_state
 from tests.training.fixtures import tiny_config, tiny_vocabulary
 
 
@@ -38,3 +42,33 @@ def test_warm_start_can_keep_the_denoiser(tmp_path: Path) -> None:
     weights = stage_weights(load_state(seed_perception_state(tmp_path / "run", path, keep_denoiser=True)), "traj")
     for name, value in base.denoiser.state_dict().items():
         torch.testing.assert_close(weights[name], value)
+
+
+def _flow_state(path: Path, averaged: dict[str, torch.Tensor], raw: dict[str, torch.Tensor]) -> Path:
+    torch.save({"format": STATE_FORMAT, "stage": "flow", "modules": {"traj": raw},
+                "ema_modules": {"traj": averaged}, "done": True}, path)
+    return path
+
+
+def test_replace_denoiser_takes_the_flow_states_average_and_keeps_the_rest(tmp_path: Path) -> None:
+    path, base = _checkpoint(tmp_path)
+    torch.manual_seed(11)
+    trained = GoalFlowTrajModel(tiny_config()).state_dict()  # another denoiser on the same perception
+    averaged = {k: (trained[k] if k in base.denoiser.state_dict() else v) for k, v in base.state_dict().items()}
+    raw = {k: v + 1.0 if k in base.denoiser.state_dict() else v for k, v in averaged.items()}
+    state = _flow_state(tmp_path / "state_flow.pt", averaged, raw)
+    out = load_checkpoint(replace_denoiser(path, state, tmp_path / "out.pt"))
+    for name, value in out.traj_model.state_dict().items():
+        torch.testing.assert_close(value, averaged[name], rtol=0, atol=0)
+    assert not torch.equal(out.traj_model.denoiser.trajectory_encoder.weight, base.denoiser.trajectory_encoder.weight)
+    np.testing.assert_array_equal(out.vocabulary, tiny_vocabulary())
+
+
+def test_replace_denoiser_refuses_a_flow_trained_on_another_perception(tmp_path: Path) -> None:
+    path, base = _checkpoint(tmp_path)
+    other = {k: v.clone() for k, v in base.state_dict().items()}
+    other["_status_encoding.weight"] += 1.0
+    state = _flow_state(tmp_path / "state_flow.pt", other, other)
+    with pytest.raises(InvalidParameter, match="another perception"):
+        replace_denoiser(path, state, tmp_path / "out.pt")
+    assert not (tmp_path / "out.pt").exists()
