@@ -108,13 +108,17 @@ class TrainPlan:
         )
 
     @classmethod
-    def long_flow(cls, steps: int = 12000) -> TrainPlan:
-        """The shipped checkpoint's flow stage (after `seed_perception_state(..., keep_denoiser=False)`): the
-        denoiser from scratch for `steps` steps of batch 64 at lr 1e-3, a cosine decay to 1 % and a weight average
-        (decay 0.999); the ego-status MLP trained as long, on the same scenes (as in `warm_start`)."""
+    def long_run(cls, flow_steps: int = 36000) -> TrainPlan:
+        """The shipped checkpoint's stages 2-3 and baseline, trained on the base run's perception (after
+        `seed_perception_state(..., keep_denoiser=False)`): the denoiser from scratch for `flow_steps` steps of batch
+        64 at lr 1e-3 with a cosine decay to 1 % and a weight average (decay 0.999); the goal scorer 1500 steps of
+        batch 16 at lr 1e-3, cosine after 50 warm-up steps, average 0.995; the ego-status MLP 12000 steps at lr 1e-3,
+        cosine + average 0.999, on the same scenes (as in `warm_start`)."""
         return cls(
-            flow=StageSettings(epochs=10_000, batch_size=64, lr=1e-3, max_steps=steps, lr_schedule="cosine",
+            flow=StageSettings(epochs=10_000, batch_size=64, lr=1e-3, max_steps=flow_steps, lr_schedule="cosine",
                                ema_decay=0.999, save_every_steps=2000),
+            goal=StageSettings(epochs=200, batch_size=16, lr=1e-3, max_steps=1500, lr_schedule="cosine",
+                               warmup_steps=50, ema_decay=0.995, save_every_steps=500),
             ego_mlp=StageSettings(epochs=2000, batch_size=64, lr=1e-3, max_steps=12000, lr_schedule="cosine",
                                   warmup_steps=200, ema_decay=0.999, save_every_steps=2000),
         )
