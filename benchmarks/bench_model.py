@@ -84,15 +84,11 @@ def _floor_rows(config: str, what: str, fn, measured_ms: float) -> list[Row]:
     rate = matmul_gflops()
     floor_ms = flops / (rate * 1e6)
     return [
-        _text_row(config, f"compute floor of {what}: {flops / 1e9:.0f} GFLOP at {rate:.0f} GFLOP/s "
-                          f"(2048^3 matmul, {torch.get_num_threads()} threads)"),
+        _text(f"compute floor of {what}: {flops / 1e9:.0f} GFLOP at {rate:.0f} GFLOP/s "
+              f"(2048^3 matmul, {torch.get_num_threads()} threads)", config),
         (config, f"  floor: {what}", floor_ms, floor_ms),
-        _text_row(config, f"  measured / floor: {measured_ms / floor_ms:.2f}"),
+        _text(f"  measured / floor: {measured_ms / floor_ms:.2f}", config),
     ]
-
-
-def _text_row(config: str, stage: str) -> Row:
-    return (config, stage, float("nan"), float("nan"))
 
 
 def _planner(config: GoalFlowConfig) -> GoalFlowPlanner:
@@ -163,8 +159,8 @@ def _row(stage: str, times: list[float]) -> Row:
     return ("official", stage, statistics.median(times), min(times))
 
 
-def _text(stage: str) -> Row:
-    return ("official", stage, float("nan"), float("nan"))
+def _text(stage: str, config: str = "official") -> Row:
+    return (config, stage, float("nan"), float("nan"))
 
 
 def _max_diff(a: SceneEncoding, b: SceneEncoding) -> float:

@@ -62,6 +62,11 @@ from goalflow_core.training.vocabulary import DEFAULT_HEADING_SCALE, build_vocab
 EGO_MLP_FORMAT = "goalflow-viz-ego-mlp"
 
 
+# The ego-status MLP trained as long as a long flow run, on the same scenes: the fair baseline of the long plans.
+LONG_EGO_MLP = StageSettings(epochs=2000, batch_size=64, lr=1e-3, max_steps=12000, lr_schedule="cosine",
+                             warmup_steps=200, ema_decay=0.999, save_every_steps=2000)
+
+
 @dataclass(frozen=True)
 class TrainPlan:
     """Everything that shapes a training run (defaults: the demo run).
@@ -103,8 +108,7 @@ class TrainPlan:
         return cls(
             flow=StageSettings(epochs=2000, batch_size=64, lr=2e-4, max_steps=2400, lr_schedule="cosine",
                                ema_decay=0.998, save_every_steps=2000),
-            ego_mlp=StageSettings(epochs=2000, batch_size=64, lr=1e-3, max_steps=12000, lr_schedule="cosine",
-                                  warmup_steps=200, ema_decay=0.999, save_every_steps=2000),
+            ego_mlp=LONG_EGO_MLP,
         )
 
     @classmethod
@@ -119,8 +123,7 @@ class TrainPlan:
                                ema_decay=0.999, save_every_steps=2000),
             goal=StageSettings(epochs=200, batch_size=16, lr=1e-3, max_steps=1500, lr_schedule="cosine",
                                warmup_steps=50, ema_decay=0.995, save_every_steps=500),
-            ego_mlp=StageSettings(epochs=2000, batch_size=64, lr=1e-3, max_steps=12000, lr_schedule="cosine",
-                                  warmup_steps=200, ema_decay=0.999, save_every_steps=2000),
+            ego_mlp=LONG_EGO_MLP,
         )
 
     def settings(self, stage: str) -> StageSettings:
