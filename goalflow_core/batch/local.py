@@ -105,24 +105,23 @@ def _worker_main(setup: WorkerSetup, tasks: Connection, results: Connection, par
 
 @contextmanager
 def sigint_ignored() -> Iterator[None]:
-    """Keep SIGINT from a worker's start-up: the signal mask (POSIX) or an ignored disposition survives exec, so a
-    Ctrl-C while a worker imports cannot print its traceback (the worker then ignores it). Blocking, where there is
-    a signal mask, also keeps the driver's Ctrl-C pending until the block ends, instead of losing it."""
+    """Keep SIGINT from a worker's start-up: an ignored disposition survives exec, and a spawned interpreter keeps
+    an ignored SIGINT ignored, so a Ctrl-C while a worker starts or imports cannot make it print a fatal error or a
+    traceback (the worker then ignores it for good). A signal mask alone is not enough: the worker inherits the
+    pending signal with it. The driver also blocks SIGINT (POSIX) for the same few milliseconds; a Ctrl-C in that
+    window is dropped, and the next one stops the batch."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    if hasattr(signal, "pthread_sigmask"):
-        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-        try:
-            yield
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
-        return
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT}) if hasattr(signal, "pthread_sigmask") \
+        else None
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
+        if blocked is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
 
 
 def stop_processes(processes: Sequence[mp.process.BaseProcess]) -> None:
