@@ -24,6 +24,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.goal import dac_loss, imitation_loss
 
 PERCEPTION_AGENT_CLASS_WEIGHT = 10.0
@@ -31,6 +32,7 @@ PERCEPTION_AGENT_BOX_WEIGHT = 1.0
 PERCEPTION_BEV_WEIGHT = 10.0
 GOAL_IMITATION_WEIGHT = 1.0
 GOAL_DAC_WEIGHT = 0.005
+RELEASE_VOCABULARY_SIZE = 8192
 
 
 def linear_sum_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -159,13 +161,25 @@ def perception_loss(
 
 def goal_loss(
     im_logits: torch.Tensor, dac_logits: torch.Tensor, gt_goal: torch.Tensor, vocabulary: torch.Tensor,
-    dac_labels: torch.Tensor,
+    dac_labels: torch.Tensor, dac_weight: float = GOAL_DAC_WEIGHT,
 ) -> tuple[torch.Tensor, dict[str, float]]:
-    """Stage 3: 1.0 * imitation (softmax(-squared 3-D distance) targets) + 0.005 * DAC (summed over N).
+    """Stage 3: 1.0 * imitation (softmax(-squared 3-D distance) targets) + dac_weight * DAC (summed over N).
 
-    im_logits, dac_logits (B, N); gt_goal (B, 3); vocabulary (N, 3); dac_labels (B, N) in {0, 1}.
+    im_logits, dac_logits (B, N); gt_goal (B, 3); vocabulary (N, 3); dac_labels (B, N) in {0, 1}. The release's
+    dac_weight is 0.005 with N = 8192 (see `vocabulary_balanced_dac_weight` for a smaller vocabulary).
     """
     im = imitation_loss(im_logits, gt_goal, vocabulary)
     dac = dac_loss(dac_logits, dac_labels)
-    total = GOAL_IMITATION_WEIGHT * im + GOAL_DAC_WEIGHT * dac
+    total = GOAL_IMITATION_WEIGHT * im + dac_weight * dac
     return total, {"imitation": im.item(), "dac": dac.item()}
+
+
+def vocabulary_balanced_dac_weight(vocabulary_size: int) -> float:
+    """The DAC weight that keeps the release's DAC-to-imitation balance for a vocabulary of `vocabulary_size`.
+
+    The DAC loss is summed over the N points and the imitation loss is one cross-entropy, so at 0.005 a 1024-point
+    vocabulary gives the DAC term 1/8 of its release share; 0.005 * 8192 / N gives it back.
+    """
+    if vocabulary_size < 1:
+        raise InvalidParameter(f"vocabulary size must be >= 1, got {vocabulary_size}")
+    return GOAL_DAC_WEIGHT * RELEASE_VOCABULARY_SIZE / vocabulary_size

@@ -42,7 +42,7 @@ from goalflow_core.model.flow.normalization import GOAL_POSE_INDEX
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.training.baselines import EgoStatusMLP, ego_mlp_loss
 from goalflow_core.training.dataset import TrainingSet
-from goalflow_core.training.losses import goal_loss, perception_loss
+from goalflow_core.training.losses import GOAL_DAC_WEIGHT, goal_loss, perception_loss
 
 STAGES = ("perception", "flow", "goal", "ego_mlp")
 PERCEPTION_MODULES = (
@@ -409,11 +409,12 @@ def goal_logits(navi: GoalFlowNaviModel, bev_tokens: torch.Tensor, status_encodi
     return head._im_mlp(out).squeeze(-1), head._dac_mlp(out).squeeze(-1)
 
 
-def goal_step_fn(navi: GoalFlowNaviModel, data: TrainingSet, encodings: SceneEncodings) -> StepFn:
+def goal_step_fn(navi: GoalFlowNaviModel, data: TrainingSet, encodings: SceneEncodings,
+                 dac_weight: float = GOAL_DAC_WEIGHT) -> StepFn:
     def step(index: torch.Tensor, rng: random.Random, gen: torch.Generator) -> tuple[torch.Tensor, dict[str, float]]:
         navi.train()
         im, dac = goal_logits(navi, encodings.bev_tokens[index], encodings.status_encoding[index])
-        return goal_loss(im, dac, data.goals(index), navi.vocabulary, data.dac[index])
+        return goal_loss(im, dac, data.goals(index), navi.vocabulary, data.dac[index], dac_weight)
     return step
 
 

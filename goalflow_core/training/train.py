@@ -35,7 +35,9 @@ from goalflow_core.model.flow.normalization import GOAL_POSE_INDEX, NUM_OUTPUT_P
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.training.baselines import MLP_HIDDEN, EgoStatusMLP
 from goalflow_core.training.dataset import FeatureCache, TrainingSet, build_cache
+from goalflow_core.training.losses import GOAL_DAC_WEIGHT
 from goalflow_core.training.stages import (
+    NAVI_TRUNK_MODULES,
     STAGES,
     STATE_FORMAT,
     ProgressEvent,
@@ -85,6 +87,11 @@ class TrainPlan:
         mirror_endpoints: add the left/right mirror image of every endpoint before clustering.
         seed: model initialisation and vocabulary seed.
         max_scenes: cap on training scenes (None: all).
+        goal_dac_weight: the goal stage's DAC loss weight (release 0.005 with 8192 points;
+            `vocabulary_balanced_dac_weight(N)` keeps its balance for N points).
+        goal_init: a checkpoint whose goal scorer (navi head) the goal stage starts from instead of a fresh one (a
+            warm start; see `warm_start_goal_head`). Its perception and vocabulary must be the run's, so seed the
+            run with `seed_perception_state(..., keep_vocabulary=True)` from the same checkpoint.
     """
 
     config: GoalFlowConfig = field(default_factory=GoalFlowConfig.demo)
@@ -99,6 +106,8 @@ class TrainPlan:
     mirror_endpoints: bool = True
     seed: int = 0
     max_scenes: int | None = None
+    goal_dac_weight: float = GOAL_DAC_WEIGHT
+    goal_init: str | None = None
 
     @classmethod
     def warm_start(cls) -> TrainPlan:
@@ -190,11 +199,14 @@ def _load_encodings(path: Path, tokens: Sequence[str]) -> SceneEncodings | None:
     return SceneEncodings(blob["env_token"], blob["bev_tokens"], blob["status_encoding"])
 
 
-def seed_perception_state(out_dir: Path, checkpoint: str | Path, seed: int = 0, keep_denoiser: bool = False) -> Path:
+def seed_perception_state(out_dir: Path, checkpoint: str | Path, seed: int = 0, keep_denoiser: bool = False,
+                          keep_vocabulary: bool = False) -> Path:
     """Write `out_dir/state_perception.pt` as a finished stage 1 holding `checkpoint`'s perception (warm start: the
     later stages then train on that perception instead of a new one). With `keep_denoiser` the checkpoint's
     denoiser comes along, so the flow stage fine-tunes it; otherwise the denoiser is a fresh initialisation with
-    `seed`, exactly what `train_goalflow` builds before stage 1. Returns the state path."""
+    `seed`, exactly what `train_goalflow` builds before stage 1. With `keep_vocabulary` the checkpoint's vocabulary
+    becomes the run's `vocabulary.npy` (what `train_goalflow(..., resume=True)` then uses instead of clustering a new
+    one; a goal scorer warm start needs it). Returns the state path."""
     from goalflow_core.model.checkpoint import load_checkpoint
 
     loaded = load_checkpoint(checkpoint)
@@ -208,7 +220,30 @@ def seed_perception_state(out_dir: Path, checkpoint: str | Path, seed: int = 0, 
     _atomic_torch_save({"format": STATE_FORMAT, "stage": "perception", "epoch": 0, "step_in_epoch": 0,
                         "global_step": 0, "modules": {"traj": fresh.state_dict()}, "history": [],
                         "done": True, "seeded_from": str(checkpoint)}, path)
+    if keep_vocabulary:
+        save_vocabulary(Path(out_dir) / "vocabulary.npy", loaded.vocabulary)
     return path
+
+
+def warm_start_goal_head(navi: GoalFlowNaviModel, checkpoint: str | Path) -> None:
+    """Load `checkpoint`'s goal scorer (every navi module outside the trunk) into `navi`, whose trunk is the run's
+    perception. Raises InvalidParameter when the checkpoint has no navi model, was trained for another vocabulary or
+    on another perception (its head would read BEV tokens it never saw)."""
+    from goalflow_core.model.checkpoint import load_checkpoint
+
+    loaded = load_checkpoint(checkpoint)
+    if loaded.navi_model is None:
+        raise InvalidParameter(f"{checkpoint} has no goal scorer (navi model) to start the goal stage from")
+    if not np.array_equal(loaded.vocabulary, navi.vocabulary.cpu().numpy()):
+        raise InvalidParameter(f"{checkpoint}'s goal scorer was trained for another vocabulary than this run's; "
+                               "seed the run with seed_perception_state(..., keep_vocabulary=True) from it")
+    source, current = loaded.navi_model.state_dict(), navi.state_dict()
+    trunk = tuple(f"{name}." for name in NAVI_TRUNK_MODULES)
+    changed = [k for k in current if k.startswith(trunk) and not torch.equal(current[k], source[k])]
+    if changed:
+        raise InvalidParameter(f"{checkpoint}'s goal scorer was trained on another perception than this run's "
+                               f"(e.g. {changed[0]} differs); seed the run from that checkpoint")
+    navi.load_state_dict({k: v for k, v in source.items() if not k.startswith(trunk)}, strict=False)
 
 
 def replace_denoiser(checkpoint: str | Path, flow_state: str | Path, out: str | Path) -> Path:
@@ -328,7 +363,9 @@ def train_goalflow(
         run("flow", {"traj": traj}, flow_parameters(traj), flow_step_fn(traj, data, encodings))
     if "goal" in stages:
         init_navi_from_traj(navi, traj)
-        run("goal", {"navi": navi}, goal_parameters(navi), goal_step_fn(navi, data, encodings))
+        if plan.goal_init is not None:
+            warm_start_goal_head(navi, plan.goal_init)
+        run("goal", {"navi": navi}, goal_parameters(navi), goal_step_fn(navi, data, encodings, plan.goal_dac_weight))
     if "ego_mlp" in stages:
         run("ego_mlp", {"mlp": mlp}, ego_mlp_parameters(mlp), ego_mlp_step_fn(mlp, data))
 

@@ -8,12 +8,14 @@ import numpy as np
 import pytest
 import torch
 
+from goalflow_core.errors import InvalidParameter
 from goalflow_core.training.losses import (
     agent_loss,
     agent_matching_cost,
     goal_loss,
     linear_sum_assignment,
     perception_loss,
+    vocabulary_balanced_dac_weight,
 )
 
 
@@ -89,3 +91,14 @@ def test_goal_loss_weights_and_perfect_scores() -> None:
     assert good["imitation"] < 1e-5 and good["dac"] < 1e-4
     assert bad["imitation"] == pytest.approx(-np.log(1e-6), rel=1e-3)  # log(0 + 1e-6)
     assert float(bad_total) == pytest.approx(bad["imitation"] + 0.005 * bad["dac"], rel=1e-6)
+    heavier, parts = goal_loss(torch.tensor([[-50.0, 50.0]]), torch.tensor([[-30.0, 30.0]]), gt, vocab, labels,
+                               dac_weight=0.04)
+    assert parts == bad
+    assert float(heavier) == pytest.approx(bad["imitation"] + 0.04 * bad["dac"], rel=1e-6)
+
+
+def test_vocabulary_balanced_dac_weight_keeps_the_release_share() -> None:
+    assert vocabulary_balanced_dac_weight(8192) == pytest.approx(0.005)
+    assert vocabulary_balanced_dac_weight(1024) == pytest.approx(0.04)
+    with pytest.raises(InvalidParameter):
+        vocabulary_balanced_dac_weight(0)
