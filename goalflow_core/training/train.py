@@ -35,7 +35,7 @@ from goalflow_core.model.flow.normalization import GOAL_POSE_INDEX, NUM_OUTPUT_P
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.training.baselines import MLP_HIDDEN, EgoStatusMLP
 from goalflow_core.training.dataset import FeatureCache, TrainingSet, build_cache
-from goalflow_core.training.losses import GOAL_DAC_WEIGHT
+from goalflow_core.training.losses import GOAL_DAC_WEIGHT, vocabulary_balanced_dac_weight
 from goalflow_core.training.stages import (
     NAVI_TRUNK_MODULES,
     STAGES,
@@ -133,6 +133,23 @@ class TrainPlan:
             goal=StageSettings(epochs=200, batch_size=16, lr=1e-3, max_steps=1500, lr_schedule="cosine",
                                warmup_steps=50, ema_decay=0.995, save_every_steps=500),
             ego_mlp=LONG_EGO_MLP,
+        )
+
+    @classmethod
+    def continued(cls, checkpoint: str, flow_steps: int, flow_lr: float) -> TrainPlan:
+        """Continuing a trained checkpoint's stages 2-3 (after `seed_perception_state(out, checkpoint,
+        keep_denoiser=True, keep_vocabulary=True)`, on that checkpoint's perception): its denoiser `flow_steps` more
+        steps of batch 64 at `flow_lr` with a cosine decay to 1 % and a weight average (0.999); its goal scorer
+        (`goal_init`) 1500 more steps of batch 16 at lr 5e-4, cosine, average 0.995, with the vocabulary-balanced
+        DAC weight (0.04 at 1024 points); the ego-status MLP 24000 steps at lr 1e-3, cosine + average 0.999."""
+        return cls(
+            flow=StageSettings(epochs=10_000, batch_size=64, lr=flow_lr, max_steps=flow_steps, lr_schedule="cosine",
+                               ema_decay=0.999, save_every_steps=2000),
+            goal=StageSettings(epochs=200, batch_size=16, lr=5e-4, max_steps=1500, lr_schedule="cosine",
+                               ema_decay=0.995, save_every_steps=250, seed=1),
+            ego_mlp=replace(LONG_EGO_MLP, max_steps=24000),
+            goal_dac_weight=vocabulary_balanced_dac_weight(GoalFlowConfig.demo().goal.vocabulary_size),
+            goal_init=str(checkpoint),
         )
 
     def settings(self, stage: str) -> StageSettings:
