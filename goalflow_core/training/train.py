@@ -122,11 +122,11 @@ class TrainPlan:
 
     @classmethod
     def long_run(cls, flow_steps: int = 36000) -> TrainPlan:
-        """The shipped checkpoint's stages 2-3 and baseline, trained on the base run's perception (after
-        `seed_perception_state(..., keep_denoiser=False)`): the denoiser from scratch for `flow_steps` steps of batch
-        64 at lr 1e-3 with a cosine decay to 1 % and a weight average (decay 0.999); the goal scorer 1500 steps of
-        batch 16 at lr 1e-3, cosine after 50 warm-up steps, average 0.995; the ego-status MLP 12000 steps at lr 1e-3,
-        cosine + average 0.999, on the same scenes (as in `warm_start`)."""
+        """Step 2 of the shipped recipe (the previous shipped checkpoint): stages 2-3 and the baseline on the base
+        run's perception (after `seed_perception_state(..., keep_denoiser=False)`): the denoiser from scratch for
+        `flow_steps` steps of batch 64 at lr 1e-3 with a cosine decay to 1 % and a weight average (decay 0.999); the
+        goal scorer 1500 steps of batch 16 at lr 1e-3, cosine after 50 warm-up steps, average 0.995; the ego-status
+        MLP 12000 steps at lr 1e-3, cosine + average 0.999, on the same scenes (as in `warm_start`)."""
         return cls(
             flow=StageSettings(epochs=10_000, batch_size=64, lr=1e-3, max_steps=flow_steps, lr_schedule="cosine",
                                ema_decay=0.999, save_every_steps=2000),
@@ -380,8 +380,8 @@ def train_goalflow(
         run("flow", {"traj": traj}, flow_parameters(traj), flow_step_fn(traj, data, encodings))
     if "goal" in stages:
         init_navi_from_traj(navi, traj)
-        if plan.goal_init is not None:
-            warm_start_goal_head(navi, plan.goal_init)
+        if plan.goal_init is not None and not (resume and (out_dir / "state_goal.pt").is_file()):
+            warm_start_goal_head(navi, plan.goal_init)  # a resumed goal state already holds the trained head
         run("goal", {"navi": navi}, goal_parameters(navi), goal_step_fn(navi, data, encodings, plan.goal_dac_weight))
     if "ego_mlp" in stages:
         run("ego_mlp", {"mlp": mlp}, ego_mlp_parameters(mlp), ego_mlp_step_fn(mlp, data))
