@@ -1,9 +1,10 @@
 """One scene in memory and one plan of it: what the batch recording, the interactive page and the scores share.
 
-`SceneSession` holds a scene, its sensors, its map patch and its encoding (each computed once, on first use) and
+`LoadedScene` holds a scene, its sensors, its map patch and its encoding (each computed once, on first use) and
 plans on request: a slider move re-enters at `plan`, never at the reader. `PlannedScene` is one plan of that scene
-with NAVSIM's scores of it (`goalflow_core.metrics.scoring.score_plan`); the Rerun logger
-(`goalflow_viz.recording.scene_log`) and the Viser page draw what it holds and compute nothing of their own.
+with NAVSIM's scores of it (`goalflow_core.metrics.scoring.score_plan`). A `goalflow_viz.replan.Replan` carries it
+to the viewers (`goalflow_viz.recording.log_replan`, the Viser page), which draw what it holds and compute nothing
+of their own.
 """
 
 from __future__ import annotations
@@ -59,7 +60,7 @@ class SceneSensors:
 
 
 @dataclass
-class SceneSession:
+class LoadedScene:
     """One scene and a planner. Encodes once (cached); `plan` re-enters at the planner only.
 
     Attributes:
@@ -142,7 +143,7 @@ class SceneSession:
         self.timings_ms["scoring_context"] = _ms(start)
         return context
 
-    def metrics(self, result: PlanResult, with_samples: bool = True) -> PlanScores | None:
+    def score(self, result: PlanResult, with_samples: bool = True) -> PlanScores | None:
         """NAVSIM v1.1 scores of the output, chosen, shadow and human trajectories (and of every sample), or None
         without a map. Each row is scored beside PDM-Closed only, so the numbers do not depend on what else is
         scored with it."""
@@ -161,57 +162,57 @@ class PlannedScene:
     """One plan of a scene and its scores: everything a view draws.
 
     Attributes:
-        session: the scene, its sensors, map patch and encoding, and the planner that made the plan.
+        loaded: the scene, its sensors, map patch and encoding, and the planner that made the plan.
         result: the plan (its `params` are the parameters it was made with).
         scores: NAVSIM's scores of the named trajectories (and of every sample when `scores.num_samples`), or None.
-        metrics_note: why there are no scores when that is worth saying ("turned off (--no-metrics)",
+        scores_note: why there are no scores when that is worth saying ("turned off (--no-metrics)",
             "metrics failed: ..."); None: no map, or nothing to say.
     """
 
-    session: SceneSession
+    loaded: LoadedScene
     result: PlanResult
     scores: PlanScores | None = None
-    metrics_note: str | None = None
+    scores_note: str | None = None
 
     @property
     def scene(self) -> Scene:
-        return self.session.scene
+        return self.loaded.scene
 
     @property
     def encoding(self) -> SceneEncoding:
-        return self.session.encoding
+        return self.loaded.encoding
 
     @property
     def params(self) -> PlanParams:
         return self.result.params
 
 
-def plan_scene(session: SceneSession, params: PlanParams, *, with_metrics: bool = True) -> PlannedScene:
+def plan_scene(session: LoadedScene, params: PlanParams, *, with_metrics: bool = True) -> PlannedScene:
     """Plan `session` with `params` and score the plan and every sample.
 
-    A scene whose map cannot be scored (e.g. a map without lanes) is still planned; its `metrics_note` says why.
+    A scene whose map cannot be scored (e.g. a map without lanes) is still planned; its `scores_note` says why.
     """
     session.sensors  # noqa: B018 - read first: a camera fault is reported before the encoder runs
     result = session.plan(params)
     if not with_metrics:
         return PlannedScene(session, result, None, NO_METRICS_NOTE if session.map_patch is not None else None)
     try:
-        return PlannedScene(session, result, session.metrics(result))
+        return PlannedScene(session, result, session.score(result))
     except GoalflowError as exc:
         first_line = str(exc).splitlines()[0] if str(exc) else ""
         return PlannedScene(session, result, None, f"metrics failed: {type(exc).__name__}: {first_line}")
 
 
-def named_scores(session: SceneSession, result: PlanResult) -> PlanScores | None:
+def named_scores(session: LoadedScene, result: PlanResult) -> PlanScores | None:
     """The output, chosen, shadow and human rows of `score_plan`, without the samples (a row's numbers are the same
     either way). None without a map, or where the map cannot be scored."""
     try:
-        return session.metrics(result, with_samples=False)
+        return session.score(result, with_samples=False)
     except GoalflowError:
         return None
 
 
-def open_scene_session(opened: OpenedDataset, token: str | None, model: LoadedPlanner) -> SceneSession:
+def open_scene_session(opened: OpenedDataset, token: str | None, model: LoadedPlanner) -> LoadedScene:
     """Load `token` (None: the split's first scene) from an open dataset into a session."""
     dataset = opened.dataset
     if token is None:
@@ -223,7 +224,7 @@ def open_scene_session(opened: OpenedDataset, token: str | None, model: LoadedPl
     scene = dataset.load_scene(token)
     if not scene.has_map:
         warn(f"scene {token} has no map ({scene.map_missing_reason}); it loads without map layers and metrics")
-    session = SceneSession(scene, model, opened.description)
+    session = LoadedScene(scene, model, opened.description)
     session.timings_ms["load_scene"] = _ms(start)
     return session
 
@@ -302,3 +303,6 @@ def comparison_markdown(
         lines.append(f"| {name} | {'-' if a is None else f'{a:.3f}'} | {'-' if b is None else f'{b:.3f}'} | "
                      f"{delta} |")
     return "\n".join(lines) + "\n"
+
+
+SceneSession = LoadedScene  # the old name, until the commands move over

@@ -1,7 +1,11 @@
-"""The allowed range of every plan parameter, with the reason for it, and the one check every entry point uses.
+"""Every plan parameter in one table (`PARAM_SPECS`): its allowed range and why, its widget, its Re-plans plot and
+whether recordings carry it; and the one check every entry point uses.
 
-Entry points: the CLI flags (`goalflow_viz.options` checks `--sigma/--steps/--samples/--seed` while parsing, `scene`
-checks `--goal`), the Viser widgets (their ranges lie inside these, see `goalflow_viz.controls`) and the Python API
+The limits, the page's sliders (`goalflow_viz.interactive.controls`), the Re-plans plots
+(`goalflow_viz.recording.blueprint`), the scalars a re-plan logs and the recording properties are all derived from
+the table, so a new parameter is one row. Entry points: the CLI flags (`goalflow_viz.cli.options` checks
+`--sigma/--steps/--samples/--seed` while parsing, `scene` checks `--goal`), the Viser widgets (their ranges lie
+inside these) and the Python API
 (`GoalFlowPlanner.plan` and `with_defaults` call `check_plan_params`). Every refusal is one InvalidParameter line
 that names the value, the range and why. Torch-free and without I/O, so the CLI checks flags before it imports
 torch or loads anything.
@@ -14,7 +18,8 @@ from __future__ import annotations
 import math
 import numbers
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from enum import StrEnum
 from types import MappingProxyType
 
 from goalflow_core.errors import InvalidParameter
@@ -74,26 +79,143 @@ _SAMPLES_WHY = (
 )
 _WEIGHT_WHY = "a negative goal-score weight reverses what it rewards, and only the weights' ratios matter"
 
-LIMITS: Mapping[str, Limit] = MappingProxyType({limit.field: limit for limit in (
-    Limit("sigma", 0.0, 1.0, False, "sigma scales the start noise in the normalised trajectory space, x / 60 m "
-                                    "and y / 15 m: 1 is already 60 m forward, 10x the training scale 0.1"),
-    Limit("steps", 1, MAX_STEPS, True, "each step is one denoiser pass per flow, and a recording keeps every x_t"),
-    Limit("samples", 1, MAX_SAMPLES, True, _SAMPLES_WHY),
-    Limit("seed", 0, 2**64 - 1, True, "the noise generator takes an unsigned 64-bit seed"),
-    Limit("alpha", 0.01, 100.0, False, "the schedule shift; outside it every step but one crowds at t = 0 or t = 1"),
-    Limit("top_k", 1, None, True, "vocabulary points averaged into the goal; at most the vocabulary size"),
-    Limit("distance_weight", 0.0, 1000.0, False, _WEIGHT_WHY),
-    Limit("dac_weight", 0.0, 1000.0, False, _WEIGHT_WHY),
-    Limit("progress_weight", 0.0, 1000.0, False, _WEIGHT_WHY + " (a negative progress weight is ignored as 0)"),
-    Limit("scorer_lambda", 0.0, 1.0, False, "the progress share of the trajectory score"),
-    Limit("shadow_threshold", None, None, False, "<= 0 blends with beta, > 0 is compared with the deviation"),
-    Limit("shadow_blend_beta", 0.0, 1.0, False, "the chosen trajectory's share of the blend"),
-)})
+class ParamKind(StrEnum):
+    """What kind of value a PlanParams field takes, and so how it is checked, shown and plotted."""
+
+    NUMBER = "number"  # a finite int or float inside its Limit
+    SWITCH = "switch"  # a bool
+    CHOICE = "choice"  # a member of an enum
+    GOAL = "goal"  # an (x, y) override goal, ego frame, or None
+
+
+@dataclass(frozen=True)
+class Widget:
+    """How the control page shows a numeric or on/off field (data only: `goalflow_viz.interactive.controls` builds
+    the widget from it). `view`: a slider range narrower than the limit, still inside it (a hand must be able to
+    place a value, and each re-plan must stay interactive); None: the limit's own range. `box`: a number box
+    instead of a slider (ranges too wide for one)."""
+
+    label: str
+    hint: str = ""
+    step: float = 1.0
+    view: tuple[float, float] | None = None
+    box: bool = False
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One PlanParams field: its rule, its widget, its Re-plans plot and whether recordings name it.
+
+    Attributes:
+        field: the PlanParams field.
+        kind: how the value is checked (`check_plan_params`) and plotted (numbers and switches as scalars).
+        limit: the allowed range of a NUMBER field, else None.
+        choices: the enum of a CHOICE field, else None.
+        widget: its slider, number box or checkbox on the page; None: set elsewhere (the goal folder) or not on
+            the page.
+        plot: the title of the Re-plans plot its scalar series joins (one plot per unit and scale, so a change of
+            one parameter is not flattened by another's range); None: the "Other parameters" plot.
+        recorded: sent in every recording's `goalflow` properties.
+    """
+
+    field: str
+    kind: ParamKind
+    limit: Limit | None = None
+    choices: type[StrEnum] | None = None
+    widget: Widget | None = None
+    plot: str | None = None
+    recorded: bool = True
+
+
+_NOISE, _SAMPLES, _STEPS = "Noise σ", "Samples M", "Steps T, goal top-k"
+_WEIGHTS, _SHADOW = "Schedule α, goal weights", "Scorer λ, shadow (on/off, threshold, β)"
+GOAL_PLOT, SEED_PLOT = "Goal override (m)", "Seed"
+
+
+def _number(field: str, low: float | None, high: float | None, integer: bool, why: str, widget: Widget | None,
+            plot: str | None) -> ParamSpec:
+    return ParamSpec(field, ParamKind.NUMBER, limit=Limit(field, low, high, integer, why), widget=widget, plot=plot)
+
+
+# Every PlanParams field, in the order the page lists them. Slider views are narrower than the limits: each
+# re-plan must stay interactive; the CLI and the API accept the whole limit.
+PARAM_SPECS: tuple[ParamSpec, ...] = (
+    _number("sigma", 0.0, 1.0, False, "sigma scales the start noise in the normalised trajectory space, x / 60 m "
+            "and y / 15 m: 1 is already 60 m forward, 10x the training scale 0.1",
+            Widget("noise sigma", "start-noise scale (test_scale)", 0.01, (0.0, 0.5)), _NOISE),
+    _number("steps", 1, MAX_STEPS, True, "each step is one denoiser pass per flow, and a recording keeps every x_t",
+            Widget("steps T", "Euler steps of the flow", 1, (1, 50)), _STEPS),
+    _number("samples", 1, MAX_SAMPLES, True, _SAMPLES_WHY,
+            Widget("samples M", "trajectories sampled per plan", 1, (1, 512)), _SAMPLES),
+    _number("seed", 0, 2**64 - 1, True, "the noise generator takes an unsigned 64-bit seed",
+            Widget("seed", "start-noise seed", 1, (0, 2**31 - 1), box=True), SEED_PLOT),  # JS numbers end at 2^53
+    _number("alpha", 0.01, 100.0, False, "the schedule shift; outside it every step but one crowds at t = 0 or t = 1",
+            Widget("schedule alpha", "time-schedule shift", 0.1, (0.1, 10.0)), _WEIGHTS),
+    ParamSpec("goal_source", ParamKind.CHOICE, choices=GoalSource),
+    ParamSpec("goal_override_xy", ParamKind.GOAL, plot=GOAL_PLOT),
+    _number("top_k", 1, None, True, "vocabulary points averaged into the goal; at most the vocabulary size",
+            Widget("goal top-k", "vocabulary points averaged into the goal", 1, (1, 256)), _STEPS),
+    _number("distance_weight", 0.0, 1000.0, False, _WEIGHT_WHY,
+            Widget("w distance", "weight of log softmax(im)", 0.05, (0.0, 10.0)), _WEIGHTS),
+    _number("dac_weight", 0.0, 1000.0, False, _WEIGHT_WHY,
+            Widget("w DAC", "weight of log sigmoid(dac) (theta)", 0.1, (0.0, 10.0)), _WEIGHTS),
+    _number("progress_weight", 0.0, 1000.0, False, _WEIGHT_WHY + " (a negative progress weight is ignored as 0)",
+            Widget("w progress", "goal progress bonus (ep_point_weight)", 0.05, (0.0, 5.0)), _WEIGHTS),
+    _number("scorer_lambda", 0.0, 1.0, False, "the progress share of the trajectory score",
+            Widget("scorer lambda", "progress share of the trajectory score", 0.05), _SHADOW),
+    ParamSpec("shadow", ParamKind.SWITCH, widget=Widget("shadow trajectory"), plot=_SHADOW),
+    _number("shadow_threshold", None, None, False, "<= 0 blends with beta, > 0 is compared with the deviation",
+            Widget("shadow threshold", "cond_threshold; <= 0 blends", 0.05, (0.0, 5.0)), _SHADOW),
+    ParamSpec("shadow_rule", ParamKind.CHOICE, choices=ShadowRule),
+    _number("shadow_blend_beta", 0.0, 1.0, False, "the chosen trajectory's share of the blend", None, _SHADOW),
+    ParamSpec("keep_denoise_steps", ParamKind.SWITCH, widget=Widget("keep x_t steps")),
+)
+SPEC_OF: Mapping[str, ParamSpec] = MappingProxyType({spec.field: spec for spec in PARAM_SPECS})
+LIMITS: Mapping[str, Limit] = MappingProxyType(
+    {spec.field: spec.limit for spec in PARAM_SPECS if spec.limit is not None})
 GOAL_WHY = f"the goal is where the ego is at 4 s; {GOAL_LIMIT_M:g} m in 4 s is already 90 km/h"
-_BOOL_FIELDS = ("shadow", "keep_denoise_steps")
-_ENUM_FIELDS: Mapping[str, type] = MappingProxyType({"goal_source": GoalSource, "shadow_rule": ShadowRule})
-# every PlanParams field has a rule above; a test keeps it so when a field is added
-RULED_FIELDS = frozenset((*LIMITS, *_BOOL_FIELDS, *_ENUM_FIELDS, "goal_override_xy"))
+
+
+def specs_of(kind: ParamKind) -> tuple[ParamSpec, ...]:
+    """The rows of one kind, in table order."""
+    return tuple(spec for spec in PARAM_SPECS if spec.kind is kind)
+
+
+def param_scalars(params: PlanParams) -> dict[str, float]:
+    """Every numeric and on/off field as a float (switches 0/1), plus the override goal's x and y when set: the
+    series a re-plan logs (`plot_of` names each one's plot)."""
+    out = {spec.field: float(getattr(params, spec.field)) for spec in PARAM_SPECS
+           if spec.kind in (ParamKind.NUMBER, ParamKind.SWITCH)}
+    if params.goal_override_xy is not None:
+        out["goal_override_x"], out["goal_override_y"] = (float(v) for v in params.goal_override_xy)
+    return out
+
+
+def plot_of(series: str) -> str | None:
+    """The Re-plans plot title of one `param_scalars` series (None: "Other parameters")."""
+    if series in ("goal_override_x", "goal_override_y"):
+        return SPEC_OF["goal_override_xy"].plot
+    return SPEC_OF[series].plot
+
+
+def recorded_properties(params: PlanParams) -> dict[str, str | int | float | bool]:
+    """Every `recorded` field as a recording property: numbers and switches as they are, choices by value, the
+    override goal as goal_override_x / _y (absent when there is none)."""
+    props: dict[str, str | int | float | bool] = {}
+    for spec in PARAM_SPECS:
+        value = getattr(params, spec.field)
+        if not spec.recorded:
+            continue
+        if spec.kind is ParamKind.CHOICE:
+            props[spec.field] = value.value
+        elif spec.kind is ParamKind.GOAL:
+            if value is not None:
+                props["goal_override_x"], props["goal_override_y"] = (float(v) for v in value)
+        elif spec.kind is ParamKind.SWITCH:
+            props[spec.field] = bool(value)
+        else:
+            props[spec.field] = int(value) if spec.limit is not None and spec.limit.integer else float(value)
+    return props
 
 
 def _shown(value: object) -> str:
@@ -139,19 +261,19 @@ def check_plan_params(params: PlanParams, vocabulary_size: int | None = None, d_
     """InvalidParameter (one line) for the first field of `params` that is out of its range, of the wrong type or not
     finite. With `vocabulary_size`, top_k is bounded by it; with `d_model`, the plan's memory estimate must fit
     PLAN_MEMORY_BUDGET_BYTES."""
-    for field in fields(PlanParams):
-        value = getattr(params, field.name)
-        if field.name in LIMITS:
-            check_value(field.name, value, high=vocabulary_size if field.name == "top_k" else None)
-        elif field.name in _BOOL_FIELDS:
+    for spec in PARAM_SPECS:
+        value = getattr(params, spec.field)
+        if spec.kind is ParamKind.NUMBER:
+            check_value(spec.field, value, high=vocabulary_size if spec.field == "top_k" else None)
+        elif spec.kind is ParamKind.SWITCH:
             if not isinstance(value, bool):
-                raise InvalidParameter(f"{field.name} must be True or False, got {_shown(value)}")
-        elif field.name in _ENUM_FIELDS:
-            enum = _ENUM_FIELDS[field.name]
-            if not isinstance(value, enum):
-                choices = ", ".join(member.value for member in enum)
-                raise InvalidParameter(f"{field.name} must be one of {choices}, got {_shown(value)}")
-        elif field.name == "goal_override_xy" and value is not None:
+                raise InvalidParameter(f"{spec.field} must be True or False, got {_shown(value)}")
+        elif spec.kind is ParamKind.CHOICE:
+            assert spec.choices is not None
+            if not isinstance(value, spec.choices):
+                choices = ", ".join(member.value for member in spec.choices)
+                raise InvalidParameter(f"{spec.field} must be one of {choices}, got {_shown(value)}")
+        elif value is not None:
             check_goal_xy(value)
     if d_model is not None:
         need = plan_memory_bytes(params.samples, params.steps, d_model, params.keep_denoise_steps)
@@ -162,3 +284,7 @@ def check_plan_params(params: PlanParams, vocabulary_size: int | None = None, d_
                 f"{_gigabytes(PLAN_MEMORY_BUDGET_BYTES)} budget of one plan; lower samples or steps, or turn off "
                 "keep_denoise_steps"
             )
+
+
+# every PlanParams field has a row; a test keeps it so when a field is added
+RULED_FIELDS = frozenset(SPEC_OF)

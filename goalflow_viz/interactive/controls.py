@@ -22,9 +22,13 @@ from typing import Any
 import numpy as np
 import viser
 
-from goalflow_core.model.plan_limits import GOAL_LIMIT_M, LIMITS
+from goalflow_core.metrics.scoring import PlanScores
+from goalflow_core.model.plan_limits import GOAL_LIMIT_M, LIMITS, ParamKind, ParamSpec, specs_of
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult
+from goalflow_viz.planned_scene import metric_rows
 from goalflow_viz.recording import paths
+from goalflow_viz.recording.summary import comparison_text
+from goalflow_viz.replan import Replan
 
 GOAL_OVERRIDE_LIMIT_M = GOAL_LIMIT_M  # |x|, |y| of a user goal, the same limit `plan` enforces
 
@@ -48,16 +52,16 @@ def _inside_limit(field: str, low: float, high: float) -> bool:
     return (limit.low is None or low >= limit.low) and (limit.high is None or high <= limit.high) and low <= high
 
 
-def _spec(
-    field: str, label: str, step: float, hint: str, view: tuple[float, float] | None = None, slider: bool = True
-) -> NumericSpec:
-    """The widget of LIMITS[field]: the limit's own range, or a narrower `view` a hand can still place on a slider.
+def _numeric_spec(param: ParamSpec) -> NumericSpec:
+    """The widget of one NUMBER row of the table: the limit's own range, or the narrower view of its `Widget`.
     Never wider than the limit, so the page cannot ask for a value that `plan` refuses."""
-    limit = LIMITS[field]
-    low, high = view if view is not None else (limit.low, limit.high)
-    if low is None or high is None or not _inside_limit(field, low, high):
-        raise ValueError(f"widget range of {field} must be finite and inside {limit.range_text()}, got {view}")
-    return NumericSpec(field, label, low, high, step, limit.integer, hint, slider)
+    assert param.limit is not None and param.widget is not None
+    limit, widget = param.limit, param.widget
+    low, high = widget.view if widget.view is not None else (limit.low, limit.high)
+    if low is None or high is None or not _inside_limit(param.field, low, high):
+        raise ValueError(f"widget range of {param.field} must be finite and inside {limit.range_text()}, "
+                         f"got {widget.view}")
+    return NumericSpec(param.field, widget.label, low, high, widget.step, limit.integer, widget.hint, not widget.box)
 
 
 def widened_to(spec: NumericSpec, value: float) -> NumericSpec:
@@ -77,22 +81,11 @@ def widened_to(spec: NumericSpec, value: float) -> NumericSpec:
     return replace(spec, low=low, high=high)
 
 
-# Slider views (sigma 0-0.5, steps 1-50, samples 1-512) are narrower than the limits: each re-plan must stay
-# interactive; the CLI and the API accept the whole limit.
-NUMERIC_SPECS: tuple[NumericSpec, ...] = (
-    _spec("sigma", "noise sigma", 0.01, "start-noise scale (test_scale)", view=(0.0, 0.5)),
-    _spec("steps", "steps T", 1, "Euler steps of the flow", view=(1, 50)),
-    _spec("samples", "samples M", 1, "trajectories sampled per plan", view=(1, 512)),
-    _spec("seed", "seed", 1, "start-noise seed", view=(0, 2**31 - 1), slider=False),  # JS numbers end at 2^53
-    _spec("alpha", "schedule alpha", 0.1, "time-schedule shift", view=(0.1, 10.0)),
-    _spec("top_k", "goal top-k", 1, "vocabulary points averaged into the goal", view=(1, 256)),
-    _spec("distance_weight", "w distance", 0.05, "weight of log softmax(im)", view=(0.0, 10.0)),
-    _spec("dac_weight", "w DAC", 0.1, "weight of log sigmoid(dac) (theta)", view=(0.0, 10.0)),
-    _spec("progress_weight", "w progress", 0.05, "goal progress bonus (ep_point_weight)", view=(0.0, 5.0)),
-    _spec("scorer_lambda", "scorer lambda", 0.05, "progress share of the trajectory score"),
-    _spec("shadow_threshold", "shadow threshold", 0.05, "cond_threshold; <= 0 blends", view=(0.0, 5.0)),
-)
-BOOL_FIELDS: tuple[tuple[str, str], ...] = (("shadow", "shadow trajectory"), ("keep_denoise_steps", "keep x_t steps"))
+# Both derived from the table in `goalflow_core.model.plan_limits`: a new slider is one row there.
+NUMERIC_SPECS: tuple[NumericSpec, ...] = tuple(
+    _numeric_spec(spec) for spec in specs_of(ParamKind.NUMBER) if spec.widget is not None)
+BOOL_FIELDS: tuple[tuple[str, str], ...] = tuple(
+    (spec.field, spec.widget.label) for spec in specs_of(ParamKind.SWITCH) if spec.widget is not None)
 GOAL_SOURCE_OPTIONS: tuple[str, ...] = tuple(source.value for source in GoalSource)
 
 
@@ -216,6 +209,8 @@ class MessageBoard:
 class PlanControls:
     """Plan-parameter widgets, the goal source, the goal override (input, ground click, draggable handle)."""
 
+    latency_stage = "viser"
+
     def __init__(
         self, server: viser.ViserServer, gate: RequestGate, messages: MessageBoard, defaults: PlanParams
     ) -> None:
@@ -312,8 +307,9 @@ class PlanControls:
             self.goal_source.value = GoalSource.OVERRIDE.value
         return clamped
 
-    def show_goal(self, goal_xy: np.ndarray | None) -> None:
-        """Park the draggable handle on the goal a plan used (no request)."""
+    def on_replan(self, replan: Replan) -> None:
+        """Park the draggable handle on the goal the plan used (no request)."""
+        goal_xy = replan.result.goal_xy
         if goal_xy is not None:
             self.goal_handle.position = (float(goal_xy[0]), float(goal_xy[1]), 0.0)
 
@@ -495,6 +491,8 @@ NO_PIN_TEXT = ("reference: none. **Pin as reference** keeps the current plan (ma
 class PinControls:
     """Pin the current plan as the reference of an A/B comparison, unpin it, and the comparison table."""
 
+    latency_stage = "viser"
+
     def __init__(
         self, server: viser.ViserServer, on_pin: Callable[[], None], on_unpin: Callable[[], None]
     ) -> None:
@@ -506,18 +504,38 @@ class PinControls:
             self.table = gui.add_markdown(NO_PIN_TEXT)
         self.pin_button.on_click(lambda _e: on_pin())
         self.unpin_button.on_click(lambda _e: on_unpin())
+        self._comparing = False
 
-    def show_comparison(self, markdown: str) -> None:
-        self.table.content = markdown
+    def on_replan(self, replan: Replan) -> None:
+        """The reference against this plan (full plans only: a provisional stage is not compared), or the
+        unpinned text once the reference is gone."""
+        reference = replan.reference
+        if reference is None:
+            if self._comparing:
+                self.show_unpinned()
+            return
+        if replan.provisional:
+            return
+        what = f"re-plan **#{reference.index}**" if reference.index else f"**{reference.label}**"
+        self.table.content = f"reference: {what} (magenta in both viewers)\n\n" + comparison_text(replan)
+        self.unpin_button.disabled = False
+        self._comparing = True
+
+    def show_pending(self, label: str) -> None:
+        """A reference set before the scene's first plan."""
+        self.table.content = f"reference: **{label}**; compared with the first plan once it is made"
         self.unpin_button.disabled = False
 
     def show_unpinned(self, note: str = "") -> None:
         self.table.content = NO_PIN_TEXT + (f" ({note})" if note else "")
         self.unpin_button.disabled = True
+        self._comparing = False
 
 
 class StatusPanel:
     """Read-only text: the last re-plan's latency, what was output and why, and the output's metrics."""
+
+    latency_stage = "viser"
 
     def __init__(self, server: viser.ViserServer) -> None:
         with server.gui.add_folder("Status"):
@@ -529,6 +547,12 @@ class StatusPanel:
     def show_loading(self, token: str, line: str) -> None:
         """A scene load in progress: "loading scene T: encoding: navi perception (3/6) 4.1 s"."""
         self.stage.content = f"loading scene `{token}`: {line}"
+
+    def on_replan(self, replan: Replan) -> None:
+        """The plan's stage, latency (total = widget event -> this panel) and the shown trajectories' metrics."""
+        latency = {**replan.latency.stages_ms, "total": replan.latency.since_submitted_ms()}
+        self.show_plan(replan.index, replan.result, latency)
+        self.show_metrics(shown_metric_rows(replan.scores))
 
     def show_plan(self, replan_index: int, result: PlanResult, latency_ms: Mapping[str, float]) -> None:
         parts = ", ".join(f"{name} {ms:.1f}" for name, ms in latency_ms.items() if name != "total")
@@ -552,3 +576,10 @@ class StatusPanel:
         lines = [f"{name}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()) for name, row in metrics.items()]
         self.metrics.content = "metrics (NAVSIM v1.1 PDM score, LQR states, EP vs PDM-Closed): " + "; ".join(lines)
 
+
+def shown_metric_rows(scores: PlanScores | None) -> dict[str, dict[str, float]] | None:
+    """The output's and the scorer's chosen trajectory's metrics (the page shows both), or None."""
+    if scores is None:
+        return None
+    shown = {name: scores.named[name] for name in ("output", "chosen") if name in scores.named}
+    return metric_rows(scores.scores, shown)

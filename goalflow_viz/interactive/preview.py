@@ -2,8 +2,10 @@
 
 Each element owns its scene nodes behind one contract: `name`, `applies(context)` (register only if the data
 exists), `create(server, context)` once per scene, `update(result, params)` on every re-plan, `remove()`. The
-`PreviewManager` isolates failures: one broken element is reported, the others keep drawing. All geometry is in
-the current ego frame (x forward, y left, z up, metres), which is also the Viser world frame.
+`PreviewManager` is the page's view of a re-plan (`on_replan`): it updates every element and the reference's line.
+Every colour is a `goalflow_viz.palette` role's, as in Rerun. The manager isolates failures: one broken element is
+reported, the others keep drawing. All geometry is in the current ego frame (x forward, y left, z up, metres),
+which is also the Viser world frame.
 
 Viser point clouds are not clickable, so goal picking goes through the ground-plane click in `interactive.controls`.
 """
@@ -16,35 +18,27 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import shapely
 import viser
-from shapely.geometry.base import BaseGeometry
 
 from goalflow_core.geometry import box_corners_2d, ego_corners
 from goalflow_core.model.types import GoalScores, PlanParams, PlanResult
-from goalflow_viz.planned_scene import SceneSession
-from goalflow_viz.recording import colormaps, paths
+from goalflow_viz import colourmaps, palette
+from goalflow_viz.geometry import drivable_triangles, outline_segments, trajectory_segments
+from goalflow_viz.planned_scene import LoadedScene
+from goalflow_viz.recording import paths
+from goalflow_viz.replan import Replan
 
-SCORE_COLORMAP = "viridis"
-SAMPLE_COLOR = (90, 140, 255)
-CHOSEN_COLOR = (255, 40, 40)
-SHADOW_COLOR = (255, 170, 0)
-AGENT_COLOR = (230, 230, 230)
-EGO_COLOR = (60, 220, 120)
-DRIVABLE_COLOR = (70, 70, 80)
-REFERENCE_COLOR = (255, 0, 255)  # the pinned plan, magenta as in the Rerun recording
-GOAL_COLOR = CHOSEN_COLOR
-
-# (what, colour, how it is drawn): the preview's legend, in drawing order.
-LEGEND_ENTRIES: tuple[tuple[str, tuple[int, int, int], str], ...] = (
-    ("samples (all M)", SAMPLE_COLOR, "thin lines"),
-    ("chosen (the scorer's pick)", CHOSEN_COLOR, "thick line"),
-    ("goal used by the plan", GOAL_COLOR, "ball"),
-    ("shadow (goal-free)", SHADOW_COLOR, "line, when on"),
-    ("pinned reference output", REFERENCE_COLOR, "line, when pinned"),
-    ("ego footprint", EGO_COLOR, "outline"),
-    ("agents", AGENT_COLOR, "outlines"),
-    ("drivable area", DRIVABLE_COLOR, "ground"),
+# The preview's legend, in drawing order: (role, how it is drawn). Its colours are the palette's, as in Rerun.
+LEGEND_ENTRIES: tuple[tuple[palette.Role, str], ...] = (
+    (palette.SAMPLES, "thin lines"),
+    (palette.CHOSEN, "thick line"),
+    (palette.SHADOW, "line, when on"),
+    (palette.OUTPUT, "thickest line, on top"),
+    (palette.GOAL, "ball"),
+    (palette.REFERENCE, "line, when pinned"),
+    (palette.EGO, "outline"),
+    (palette.AGENTS, "outlines"),
+    (palette.DRIVABLE, "ground"),
 )
 # Viser's keyboard camera (CameraControls.tsx) moves on arrow keys unless the key's target is a text field
 # (`isFormElement`: INPUT / TEXTAREA / SELECT / contentEditable); a slider's thumb is a `div role="slider"`, so a
@@ -65,41 +59,16 @@ SLIDER_KEY_GUARD_HTML = f'<img src="data:," alt="" style="display:none" onerror=
 # -- pure helpers ------------------------------------------------------------------------------------------------
 
 
-def score_colors(scores: np.ndarray) -> np.ndarray:
-    """(N,) float scores -> (N, 3) uint8 viridis colours, min-max normalised (non-finite -> the lowest colour)."""
-    s = np.asarray(scores, dtype=np.float64)
-    finite = np.isfinite(s)
-    if not finite.any():
-        return colormaps.colormap_unit(np.zeros(len(s)), SCORE_COLORMAP)
-    lo, hi = s[finite].min(), s[finite].max()
-    return colormaps.colormap_unit(np.where(finite, (s - lo) / (hi - lo) if hi > lo else 0.5, 0.0), SCORE_COLORMAP)
+def score_colours(scores: np.ndarray) -> np.ndarray:
+    """(N,) goal scores -> (N, 3) uint8 colours, exactly as Rerun's score clouds colour them."""
+    colours, _ = colourmaps.colour_values(scores, palette.SCORE_COLOURMAP, palette.SCORE_LOWER_PERCENTILE)
+    return colours
 
 
-def trajectory_segments(poses: np.ndarray, z: float) -> np.ndarray:
-    """(M, P, >=2) or (P, >=2) poses -> (M * P, 2, 3) float32 segments, each strip starting at the ego origin."""
-    p = np.asarray(poses, dtype=np.float32)
-    if p.ndim == 2:
-        p = p[None]
-    xy = np.concatenate([np.zeros((p.shape[0], 1, 2), np.float32), p[:, :, :2]], axis=1)  # (M, P+1, 2)
-    pts = np.concatenate([xy, np.full(xy.shape[:2] + (1,), z, np.float32)], axis=2)  # (M, P+1, 3)
-    return np.stack([pts[:, :-1], pts[:, 1:]], axis=2).reshape(-1, 2, 3)
-
-
-def outline_segments(corners: np.ndarray, z: float) -> np.ndarray:
-    """(A, K, 2) closed polygons -> (A * K, 2, 3) float32 edge segments at height z."""
-    c = np.asarray(corners, dtype=np.float32)
-    nxt = np.roll(c, -1, axis=1)
-    seg = np.stack([c, nxt], axis=2)  # (A, K, 2, 2)
-    return np.concatenate([seg, np.full(seg.shape[:3] + (1,), z, np.float32)], axis=3).reshape(-1, 2, 3)
-
-
-def drivable_triangles(geometry: BaseGeometry | None) -> np.ndarray:
-    """(T, 3, 2) float64 triangles covering a (multi)polygon, via shapely's constrained Delaunay; empty if None."""
-    if geometry is None or geometry.is_empty:
-        return np.zeros((0, 3, 2))
-    tris = shapely.constrained_delaunay_triangles(geometry)
-    coords = [np.asarray(t.exterior.coords)[:3, :2] for t in getattr(tris, "geoms", [])]
-    return np.stack(coords) if coords else np.zeros((0, 3, 2))
+def agent_segment_colours(names: Sequence[str], corners_per_box: int = 4) -> np.ndarray:
+    """(A * K, 2, 3) uint8: each agent outline's K edges in its class colour (NAVSIM's, as in Rerun)."""
+    colours = np.array([palette.agent_colour(str(name)) for name in names], dtype=np.uint8).reshape(-1, 3)
+    return np.repeat(colours, corners_per_box, axis=0)[:, None, :].repeat(2, axis=1)
 
 
 @dataclass(frozen=True)
@@ -110,24 +79,27 @@ class PreviewContext:
         token: the scene token.
         drivable_triangles: (T, 3, 2) float64 drivable-area triangles, ego frame; empty without a map.
         agent_boxes: (A, 7) float64 [x, y, z, length, width, height, yaw], ego frame (ground truth or predicted).
+        agent_names: (A,) their class names (`goalflow_core.data.types.AGENT_CLASSES`).
         goal_scores: the scene's goal scores (vocabulary (N, 3) float32 ego frame), or None.
     """
 
     token: str
     drivable_triangles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 2)))
     agent_boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
+    agent_names: tuple[str, ...] = ()
     goal_scores: GoalScores | None = None
 
     @classmethod
-    def of_scene(cls, session: SceneSession) -> PreviewContext:
+    def of_scene(cls, loaded: LoadedScene) -> PreviewContext:
         """The map's drivable area, the current frame's agents and the goal scores of an encoded scene."""
-        patch = session.map_patch
-        boxes = np.asarray(session.scene.current_frame.annotations.boxes_ego, dtype=np.float64).reshape(-1, 7)
+        patch = loaded.map_patch
+        annotations = loaded.scene.current_frame.annotations
+        boxes = np.asarray(annotations.boxes_ego, dtype=np.float64).reshape(-1, 7)
         return cls(
-            token=session.scene.token,
+            token=loaded.scene.token,
             drivable_triangles=drivable_triangles(None if patch is None else patch.drivable_area),
-            agent_boxes=boxes,
-            goal_scores=session.encoding.goal_scores,
+            agent_boxes=boxes, agent_names=tuple(str(name) for name in annotations.names),
+            goal_scores=loaded.encoding.goal_scores,
         )
 
 
@@ -156,8 +128,14 @@ class PreviewElement(ABC):
         """Remove the nodes; runs before the next scene is created and at shutdown."""
 
 
+def _remove(*handles: viser.SceneNodeHandle | None) -> None:
+    for handle in handles:
+        if handle is not None:
+            handle.remove()
+
+
 class DrivableAreaElement(PreviewElement):
-    """The drivable area as a flat grey mesh slightly below the ground."""
+    """The drivable area as a flat mesh slightly below the ground."""
 
     name = "drivable_area"
 
@@ -173,45 +151,39 @@ class DrivableAreaElement(PreviewElement):
         vertices = np.concatenate([tris.reshape(-1, 2), np.full((tris.size // 2, 1), -0.05)], axis=1)
         faces = np.arange(len(vertices), dtype=np.uint32).reshape(-1, 3)
         self.handle = server.scene.add_mesh_simple(
-            paths.preview_node(self.name), vertices.astype(np.float32), faces, color=DRIVABLE_COLOR, side="double",
-            flat_shading=True,
+            paths.preview_node(self.name), vertices.astype(np.float32), faces, color=palette.DRIVABLE.colour,
+            side="double", flat_shading=True,
         )
 
     def remove(self) -> None:
-        if self.handle is not None:
-            self.handle.remove()
-            self.handle = None
+        _remove(self.handle)
+        self.handle = None
 
 
 class AgentsElement(PreviewElement):
-    """Agent footprints (one batched line-segment node) and the ego footprint."""
+    """Agent footprints in their class colours (one batched line-segment node) and the ego footprint."""
 
     name = "agents"
 
     def __init__(self) -> None:
-        self.handles: list[viser.SceneNodeHandle] = []
+        self.ego: viser.LineSegmentsHandle | None = None
+        self.agents: viser.LineSegmentsHandle | None = None
 
     def create(self, server: viser.ViserServer, context: PreviewContext) -> None:
         ego = ego_corners(np.zeros((1, 3)))  # (1, 4, 2)
-        self.handles.append(
-            server.scene.add_line_segments(
-                paths.preview_node("ego"), outline_segments(ego, 0.05), colors=EGO_COLOR, thickness=3.0,
-                thickness_units="screen",
-            )
-        )
+        self.ego = server.scene.add_line_segments(paths.preview_node("ego"), outline_segments(ego, 0.05),
+                                                  colors=palette.EGO.colour, thickness=3.0, thickness_units="screen")
         if len(context.agent_boxes):
             corners = box_corners_2d(context.agent_boxes)  # (A, 4, 2)
-            self.handles.append(
-                server.scene.add_line_segments(
-                    paths.preview_node(self.name), outline_segments(corners, 0.05), colors=AGENT_COLOR, thickness=2.0,
-                    thickness_units="screen",
-                )
+            names = context.agent_names or ("vehicle",) * len(corners)
+            self.agents = server.scene.add_line_segments(
+                paths.preview_node(self.name), outline_segments(corners, 0.05), colors=agent_segment_colours(names),
+                thickness=2.0, thickness_units="screen",
             )
 
     def remove(self) -> None:
-        for handle in self.handles:
-            handle.remove()
-        self.handles = []
+        _remove(self.ego, self.agents)
+        self.ego = self.agents = None
 
 
 class VocabularyElement(PreviewElement):
@@ -234,7 +206,7 @@ class VocabularyElement(PreviewElement):
         vocab = self.scores.vocabulary
         points = np.concatenate([vocab[:, :2], np.zeros((len(vocab), 1))], axis=1).astype(np.float32)
         self.handle = server.scene.add_point_cloud(
-            paths.preview_node(self.name), points, score_colors(self.scores.final_score), point_size=0.25,
+            paths.preview_node(self.name), points, score_colours(self.scores.final_score), point_size=0.25,
             precision="float32", point_shape="circle",
         )
 
@@ -242,82 +214,84 @@ class VocabularyElement(PreviewElement):
         assert self.handle is not None and self.scores is not None
         weights = (params.distance_weight, params.dac_weight, params.progress_weight)
         if weights != self._weights and result.goal_final_score is not None:  # colours change with the weights only
-            self.handle.colors = score_colors(result.goal_final_score)
+            self.handle.colors = score_colours(result.goal_final_score)
             self._weights = weights
 
     def remove(self) -> None:
-        if self.handle is not None:
-            self.handle.remove()
-            self.handle = None
+        _remove(self.handle)
+        self.handle = None
+
+
+# (role, attribute, drawing height, thickness): the trajectories drawn on every re-plan, bottom to top.
+TRAJECTORY_LINES: tuple[tuple[palette.Role, str, float, float], ...] = (
+    (palette.SAMPLES, "samples", 0.1, 1.0),
+    (palette.CHOSEN, "chosen", 0.2, 3.0),
+    (palette.SHADOW, "shadow", 0.25, 3.0),
+    (palette.OUTPUT, "output", 0.3, 4.0),
+)
 
 
 class TrajectoriesElement(PreviewElement):
-    """Samples (thin blue), the scorer's chosen one (red), the shadow (orange, hidden when off) and the goal."""
+    """Samples, the scorer's chosen one, the shadow (hidden when off), the output on top and the goal: each in
+    its palette role's colour."""
 
     name = "trajectories"
 
     def __init__(self) -> None:
-        self.samples: viser.LineSegmentsHandle | None = None
-        self.chosen: viser.LineSegmentsHandle | None = None
-        self.shadow: viser.LineSegmentsHandle | None = None
+        self.lines: dict[str, viser.LineSegmentsHandle] = {}
         self.goal: viser.IcosphereHandle | None = None
         self._server: viser.ViserServer | None = None
 
     def create(self, server: viser.ViserServer, context: PreviewContext) -> None:
         self._server = server
 
-    def _lines(self, current: viser.LineSegmentsHandle | None, path: str, segments: np.ndarray,
-               color: tuple[int, int, int], thickness: float) -> viser.LineSegmentsHandle:
+    def _line(self, role: palette.Role, segments: np.ndarray, thickness: float) -> None:
+        current = self.lines.get(role.name)
         if current is not None and current.points.shape == segments.shape:
             current.points = segments
             current.visible = True
-            return current
-        if current is not None:  # a new sample count: viser needs colours of the same length, so rebuild
-            current.remove()
+            return
+        _remove(current)  # a new sample count: viser needs colours of the same length, so rebuild
         assert self._server is not None
-        return self._server.scene.add_line_segments(
-            path, segments, colors=color, thickness=thickness, thickness_units="screen"
-        )
+        self.lines[role.name] = self._server.scene.add_line_segments(
+            f"{paths.preview_node(self.name)}/{role.name}", segments, colors=role.colour, thickness=thickness,
+            thickness_units="screen")
 
     def update(self, result: PlanResult, params: PlanParams) -> None:
-        base = paths.preview_node(self.name)
-        self.samples = self._lines(self.samples, f"{base}/samples", trajectory_segments(result.samples, 0.1),
-                                   SAMPLE_COLOR, 1.0)
-        self.chosen = self._lines(self.chosen, f"{base}/chosen", trajectory_segments(result.chosen, 0.2),
-                                  CHOSEN_COLOR, 4.0)
-        if result.shadow is not None:
-            self.shadow = self._lines(self.shadow, f"{base}/shadow", trajectory_segments(result.shadow, 0.25),
-                                      SHADOW_COLOR, 3.0)
-        elif self.shadow is not None:
-            self.shadow.visible = False
+        for role, attribute, z, thickness in TRAJECTORY_LINES:
+            poses = getattr(result, attribute)
+            if poses is not None:
+                self._line(role, trajectory_segments(poses, z), thickness)
+            elif role.name in self.lines:
+                self.lines[role.name].visible = False
         if result.goal_xy is not None:
             assert self._server is not None
             if self.goal is None:
-                self.goal = self._server.scene.add_icosphere(f"{base}/goal", radius=0.6, color=CHOSEN_COLOR)
+                self.goal = self._server.scene.add_icosphere(f"{paths.preview_node(self.name)}/goal", radius=0.6,
+                                                             color=palette.GOAL.colour)
             self.goal.position = (float(result.goal_xy[0]), float(result.goal_xy[1]), 0.3)
             self.goal.visible = True
         elif self.goal is not None:
             self.goal.visible = False
 
     def remove(self) -> None:
-        for handle in (self.samples, self.chosen, self.shadow, self.goal):
-            if handle is not None:
-                handle.remove()
-        self.samples = self.chosen = self.shadow = self.goal = None
+        _remove(*self.lines.values(), self.goal)
+        self.lines, self.goal = {}, None
 
 
-def legend_html(entries: Sequence[tuple[str, tuple[int, int, int], str]] = LEGEND_ENTRIES) -> str:
+def _swatch(background: str) -> str:
+    return (f'<span style="display:inline-block;width:1.6em;height:0.6em;margin-right:0.5em;'
+            f'background:{background}"></span>')
+
+
+def legend_html(entries: Sequence[tuple[palette.Role, str]] = LEGEND_ENTRIES) -> str:
     """The preview's colours as a small HTML list of swatches (and the vocabulary's colour scale)."""
-    rows = "".join(
-        f'<div><span style="display:inline-block;width:1.6em;height:0.6em;margin-right:0.5em;'
-        f'background:rgb({r},{g},{b})"></span>{name} <span style="opacity:0.6">({how})</span></div>'
-        for name, (r, g, b), how in entries
-    )
-    scale = colormaps.colormap_unit(np.linspace(0.0, 1.0, 5), SCORE_COLORMAP)
+    rows = "".join(f'<div>{_swatch("rgb({},{},{})".format(*role.colour))}{role.legend} '
+                   f'<span style="opacity:0.6">({how})</span></div>' for role, how in entries)
+    scale = colourmaps.colourmap_unit(np.linspace(0.0, 1.0, 5), palette.SCORE_COLOURMAP)
     stops = ",".join(f"rgb({r},{g},{b})" for r, g, b in scale[:, :3])
-    vocab = (f'<div><span style="display:inline-block;width:1.6em;height:0.6em;margin-right:0.5em;'
-             f'background:linear-gradient(to right,{stops})"></span>goal vocabulary: final score, low → high '
-             f'({SCORE_COLORMAP}, under the plan\'s weights)</div>')
+    vocab = (f'<div>{_swatch(f"linear-gradient(to right,{stops})")}goal vocabulary: final score, low → high '
+             f'({palette.SCORE_COLOURMAP}, under the plan\'s weights)</div>')
     return f'<div style="font-size:0.8em;line-height:1.5">{rows}{vocab}</div>'
 
 
@@ -332,24 +306,24 @@ class PreviewLegend:
 
 
 class ReferenceLine:
-    """The pinned plan's output trajectory in the preview (magenta), shown until cleared."""
+    """The reference plan's output trajectory in the preview (magenta), shown until cleared."""
 
     def __init__(self, server: viser.ViserServer) -> None:
         self._server = server
         self.handle: viser.LineSegmentsHandle | None = None
+        self.shown: PlanResult | None = None
 
-    def show(self, result: PlanResult) -> None:
-        if self.handle is not None:
-            self.handle.remove()
-        self.handle = self._server.scene.add_line_segments(
-            paths.preview_node("reference"), trajectory_segments(result.output, 0.3), colors=REFERENCE_COLOR,
-            thickness=4.0, thickness_units="screen",
-        )
-
-    def clear(self) -> None:
-        if self.handle is not None:
-            self.handle.remove()
-            self.handle = None
+    def show(self, result: PlanResult | None) -> None:
+        """Draw `result`'s output (None: remove it); the same plan again changes nothing."""
+        if result is self.shown:
+            return
+        _remove(self.handle)
+        self.handle, self.shown = None, result
+        if result is not None:
+            self.handle = self._server.scene.add_line_segments(
+                paths.preview_node("reference"), trajectory_segments(result.output, 0.35),
+                colors=palette.REFERENCE.colour, thickness=4.0, thickness_units="screen",
+            )
 
 
 def default_elements() -> list[PreviewElement]:
@@ -366,28 +340,24 @@ class PreviewManager:
         self.errors: list[str] = []
         self.reference = ReferenceLine(server)
 
+    latency_stage = "viser"
+
     def set_scene(self, context: PreviewContext) -> None:
         """Remove the previous scene's nodes (the pinned reference too) and create the elements whose data this
         scene has."""
         self.clear()
-        self.reference.clear()
+        self.reference.show(None)
         with self._server.atomic():
             for element in self._candidates:
                 if element.applies(context) and self._guard(element, "create", element.create, self._server, context):
                     self.active.append(element)
 
-    def update(self, result: PlanResult, params: PlanParams) -> None:
+    def on_replan(self, replan: Replan) -> None:
+        """Every element's `update` from the plan, and the reference's line, in one atomic page update."""
         with self._server.atomic():
             for element in self.active:
-                self._guard(element, "update", element.update, result, params)
-
-    def show_reference(self, result: PlanResult | None) -> None:
-        """Draw the pinned plan (None: remove it)."""
-        with self._server.atomic():
-            if result is None:
-                self.reference.clear()
-            else:
-                self.reference.show(result)
+                self._guard(element, "update", element.update, replan.result, replan.params)
+            self.reference.show(None if replan.reference is None else replan.reference.result)
 
     def clear(self) -> None:
         for element in self.active:

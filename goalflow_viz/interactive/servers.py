@@ -13,7 +13,6 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
-import rerun as rr
 import viser
 
 from goalflow_core.data.openscene import NavsimDataset
@@ -22,15 +21,15 @@ from goalflow_core.model.types import PlanParams
 from goalflow_viz.data_source import DataSpec, open_dataset
 from goalflow_viz.interactive.session import (
     InteractiveSession,
-    MetricsFn,
-    RecordingFactory,
+    SceneReferenceFn,
     SceneSource,
+    ScoresFn,
     check_initial_token,
 )
 from goalflow_viz.interactive.threads import single_threaded_torch
 from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING, LoadedPlanner, ModelSpec, ScenePlanner, load_planner
 from goalflow_viz.ports import DEFAULT_GRPC_PORT, DEFAULT_VISER_PORT, DEFAULT_WEB_PORT, pick_port
-from goalflow_viz.recording import paths
+from goalflow_viz.recording.sinks import Recording, RecordingFactory, grpc_recording_factory
 from goalflow_viz.rerun_server import RerunServer, exposure_warning, is_loopback, ssh_hint, start_rerun_server, url_host
 
 
@@ -81,20 +80,8 @@ def start_servers(config: ServeConfig) -> RunningServers:
     return running
 
 
-def grpc_recording_factory(grpc_uri: str) -> RecordingFactory:
-    """Per-token recordings streaming into one gRPC server (the viewer lists them side by side; the scene logger
-    sends the blueprint and the recording name)."""
-
-    def make(token: str) -> rr.RecordingStream:
-        rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"interactive-{token}")
-        rec.connect_grpc(grpc_uri)
-        return rec
-
-    return make
-
-
-def _tracked(factory: RecordingFactory, made: list[rr.RecordingStream]) -> RecordingFactory:
-    def make(token: str) -> rr.RecordingStream:
+def _tracked(factory: RecordingFactory, made: list[Recording]) -> RecordingFactory:
+    def make(token: str) -> Recording:
         rec = factory(token)
         made.append(rec)
         return rec
@@ -105,17 +92,18 @@ def _tracked(factory: RecordingFactory, made: list[rr.RecordingStream]) -> Recor
 def serve_interactive(
     source: SceneSource, planner: ScenePlanner | LoadedPlanner, *, initial_token: str | None = None,
     config: ServeConfig | None = None, defaults: PlanParams | None = None, initial_params: PlanParams | None = None,
-    recording_for: RecordingFactory | None = None, metrics_fn: MetricsFn | None = None,
-    data_description: str | None = None,
+    recording_for: RecordingFactory | None = None, scores_fn: ScoresFn | None = None,
+    data_description: str | None = None, reference_for_scene: SceneReferenceFn | None = None,
     echo: Callable[[str], None] = print, stop: threading.Event | None = None,
     on_page: Callable[[InteractiveSession], object] | None = None,
 ) -> None:
     """Serve the control page (and Rerun) until Ctrl-C or `stop` is set; then shut everything down cleanly.
 
-    `on_page(session)` adds to the page before the first plan (e.g. the triage panel of `serve --triage`).
+    `on_page(session)` adds to the page before the first plan (e.g. the triage panel of `serve --triage`);
+    `reference_for_scene` makes each scene's reference plan (an A/B triage's plan B).
 
-    `goalflow-viz serve` calls this with a whole split; `goalflow-viz scene TOKEN --interactive` calls it with its
-    own recording factory (`recording_for`) and `config.serve_rerun=False` when it already serves Rerun.
+    `goalflow-viz serve` and `scene TOKEN --interactive` (both through `serve_split`) serve Rerun here too. An
+    embedding caller that streams Rerun elsewhere passes its own `recording_for` and `config.serve_rerun=False`.
     """
     config = config or ServeConfig()
     check_initial_token(list(source.tokens()), initial_token)  # fail before any port is opened
@@ -126,14 +114,15 @@ def serve_interactive(
         echo(f"WARNING: {warning}")
     running = start_servers(config)
     session: InteractiveSession | None = None
-    streaming: list[rr.RecordingStream] = []  # the recordings connected to our own Rerun server
+    streaming: list[Recording] = []  # the recordings connected to our own Rerun server
     try:
         if recording_for is None:
             assert running.grpc_uri is not None
             recording_for = _tracked(grpc_recording_factory(running.grpc_uri), streaming)
         session = InteractiveSession(
             running.viser_server, source, planner, recording_for, initial_token=initial_token, defaults=defaults,
-            initial_params=initial_params, metrics_fn=metrics_fn, data_description=data_description,
+            initial_params=initial_params, scores_fn=scores_fn, data_description=data_description,
+            reference_for_scene=reference_for_scene,
         )
         if on_page is not None:
             on_page(session)
@@ -170,6 +159,9 @@ class SceneWalk(Protocol):
 
     def add_to_page(self, session: InteractiveSession) -> object: ...
 
+    @property
+    def reference_for_scene(self) -> SceneReferenceFn | None: ...
+
 
 def serve_split(
     data: DataSpec, model_spec: ModelSpec, config: ServeConfig, *, token: str | None = None, metrics: bool = True,
@@ -194,6 +186,7 @@ def serve_split(
         token = walk.first_token(opened.dataset)
     serve_interactive(
         source, model, initial_token=token, initial_params=initial, config=config,
-        metrics_fn=None if metrics else (lambda _session, _result: None), data_description=opened.description,
+        scores_fn=None if metrics else (lambda _loaded, _result: None), data_description=opened.description,
         echo=echo, on_page=None if walk is None else walk.add_to_page,
+        reference_for_scene=None if walk is None else walk.reference_for_scene,
     )

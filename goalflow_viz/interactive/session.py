@@ -1,17 +1,22 @@
 """The interactive session: a scene source, a planner, Rerun recordings and a Viser control page, wired together.
 
-Data flow (one way): a widget changes -> `RequestGate` -> `ReplanWorker.submit(ReplanRequest)` (latest wins) ->
-on the worker thread: load + `encode` only when the token changed (its stages shown on the page as they run), then
-`plan`, Rerun logging on the `replan` timeline, and the Viser preview/status update. A slider move therefore
+Data flow (one way, one pass): a widget changes -> `RequestGate` -> `ReplanWorker.submit(ReplanRequest)` (latest
+wins) -> on the worker thread, `_handle`: load + `encode` only when the token changed (its stages shown on the page
+as they run), then `plan` and score, into one `Replan` value -> every view's `on_replan(replan)`, in order: the
+Viser preview, the goal handle, the pin table, the status panel, then the scene's Rerun recording
+(`recording.sinks.RerunSink`), which logs the re-plan's latency as its last call. A slider move therefore
 re-enters at `plan`, never at the reader.
 
 Progressive re-plans: when a plan would be slow (`GoalFlowPlanner.estimate_plan(...).progressive`, e.g. the
 official model on a CPU or a large M), `plan_progressive` first gives the plan of the first K samples. It is
-scored, logged and shown at the re-plan's own index, labelled provisional ("provisional: 8 of 128 samples") on
+scored, shown and logged at the re-plan's own index, labelled provisional ("provisional: 8 of 128 samples") on
 the page, in `/plan_decision`, the summary and the Log view; the full plan follows at the same index, so it is the
 latest row there and the timeline ends with final plans. A newer request waiting after the provisional stage drops
 the full plan (the iterator is closed; that index keeps its labelled provisional). Only full plans become
 `history`, the pin and the saved snapshot.
+
+Pin and Unpin change the reference of the last plan: the same plan is shown again to every view with its new
+reference (reason "pin" / "unpin"), so the page, the recording and a saved snapshot agree.
 
 Each scene gets its own Rerun recording (one per token, one shared application id and blueprint), made by
 `recording_for(token)`, so a scene switch never mixes static map data of two scenes and every scene keeps its own
@@ -21,13 +26,13 @@ free ports, both URLs printed, Ctrl-C stops everything).
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
-import rerun as rr
 import viser
 
 from goalflow_core.data.openscene import NavsimDataset
@@ -38,7 +43,6 @@ from goalflow_core.model.flow_cache import FlowCache
 from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
 from goalflow_viz.data_source import describe_dataset
 from goalflow_viz.encode_progress import EncodeProgressDisplay
-from goalflow_viz.interactive import replan_log
 from goalflow_viz.interactive.controls import (
     ActionButtons,
     MessageBoard,
@@ -51,17 +55,9 @@ from goalflow_viz.interactive.controls import (
 from goalflow_viz.interactive.preview import PreviewContext, PreviewLegend, PreviewManager
 from goalflow_viz.interactive.worker import ReplanWorker
 from goalflow_viz.model_source import LoadedPlanner, ScenePlanner
-from goalflow_viz.planned_scene import (
-    PlannedScene,
-    SceneSession,
-    comparison_markdown,
-    metric_rows,
-    named_scores,
-    output_metrics,
-    param_differences,
-)
-from goalflow_viz.recording import paths
-from goalflow_viz.recording.scene_log import log_planned_scene, log_replanned_scene
+from goalflow_viz.planned_scene import LoadedScene, PlannedScene, named_scores
+from goalflow_viz.recording.sinks import Recording, RecordingFactory, RerunSink, snapshot_rrd
+from goalflow_viz.replan import RecordingKind, Reference, Replan, ReplanLatency, ReplanRecord
 
 
 class SceneSource(Protocol):
@@ -72,10 +68,18 @@ class SceneSource(Protocol):
     def load_scene(self, token: str) -> Scene: ...
 
 
-RecordingFactory = Callable[[str], rr.RecordingStream]
-MetricsFn = Callable[[SceneSession, PlanResult], "PlanScores | None"]
+class ReplanView(Protocol):
+    """One part of the page (or the recording) that shows a re-plan. `latency_stage`: the stage its time counts
+    into ("viser"), or None for a view that stamps its own (the Rerun sink)."""
+
+    latency_stage: str | None
+
+    def on_replan(self, replan: Replan) -> None: ...
+
+
+ScoresFn = Callable[[LoadedScene, PlanResult], "PlanScores | None"]
 # A plan to install as each loaded scene's reference, and its label (e.g. "B (demo (sigma=0.3))"), or None.
-SceneReferenceFn = Callable[[SceneSession], "tuple[PlanResult, str] | None"]
+SceneReferenceFn = Callable[[LoadedScene], "tuple[PlanResult, str] | None"]
 COMMAND_LINE = "goalflow-viz (interactive)"  # what the scene summary names as the command
 HISTORY_LIMIT = 500
 BEV_CAMERA_POSITION = (-22.0, 0.0, 38.0)
@@ -99,29 +103,6 @@ class ReplanRequest:
     submitted_s: float
 
 
-@dataclass(frozen=True)
-class ReplanRecord:
-    """One finished re-plan, as the session remembers it.
-
-    Attributes:
-        index: the value on the `replan` timeline (1-based, per scene); 0 for a plan made outside this page's
-            re-plans (the reference plan B of `serve --triage`).
-        token / reason / params: from the request.
-        result: the planner's output.
-        latency_ms: queue, load (+ encode on a scene change), plan, selection (the planner's own scorer timing),
-            metrics, rerun, viser and total (widget event -> page updated), milliseconds.
-        metrics: the output trajectory's nc, dac, ttc, ep, comfort, pdms, or None without a map.
-    """
-
-    index: int
-    token: str
-    reason: str
-    params: PlanParams
-    result: PlanResult
-    latency_ms: dict[str, float]
-    metrics: dict[str, float] | None = None
-
-
 def check_initial_token(tokens: Sequence[str], initial_token: str | None) -> str:
     """The first scene to show; SceneNotFound (one line) for an empty split or an unknown token."""
     if not tokens:
@@ -138,24 +119,31 @@ def selection_ms(result: PlanResult) -> float | None:
     return float(sum(hits)) if hits else None
 
 
-def shown_metrics(scores: PlanScores | None) -> dict[str, dict[str, float]] | None:
-    """The output's and the scorer's chosen trajectory's metrics (the page shows both), or None."""
-    if scores is None:
-        return None
-    shown = {name: scores.named[name] for name in ("output", "chosen") if name in scores.named}
-    return metric_rows(scores.scores, shown)
-
-
 @dataclass
-class _LoadedScene:
-    session: SceneSession
-    recording: rr.RecordingStream
-    last: ReplanRecord | None = None
+class _SceneOnPage:
+    """The scene the page shows: its loaded state, its recording, its last full re-plan and its flow cache."""
+
+    loaded: LoadedScene
+    sink: RerunSink
+    last: Replan | None = None
     flows: FlowCache = field(default_factory=FlowCache)  # slider moves that leave a flow's inputs reuse it
 
     @property
     def token(self) -> str:
-        return self.session.scene.token
+        return self.loaded.scene.token
+
+
+class History:
+    """The newest HISTORY_LIMIT full re-plans, oldest first (plans and figures, not scenes)."""
+
+    latency_stage = None
+
+    def __init__(self) -> None:
+        self.records: list[ReplanRecord] = []
+
+    def add(self, replan: Replan) -> None:
+        self.records.append(ReplanRecord.of(replan))
+        del self.records[:-HISTORY_LIMIT]  # results can hold every x_t: keep memory bounded in long sessions
 
 
 class InteractiveSession:
@@ -170,40 +158,47 @@ class InteractiveSession:
         initial_token: the first scene (default: the source's first token).
         defaults: the checkpoint's plan parameters (the reset target); default: the planner config's `plan`.
         initial_params: what the widgets start at (e.g. from command-line flags); default `defaults`.
-        metrics_fn: the plan's scores (None while no metrics exist for the scene); default: the named
+        scores_fn: the plan's scores (None while no scores exist for the scene); default: the named
             trajectories' rows of `score_plan`.
         data_description: where the scenes come from, for the summary (default: from the source).
         provisional_samples: K of a progressive re-plan's provisional stage: None lets the planner's
             `estimate_plan` decide (provisional only for slow plans), 0 never, K > 0 always (when K < M).
+        reference_for_scene: makes each freshly loaded scene's reference plan (e.g. an A/B triage's plan B).
     """
 
     def __init__(
         self, server: viser.ViserServer, source: SceneSource, planner: ScenePlanner | LoadedPlanner,
         recording_for: RecordingFactory, *, initial_token: str | None = None, defaults: PlanParams | None = None,
-        initial_params: PlanParams | None = None, metrics_fn: MetricsFn | None = None,
+        initial_params: PlanParams | None = None, scores_fn: ScoresFn | None = None,
         data_description: str | None = None, provisional_samples: int | None = None,
+        reference_for_scene: SceneReferenceFn | None = None,
     ) -> None:
         tokens = list(source.tokens())
         token = check_initial_token(tokens, initial_token)
         self.model = planner if isinstance(planner, LoadedPlanner) else LoadedPlanner.in_process(planner)
         self.server, self.source, self.planner = server, source, self.model.planner
         self._recording_for = recording_for
-        self._metrics_fn = metrics_fn if metrics_fn is not None else named_scores
+        self._scores_fn = scores_fn if scores_fn is not None else named_scores
+        self._reference_for_scene = reference_for_scene
         if data_description is None:
             is_dataset = isinstance(source, NavsimDataset)
             data_description = describe_dataset(source, False) if is_dataset else type(source).__name__
         self._data_description = data_description
         self._provisional_samples = provisional_samples
         self.defaults = defaults or getattr(getattr(self.planner, "config", None), "plan", None) or PlanParams()
-        self.history: list[ReplanRecord] = []  # the newest HISTORY_LIMIT re-plans, oldest first
+        self._history = History()
         self._replan_counts: dict[str, int] = {}  # token -> last index on its `replan` timeline
         self.encode_count = 0
-        self._loaded: _LoadedScene | None = None
-        self._recordings: dict[str, rr.RecordingStream] = {}
-        self._logged_scenes: set[str] = set()  # tokens whose recording holds the scene's streams
+        self._shown: _SceneOnPage | None = None
+        self._sinks: dict[str, RerunSink] = {}
         self._submit_lock = threading.Lock()
         self.last_saved: tuple[str, bytes] | None = None
+        self.pinned: Reference | None = None  # the reference plan of the loaded scene (worker thread writes)
+        self._build_page(server, tokens, token, initial_params or self.defaults)
+        self.worker: ReplanWorker[ReplanRequest] = ReplanWorker(self._handle, on_error=self._on_worker_error)
 
+    def _build_page(self, server: viser.ViserServer, tokens: list[str], token: str, initial: PlanParams) -> None:
+        """The page's controllers and views, what a re-plan did first and the widgets that start one after."""
         server.gui.configure_theme(titlebar_content=None, control_width="medium", show_share_button=False)
         server.scene.set_up_direction("+z")
         # A bird's-eye view from behind the ego over the 0..50 m the plans cover (ego frame = Viser world).
@@ -211,21 +206,17 @@ class InteractiveSession:
         server.initial_camera.look_at = BEV_CAMERA_LOOK_AT
         server.initial_camera.up = (0.0, 0.0, 1.0)
         self.gate = RequestGate(self._submit)
-        # What a re-plan did comes first on the page; the widgets that start one follow.
         self.status = StatusPanel(server)
         self.messages = MessageBoard(server)
         self.navigator = SceneNavigator(server, self.gate, self.messages, tokens, token, on_switch=self._on_switch)
-        self.plan_controls = PlanControls(server, self.gate, self.messages, initial_params or self.defaults)
+        self.plan_controls = PlanControls(server, self.gate, self.messages, initial)
         self.actions = ActionButtons(server, self.gate, self.plan_controls, self.defaults, self._request_save)
         self.pin = PinControls(server, on_pin=lambda: self.worker.run_task(self._pin_current),
                                on_unpin=lambda: self.worker.run_task(self._unpin))
-        self.pinned: ReplanRecord | None = None  # the reference plan of the loaded scene (worker thread writes)
-        self.pinned_label = ""  # how the views and the comparison table name it ("pinned #3", "B (...)")
-        # set before `start`: made on the worker thread right after each scene load (`set_reference`)
-        self.reference_for_scene: SceneReferenceFn | None = None
         self.preview = PreviewManager(server)
         self.legend = PreviewLegend(server)
-        self.worker: ReplanWorker[ReplanRequest] = ReplanWorker(self._handle, on_error=self._on_worker_error)
+        # the order a re-plan reaches them; the status panel last of the page, so its total covers the page
+        self.page_views: tuple[ReplanView, ...] = (self.preview, self.plan_controls, self.pin, self.status)
 
     # -- lifecycle ---------------------------------------------------------------------------------------------
 
@@ -238,22 +229,33 @@ class InteractiveSession:
     def close(self) -> None:
         """Stop the worker (a running plan finishes), then flush every recording."""
         self.worker.stop()
-        for rec in self._recordings.values():
-            rec.flush(timeout_sec=5.0)
+        for sink in self._sinks.values():
+            sink.flush()
 
     def wait_idle(self, timeout: float = 30.0) -> bool:
         return self.worker.wait_idle(timeout)
 
     @property
+    def history(self) -> list[ReplanRecord]:
+        """The newest full re-plans, oldest first."""
+        return self._history.records
+
+    @property
     def loaded_token(self) -> str | None:
-        return None if self._loaded is None else self._loaded.token
+        return None if self._shown is None else self._shown.token
 
     @property
     def loaded_encoding(self) -> SceneEncoding | None:
-        return None if self._loaded is None else self._loaded.session.encoding
+        return None if self._shown is None else self._shown.loaded.encoding
 
-    def recording(self, token: str) -> rr.RecordingStream | None:
-        return self._recordings.get(token)
+    @property
+    def last_replan(self) -> Replan | None:
+        """The loaded scene's last full re-plan as every view got it."""
+        return None if self._shown is None else self._shown.last
+
+    def recording(self, token: str) -> Recording | None:
+        sink = self._sinks.get(token)
+        return None if sink is None else sink.rec
 
     # -- any thread: widgets -> one request ------------------------------------------------------------------
 
@@ -268,7 +270,7 @@ class InteractiveSession:
         the plan parameters stay; the pin goes with the scene (`_load`)."""
         what = self.plan_controls.reset_goal_override(self.defaults)
         pin = "; the pinned reference is cleared (it belongs to the previous scene)" if self.pinned else ""
-        if self.reference_for_scene is not None:
+        if self._reference_for_scene is not None:
             pin = "; the reference plan is made again for this scene"
         self.messages.show(f"scene changed to {token}: {what}{pin}")
 
@@ -277,179 +279,143 @@ class InteractiveSession:
 
     # -- worker thread ---------------------------------------------------------------------------------------
 
-    def _load(self, token: str) -> _LoadedScene:
+    def _load(self, token: str) -> _SceneOnPage:
         self.status.show_loading(token, "reading the scene")
         scene = self.source.load_scene(token)
         # every stage on the page from the start: a page that says nothing for seconds looks broken
         with EncodeProgressDisplay(lambda line, _final: self.status.show_loading(token, line),
                                    show_after_s=0.0) as progress:
-            scene_session = SceneSession(scene, self.model, self._data_description,
-                                         encode_progress=progress.callback)
-            scene_session.encoding  # noqa: B018 - encode now, once per scene visit
+            loaded = LoadedScene(scene, self.model, self._data_description, encode_progress=progress.callback)
+            loaded.encoding  # noqa: B018 - encode now, once per scene visit
         self.encode_count += 1
-        if token not in self._recordings:
-            self._recordings[token] = self._recording_for(token)
-        loaded = _LoadedScene(scene_session, self._recordings[token])
+        if token not in self._sinks:
+            self._sinks[token] = RerunSink(self._recording_for(token))
         if self.pinned is not None:
             self.pinned = None
             self.pin.show_unpinned("the last pin was cleared by the scene change")
-        self.preview.set_scene(PreviewContext.of_scene(scene_session))
-        scores = scene_session.encoding.goal_scores
+        self.preview.set_scene(PreviewContext.of_scene(loaded))
+        scores = loaded.encoding.goal_scores
         self.plan_controls.set_vocabulary(None if scores is None else scores.vocabulary)
-        return loaded
+        shown = _SceneOnPage(loaded, self._sinks[token])
+        self._install_scene_reference(shown)
+        return shown
 
-    def _log(self, loaded: _LoadedScene, planned: PlannedScene, index: int) -> None:
-        """The plan into the scene's recording at `index`; the first plan of a scene brings the scene with it."""
-        token = loaded.token
-        if token in self._logged_scenes:
-            log_replanned_scene(loaded.recording, planned, replan=index, command_line=COMMAND_LINE)
-        else:
-            log_planned_scene(loaded.recording, planned, replan=index, command_line=COMMAND_LINE)
-            self._logged_scenes.add(token)
-
-    def _plan_stages(self, loaded: _LoadedScene, params: PlanParams) -> Iterator[PlanResult]:
+    def _plan_stages(self, shown: _SceneOnPage, params: PlanParams) -> Iterator[PlanResult]:
         """The plan of `params`: a provisional result first when the planner splits it, then the full one."""
         progressive = getattr(self.planner, "plan_progressive", None)
         if progressive is None:  # a planner without stages: one full plan
-            return iter([self.planner.plan(loaded.session.encoding, params, cache=loaded.flows)])
-        return progressive(loaded.session.encoding, params, cache=loaded.flows,
+            return iter([self.planner.plan(shown.loaded.encoding, params, cache=shown.flows)])
+        return progressive(shown.loaded.encoding, params, cache=shown.flows,
                            provisional_samples=self._provisional_samples)
 
     def _handle(self, request: ReplanRequest) -> None:
+        """One request: (load,) plan each stage, make its `Replan` and show it; a full plan becomes the last."""
         started = time.perf_counter()
-        if self._loaded is None or self._loaded.token != request.token:
-            self._loaded = self._load(request.token)
-            self._install_scene_reference(self._loaded)
-        loaded = self._loaded
-        load_ms = (time.perf_counter() - started) * 1e3
-        t_plan = time.perf_counter()
-        stages = self._plan_stages(loaded, request.params)
-        index: int | None = None
-        first_shown_ms: float | None = None
+        if self._shown is None or self._shown.token != request.token:
+            self._shown = self._load(request.token)
+        shown = self._shown
+        latency = ReplanLatency(request.submitted_s, {"queue": (started - request.submitted_s) * 1e3,
+                                                      "load": (time.perf_counter() - started) * 1e3})
+        stages = self._plan_stages(shown, request.params)
+        index = self._replan_counts.get(request.token, 0) + 1  # a scene seen before continues its timeline
         try:
-            while True:
-                result = next(stages, None)
-                if result is None:
-                    return
-                if index is None:  # a scene seen before continues its timeline; one index per request
-                    index = self._replan_counts.get(request.token, 0) + 1
-                    self._replan_counts[request.token] = index
-                latency = {"queue": (started - request.submitted_s) * 1e3, "load": load_ms,
-                           "plan": (time.perf_counter() - t_plan) * 1e3}
-                if first_shown_ms is not None:
-                    latency["provisional_shown"] = first_shown_ms
-                self._show(loaded, request, index, result, latency)
+            t_plan = time.perf_counter()
+            for result in stages:
+                self._replan_counts[request.token] = index
+                latency.add("plan", (time.perf_counter() - t_plan) * 1e3)
+                replan = self._replan_of(shown, request, index, result, latency)
+                self._present(shown, replan)
                 if not result.provisional:
+                    shown.last = replan
+                    self._history.add(replan)
                     return
-                first_shown_ms = latency["total"]
                 if self.worker.newer_request_waiting:  # a newer slider value: the full plan is not wanted
                     return
-                load_ms, t_plan = 0.0, time.perf_counter()
+                latency = ReplanLatency(request.submitted_s, {"queue": latency.stages_ms["queue"], "load": 0.0,
+                                                              "provisional_shown": latency.stages_ms["total"]})
+                t_plan = time.perf_counter()
         finally:
             close = getattr(stages, "close", None)
             if close is not None:
                 close()
 
-    def _show(self, loaded: _LoadedScene, request: ReplanRequest, index: int, result: PlanResult,
-              latency: dict[str, float]) -> None:
-        """Score one plan stage, log it at `index` and update the page; a full plan becomes the scene's last."""
-        t_planned = time.perf_counter()
-        planned = PlannedScene(loaded.session, result, self._metrics_fn(loaded.session, result))
+    def _replan_of(self, shown: _SceneOnPage, request: ReplanRequest, index: int, result: PlanResult,
+                   latency: ReplanLatency) -> Replan:
+        """Score one plan stage and make the value every view gets."""
         t_scored = time.perf_counter()
-        latency["metrics"] = (t_scored - t_planned) * 1e3
+        planned = PlannedScene(shown.loaded, result, self._scores_fn(shown.loaded, result))
+        latency.add("metrics", (time.perf_counter() - t_scored) * 1e3)
         if (sel := selection_ms(result)) is not None:
-            latency["selection"] = sel
-        row = output_metrics(planned.scores)
-        self._log(loaded, planned, index)
-        if self.pinned is not None:
-            replan_log.log_reference(loaded.recording, planned.scene, self.pinned.result, self.pinned_label, index)
-        replan_log.log_replan(loaded.recording, planned, index, request.reason, latency, metrics=row)
-        t_logged = time.perf_counter()
-        latency["rerun"] = (t_logged - t_scored) * 1e3
+            latency.add("selection", sel)
+        return Replan(planned, RecordingKind.INTERACTIVE, index, request.reason, latency, self.pinned,
+                      command_line=COMMAND_LINE)
 
-        self.preview.update(result, request.params)
-        self.plan_controls.show_goal(result.goal_xy)
-        self.status.show_plan(index, result, latency)
-        self.status.show_metrics(shown_metrics(planned.scores))
-        t_shown = time.perf_counter()
-        latency["viser"] = (t_shown - t_logged) * 1e3
-        latency["total"] = (t_shown - request.submitted_s) * 1e3
-        self.status.show_plan(index, result, latency)
-        replan_log.log_latency(loaded.recording, planned, index, latency)
-        if result.provisional:
+    def _present(self, shown: _SceneOnPage, replan: Replan) -> None:
+        """Hand `replan` to every view in order; each adds its time to the re-plan's latency."""
+        for view in (*self.page_views, shown.sink):
+            start = time.perf_counter()
+            view.on_replan(replan)
+            if view.latency_stage is not None:
+                replan.latency.add(view.latency_stage, (time.perf_counter() - start) * 1e3)
+
+    def _reshow(self, reference: Reference | None, reason: str) -> None:
+        """The loaded scene's last plan again, with another reference (Pin / Unpin / a reference of its own)."""
+        shown = self._shown
+        if shown is None or shown.last is None:
             return
-        loaded.last = ReplanRecord(index, request.token, request.reason, request.params, result, latency, row)
-        if self.pinned is not None:
-            self.pin.show_comparison(self.comparison_text(loaded.last))
-        self.history.append(loaded.last)
-        del self.history[:-HISTORY_LIMIT]  # results can hold every x_t: keep memory bounded in long sessions
+        replan = dataclasses.replace(shown.last, reference=reference, reason=reason,
+                                     latency=ReplanLatency(time.perf_counter()))
+        self._present(shown, replan)
+        shown.last = replan
 
-    def comparison_text(self, current: ReplanRecord) -> str:
-        """The pinned plan against `current`: Δ PDMS, what changed, and a metrics table with deltas (markdown)."""
-        assert self.pinned is not None
-        pinned = self.pinned
-        what = f"re-plan **#{pinned.index}**" if pinned.index else f"**{self.pinned_label}**"
-        return (f"reference: {what} (magenta in both viewers)\n\n"
-                + comparison_markdown(self.pinned_label, pinned.metrics, f"current #{current.index}",
-                                      current.metrics, param_differences(pinned.params, current.params)))
-
-    def set_reference(self, reference: ReplanRecord, label: str) -> None:
-        """Make `reference` the loaded scene's reference plan, named `label`: drawn in magenta in both viewers and
-        compared with every later re-plan until Unpin, another pin or a scene change (worker thread)."""
-        loaded = self._loaded
-        self.pinned, self.pinned_label = reference, label
-        self.preview.show_reference(reference.result)
-        if loaded is None or loaded.last is None:  # the scene's first plan logs it and fills the table
-            self.pin.show_comparison(f"reference: **{label}**; compared with the first plan once it is made")
+    def set_reference(self, reference: Reference) -> None:
+        """Make `reference` the loaded scene's reference plan: drawn in magenta in both viewers and compared with
+        every later re-plan until Unpin, another pin or a scene change (worker thread)."""
+        self.pinned = reference
+        if self._shown is None or self._shown.last is None:  # the scene's first plan shows it
+            self.pin.show_pending(reference.label)
             return
-        replan_log.log_reference(loaded.recording, loaded.session.scene, reference.result, label, loaded.last.index)
-        self.pin.show_comparison(self.comparison_text(loaded.last))
+        self._reshow(reference, "pin")
 
-    def _install_scene_reference(self, loaded: _LoadedScene) -> None:
+    def _install_scene_reference(self, shown: _SceneOnPage) -> None:
         """The reference plan `reference_for_scene` makes for a freshly loaded scene, scored as the page scores."""
-        if self.reference_for_scene is None:
+        if self._reference_for_scene is None:
             return
-        self.status.show_loading(loaded.token, "planning the reference plan")
+        self.status.show_loading(shown.token, "planning the reference plan")
         try:
-            made = self.reference_for_scene(loaded.session)
+            made = self._reference_for_scene(shown.loaded)
         except GoalflowError as exc:  # the page's own plan still follows
             self.messages.show(f"the reference plan failed: {exc}")
             return
-        if made is None:
-            return
-        result, label = made
-        metrics = output_metrics(self._metrics_fn(loaded.session, result))
-        self.set_reference(ReplanRecord(0, loaded.token, label, result.params, result, {}, metrics), label)
+        if made is not None:
+            result, label = made
+            self.set_reference(Reference(result, label, self._scores_fn(shown.loaded, result)))
 
     def _pin_current(self) -> None:
         """Keep the loaded scene's last plan as the reference (worker thread: serialised with re-plans)."""
-        loaded = self._loaded
-        if loaded is None or loaded.last is None:
+        last = self.last_replan
+        if last is None:
             self.messages.show("nothing to pin yet: wait for the first plan")
             return
-        self.set_reference(loaded.last, f"pinned #{loaded.last.index}")
-        self.messages.show(f"pinned re-plan #{loaded.last.index} as the reference; later re-plans are compared "
+        self.set_reference(last.as_reference(f"pinned #{last.index}"))
+        self.messages.show(f"pinned re-plan #{last.index} as the reference; later re-plans are compared "
                            "with it until Unpin (a scene change unpins)")
 
     def _unpin(self) -> None:
-        loaded = self._loaded
         if self.pinned is None:
             return
         self.pinned = None
-        if loaded is not None and loaded.last is not None:
-            replan_log.log_reference(loaded.recording, loaded.session.scene, None, "", loaded.last.index)
-        self.preview.show_reference(None)
-        self.pin.show_unpinned()
+        self._reshow(None, "unpin")
 
     def _save_current(self, client: viser.ClientHandle | None) -> None:
-        """Log the loaded scene and its last plan into a fresh in-memory recording and send it to the browser."""
-        loaded = self._loaded
-        if loaded is None or loaded.last is None:
+        """The loaded scene and its last re-plan, as every view got it, as an in-memory recording sent to the
+        browser."""
+        last = self.last_replan
+        if last is None:
             self.messages.show("nothing to save yet: wait for the first plan")
             return
-        last = loaded.last
-        data = snapshot_rrd(PlannedScene(loaded.session, last.result), last)
-        filename = f"goalflow_{loaded.token}_replan{last.index}.rrd"
+        data = snapshot_rrd(last)
+        filename = f"goalflow_{last.token}_replan{last.index}.rrd"
         target = client if client is not None else self.server
         target.send_file_download(filename, data)
         self.last_saved = (filename, data)
@@ -459,17 +425,5 @@ class InteractiveSession:
         what = "re-plan" if request is not None else "task"
         detail = str(exc) if isinstance(exc, GoalflowError) else f"{type(exc).__name__}: {exc}"
         self.messages.show(f"{what} failed: {detail}")
-        if request is not None and self._loaded is not None and self._loaded.token != request.token:
-            self.navigator.revert_to(self._loaded.token)  # a failed scene switch: stay on the loaded scene
-
-
-def snapshot_rrd(planned: PlannedScene, record: ReplanRecord) -> bytes:
-    """The .rrd bytes of one scene plus one re-plan (a self-contained snapshot of the page's state)."""
-    rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=f"{planned.scene.token}-replan{record.index}",
-                             send_properties=False)
-    stream = rec.binary_stream()
-    log_planned_scene(rec, planned, replan=record.index, command_line=COMMAND_LINE)
-    replan_log.log_replan(rec, planned, record.index, record.reason, record.latency_ms)
-    data = stream.read(flush=True) or b""
-    rec.disconnect()
-    return data
+        if request is not None and self._shown is not None and self._shown.token != request.token:
+            self.navigator.revert_to(self._shown.token)  # a failed scene switch: stay on the loaded scene

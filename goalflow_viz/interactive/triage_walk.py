@@ -25,10 +25,10 @@ from goalflow_core.triage import FailureCause, TriageRecord, TriageResults
 from goalflow_core.triage.planners import PlannerSpec, plan_params
 from goalflow_core.triage.ranking import COMMANDS
 from goalflow_core.triage.report import SCORE_LABELS
-from goalflow_viz.interactive.session import InteractiveSession, SceneSource
+from goalflow_viz.interactive.session import InteractiveSession, SceneReferenceFn, SceneSource
 from goalflow_viz.interactive.threads import single_threaded_torch
 from goalflow_viz.model_source import LoadedPlanner, ModelSpec, load_planner
-from goalflow_viz.planned_scene import SceneSession
+from goalflow_viz.planned_scene import LoadedScene
 
 ALL = "all"
 SHOWN_SCORES = ("nc", "dac", "ttc", "ep", "comfort", "pdms")
@@ -145,13 +145,13 @@ class PlanB:
     plan_changes: tuple[tuple[str, object], ...]
     model: LoadedPlanner | None = None
 
-    def plan(self, session: SceneSession) -> tuple[PlanResult, str]:
-        """B's plan of the scene of `session` (A's), and its label."""
+    def plan(self, loaded: LoadedScene) -> tuple[PlanResult, str]:
+        """B's plan of the scene `loaded` holds (A's), and its label."""
         if self.model is None:
-            planner, encoding = session.model.planner, session.encoding
+            planner, encoding = loaded.model.planner, loaded.encoding
         else:
             planner = self.model.planner
-            encoding = planner.encode(session.scene)
+            encoding = planner.encode(loaded.scene)
         params = plan_params(planner, PlannerSpec(plan_changes=self.plan_changes))
         return planner.plan(encoding, params), self.label
 
@@ -184,9 +184,12 @@ class TriageWalk:
         return self.source(dataset).tokens()[0]
 
     def add_to_page(self, session: InteractiveSession) -> TriagePanel:
-        if self.plan_b is not None:
-            session.reference_for_scene = self.plan_b.plan
         return TriagePanel(session, self.results, session.navigator.tokens)
+
+    @property
+    def reference_for_scene(self) -> SceneReferenceFn | None:
+        """Each scene's plan B, pinned as its reference (an A/B triage), else None."""
+        return None if self.plan_b is None else self.plan_b.plan
 
 
 @dataclass(frozen=True)

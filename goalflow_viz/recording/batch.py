@@ -1,5 +1,5 @@
-"""Write `.rrd` recordings: one scene atomically (built in memory, then temp file + rename), or many scenes on a
-`goalflow_core.batch` backend (this process, local worker processes or Ray actors).
+"""Write `.rrd` recordings of many scenes on a `goalflow_core.batch` backend (this process, local worker processes
+or Ray actors); each one goes through `recording.sinks.write_replan` (built in memory, then temp file + rename).
 
 A bad scene in a batch is reported and skipped; the batch summary lists what failed and why. A full disk stops the
 batch (every later scene would fail the same way) and the scenes it did not attempt are listed. The backend owns the
@@ -10,67 +10,22 @@ recording on. Each recording is written by the worker that made it, straight int
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import rerun as rr
-
 from goalflow_core.batch import Backend, ItemOutcome, LocalPool
-from goalflow_core.data.fileio import atomic_write_bytes, describe_write_error, remove_stale_temps
+from goalflow_core.data.fileio import describe_write_error, remove_stale_temps
 from goalflow_core.errors import OutputError
 from goalflow_viz.data_source import DataSpec, OpenedDataset, open_dataset
 from goalflow_viz.model_source import LoadedPlanner, ModelSpec, load_planner
 from goalflow_viz.planned_scene import PlannedScene, open_scene_session, plan_scene
-from goalflow_viz.recording import paths
-from goalflow_viz.recording.scene_log import log_planned_scene
-from goalflow_viz.recording.streams import log_summary
-from goalflow_viz.recording.summary import summary_markdown
+from goalflow_viz.recording.sinks import write_replan
+from goalflow_viz.replan import Replan
 
-# Rerun's memory sink has no writer thread that can die, so this bounds only a stuck batcher, never a disk.
-FLUSH_TIMEOUT_S = 300.0
 NOT_ATTEMPTED_PREFIX = "not attempted"  # how goalflow_core.batch reports the items a stopped batch left
 
 PropertyValue = str | int | float | bool
-
-
-def write_recording_bytes(path: Path, data: bytes) -> Path:
-    """Write finished `.rrd` bytes to `path` atomically; any OS failure (full disk, read-only) is an OutputError.
-
-    Temps that dead processes left for this name are removed first.
-    """
-    path = Path(path)
-    remove_stale_temps(path.parent, path.name)
-    try:
-        return atomic_write_bytes(path, data, sync=True)
-    except OSError as exc:
-        raise OutputError(describe_write_error(path, exc)) from exc
-
-
-@contextmanager
-def atomic_rrd(path: Path, recording_id: str | None = None) -> Iterator[rr.RecordingStream]:
-    """A recording kept in memory; on success its bytes are written to `path` (temp file + rename).
-
-    Why not `rr.FileSink`: when its writer thread dies (disk full), Rerun 0.41's `flush` waits for ever. Owning the
-    bytes turns a full disk into an ordinary OSError from our own write. Nothing reaches the disk if logging fails.
-    """
-    path = Path(path)
-    rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id=recording_id)
-    stream = rec.binary_stream()
-    try:
-        yield rec
-        try:
-            data = stream.read(flush=True, flush_timeout_sec=FLUSH_TIMEOUT_S)
-        except RuntimeError as exc:  # Rerun's flush timeout; no disk is involved yet
-            raise OutputError(f"Rerun did not finish encoding the recording for {path} within {FLUSH_TIMEOUT_S:.0f} s "
-                              f"({exc}); nothing was written, try again") from exc
-    finally:
-        rec.disconnect()
-        stream.read(flush=False)  # drop what an interrupted or failed recording left: unread bytes make Rerun warn
-    if not data:
-        raise OutputError(f"the recording for {path} came out empty (Rerun produced no bytes); nothing was written")
-    write_recording_bytes(path, data)
 
 
 @dataclass(frozen=True)
@@ -88,17 +43,13 @@ class RecordingNote:
     properties: tuple[tuple[str, PropertyValue], ...] = ()
 
 
-def write_scene_recording(
-    planned: PlannedScene, path: Path, command_line: str = "", recording_id: str | None = None,
-    lidar_colour: str = "height", note: RecordingNote | None = None,
-) -> Path:
-    """Log one planned scene to `path` (temp file + rename) and return it; `note` adds why it was recorded."""
-    with atomic_rrd(path, recording_id) as rec:
-        log_planned_scene(rec, planned, command_line=command_line, lidar_colour=lidar_colour)
-        if note is not None:  # the summary is static: this one replaces the plain one
-            log_summary(rec, note.heading.rstrip() + "\n\n" + summary_markdown(planned, command_line))
-            rec.send_property(note.property_name, rr.AnyValues(**dict(note.properties)))
-    return Path(path)
+def batch_replan(planned: PlannedScene, command_line: str = "", note: RecordingNote | None = None,
+                 lidar_colour: str = "height") -> Replan:
+    """One plan as a batch recording's re-plan; `note` says why it was recorded."""
+    if note is None:
+        return Replan(planned, command_line=command_line, lidar_colour=lidar_colour)
+    return Replan(planned, command_line=command_line, lidar_colour=lidar_colour, heading=note.heading,
+                  properties=((note.property_name, note.properties),))
 
 
 @dataclass(frozen=True)
@@ -164,7 +115,7 @@ class RecordSceneFunction:
 
             write_encoding_goal_scores(self.job.goal_scores_out, session.encoding)
         target = self.job.target(token)
-        path = write_scene_recording(planned, target.path, self.job.command_line, note=target.note)
+        path = write_replan(batch_replan(planned, self.job.command_line, target.note), target.path)
         return path, path.stat().st_size
 
 

@@ -26,6 +26,8 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from goalflow_core.data.types import CAMERA_NAMES
+from goalflow_core.model.plan_limits import param_scalars, plot_of
+from goalflow_core.model.types import PlanParams
 from goalflow_viz.recording import paths
 
 # NAVSIM's plot_cameras_frame arrangement; None is the BEV cell.
@@ -41,17 +43,6 @@ CAMERA_OVERLAYS: tuple[str, ...] = (
 )
 CAMERA_HIDDEN_OVERLAYS: tuple[str, ...] = (paths.PLAN_SAMPLES,)
 SCENE_TAB_TITLE = "Scene"
-# The re-plan parameter plots: one per unit and scale, so a change of one parameter is not flattened by another's
-# range (seed ~1e19 next to sigma ~0.1). Fields not named here share an "Other" plot.
-PARAMETER_PLOTS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("Noise σ", ("sigma",)),
-    ("Samples M", ("samples",)),
-    ("Steps T, goal top-k", ("steps", "top_k")),
-    ("Schedule α, goal weights", ("alpha", "distance_weight", "dac_weight", "progress_weight")),
-    ("Scorer λ, shadow (on/off, threshold, β)", ("scorer_lambda", "shadow", "shadow_threshold", "shadow_blend_beta")),
-    ("Goal override (m)", ("goal_override_x", "goal_override_y")),
-    ("Seed", ("seed",)),
-)
 _SCENE_CONTEXT: tuple[str, ...] = (
     f"{paths.MAP}/**", paths.EGO_BOX, paths.AGENT_BOXES, paths.EGO_HUMAN_FUTURE, paths.PLAN_OUTPUT,
     paths.GOAL_SELECTED, paths.GOAL_TOP_K, paths.GOAL_GROUND_TRUTH,
@@ -129,7 +120,7 @@ def _score_tab(kind: str) -> rrb.Horizontal:
 def _bev_features_tab() -> rrb.Horizontal:
     return rrb.Horizontal(
         rrb.TensorView(name="F_bev (C, H, W)", origin=paths.BEV_FEATURE,
-                       scalar_mapping=rrb.TensorScalarMapping(colormap="viridis")),
+                       scalar_mapping=rrb.TensorScalarMapping(colourmap="viridis")),
         rrb.Vertical(
             rrb.Spatial2DView(name="F_bev PCA", origin=paths.BEV_PCA),
             rrb.Spatial2DView(name="BEV semantic (predicted)", origin=paths.BEV_SEMANTIC),
@@ -181,11 +172,23 @@ def _series_view(name: str, origin: str, contents: Sequence[str] | None = None) 
                               plot_legend=rrb.PlotLegend(corner="RightTop"))
 
 
+def parameter_plot_groups() -> tuple[tuple[str, tuple[str, ...]], ...]:
+    """(plot title, the parameter series it shows) per Re-plans plot, from the table's `plot` column in table
+    order; the series no row groups are left to "Other parameters"."""
+    groups: dict[str, list[str]] = {}
+    for series in param_scalars(PlanParams(goal_override_xy=(0.0, 0.0))):
+        title = plot_of(series)
+        if title is not None:
+            groups.setdefault(title, []).append(series)
+    return tuple((title, tuple(names)) for title, names in groups.items())
+
+
 def parameter_plots() -> rrb.Grid:
-    """One plot per PARAMETER_PLOTS group, plus "Other" for every parameter series no group names."""
-    grouped = [paths.replan_param(name) for _, names in PARAMETER_PLOTS for name in names]
+    """One plot per `parameter_plot_groups` group, plus "Other" for every parameter series no group names."""
+    plot_groups = parameter_plot_groups()
+    grouped = [paths.replan_param(name) for _, names in plot_groups for name in names]
     views = [_series_view(title, paths.REPLAN_PARAMS, [paths.replan_param(name) for name in names])
-             for title, names in PARAMETER_PLOTS]
+             for title, names in plot_groups]
     views.append(_series_view("Other parameters", paths.REPLAN_PARAMS,
                               [f"+ {paths.REPLAN_PARAMS}/**", *(f"- {path}" for path in grouped)]))
     return rrb.Grid(*views, grid_columns=2, name="Parameters")

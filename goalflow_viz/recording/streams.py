@@ -1,7 +1,7 @@
 """One function per stream: what GoalFlow saw (cameras, LiDAR, map, agents) and decided (BEV, goals, trajectories).
 
 Every function takes a `rr.RecordingStream` and plain data (no file reading), sets its own time (Rerun's time
-context is thread-local) and logs to the paths of `goalflow_viz.paths`. Calibration, the map,
+context is thread-local) and logs to the paths of `recording.paths`. Calibration, the map,
 annotation contexts and scene facts that never change are static; everything a re-plan can change is logged at
 the current frame, and at a `replan` index when one is given (an interactive recording), so a later re-plan can
 supersede it.
@@ -9,12 +9,14 @@ supersede it.
 All 3D data is in the current ego frame, Z up; trajectories are lifted slightly above the ground so they do not
 z-fight with the map. Every ego trajectory drawn (samples, chosen, shadow, output, human future, history, x_t) also
 carries its full (x, y, heading) poses as `goalflow.TrajectoryPoses` components on the same entity
-(`goalflow_viz.trajectory_poses`), so a recording can be re-scored with NAVSIM's code.
+(`recording.trajectory_poses`), so a recording can be re-scored with NAVSIM's code.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import rerun as rr
@@ -23,9 +25,9 @@ from goalflow_core.data.map_types import MapPatch
 from goalflow_core.data.types import AGENT_CLASSES, Camera, Scene
 from goalflow_core.geometry import EGO_HEIGHT, EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, EGO_WIDTH, global_to_local
 from goalflow_core.model.types import GoalScores, PlanResult, SceneEncoding
+from goalflow_viz import colourmaps, palette
 from goalflow_viz.camera_images import image_header
-from goalflow_viz.recording import colormaps, paths
-from goalflow_viz.recording.draw import (
+from goalflow_viz.geometry import (
     bev_image,
     outlines,
     polygons_of,
@@ -33,33 +35,9 @@ from goalflow_viz.recording.draw import (
     triangulate,
     yaw_quaternions,
 )
-from goalflow_viz.recording.trajectory_poses import PLAN_POSE_TIMES_S, frame_times_s, pose_components
+from goalflow_viz.recording import paths, trajectory_poses
+from goalflow_viz.recording.trajectory_poses import PLAN_POSE_TIMES_S, frame_times_s
 
-# NAVSIM's visualisation palette (navsim/visualization/config.py).
-AGENT_COLOURS: dict[str, tuple[int, int, int]] = {
-    "vehicle": (0x69, 0x9C, 0xDB), "pedestrian": (0xB0, 0x7A, 0xA1), "bicycle": (0xE3, 0x8C, 0x47),
-    "traffic_cone": (0xED, 0xC9, 0x48), "barrier": (0xED, 0xC9, 0x48), "czone_sign": (0xED, 0xC9, 0x48),
-    "generic_object": (0xED, 0xC9, 0x48),
-}
-EGO_COLOUR = (0xDE, 0x70, 0x61)
-HUMAN_COLOUR = (0x59, 0xA1, 0x4F)
-SAMPLE_COLOUR = (90, 140, 255, 80)
-CHOSEN_COLOUR = (255, 150, 0)
-SHADOW_COLOUR = (200, 80, 230)
-OUTPUT_COLOUR = (230, 30, 30)
-REFERENCE_COLOUR = (255, 0, 255)  # the other plan of an A/B comparison: magenta, unlike every colour above
-PREDICTED_AGENT_COLOUR = (255, 60, 60)
-# BEV semantic classes (official order, goalflow_core.model.targets.BEV_CLASS_NAMES) and NAVSIM colours.
-BEV_CLASSES: tuple[tuple[str, tuple[int, int, int]], ...] = (
-    ("background", (30, 30, 35)), ("road", (0xD3, 0xD3, 0xD3)), ("walkways", (0xD4, 0xD1, 0x9E)),
-    ("centerline", (0x66, 0x66, 0x66)), ("static_objects", (0xED, 0xC9, 0x48)), ("vehicles", (0x69, 0x9C, 0xDB)),
-    ("pedestrians", (0xB0, 0x7A, 0xA1)),
-)
-OUTCOME_COLOURS: dict[str, tuple[int, int, int, int]] = {
-    "safe": (80, 200, 120, 160), "collision": (235, 60, 60, 200), "off_road": (255, 160, 40, 200),
-    "other_failure": (190, 110, 255, 180),
-}
-SCORE_COLORMAP = "coolwarm"
 SCORE_MEANINGS: dict[str, str] = {
     "distance": "Distance (imitation) score: log softmax of the distance logits over the vocabulary.",
     "dac": "DAC score: log sigmoid of the drivable-area-compliance logits.",
@@ -74,33 +52,62 @@ PREDICTED_AGENT_HEIGHT = 1.6  # the agent head predicts 2D boxes only
 # Time
 
 
-def set_frame_time(
-    rec: rr.RecordingStream, frame_index: int, timestamp_us: int, *, denoise_step: int | None = None,
-    replan: int | None = None,
-) -> None:
-    """Reset this thread's time and set `frame` + `timestamp` (and `denoise_step` / `replan` when given)."""
-    rec.reset_time()
-    rec.set_time(paths.TIMELINE_FRAME, sequence=int(frame_index))
-    rec.set_time(paths.TIMELINE_TIMESTAMP, timestamp=np.datetime64(int(timestamp_us), "us"))
-    if denoise_step is not None:
-        rec.set_time(paths.TIMELINE_DENOISE_STEP, sequence=int(denoise_step))
-    if replan is not None:
-        rec.set_time(paths.TIMELINE_REPLAN, sequence=int(replan))
+@dataclass(frozen=True)
+class StreamTime:
+    """Where on the timelines a log call lands: `frame` + `timestamp`, and `replan` / `denoise_step` when set.
 
-
-def snapshot_time(scene: Scene) -> tuple[int, int]:
-    """(frame index, timestamp us) at which the current frame's sensors and the model's outputs are logged.
-
-    The first frame of the scene: a viewer opening a recording puts its cursor at the start of the timeline, and
-    latest-at queries then show the snapshot at every frame, while agents and the ego footprint animate. The
-    data itself is the current frame's (`scene.current_index`), as the summary says.
+    Attributes:
+        frame: index into the scene's frames.
+        timestamp_us: that frame's NAVSIM timestamp.
+        replan: the interactive re-plan index, or None (a batch recording has no `replan` timeline).
+        denoise_step: the flow step of an x_t, or None.
     """
-    return 0, int(scene.frames[0].timestamp_us)
+
+    frame: int
+    timestamp_us: int
+    replan: int | None = None
+    denoise_step: int | None = None
+
+
+def set_time(rec: rr.RecordingStream, at: StreamTime) -> None:
+    """Reset this thread's time (Rerun's time context is thread-local) and set every timeline `at` names."""
+    rec.reset_time()
+    rec.set_time(paths.TIMELINE_FRAME, sequence=int(at.frame))
+    rec.set_time(paths.TIMELINE_TIMESTAMP, timestamp=np.datetime64(int(at.timestamp_us), "us"))
+    if at.denoise_step is not None:
+        rec.set_time(paths.TIMELINE_DENOISE_STEP, sequence=int(at.denoise_step))
+    if at.replan is not None:
+        rec.set_time(paths.TIMELINE_REPLAN, sequence=int(at.replan))
+
+
+def scene_time(scene: Scene, replan: int | None = None) -> StreamTime:
+    """Where the current frame's sensors and the model's outputs are logged: the first frame of the scene.
+
+    A viewer opening a recording puts its cursor at the start of the timeline, and latest-at queries then show
+    the snapshot at every frame, while agents and the ego footprint animate. The data itself is the current
+    frame's (`scene.current_index`), as the summary says.
+    """
+    return StreamTime(0, int(scene.frames[0].timestamp_us), replan)
+
+
+def _frame_time(rec: rr.RecordingStream, frame_index: int, timestamp_us: int) -> None:
+    set_time(rec, StreamTime(frame_index, timestamp_us))
+
+
+def _strips(strips: object, colour: tuple[int, ...], width: float, **extra: object) -> rr.LineStrips3D:
+    """Line strips of one colour, `width` UI points wide."""
+    return rr.LineStrips3D(strips, colors=[colour], radii=rr.Radius.ui_points(width), **extra)
+
+
+def _poses(poses: np.ndarray, times_s: np.ndarray, sample_index: np.ndarray | None = None) -> rr.DynamicArchetype:
+    """N trajectories' full poses as `goalflow.TrajectoryPoses` (`recording.trajectory_poses`)."""
+    columns = trajectory_poses._poses(poses, times_s, sample_index)
+    return rr.DynamicArchetype(trajectory_poses.ARCHETYPE, components=columns)
 
 
 def _mesh(vertices: np.ndarray, colour: tuple[int, ...]) -> rr.Mesh3D:
     indices = np.arange(len(vertices), dtype=np.uint32).reshape(-1, 3)
-    return rr.Mesh3D(vertex_positions=vertices, triangle_indices=indices, albedo_factor=colour)
+    return rr.Mesh3D(vertex_positions=vertices, triangle_indices=indices, albedo_factor=(*colour, 255))
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -110,15 +117,25 @@ def _mesh(vertices: np.ndarray, colour: tuple[int, ...]) -> rr.Mesh3D:
 def log_setup(rec: rr.RecordingStream) -> None:
     """World axes and the annotation contexts of agents and BEV semantics (static)."""
     rec.log(paths.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
-    agent_context = [(i, name, AGENT_COLOURS[name]) for i, name in enumerate(AGENT_CLASSES)]
+    agent_context = [(i, name, palette.agent_colour(name)) for i, name in enumerate(AGENT_CLASSES)]
     rec.log(paths.AGENTS, rr.AnnotationContext(agent_context), static=True)
-    rec.log(paths.BEV_SEMANTIC, rr.AnnotationContext([(i, n, c) for i, (n, c) in enumerate(BEV_CLASSES)]), static=True)
+    bev_context = [(i, name, colour) for i, (name, colour) in enumerate(palette.BEV_CLASSES)]
+    rec.log(paths.BEV_SEMANTIC, rr.AnnotationContext(bev_context), static=True)
 
 
-def log_properties(rec: rr.RecordingStream, name: str, properties: Mapping[str, str | int | float | bool]) -> None:
-    """The recording's name and its `goalflow` properties (token, checkpoint, parameters): self-describing files."""
+PropertyValue = str | int | float | bool
+
+
+def log_properties(
+    rec: rr.RecordingStream, name: str, properties: Mapping[str, PropertyValue],
+    extra: Sequence[tuple[str, Sequence[tuple[str, PropertyValue]]]] = (),
+) -> None:
+    """The recording's name and its `goalflow` properties (token, checkpoint, parameters): self-describing files.
+    `extra`: further named properties (e.g. `triage`: why the recording was made), as (name, fields) pairs."""
     rec.send_recording_name(name)
     rec.send_property("goalflow", rr.AnyValues(**{k: v for k, v in properties.items()}))
+    for property_name, fields in extra:
+        rec.send_property(property_name, rr.AnyValues(**dict(fields)))
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -134,15 +151,15 @@ def log_ego(rec: rr.RecordingStream, scene: Scene) -> None:
     """
     ego_centre = [EGO_REAR_AXLE_TO_CENTER, 0.0, EGO_HEIGHT / 2]
     half = [EGO_LENGTH / 2, EGO_WIDTH / 2, EGO_HEIGHT / 2]
-    rec.log(paths.EGO_BOX, rr.Boxes3D(centers=[ego_centre], half_sizes=[half], colors=[EGO_COLOUR],
+    rec.log(paths.EGO_BOX, rr.Boxes3D(centers=[ego_centre], half_sizes=[half], colors=[palette.EGO.colour],
                                       fill_mode="solid", labels=["ego"]), static=True)
     now_us = scene.current_frame.timestamp_us
     history_poses = scene.history_trajectory()
     history = poses_to_points(history_poses, TRAJECTORY_Z)
     history_times = frame_times_s([f.timestamp_us for f in scene.frames[: scene.current_index + 1]], now_us)
-    rec.log(paths.EGO_HISTORY, rr.LineStrips3D([history], colors=[(200, 200, 200)], radii=rr.Radius.ui_points(2.0)),
-            rr.Points3D(history, colors=[(200, 200, 200)], radii=rr.Radius.ui_points(4.0)),
-            pose_components(history_poses, history_times), static=True)
+    rec.log(paths.EGO_HISTORY, _strips([history], palette.HISTORY.colour, 2.0),
+            rr.Points3D(history, colors=[palette.HISTORY.colour], radii=rr.Radius.ui_points(4.0)),
+            _poses(history_poses, history_times), static=True)
     n_future = len(scene.frames) - scene.current_index - 1
     if n_future > 0:
         future_poses = scene.future_trajectory(n_future)
@@ -150,21 +167,20 @@ def log_ego(rec: rr.RecordingStream, scene: Scene) -> None:
         future = poses_to_points(future_poses, TRAJECTORY_Z)
         future = np.concatenate([np.array([[0.0, 0.0, TRAJECTORY_Z]], dtype=np.float32), future])
         rec.log(paths.EGO_HUMAN_FUTURE,
-                rr.LineStrips3D([future], colors=[HUMAN_COLOUR], radii=rr.Radius.ui_points(3.0), labels=["human"]),
-                rr.Points3D(future[1:], colors=[HUMAN_COLOUR], radii=rr.Radius.ui_points(5.0)),
-                pose_components(future_poses, future_times), static=True)
+                _strips([future], palette.HUMAN.colour, 3.0, labels=["human"]),
+                rr.Points3D(future[1:], colors=[palette.HUMAN.colour], radii=rr.Radius.ui_points(5.0)),
+                _poses(future_poses, future_times), static=True)
     poses = global_to_local(np.stack([f.ego.pose_global for f in scene.frames]), scene.current_frame.ego.pose_global)
     for index, (frame, pose) in enumerate(zip(scene.frames, poses, strict=True)):
-        set_frame_time(rec, index, frame.timestamp_us)
+        _frame_time(rec, index, frame.timestamp_us)
         c, s = np.cos(pose[2]), np.sin(pose[2])
         centre = [pose[0] + EGO_REAR_AXLE_TO_CENTER * c, pose[1] + EGO_REAR_AXLE_TO_CENTER * s, EGO_HEIGHT / 2]
         rec.log(paths.EGO_TRACK_BOX, rr.Boxes3D(centers=[centre], half_sizes=[half],
-                                                quaternions=yaw_quaternions([pose[2]]), colors=[EGO_COLOUR]))
+                                                quaternions=yaw_quaternions([pose[2]]), colors=[palette.EGO.colour]))
 
 
 def log_cameras(
-    rec: rr.RecordingStream, cameras: Mapping[str, Camera], jpegs: Mapping[str, bytes], frame_index: int,
-    timestamp_us: int, replan: int | None = None,
+    rec: rr.RecordingStream, cameras: Mapping[str, Camera], jpegs: Mapping[str, bytes], at: StreamTime,
 ) -> None:
     """Each camera's extrinsics + Pinhole (static) and its image exactly as stored (no decode, no re-encode).
 
@@ -181,33 +197,32 @@ def log_cameras(
             rr.Pinhole(image_from_camera=camera.intrinsics, width=width, height=height, image_plane_distance=1.5),
             static=True,
         )
-        set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+        set_time(rec, at)
         rec.log(paths.camera(name), rr.EncodedImage(contents=data, media_type=media_type))
 
 
 def log_lidar(
-    rec: rr.RecordingStream, points: np.ndarray, frame_index: int, timestamp_us: int, colour_by: str = "height",
-    replan: int | None = None,
+    rec: rr.RecordingStream, points: np.ndarray, colour_by: str, at: StreamTime,
 ) -> None:
     """The merged cloud (N, >=4) [x, y, z, intensity, ...], ego frame, coloured by height (or intensity)."""
     points = np.asarray(points, dtype=np.float32)
     if colour_by == "intensity":
         intensity = points[:, 3]
-        rng = colormaps.value_range(intensity, 1.0, 99.0)
-        colours = colormaps.apply_colormap(intensity, "viridis", rng.low, rng.high)
+        span = colourmaps.value_range(intensity, 1.0, 99.0)
+        colours = colourmaps.apply_colourmap(intensity, "viridis", span.low, span.high)
     else:
-        colours = colormaps.apply_colormap(points[:, 2], "turbo", *LIDAR_HEIGHT_RANGE)
-    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+        colours = colourmaps.apply_colourmap(points[:, 2], "turbo", *LIDAR_HEIGHT_RANGE)
+    set_time(rec, at)
     rec.log(paths.LIDAR, rr.Points3D(points[:, :3], colors=colours, radii=rr.Radius.ui_points(1.0)))
 
 
 def log_lidar_histogram(
-    rec: rr.RecordingStream, histogram: np.ndarray, frame_index: int, timestamp_us: int, replan: int | None = None
+    rec: rr.RecordingStream, histogram: np.ndarray, at: StreamTime
 ) -> None:
     """The model's LiDAR input (1, X, Y) or (X, Y) in [0, 1], drawn forward-up as an 8-bit grey image."""
     grid = np.asarray(histogram, dtype=np.float32).reshape(histogram.shape[-2:])
     image = np.round(np.clip(bev_image(grid), 0.0, 1.0) * 255.0).astype(np.uint8)
-    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    set_time(rec, at)
     rec.log(paths.LIDAR_HISTOGRAM, rr.Image(image, color_model="L"))
 
 
@@ -217,25 +232,22 @@ def log_map(rec: rr.RecordingStream, patch: MapPatch | None) -> None:
         return
     drivable = triangulate(polygons_of(patch.drivable_area), GROUND_Z)
     if len(drivable):
-        rec.log(paths.MAP_DRIVABLE, _mesh(drivable, (95, 95, 100, 255)), static=True)
+        rec.log(paths.MAP_DRIVABLE, _mesh(drivable, palette.DRIVABLE.colour), static=True)
     lane_polygons = [lane.polygon for lane in patch.lanes if lane.polygon is not None]
-    rec.log(paths.MAP_LANES, rr.LineStrips3D(outlines(lane_polygons, MAP_LINE_Z), colors=[(170, 170, 170)],
-                                             radii=rr.Radius.ui_points(0.8)), static=True)
+    rec.log(paths.MAP_LANES, _strips(outlines(lane_polygons, MAP_LINE_Z), palette.MAP_LINE_COLOUR, 0.8), static=True)
     centerlines = [np.asarray(lane.baseline.coords, dtype=np.float32)[:, :2] for lane in patch.lanes]
     centerlines = [np.concatenate([c, np.full((len(c), 1), MAP_LINE_Z, np.float32)], 1) for c in centerlines if len(c)]
-    rec.log(paths.MAP_CENTERLINES, rr.LineStrips3D(centerlines, colors=[(0x66, 0x66, 0x66)],
-                                                   radii=rr.Radius.ui_points(1.0)), static=True)
+    rec.log(paths.MAP_CENTERLINES, _strips(centerlines, palette.CENTERLINE_COLOUR, 1.0), static=True)
     crosswalks = [p for geom in patch.crosswalks.values() for p in polygons_of(geom)]
     if crosswalks:
-        rec.log(paths.MAP_CROSSWALKS, _mesh(triangulate(crosswalks, 0.02), (0xB0, 0x7A, 0xA1, 255)),
-                rr.LineStrips3D(outlines(crosswalks, MAP_LINE_Z), colors=[(0xB0, 0x7A, 0xA1)]), static=True)
+        rec.log(paths.MAP_CROSSWALKS, _mesh(triangulate(crosswalks, 0.02), palette.CROSSWALK_COLOUR),
+                rr.LineStrips3D(outlines(crosswalks, MAP_LINE_Z), colors=[palette.CROSSWALK_COLOUR]), static=True)
     route_ids = set(patch.route_roadblock_ids)
     route = [p for fid, geom in (*patch.roadblocks.items(), *patch.roadblock_connectors.items())
              if fid in route_ids for p in polygons_of(geom)]
     if route:
-        rec.log(paths.MAP_ROUTE, _mesh(triangulate(route, 0.01), (80, 92, 125, 255)),
-                rr.LineStrips3D(outlines(route, MAP_LINE_Z + 0.01), colors=[(90, 160, 255)],
-                                radii=rr.Radius.ui_points(2.0)), static=True)
+        rec.log(paths.MAP_ROUTE, _mesh(triangulate(route, 0.01), palette.ROUTE_FILL_COLOUR),
+                _strips(outlines(route, MAP_LINE_Z + 0.01), palette.ROUTE_LINE_COLOUR, 2.0), static=True)
 
 
 def log_agents(rec: rr.RecordingStream, scene: Scene) -> None:
@@ -244,7 +256,7 @@ def log_agents(rec: rr.RecordingStream, scene: Scene) -> None:
     for index, frame in enumerate(scene.frames):
         ann = scene.boxes_in_current_frame(index)
         boxes = np.asarray(ann.boxes_ego, dtype=np.float32).reshape(-1, 7)
-        set_frame_time(rec, index, frame.timestamp_us)
+        _frame_time(rec, index, frame.timestamp_us)
         rec.log(paths.AGENT_BOXES, rr.Boxes3D(
             centers=boxes[:, 0:3], half_sizes=boxes[:, 3:6] / 2, quaternions=yaw_quaternions(boxes[:, 6]),
             class_ids=np.array([class_index.get(str(n), len(AGENT_CLASSES) - 1) for n in ann.names], np.uint16),
@@ -258,8 +270,7 @@ def log_agents(rec: rr.RecordingStream, scene: Scene) -> None:
             if token in current_tokens:
                 tracks.setdefault(token, []).append(np.array([box[0], box[1], TRAJECTORY_Z], np.float32))
     strips = [np.stack(t) for t in tracks.values() if len(t) >= 2]
-    rec.log(paths.AGENT_FUTURE_TRACKS, rr.LineStrips3D(strips, colors=[(0x69, 0x9C, 0xDB)],
-                                                       radii=rr.Radius.ui_points(1.0)), static=True)
+    rec.log(paths.AGENT_FUTURE_TRACKS, _strips(strips, palette.AGENTS.colour, 1.0), static=True)
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -267,16 +278,16 @@ def log_agents(rec: rr.RecordingStream, scene: Scene) -> None:
 
 
 def log_bev(
-    rec: rr.RecordingStream, encoding: SceneEncoding, frame_index: int, timestamp_us: int, replan: int | None = None
+    rec: rr.RecordingStream, encoding: SceneEncoding, at: StreamTime
 ) -> None:
     """F_bev as a tensor and a PCA image, the predicted BEV semantic map and the predicted agent boxes.
 
     All BEV images are drawn forward-up with the ego's left on the left (`bev_image`).
     """
-    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    set_time(rec, at)
     feature = bev_image(np.asarray(encoding.bev_feature, dtype=np.float32))  # (C, H, W)
     rec.log(paths.BEV_FEATURE, rr.Tensor(feature, dim_names=("C", "H", "W")))
-    rec.log(paths.BEV_PCA, rr.Image(colormaps.pca_false_colour(feature), magnification_filter="Nearest"))
+    rec.log(paths.BEV_PCA, rr.Image(colourmaps.pca_false_colour(feature), magnification_filter="Nearest"))
     semantic = np.argmax(np.asarray(encoding.bev_semantic_logits), axis=0).astype(np.uint8)  # (128, 256) x, y bins
     rec.log(paths.BEV_SEMANTIC, rr.SegmentationImage(bev_image(semantic)))
     states = np.asarray(encoding.agent_states, dtype=np.float32).reshape(-1, 5)
@@ -287,7 +298,7 @@ def log_bev(
     half = np.concatenate([states[:, 3:5] / 2, np.full((len(states), 1), PREDICTED_AGENT_HEIGHT / 2)], axis=1)
     rec.log(paths.PREDICTED_AGENTS, rr.Boxes3D(
         centers=centres, half_sizes=half, quaternions=yaw_quaternions(states[:, 2]),
-        colors=[PREDICTED_AGENT_COLOUR], labels=[f"{p:.2f}" for p in probability], show_labels=False,
+        colors=[palette.PREDICTED_AGENTS.colour], labels=[f"{p:.2f}" for p in probability], show_labels=False,
     ))
 
 
@@ -297,122 +308,97 @@ def score_values(scores: GoalScores) -> dict[str, np.ndarray]:
 
 
 def log_score_map(
-    rec: rr.RecordingStream, kind: str, vocabulary: np.ndarray, values: np.ndarray, frame_index: int,
-    timestamp_us: int, replan: int | None = None,
-) -> colormaps.ValueRange:
+    rec: rr.RecordingStream, kind: str, vocabulary: np.ndarray, values: np.ndarray, at: StreamTime,
+) -> colourmaps.ValueRange:
     """One score map: the whole vocabulary (N, 3) coloured by `values` (N,) on the ground, the values attached for
     hovering. Returns the colour range (the legend's)."""
-    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
-    rng = colormaps.value_range(values, lower_percentile=1.0)
-    colours = colormaps.apply_colormap(values, SCORE_COLORMAP, rng.low, rng.high)
+    set_time(rec, at)
+    colours, span = colourmaps.colour_values(values, palette.SCORE_COLOURMAP, palette.SCORE_LOWER_PERCENTILE)
     rec.log(paths.score_map(kind), rr.Points3D(poses_to_points(vocabulary, GOAL_Z), colors=colours, radii=0.25),
             rr.AnyValues(score=np.asarray(values, dtype=np.float32)))
-    return rng
+    return span
 
 
-def log_goal_scores(
-    rec: rr.RecordingStream, scores: GoalScores, frame_index: int, timestamp_us: int, replan: int | None = None
-) -> None:
+def log_goal_scores(rec: rr.RecordingStream, scores: GoalScores, at: StreamTime) -> None:
     """Each score map as the whole vocabulary coloured on the ground, with a colour bar and a range legend."""
-    bar = colormaps.colorbar_image(SCORE_COLORMAP)
+    bar = colourmaps.colourbar_image(palette.SCORE_COLOURMAP)
     for kind, values in score_values(scores).items():
-        rng = log_score_map(rec, kind, scores.vocabulary, values, frame_index, timestamp_us, replan)
+        span = log_score_map(rec, kind, scores.vocabulary, values, at)
         rec.log(paths.legend_bar(kind), rr.Image(bar))
-        legend = colormaps.legend_markdown(f"{kind} score", SCORE_COLORMAP, rng, SCORE_MEANINGS[kind])
+        legend = colourmaps.legend_markdown(f"{kind} score", palette.SCORE_COLOURMAP, span, SCORE_MEANINGS[kind])
         rec.log(paths.legend_range(kind), rr.TextDocument(legend, media_type=rr.MediaType.MARKDOWN))
 
 
 def log_goal_markers(
     rec: rr.RecordingStream, result: PlanResult, vocabulary: np.ndarray | None, ground_truth_goal: np.ndarray | None,
-    frame_index: int, timestamp_us: int, replan: int | None = None,
+    at: StreamTime,
 ) -> None:
     """The goal that conditioned the samples, the top-k points averaged into it and the human 4 s endpoint."""
-    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    set_time(rec, at)
     if result.goal_xy is not None:
         goal = np.array([[result.goal_xy[0], result.goal_xy[1], GOAL_Z + 0.05]], dtype=np.float32)
-        rec.log(paths.GOAL_SELECTED, rr.Points3D(goal, colors=[(255, 140, 0)], radii=0.8,
+        rec.log(paths.GOAL_SELECTED, rr.Points3D(goal, colors=[palette.GOAL.colour], radii=0.8,
                                                  labels=[f"goal ({result.goal_source.value})"]))
     else:
         rec.log(paths.GOAL_SELECTED, rr.Clear(recursive=False))
     if vocabulary is not None and len(result.top_k_indices):
         top = poses_to_points(np.asarray(vocabulary)[np.asarray(result.top_k_indices)], GOAL_Z + 0.03)
-        rec.log(paths.GOAL_TOP_K, rr.Points3D(top, colors=[(255, 230, 0)], radii=0.45))
+        rec.log(paths.GOAL_TOP_K, rr.Points3D(top, colors=[palette.TOP_K.colour], radii=0.45))
     else:
         rec.log(paths.GOAL_TOP_K, rr.Clear(recursive=False))
     if ground_truth_goal is not None:
         gt = np.array([[ground_truth_goal[0], ground_truth_goal[1], GOAL_Z + 0.05]], dtype=np.float32)
-        rec.log(paths.GOAL_GROUND_TRUTH, rr.Points3D(gt, colors=[HUMAN_COLOUR], radii=0.8, labels=["human 4 s"]))
+        rec.log(paths.GOAL_GROUND_TRUTH,
+                rr.Points3D(gt, colors=[palette.HUMAN.colour], radii=0.8, labels=["human 4 s"]))
 
 
-def decision_markdown(result: PlanResult) -> str:
-    """Which trajectory was output and why (deviation ratio vs threshold)."""
-    which = "shadow" if result.used_shadow else "chosen"
-    lines = [f"### Output: **{which}** trajectory", "", result.output_reason, ""]
-    if result.provisional:  # an early stage of a progressive re-plan: the full plan may still change the pick
-        lines[:0] = [f"## PROVISIONAL ({result.stage_label}): the full plan follows", ""]
-    if result.shadow_deviation is not None:
-        lines.append(f"- shadow deviation ||shadow_end - goal|| / ||shadow_end|| = **{result.shadow_deviation:.3f}** "
-                     f"vs threshold **{result.params.shadow_threshold:.3f}**")
-    else:
-        lines.append("- shadow trajectory: off")
-    if result.chosen_index is None:
-        lines.append(f"- no goal to score against: chosen = the mean of the {len(result.samples)} samples")
-    else:
-        score = float(result.selection_scores[result.chosen_index])
-        lines.append(f"- chosen sample: #{result.chosen_index} of {len(result.samples)} "
-                     f"(selection score {score:.4f}, lower is better)")
-    return "\n".join(lines) + "\n"
-
-
-def log_plan(
-    rec: rr.RecordingStream, result: PlanResult, frame_index: int, timestamp_us: int, replan: int | None = None
-) -> None:
-    """All samples as one batched (M, 8, 3) strip entity, the chosen, shadow and output trajectories, and why.
+def log_plan(rec: rr.RecordingStream, result: PlanResult, decision: str, at: StreamTime) -> None:
+    """All samples as one batched (M, 8, 3) strip entity, the chosen, shadow and output trajectories, and why
+    (`decision`: markdown at `paths.PLAN_DECISION`).
 
     Each strip entity carries its poses (`pose_components`, times 0.5..4.0 s); the sample batches also carry
     `sample_index`. A trajectory that does not exist (shadow off) is cleared, poses included.
     """
-    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    set_time(rec, at)
     samples = poses_to_points(result.samples, TRAJECTORY_Z)  # (M, 8, 3)
     sample_rows = np.arange(len(result.samples))
-    rec.log(paths.PLAN_SAMPLES, rr.LineStrips3D(samples, colors=[SAMPLE_COLOUR], radii=rr.Radius.ui_points(1.0)),
+    rec.log(paths.PLAN_SAMPLES, _strips(samples, palette.rgba(palette.SAMPLES), 1.0),
             rr.AnyValues(selection_score=np.asarray(result.selection_scores, dtype=np.float32)),
-            pose_components(result.samples, PLAN_POSE_TIMES_S, sample_rows))
+            _poses(result.samples, PLAN_POSE_TIMES_S, sample_rows))
     chosen = poses_to_points(result.chosen, TRAJECTORY_Z + 0.01)[None]
     label = "chosen (mean of samples)" if result.chosen_index is None else f"chosen #{result.chosen_index}"
-    rec.log(paths.PLAN_CHOSEN, rr.LineStrips3D(chosen, colors=[CHOSEN_COLOUR], radii=rr.Radius.ui_points(3.0),
-                                               labels=[label]), pose_components(result.chosen, PLAN_POSE_TIMES_S))
+    rec.log(paths.PLAN_CHOSEN, _strips(chosen, palette.CHOSEN.colour, 3.0,
+                                               labels=[label]), _poses(result.chosen, PLAN_POSE_TIMES_S))
     if result.shadow is not None:
         shadow = poses_to_points(result.shadow, TRAJECTORY_Z + 0.02)[None]
-        rec.log(paths.PLAN_SHADOW, rr.LineStrips3D(shadow, colors=[SHADOW_COLOUR], radii=rr.Radius.ui_points(3.0),
+        rec.log(paths.PLAN_SHADOW, _strips(shadow, palette.SHADOW.colour, 3.0,
                                                    labels=["shadow"]),
-                pose_components(result.shadow, PLAN_POSE_TIMES_S))
+                _poses(result.shadow, PLAN_POSE_TIMES_S))
     else:
         rec.log(paths.PLAN_SHADOW, rr.Clear(recursive=False))
     shadow_samples = getattr(result, "shadow_samples", None)
     if shadow_samples is not None:
-        rec.log(paths.PLAN_SHADOW_SAMPLES, rr.LineStrips3D(poses_to_points(shadow_samples, TRAJECTORY_Z),
-                                                           colors=[(200, 80, 230, 50)], radii=rr.Radius.ui_points(0.8)),
-                pose_components(shadow_samples, PLAN_POSE_TIMES_S, np.arange(len(shadow_samples))))
+        strips = poses_to_points(shadow_samples, TRAJECTORY_Z)
+        rec.log(paths.PLAN_SHADOW_SAMPLES, _strips(strips, palette.rgba(palette.SHADOW_SAMPLES), 0.8),
+                _poses(shadow_samples, PLAN_POSE_TIMES_S, np.arange(len(shadow_samples))))
     else:
         rec.log(paths.PLAN_SHADOW_SAMPLES, rr.Clear(recursive=False))
     which = "shadow" if result.used_shadow else "chosen"
     output = poses_to_points(result.output, TRAJECTORY_Z + 0.03)[None]
     provisional = " (provisional)" if result.provisional else ""
-    rec.log(paths.PLAN_OUTPUT, rr.LineStrips3D(output, colors=[OUTPUT_COLOUR], radii=rr.Radius.ui_points(4.0),
+    rec.log(paths.PLAN_OUTPUT, _strips(output, palette.OUTPUT.colour, 4.0,
                                                labels=[f"output = {which}{provisional}"]),
-            pose_components(result.output, PLAN_POSE_TIMES_S))
-    rec.log(paths.PLAN_DECISION, rr.TextDocument(decision_markdown(result), media_type=rr.MediaType.MARKDOWN))
+            _poses(result.output, PLAN_POSE_TIMES_S))
+    rec.log(paths.PLAN_DECISION, rr.TextDocument(decision, media_type=rr.MediaType.MARKDOWN))
 
 
 def log_reference_plan(
-    rec: rr.RecordingStream, result: PlanResult | None, label: str, frame_index: int, timestamp_us: int,
-    replan: int | None = None,
+    rec: rr.RecordingStream, result: PlanResult | None, label: str, at: StreamTime,
 ) -> None:
     """The other plan of an A/B comparison at `paths.PLAN_REFERENCE`: its output (magenta, as wide as the output)
     and its chosen trajectory when that differs from the output (the shadow was output). `label` names the plan
     (e.g. "pinned #3", "B: sigma=0.2"). `result=None` clears both (unpinned)."""
-    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    set_time(rec, at)
     if result is None:
         for entity in (paths.PLAN_REFERENCE_OUTPUT, paths.PLAN_REFERENCE_CHOSEN):  # each, as the pose reader sees
             rec.log(entity, rr.Clear(recursive=False))
@@ -420,22 +406,22 @@ def log_reference_plan(
     which = "shadow" if result.used_shadow else "chosen"
     output = poses_to_points(result.output, TRAJECTORY_Z + 0.035)[None]
     rec.log(paths.PLAN_REFERENCE_OUTPUT,
-            rr.LineStrips3D(output, colors=[REFERENCE_COLOUR], radii=rr.Radius.ui_points(4.0),
+            _strips(output, palette.REFERENCE.colour, 4.0,
                             labels=[f"{label}: output = {which}"]),
-            pose_components(result.output, PLAN_POSE_TIMES_S))
+            _poses(result.output, PLAN_POSE_TIMES_S))
     if result.used_shadow:
         chosen = poses_to_points(result.chosen, TRAJECTORY_Z + 0.025)[None]
         rec.log(paths.PLAN_REFERENCE_CHOSEN,
-                rr.LineStrips3D(chosen, colors=[REFERENCE_COLOUR], radii=rr.Radius.ui_points(2.0),
+                _strips(chosen, palette.REFERENCE.colour, 2.0,
                                 labels=[f"{label}: chosen"]),
-                pose_components(result.chosen, PLAN_POSE_TIMES_S))
+                _poses(result.chosen, PLAN_POSE_TIMES_S))
     else:
         rec.log(paths.PLAN_REFERENCE_CHOSEN, rr.Clear(recursive=False))
 
 
 def log_sample_outcomes(
     rec: rr.RecordingStream, samples: np.ndarray, outcome: np.ndarray, sub_metrics: Mapping[str, np.ndarray],
-    frame_index: int, timestamp_us: int, replan: int | None = None, labels: Sequence[str] | None = None,
+    at: StreamTime, labels: Sequence[str] | None = None,
 ) -> None:
     """The samples (M, 8, 3) split into one entity per PDM outcome (one parent, each group toggleable), each strip
     carrying its sub-metrics, so hovering a strip shows them, and its poses with its row in `samples`.
@@ -446,7 +432,7 @@ def log_sample_outcomes(
             per strip as AnyValues.
         labels: (M,) one line per sample (e.g. why it failed), attached as hidden labels (shown on hover).
     """
-    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    set_time(rec, at)
     outcome = np.asarray(outcome).astype(str)
     for group in paths.OUTCOMES:
         index = np.flatnonzero(outcome == group)
@@ -456,15 +442,14 @@ def log_sample_outcomes(
         values = {name: np.asarray(v, dtype=np.float32)[index] for name, v in sub_metrics.items()}
         group_labels = None if labels is None else [str(labels[i]) for i in index]
         rec.log(paths.plan_outcome(group),
-                rr.LineStrips3D(poses_to_points(samples[index], TRAJECTORY_Z + 0.005), colors=[OUTCOME_COLOURS[group]],
-                                radii=rr.Radius.ui_points(1.2), labels=group_labels, show_labels=False),
+                _strips(poses_to_points(samples[index], TRAJECTORY_Z + 0.005), palette.OUTCOME_COLOURS[group], 1.2,
+                        labels=group_labels, show_labels=False),
                 rr.AnyValues(sample_index=index.astype(np.int32), **values),
-                pose_components(np.asarray(samples)[index], PLAN_POSE_TIMES_S, index))
+                _poses(np.asarray(samples)[index], PLAN_POSE_TIMES_S, index))
 
 
 def log_trajectory_metrics(
-    rec: rr.RecordingStream, rows: Mapping[str, Mapping[str, float]], why_failed: str, frame_index: int,
-    timestamp_us: int, replan: int | None = None,
+    rec: rr.RecordingStream, rows: Mapping[str, Mapping[str, float]], why_failed: str, at: StreamTime,
 ) -> None:
     """The named trajectories' sub-metrics as scalar series (`paths.trajectory_metric`) and the scene's "why did
     it fail" line (`paths.METRICS_WHY_FAILED`).
@@ -473,25 +458,55 @@ def log_trajectory_metrics(
         rows: trajectory name (paths.METRIC_TRAJECTORIES) -> metric name -> value.
         why_failed: one line: the output's first failing sub-metric and its time step.
     """
-    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    set_time(rec, at)
     for trajectory, row in rows.items():
         for metric, value in row.items():
             rec.log(paths.trajectory_metric(trajectory, metric), rr.Scalars(float(value)))
     rec.log(paths.METRICS_WHY_FAILED, rr.TextDocument(why_failed, media_type=rr.MediaType.MARKDOWN))
 
 
-def log_denoise_steps(rec: rr.RecordingStream, result: PlanResult, frame_index: int, timestamp_us: int) -> None:
+def log_denoise_steps(rec: rr.RecordingStream, result: PlanResult, at: StreamTime) -> None:
     """Every sample's decoded x_t at each flow step on the `denoise_step` timeline (0 = noise .. S = plan), with
     its poses (x_t decoded like the plan, times 0.5..4.0 s)."""
     if result.denoise_steps is None:
         return
     steps = poses_to_points(result.denoise_steps, TRAJECTORY_Z)  # (S+1, M, 8, 3)
     for step, x_t in enumerate(steps):
-        set_frame_time(rec, frame_index, timestamp_us, denoise_step=step)
+        set_time(rec, dataclasses.replace(at, denoise_step=step))
         tau = float(result.time_grid[step]) if step < len(result.time_grid) else float("nan")
-        rec.log(paths.PLAN_DENOISE, rr.LineStrips3D(x_t, colors=[(120, 220, 255, 90)], radii=rr.Radius.ui_points(1.0)),
+        rec.log(paths.PLAN_DENOISE, _strips(x_t, palette.rgba(palette.DENOISE), 1.0),
                 rr.AnyValues(tau=np.float32(tau)),
-                pose_components(result.denoise_steps[step], PLAN_POSE_TIMES_S, np.arange(len(x_t))))
+                _poses(result.denoise_steps[step], PLAN_POSE_TIMES_S, np.arange(len(x_t))))
+
+
+def log_compare_metrics(
+    rec: rr.RecordingStream, side: str, rows: Mapping[str, Mapping[str, float]], at: StreamTime
+) -> None:
+    """One plan's named-trajectory sub-metrics of an A/B comparison under `/metrics/<side>/...` (side a or b)."""
+    set_time(rec, at)
+    for trajectory, row in rows.items():
+        for metric, value in row.items():
+            rec.log(paths.compare_metric(side, trajectory, metric), rr.Scalars(float(value)))
+
+
+def log_param_scalars(rec: rr.RecordingStream, scalars: Mapping[str, float], at: StreamTime) -> None:
+    """Every plan parameter as a scalar series (`plan_limits.param_scalars`), one point per re-plan."""
+    set_time(rec, at)
+    for name, value in scalars.items():
+        rec.log(paths.replan_param(name), rr.Scalars(float(value)))
+
+
+def log_latency(rec: rr.RecordingStream, stages_ms: Mapping[str, float], at: StreamTime) -> None:
+    """Each stage's milliseconds (queue, plan, metrics, viser, rerun, total ...) as scalars at this re-plan."""
+    set_time(rec, at)
+    for stage, ms in stages_ms.items():
+        rec.log(paths.replan_latency(stage), rr.Scalars(float(ms)))
+
+
+def log_replan_summary(rec: rr.RecordingStream, markdown: str, at: StreamTime) -> None:
+    """The re-plan's parameters, decision, latency and metrics (markdown) at this re-plan."""
+    set_time(rec, at)
+    rec.log(paths.REPLAN_SUMMARY, rr.TextDocument(markdown, media_type=rr.MediaType.MARKDOWN))
 
 
 def log_summary(rec: rr.RecordingStream, markdown: str) -> None:
@@ -500,12 +515,11 @@ def log_summary(rec: rr.RecordingStream, markdown: str) -> None:
 
 
 def log_text(
-    rec: rr.RecordingStream, text: str, frame_index: int, timestamp_us: int, level: str = "INFO",
-    replan: int | None = None,
+    rec: rr.RecordingStream, text: str, at: StreamTime, level: str = "INFO",
 ) -> None:
     """One line on the recording's TextLog (`level`: TRACE, DEBUG, INFO, WARN, ERROR, CRITICAL).
 
     Logged on the `frame` timeline (data without it would be hidden while that timeline is selected).
     """
-    set_frame_time(rec, frame_index, timestamp_us, replan=replan)
+    set_time(rec, at)
     rec.log(paths.LOG, rr.TextLog(text, level=level))

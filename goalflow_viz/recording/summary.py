@@ -1,13 +1,17 @@
-"""What a recording says about itself: its name, its `goalflow` properties and the scene summary document."""
+"""What a recording says about itself, as text: its name and `goalflow` properties, the scene summary, the
+decision, the re-plan summary and the A/B comparison. Pure functions of a `Replan`, no Rerun calls."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from goalflow_core.metrics.scoring import PlanScores
-from goalflow_core.model.types import PlanParams, PlanResult
+from goalflow_core.model.plan_limits import param_scalars, recorded_properties
+from goalflow_core.model.types import PlanResult
 from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING
-from goalflow_viz.planned_scene import PlannedScene, SceneSession, why_failed_line
+from goalflow_viz.planned_scene import comparison_markdown, param_differences, why_failed_line
+from goalflow_viz.recording import paths
+from goalflow_viz.replan import Replan
 
 
 def _metrics_markdown(metrics: PlanScores | None, note: str | None = None, used_shadow: bool = False) -> list[str]:
@@ -34,21 +38,42 @@ def _provisional_note(result: PlanResult) -> list[str]:
     return [f"> **PROVISIONAL ({result.stage_label}): the full plan and its metrics follow**", ""]
 
 
-def summary_markdown(planned: PlannedScene, command_line: str) -> str:
-    """The recording's summary: scene and log, command and speed, checkpoint and config, parameters, goal source,
-    timings per stage and metrics."""
-    session, result = planned.session, planned.result
-    scene, meta, frame = session.scene, session.scene.metadata, session.scene.current_frame
+def comparison_text(replan: Replan) -> str:
+    """The reference against this plan: Δ PDMS, what changed, and a metrics table with deltas (markdown); empty
+    without a reference."""
+    reference = replan.reference
+    if reference is None:
+        return ""
+    return comparison_markdown(reference.label, reference.output_row, replan.own_label, replan.output_row,
+                               param_differences(reference.params, replan.params))
+
+
+def _comparison_section(replan: Replan) -> list[str]:
+    reference = replan.reference
+    if reference is None:
+        return []
+    which = "shadow" if reference.result.used_shadow else "chosen"
+    return ["## Comparison (A/B)", "", f"- **{replan.own_label}**: drawn as usual (`{paths.PLAN_OUTPUT}`)",
+            f"- **{reference.label}**: drawn in magenta at `{paths.PLAN_REFERENCE_OUTPUT}`; output = {which}, "
+            f"{reference.result.output_reason}", "", comparison_text(replan)]
+
+
+def summary_markdown(replan: Replan) -> str:
+    """The recording's summary: why it was made, the comparison, then the scene and log, command and speed,
+    checkpoint and config, parameters, goal source, metrics and timings per stage."""
+    loaded, result = replan.planned.loaded, replan.result
+    scene, meta, frame = loaded.scene, loaded.scene.metadata, loaded.scene.current_frame
     params = result.params
     goal = "none" if result.goal_xy is None else f"({result.goal_xy[0]:.2f}, {result.goal_xy[1]:.2f}) m"
-    lines = []
-    if session.model.random_weights:
+    lines = [replan.heading.rstrip(), ""] if replan.heading else []
+    lines += _comparison_section(replan)
+    if loaded.model.random_weights:
         lines += [f"> **WARNING — {RANDOM_WEIGHTS_WARNING}**", ""]
     lines += [
         f"## Scene `{scene.token}`", "",
         f"- log: `{meta.log_name}` ({meta.split}), map: {meta.map_location}"
         + ("" if scene.has_map else f" — **map missing**: {scene.map_missing_reason}"),
-        f"- data: {session.data_description}",
+        f"- data: {loaded.data_description}",
         f"- frames: {meta.num_history_frames} history + {meta.num_future_frames} future; the current frame is "
         f"`frame` #{scene.current_index}; its sensors and the model's outputs are shown at every frame",
         f"- driving command: **{frame.ego.command.name.lower()}**, speed {frame.ego.speed:.2f} m/s",
@@ -57,39 +82,89 @@ def summary_markdown(planned: PlannedScene, command_line: str) -> str:
         lines.append("- time gaps: " + ", ".join(f"frame {i}: {d / 1e6:.2f} s" for i, d in meta.time_gaps))
     lines += [
         "", "## Model", "",
-        f"- checkpoint: `{session.model.checkpoint}`, config: **{session.model.config_name}**",
+        f"- checkpoint: `{loaded.model.checkpoint}`, config: **{loaded.model.config_name}**",
         f"- sigma {params.sigma:g}, steps {params.steps}, samples {params.samples}, seed {params.seed}, "
         f"alpha {params.alpha:g}, top-k {params.top_k}",
         f"- goal source: **{result.goal_source.value}**, goal {goal}",
         f"- output: **{'shadow' if result.used_shadow else 'chosen'}** — {result.output_reason}",
         "", "## Metrics", "", *_provisional_note(result),
-        *_metrics_markdown(planned.scores, planned.metrics_note, result.used_shadow),
+        *_metrics_markdown(replan.scores, replan.planned.scores_note, result.used_shadow),
         "", "## Timings (ms)", "", "| stage | ms |", "|---|---|",
     ]
-    stage_times = {**session.timings_ms, **{f"encode/{k}": v for k, v in session.encoding.timings_ms.items()},
+    stage_times = {**loaded.timings_ms, **{f"encode/{k}": v for k, v in loaded.encoding.timings_ms.items()},
                    **{f"plan/{k}": v for k, v in result.timings_ms.items()}}
     lines += [f"| {stage} | {ms:.1f} |" for stage, ms in stage_times.items()]
-    if command_line:
-        lines += ["", "## Command", "", f"`{command_line}`"]
+    if replan.command_line:
+        lines += ["", "## Command", "", f"`{replan.command_line}`"]
     return "\n".join(lines) + "\n"
 
 
-def recording_properties(session: SceneSession, params: PlanParams) -> dict[str, str | int | float | bool]:
+def decision_markdown(result: PlanResult) -> str:
+    """Which trajectory was output and why (deviation ratio vs threshold)."""
+    which = "shadow" if result.used_shadow else "chosen"
+    lines = [f"### Output: **{which}** trajectory", "", result.output_reason, ""]
+    if result.provisional:  # an early stage of a progressive re-plan: the full plan may still change the pick
+        lines[:0] = [f"## PROVISIONAL ({result.stage_label}): the full plan follows", ""]
+    if result.shadow_deviation is not None:
+        lines.append(f"- shadow deviation ||shadow_end - goal|| / ||shadow_end|| = **{result.shadow_deviation:.3f}** "
+                     f"vs threshold **{result.params.shadow_threshold:.3f}**")
+    else:
+        lines.append("- shadow trajectory: off")
+    if result.chosen_index is None:
+        lines.append(f"- no goal to score against: chosen = the mean of the {len(result.samples)} samples")
+    else:
+        score = float(result.selection_scores[result.chosen_index])
+        lines.append(f"- chosen sample: #{result.chosen_index} of {len(result.samples)} "
+                     f"(selection score {score:.4f}, lower is better)")
+    return "\n".join(lines) + "\n"
+
+
+def decision_line(replan: Replan) -> str:
+    """The Log view's line of a plan: which trajectory was output and why (with its re-plan and stage)."""
+    result = replan.result
+    line = f"output = {'shadow' if result.used_shadow else 'chosen'}: {result.output_reason}"
+    if not replan.interactive:
+        return line
+    stage = f" ({result.stage_label})" if result.provisional else ""  # each line at its own index: the history
+    return f"re-plan #{replan.index}{stage}: {line}"
+
+
+def replan_summary_markdown(replan: Replan) -> str:
+    """The parameters, the decision, the latency and (when known) the output's metrics, as markdown."""
+    result, params = replan.result, replan.params
+    rows = [f"| {name} | {value:g} |" for name, value in param_scalars(params).items()]
+    goal = "none" if result.goal_xy is None else f"({float(result.goal_xy[0]):.2f}, {float(result.goal_xy[1]):.2f})"
+    lines = [
+        f"### Re-plan #{replan.index} of scene `{replan.token}` ({replan.reason})", "",
+        f"- stage: **{result.stage_label}**" + (" (the full plan follows at this index)" if result.provisional
+                                                else ""),
+        f"- goal source **{params.goal_source.value}**, goal used: {goal}",
+        f"- output: **{'shadow' if result.used_shadow else 'chosen'}**: {result.output_reason}",
+        "- latency (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in replan.latency.stages_ms.items()),
+    ]
+    if replan.output_row:
+        lines.append("- metrics: " + ", ".join(f"{k} {v:.3f}" for k, v in replan.output_row.items()))
+    if replan.reference is not None:
+        lines.append(f"- reference: **{replan.reference.label}** (magenta)")
+    lines += ["", "| parameter | value |", "|---|---|", *rows]
+    return "\n".join(lines) + "\n"
+
+
+def recording_properties(replan: Replan) -> dict[str, str | int | float | bool]:
     """What makes a recording self-describing: token, log, checkpoint and every plan parameter."""
-    props: dict[str, str | int | float | bool] = {
-        "token": session.scene.token, "log_name": session.scene.metadata.log_name,
-        "split": session.scene.metadata.split, "checkpoint": session.model.checkpoint,
-        "config": session.model.config_name, "random_weights": session.model.random_weights,
-        "sigma": float(params.sigma), "steps": int(params.steps), "samples": int(params.samples),
-        "seed": int(params.seed), "alpha": float(params.alpha), "goal_source": params.goal_source.value,
-        "top_k": int(params.top_k), "shadow": bool(params.shadow), "shadow_threshold": float(params.shadow_threshold),
+    loaded = replan.planned.loaded
+    return {
+        "token": loaded.scene.token, "log_name": loaded.scene.metadata.log_name,
+        "split": loaded.scene.metadata.split, "checkpoint": loaded.model.checkpoint,
+        "config": loaded.model.config_name, "random_weights": loaded.model.random_weights,
+        **recorded_properties(replan.params),
     }
-    if params.goal_override_xy is not None:
-        props["goal_override_x"], props["goal_override_y"] = (float(v) for v in params.goal_override_xy)
-    return props
 
 
-def recording_name(session: SceneSession, params: PlanParams) -> str:
-    return (f"{session.scene.token} · {session.model.config_name}"
-            f"{' (random weights)' if session.model.random_weights else ''} · sigma={params.sigma:g} "
-            f"steps={params.steps} M={params.samples} seed={params.seed} goal={params.goal_source.value}")
+def recording_name(replan: Replan) -> str:
+    loaded, params = replan.planned.loaded, replan.params
+    interactive = " · interactive" if replan.interactive else ""
+    return (f"{loaded.scene.token} · {loaded.model.config_name}"
+            f"{' (random weights)' if loaded.model.random_weights else ''} · sigma={params.sigma:g} "
+            f"steps={params.steps} M={params.samples} seed={params.seed} goal={params.goal_source.value}"
+            f"{interactive}")

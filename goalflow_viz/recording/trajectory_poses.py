@@ -37,7 +37,6 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import rerun as rr
 from rerun.chunk import RrdReader
 
 ARCHETYPE = "goalflow.TrajectoryPoses"
@@ -61,8 +60,9 @@ def _per_instance(values: np.ndarray) -> pa.FixedSizeListArray:
 
 def pose_components(
     poses: np.ndarray, times_s: np.ndarray, sample_index: np.ndarray | None = None
-) -> rr.DynamicArchetype:
-    """The `goalflow.TrajectoryPoses` components of N trajectories, to log next to their strips.
+) -> dict[str, pa.Array | np.ndarray]:
+    """The `goalflow.TrajectoryPoses` components of N trajectories (component name -> per-instance column), which
+    `recording.streams` logs as one `ARCHETYPE` next to their strips.
 
     Args:
         poses: (P, 3) one trajectory or (N, P, 3) several, (x, y, heading), ego frame (see module docstring).
@@ -75,14 +75,15 @@ def pose_components(
     if poses.ndim != 3 or poses.shape[-1] != 3 or poses.shape[1] == 0:
         raise ValueError(f"poses must be (P, 3) or (N, P, 3) with P > 0, got {poses.shape}")
     times = np.broadcast_to(np.asarray(times_s, dtype=np.float32), poses.shape[:2])
-    components: dict[str, object] = {name: _per_instance(poses[..., k]) for k, name in enumerate(POSE_FIELDS)}
+    components: dict[str, pa.Array | np.ndarray] = {
+        name: _per_instance(poses[..., k]) for k, name in enumerate(POSE_FIELDS)}
     components[TIME_S] = _per_instance(times)
     if sample_index is not None:
         index = np.asarray(sample_index, dtype=np.int32).reshape(-1)
         if len(index) != len(poses):
             raise ValueError(f"{len(index)} sample indices for {len(poses)} trajectories")
         components[SAMPLE_INDEX] = index
-    return rr.DynamicArchetype(ARCHETYPE, components=components)
+    return components
 
 
 def frame_times_s(timestamps_us: Sequence[int], origin_us: int) -> np.ndarray:

@@ -488,14 +488,14 @@ def test_snapshot_streams_use_the_batch_scene_time_convention(session: Interacti
     `timestamp` (`streams.snapshot_time`: the scene's first frame, so they show on open); interactive adds
     replan 0 (snapshot) or the re-plan index (plans)."""
     from goalflow_viz.model_source import LoadedPlanner
-    from goalflow_viz.planned_scene import SceneSession, plan_scene
+    from goalflow_viz.planned_scene import LoadedScene, plan_scene
     from goalflow_viz.recording.scene_log import log_planned_scene
 
     token = session.loaded_token
     interactive = recordings.read(token)
     batch_rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="batch-time", send_properties=False)
     stream = batch_rec.binary_stream()
-    batch_session = SceneSession(dataset.load_scene(token), LoadedPlanner.in_process(planner), "test")
+    batch_session = LoadedScene(dataset.load_scene(token), LoadedPlanner.in_process(planner), "test")
     log_planned_scene(batch_rec, plan_scene(batch_session, TEST_DEFAULTS, with_metrics=False))
     batch = Recording(stream.read(flush=True) or b"", tmp_path)
 

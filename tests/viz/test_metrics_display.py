@@ -12,7 +12,7 @@ from goalflow_core.metrics.pdm import MetricsConfig
 from goalflow_core.metrics.scoring import score_plan, scoring_context_from_patches
 from goalflow_core.model.types import GoalSource, PlanParams
 from goalflow_viz import model_source, planned_scene
-from goalflow_viz.planned_scene import SceneSession, plan_scene
+from goalflow_viz.planned_scene import LoadedScene, plan_scene
 from goalflow_viz.recording import paths, streams
 from goalflow_viz.recording.scene_log import log_planned_scene
 from tests.viz import scene_fixture as sf
@@ -24,10 +24,10 @@ OFF_ROAD = PlanParams(samples=SAMPLES, steps=2, sigma=0.05, goal_source=GoalSour
                       goal_override_xy=(30.0, -20.0), shadow=True, shadow_threshold=100.0)
 
 
-def _scene_session(tmp_path) -> SceneSession:
+def _scene_session(tmp_path) -> LoadedScene:
     scene = sf.make_scene(tmp_path / "scene")
     model = model_source.LoadedPlanner(TinyPlanner(), "tiny", "tiny", False, 0.0)
-    scene_session = SceneSession(scene, model, "hand-built scene")
+    scene_session = LoadedScene(scene, model, "hand-built scene")
     patch = sf.make_map_patch()  # the fixture scene has no GPKG; give its patch, to draw and to score on
     scene_session.__dict__["map_patch"] = patch
     # Unsimulated states: the fixture's geometry (every sample leaves the road before it meets an agent) is laid
@@ -37,7 +37,7 @@ def _scene_session(tmp_path) -> SceneSession:
     return scene_session
 
 
-def _record(tmp_path, with_metrics: bool) -> tuple[sf.Recording, SceneSession, object]:
+def _record(tmp_path, with_metrics: bool) -> tuple[sf.Recording, LoadedScene, object]:
     scene_session = _scene_session(tmp_path)
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="metrics-display", send_properties=False)
     stream = rec.binary_stream()
@@ -53,7 +53,7 @@ def recorded(tmp_path_factory):
     return _record(tmp_path_factory.mktemp("metrics_display"), True)
 
 
-def _alone(scene_session: SceneSession, trajectory: np.ndarray):
+def _alone(scene_session: LoadedScene, trajectory: np.ndarray):
     """The trajectory scored on its own (rows never depend on what else is scored)."""
     return score_plan(scene_session.scoring_context, {"alone": trajectory}).scores
 

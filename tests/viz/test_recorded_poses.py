@@ -17,7 +17,7 @@ from goalflow_core.geometry import local_to_global, wrap_angle
 from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
 from goalflow_viz.interactive.session import InteractiveSession
 from goalflow_viz.model_source import LoadedPlanner
-from goalflow_viz.planned_scene import SceneSession, plan_scene
+from goalflow_viz.planned_scene import LoadedScene, plan_scene
 from goalflow_viz.recording import paths, scene_log, streams, trajectory_poses
 from goalflow_viz.recording.trajectory_poses import (
     PLAN_POSE_TIMES_S,
@@ -92,7 +92,7 @@ def batch(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("recorded_poses")
     scene = curved_scene(tmp / "scene")
     model = LoadedPlanner(HeadingPlanner(), "in-process HeadingPlanner", "tiny", False, 0.0)
-    scene_session = SceneSession(scene, model, "test scene")
+    scene_session = LoadedScene(scene, model, "test scene")
     # a low shadow threshold makes the output the shadow, so output, chosen and shadow are three different arrays
     params = PlanParams(samples=NUM_SAMPLES, steps=2, keep_denoise_steps=True, shadow_threshold=0.3)
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="recorded-poses", send_properties=False)
@@ -129,7 +129,7 @@ def test_the_human_trajectory_is_the_one_the_scorer_grades(batch) -> None:
     human = latest_poses(read_recorded_poses(path), paths.EGO_HUMAN_FUTURE)
     assert human.time == {}  # static: the same at every frame and re-plan
     assert human.poses.shape == (1, sf.NUM_FUTURE, 3)
-    scored = scene.future_trajectory(8)  # what SceneSession.metrics scores as "human"
+    scored = scene.future_trajectory(8)  # what LoadedScene.metrics scores as "human"
     np.testing.assert_array_equal(human.poses[0, :8], scored.astype(np.float32))
     np.testing.assert_allclose(human.poses[0, :8, 2], 0.1 * np.arange(1, 9), atol=1e-6)  # ego frame, radians
     np.testing.assert_allclose(human.times_s[0], 0.5 * np.arange(1, sf.NUM_FUTURE + 1), atol=1e-6)
@@ -187,10 +187,9 @@ def test_outcome_groups_carry_their_samples_and_rows(tmp_path: Path) -> None:
 def test_one_trajectory_and_a_batch_have_one_layout_and_bad_shapes_are_refused() -> None:
     single = pose_components(np.zeros((8, 3)), PLAN_POSE_TIMES_S)
     batch = pose_components(np.zeros((3, 8, 3)), PLAN_POSE_TIMES_S, np.arange(3))
-    lengths = {b.component_descriptor().component: len(b.as_arrow_array()) for b in single.as_component_batches()}
-    assert lengths == {f"{trajectory_poses.ARCHETYPE}:{n}": 1 for n in ("x", "y", "heading", "time_s")}
-    lengths = {b.component_descriptor().component: len(b.as_arrow_array()) for b in batch.as_component_batches()}
-    assert set(lengths.values()) == {3} and f"{trajectory_poses.ARCHETYPE}:sample_index" in lengths
+    assert {name: len(column) for name, column in single.items()} == {n: 1 for n in ("x", "y", "heading", "time_s")}
+    lengths = {name: len(column) for name, column in batch.items()}
+    assert set(lengths.values()) == {3} and "sample_index" in lengths
     with pytest.raises(ValueError):
         pose_components(np.zeros((8, 2)), PLAN_POSE_TIMES_S)
     with pytest.raises(ValueError):

@@ -7,8 +7,8 @@ import pytest
 import rerun as rr
 
 from goalflow_core.data.types import CAMERA_NAMES
-from goalflow_viz import camera_images
-from goalflow_viz.recording import blueprint, colormaps, paths, streams
+from goalflow_viz import camera_images, colourmaps
+from goalflow_viz.recording import blueprint, paths, streams
 from tests.viz import scene_fixture as sf
 
 NUM_SAMPLES, STEPS, VOCAB = 6, 2, 64
@@ -87,8 +87,8 @@ def test_score_maps_hold_the_whole_vocabulary_with_legends(recording):
         assert len(positions) == VOCAB
         colours = rec.last(paths.score_map(kind), "Points3D:colors")
         best = int(np.argmax(scores[kind]))
-        rng = colormaps.value_range(scores[kind], lower_percentile=1.0)
-        expected = colormaps.apply_colormap(scores[kind][best : best + 1], "coolwarm", rng.low, rng.high)[0]
+        rng = colourmaps.value_range(scores[kind], lower_percentile=1.0)
+        expected = colourmaps.apply_colourmap(scores[kind][best : best + 1], "coolwarm", rng.low, rng.high)[0]
         assert colours[best] == int.from_bytes(bytes([*expected, 255]), "big")  # packed RGBA
         np.testing.assert_allclose(rec.last(paths.score_map(kind), "score"), scores[kind], rtol=1e-6)
         legend = rec.last(paths.legend_range(kind), "TextDocument:text")[0]
@@ -159,22 +159,22 @@ def test_lidar_can_be_coloured_by_intensity(tmp_path):
     stream = rec.binary_stream()
     streams.log_lidar(rec, points, 0, 0, colour_by="intensity")
     colours = sf.Recording(stream.read(), tmp_path).last(paths.LIDAR, "Points3D:colors")
-    rng = colormaps.value_range(points[:, 3], 1.0, 99.0)
-    expected = colormaps.apply_colormap(points[:, 3], "viridis", rng.low, rng.high)
+    rng = colourmaps.value_range(points[:, 3], 1.0, 99.0)
+    expected = colourmaps.apply_colourmap(points[:, 3], "viridis", rng.low, rng.high)
     assert colours == [int.from_bytes(bytes([*c, 255]), "big") for c in expected]
 
 
 def test_colour_maps_bars_and_pca():
-    assert colormaps.colormap_unit(np.array([0.0, 1.0]), "viridis").tolist() == [[68, 1, 84], [253, 231, 37]]
-    bar = colormaps.colorbar_image("coolwarm", height=10, width=3)
+    assert colourmaps.colourmap_unit(np.array([0.0, 1.0]), "viridis").tolist() == [[68, 1, 84], [253, 231, 37]]
+    bar = colourmaps.colourbar_image("coolwarm", height=10, width=3)
     assert bar.shape == (10, 3, 3) and bar[0, 0].tolist() == [180, 4, 38] and bar[-1, 0].tolist() == [59, 76, 192]
-    rng = colormaps.value_range(np.array([-100.0, 0.0, 1.0, 2.0, 3.0]), lower_percentile=25.0)
+    rng = colourmaps.value_range(np.array([-100.0, 0.0, 1.0, 2.0, 3.0]), lower_percentile=25.0)
     assert (rng.low, rng.high, rng.data_min) == (0.0, 3.0, -100.0)
-    assert "clipped" in colormaps.legend_markdown("x", "coolwarm", rng, "m")
+    assert "clipped" in colourmaps.legend_markdown("x", "coolwarm", rng, "m")
     # a feature varying along one direction only: the first component carries it, the others are flat (0)
     feature = np.zeros((4, 2, 3))
     feature[0] = np.arange(6).reshape(2, 3)
-    image = colormaps.pca_false_colour(feature)
+    image = colourmaps.pca_false_colour(feature)
     assert image.shape == (2, 3, 3) and sorted(image[..., 0].ravel().tolist()) in ([0, 51, 102, 153, 204, 255],)
     assert not image[..., 1].any() and not image[..., 2].any()
 

@@ -28,7 +28,7 @@ _TURBO_COEFFS = np.array(
         [0.10667330, 12.64194608, -60.58204836, 110.36276771, -89.90310912, 27.34824973],
     ]
 )
-COLORMAPS: tuple[str, ...] = ("turbo", *_ANCHORS)
+COLOURMAPS: tuple[str, ...] = ("turbo", *_ANCHORS)
 
 
 @dataclass(frozen=True)
@@ -69,8 +69,8 @@ def normalize(values: np.ndarray, low: float, high: float) -> np.ndarray:
     return np.clip(np.nan_to_num(out, nan=0.0), 0.0, 1.0)
 
 
-def colormap_unit(t: np.ndarray, name: str) -> np.ndarray:
-    """(..., 3) uint8 colours of positions `t` in [0, 1] along colour map `name` (see COLORMAPS)."""
+def colourmap_unit(t: np.ndarray, name: str) -> np.ndarray:
+    """(..., 3) uint8 colours of positions `t` in [0, 1] along colour map `name` (see COLOURMAPS)."""
     t = np.clip(np.asarray(t, dtype=np.float64), 0.0, 1.0)
     if name == "turbo":
         powers = t[..., None] ** np.arange(6)  # (..., 6)
@@ -80,32 +80,32 @@ def colormap_unit(t: np.ndarray, name: str) -> np.ndarray:
         positions = np.linspace(0.0, 1.0, len(anchors))
         rgb = np.stack([np.interp(t, positions, anchors[:, c]) for c in range(3)], axis=-1)
     else:
-        raise ValueError(f"unknown colour map {name!r}; expected one of {', '.join(COLORMAPS)}")
+        raise ValueError(f"unknown colour map {name!r}; expected one of {', '.join(COLOURMAPS)}")
     return np.round(rgb).astype(np.uint8)
 
 
-def apply_colormap(values: np.ndarray, name: str, low: float, high: float) -> np.ndarray:
+def apply_colourmap(values: np.ndarray, name: str, low: float, high: float) -> np.ndarray:
     """(..., 3) uint8 colours of `values` with `low` -> the first colour and `high` -> the last."""
-    return colormap_unit(normalize(values, low, high), name)
+    return colourmap_unit(normalize(values, low, high), name)
 
 
-def colorbar_image(name: str, height: int = 256, width: int = 24) -> np.ndarray:
+def colourbar_image(name: str, height: int = 256, width: int = 24) -> np.ndarray:
     """(height, width, 3) uint8 vertical colour bar, the high end at the top (row 0)."""
     t = np.linspace(1.0, 0.0, height)
-    column = colormap_unit(t, name)  # (height, 3)
+    column = colourmap_unit(t, name)  # (height, 3)
     return np.repeat(column[:, None, :], width, axis=1)
 
 
-def legend_markdown(title: str, name: str, rng: ValueRange, meaning: str) -> str:
+def legend_markdown(title: str, name: str, span: ValueRange, meaning: str) -> str:
     """A short markdown legend: colour map, the mapped range and the data's range."""
     clipped = ""
-    if np.isfinite(rng.data_min) and (rng.data_min < rng.low or rng.data_max > rng.high):
+    if np.isfinite(span.data_min) and (span.data_min < span.low or span.data_max > span.high):
         clipped = "\n\nValues outside the mapped range are clipped to its end colours (data: "
-        clipped += f"{rng.data_min:.4g} .. {rng.data_max:.4g})."
+        clipped += f"{span.data_min:.4g} .. {span.data_max:.4g})."
     return (
         f"### {title}\n\n{meaning}\n\n"
         f"- colour map: **{name}** (low at the bottom of the bar, high at the top)\n"
-        f"- low colour = **{rng.low:.4g}**\n- high colour = **{rng.high:.4g}**{clipped}\n"
+        f"- low colour = **{span.low:.4g}**\n- high colour = **{span.high:.4g}**{clipped}\n"
     )
 
 
@@ -130,3 +130,10 @@ def pca_false_colour(feature_chw: np.ndarray) -> np.ndarray:
         if span > 1e-12:
             out[:, k] = (col - col.min()) / span
     return np.round(out * 255.0).astype(np.uint8).reshape(H, W, 3)
+
+
+def colour_values(values: np.ndarray, name: str, lower_percentile: float = 0.0) -> tuple[np.ndarray, ValueRange]:
+    """(N,) values -> ((N, 3) uint8 colours of map `name` over `value_range(values, lower_percentile)`, that range):
+    how both viewers colour a score cloud, so one value has one colour in each."""
+    span = value_range(values, lower_percentile=lower_percentile)
+    return apply_colourmap(values, name, span.low, span.high), span

@@ -1,5 +1,9 @@
-"""Pure drawing geometry for the Rerun logger: poses to points, quaternions, polygon fills and outlines, BEV image
-orientation. No I/O and no Rerun calls."""
+"""Pure drawing geometry for both viewers: poses to points and line segments, quaternions, polygon fills and
+outlines, BEV image orientation. No I/O and no viewer calls.
+
+Every input is in the current ego frame (rear axle, x forward, y left, metres; heading counter-clockwise), which is
+also the Rerun `/world` frame and the Viser world frame (z up).
+"""
 
 from __future__ import annotations
 
@@ -70,3 +74,30 @@ def outlines(polygons: list[shapely.Polygon], z: float) -> list[np.ndarray]:
 def bev_image(grid_xy: np.ndarray) -> np.ndarray:
     """A BEV grid (..., X, Y) indexed x-bin then y-bin (ascending) -> an image with forward up and left on the left."""
     return np.ascontiguousarray(np.asarray(grid_xy)[..., ::-1, ::-1])
+
+
+def trajectory_segments(poses: np.ndarray, z: float) -> np.ndarray:
+    """(M, P, >=2) or (P, >=2) poses -> (M * P, 2, 3) float32 segments, each strip starting at the ego origin."""
+    p = np.asarray(poses, dtype=np.float32)
+    if p.ndim == 2:
+        p = p[None]
+    xy = np.concatenate([np.zeros((p.shape[0], 1, 2), np.float32), p[:, :, :2]], axis=1)  # (M, P+1, 2)
+    pts = np.concatenate([xy, np.full(xy.shape[:2] + (1,), z, np.float32)], axis=2)  # (M, P+1, 3)
+    return np.stack([pts[:, :-1], pts[:, 1:]], axis=2).reshape(-1, 2, 3)
+
+
+def outline_segments(corners: np.ndarray, z: float) -> np.ndarray:
+    """(A, K, 2) closed polygons -> (A * K, 2, 3) float32 edge segments at height z."""
+    c = np.asarray(corners, dtype=np.float32)
+    nxt = np.roll(c, -1, axis=1)
+    seg = np.stack([c, nxt], axis=2)  # (A, K, 2, 2)
+    return np.concatenate([seg, np.full(seg.shape[:3] + (1,), z, np.float32)], axis=3).reshape(-1, 2, 3)
+
+
+def drivable_triangles(geometry: BaseGeometry | None) -> np.ndarray:
+    """(T, 3, 2) float64 triangles covering a (multi)polygon, via shapely's constrained Delaunay; empty if None."""
+    if geometry is None or geometry.is_empty:
+        return np.zeros((0, 3, 2))
+    tris = shapely.constrained_delaunay_triangles(geometry)
+    coords = [np.asarray(t.exterior.coords)[:3, :2] for t in getattr(tris, "geoms", [])]
+    return np.stack(coords) if coords else np.zeros((0, 3, 2))

@@ -1,0 +1,146 @@
+"""The one logging path: a `Replan` streamed to a Rerun recording, one `streams` call per stream, in one pass.
+
+`scene --save`, `record`, triage's worst scenes, the page's live recording and its saved snapshot all come here
+(through `recording.sinks.RerunSink`). What they differ in is on the value: a batch re-plan (`RecordingKind.BATCH`)
+is stamped on `frame` / `timestamp` only; an interactive one also at its `index` on the `replan` timeline, with the
+scene's streams (sensors, BEV, goal maps, warnings) at replan 0 so they stay visible while a reviewer scrubs
+through the re-plans. Per-frame animations (agent and ego boxes) stay on `frame` alone. Logging a later re-plan
+of a scene whose streams the recording holds already passes `with_scene=False`.
+
+Must run on the thread that logs: Rerun's time context is thread-local.
+
+Adding a stream: write its `log_*` function in `recording/streams.py` (its entity path in `recording/paths.py`),
+then call it once below, in `_log_scene_streams` (what the model saw) or `_log_plan_streams` (what it decided).
+"""
+
+from __future__ import annotations
+
+import time
+
+import rerun as rr
+
+from goalflow_core.model.plan_limits import param_scalars
+from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING
+from goalflow_viz.planned_scene import SAMPLE_METRIC_NAMES, metric_rows, why_failed_line
+from goalflow_viz.recording import blueprint, paths, streams
+from goalflow_viz.recording.summary import (
+    decision_line,
+    decision_markdown,
+    recording_name,
+    recording_properties,
+    replan_summary_markdown,
+    summary_markdown,
+)
+from goalflow_viz.replan import Replan
+
+SCENE_STREAMS_REPLAN = 0  # the `replan` index an interactive recording stamps the scene's streams at
+
+
+def log_replan(rec: rr.RecordingStream, replan: Replan, *, with_scene: bool = True, live: bool = False) -> None:
+    """Stream what GoalFlow saw (`with_scene`: the recording does not hold this scene yet) and decided.
+
+    `live`: this is the page's own recording, the last view of the re-plan: its latency gains `rerun` (this call)
+    and `total` (widget event -> everything shown) before it is logged. A snapshot logs the figures as they are.
+    """
+    start = time.perf_counter()
+    if with_scene:
+        _log_header(rec, replan)
+        _log_scene_streams(rec, replan)
+    _log_plan_streams(rec, replan)
+    if not replan.interactive and with_scene:  # a batch recording is logged once; its summary says how long it took
+        replan.planned.loaded.timings_ms["logging"] = (time.perf_counter() - start) * 1e3
+    streams.log_summary(rec, summary_markdown(replan))  # static: replaced, so it states the newest plan
+    if replan.interactive:
+        _log_replan_streams(rec, replan)
+        if live:
+            replan.latency.add("rerun", (time.perf_counter() - start) * 1e3)
+            replan.latency.stages_ms["total"] = replan.latency.since_submitted_ms()
+        streams.log_latency(rec, replan.latency.stages_ms, streams.scene_time(replan.scene, replan.index))
+
+
+def _log_header(rec: rr.RecordingStream, replan: Replan) -> None:
+    """The layout, the recording's name and properties, and the static set-up."""
+    cameras = tuple(replan.planned.loaded.sensors.jpegs)
+    if replan.interactive:
+        layout = blueprint.interactive_blueprint(cameras)
+    else:
+        layout = blueprint.build_blueprint(cameras, samples_by_outcome=replan.scores is not None)
+    blueprint.send_blueprint(rec, layout)
+    streams.log_properties(rec, recording_name(replan), recording_properties(replan), replan.properties)
+    streams.log_setup(rec)
+
+
+def _notes(replan: Replan) -> list[str]:
+    """The warnings every recording of this scene lists in its Log view."""
+    loaded, scene, note = replan.planned.loaded, replan.scene, replan.planned.scores_note
+    notes = [RANDOM_WEIGHTS_WARNING] if loaded.model.random_weights else []
+    if note is not None and note.startswith("metrics failed"):
+        notes.append(note)
+    if not scene.has_map:
+        notes.append(f"map missing: {scene.map_missing_reason}")
+    return notes + list(loaded.sensors.warnings)  # batch and interactive alike: every camera left out
+
+
+def _log_scene_streams(rec: rr.RecordingStream, replan: Replan) -> None:
+    """What the model saw and encoded: warnings, ego, cameras, LiDAR, map, agents, BEV and the goal-score maps."""
+    loaded, scene = replan.planned.loaded, replan.scene
+    at = streams.scene_time(scene, SCENE_STREAMS_REPLAN if replan.interactive else None)
+    sensors, encoding = loaded.sensors, loaded.encoding
+    for line in _notes(replan):
+        streams.log_text(rec, line, at, level="WARN")
+    streams.log_ego(rec, scene)
+    streams.log_cameras(rec, scene.current_frame.cameras, sensors.jpegs, at)
+    if sensors.lidar is not None:
+        streams.log_lidar(rec, sensors.lidar, replan.lidar_colour, at)
+        streams.log_lidar_histogram(rec, loaded.lidar_histogram, at)
+    streams.log_map(rec, loaded.map_patch)
+    streams.log_agents(rec, scene)
+    streams.log_bev(rec, encoding, at)
+    if encoding.goal_scores is not None:
+        streams.log_goal_scores(rec, encoding.goal_scores, at)
+
+
+def _log_plan_streams(rec: rr.RecordingStream, replan: Replan) -> None:
+    """What the model decided: goal markers, samples, chosen / shadow / output, the reference, their scores and the
+    x_t steps."""
+    result, encoding, scores = replan.result, replan.planned.encoding, replan.scores
+    at = streams.scene_time(replan.scene, replan.index if replan.interactive else None)
+    vocabulary = None if encoding.goal_scores is None else encoding.goal_scores.vocabulary
+    streams.log_goal_markers(rec, result, vocabulary, encoding.ground_truth_goal, at)
+    streams.log_plan(rec, result, decision_markdown(result), at)
+    if replan.reference is not None or replan.interactive:  # an unpinned page clears what it drew
+        reference = replan.reference
+        streams.log_reference_plan(rec, None if reference is None else reference.result,
+                                   "" if reference is None else reference.label, at)
+    if scores is not None:
+        if scores.num_samples:
+            count, table = scores.num_samples, scores.scores
+            sub = {name: getattr(table, name)[:count] for name in SAMPLE_METRIC_NAMES}
+            labels = [f"sample {i}: {table.why_failed(i)}" for i in range(count)]
+            streams.log_sample_outcomes(rec, result.samples, table.outcome[:count], sub, at, labels=labels)
+        streams.log_trajectory_metrics(rec, metric_rows(scores.scores, scores.named),
+                                       why_failed_line(scores.scores, scores.named, result.used_shadow), at)
+    _log_compare_metrics(rec, replan, at)
+    streams.log_denoise_steps(rec, result, at)
+    streams.log_text(rec, decision_line(replan), at)
+
+
+def _log_compare_metrics(rec: rr.RecordingStream, replan: Replan, at: streams.StreamTime) -> None:
+    """Both plans' sub-metrics side by side under `/metrics/a/...` and `/metrics/b/...` when there is a
+    reference."""
+    if replan.reference is None:
+        return
+    for side, scores in zip(paths.COMPARE_SIDES, (replan.scores, replan.reference.scores), strict=True):
+        if scores is not None:
+            streams.log_compare_metrics(rec, side, metric_rows(scores.scores, scores.named), at)
+
+
+def _log_replan_streams(rec: rr.RecordingStream, replan: Replan) -> None:
+    """What only an interactive re-plan has: every parameter as a scalar series, the final-score cloud under the
+    plan's weights (the map goal selection ranked) and the re-plan's summary (with the latency so far)."""
+    result, goal_scores = replan.result, replan.planned.encoding.goal_scores
+    at = streams.scene_time(replan.scene, replan.index)
+    if goal_scores is not None and result.goal_final_score is not None:
+        streams.log_score_map(rec, "final", goal_scores.vocabulary, result.goal_final_score, at)
+    streams.log_param_scalars(rec, param_scalars(result.params), at)
+    streams.log_replan_summary(rec, replan_summary_markdown(replan), at)

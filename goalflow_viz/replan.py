@@ -1,0 +1,174 @@
+"""One re-plan as one value: what every view of a plan draws, built once and handed to each of them.
+
+A `Replan` is made by whoever planned (the interactive worker's handler, `scene`, `record`, a triage's worst-scene
+recording) and given, unchanged, to every consumer: the Rerun orchestrator (`goalflow_viz.recording.log_replan`)
+and each panel of the Viser page (`on_replan`). Nothing downstream recomputes a score, a label or a colour.
+
+A batch recording (`RecordingKind.BATCH`) has one plan on the `frame` / `timestamp` timelines; an interactive one
+(`RecordingKind.INTERACTIVE`) stamps each plan at its `index` on the `replan` timeline as well.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+from goalflow_core.data.types import Scene
+from goalflow_core.metrics.scoring import PlanScores
+from goalflow_core.model.types import PlanParams, PlanResult
+from goalflow_viz.planned_scene import PlannedScene, output_metrics
+
+
+class RecordingKind(StrEnum):
+    """What kind of recording a re-plan is logged into."""
+
+    BATCH = "batch"  # one plan of one scene (`scene --save`, `record`, triage's worst scenes)
+    INTERACTIVE = "interactive"  # one of a page's re-plans, each at its own `replan` index
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The plan a re-plan is compared with: a pinned re-plan of the page, or plan B of an A/B recording.
+
+    Attributes:
+        result: its plan.
+        label: how every view names it ("pinned #3", "B: demo sigma=0.2 ...").
+        scores: its named trajectories' scores (output, chosen, shadow, human), or None without a map.
+        index: the re-plan it was on the page; 0 for a plan made outside the page's re-plans (plan B).
+    """
+
+    result: PlanResult
+    label: str
+    scores: PlanScores | None = None
+    index: int = 0
+
+    @property
+    def params(self) -> PlanParams:
+        return self.result.params
+
+    @property
+    def output_row(self) -> dict[str, float] | None:
+        """Its output trajectory's {nc, dac, ttc, ep, comfort, pdms}, or None."""
+        return output_metrics(self.scores)
+
+
+@dataclass
+class ReplanLatency:
+    """Milliseconds per stage of one re-plan, from the widget event on.
+
+    The one mutable part of a `Replan`, and only by appending: each stage adds its own figure as it ends (queue,
+    load, plan, selection, metrics, then each view of the page: viser, rerun); `total` is the last view's
+    "widget event -> shown". A saved snapshot logs the figures as they are, so it holds what the page showed.
+
+    Attributes:
+        submitted_s: `time.perf_counter()` when the widget fired (0: not an interactive re-plan).
+        stages_ms: stage name -> milliseconds, in the order the stages ran.
+    """
+
+    submitted_s: float = 0.0
+    stages_ms: dict[str, float] = field(default_factory=dict)
+
+    def add(self, stage: str, ms: float) -> None:
+        self.stages_ms[stage] = self.stages_ms.get(stage, 0.0) + float(ms)
+
+    def since_submitted_ms(self) -> float:
+        return (time.perf_counter() - self.submitted_s) * 1e3
+
+
+@dataclass(frozen=True)
+class Replan:
+    """One plan of one scene with everything its views show.
+
+    Attributes:
+        planned: the scene (sensors, map patch, encoding, planner) and the plan with its scores.
+        kind: batch or interactive recording.
+        index: the value on the `replan` timeline (1-based, per scene) of an interactive re-plan; 0 in a batch.
+        reason: which widget or command asked ("sigma", "start", "pin", "record").
+        latency: the stages' milliseconds (interactive only).
+        reference: the plan it is compared with, or None.
+        label: how the comparison names this plan (default "current #index"; "A: ..." in an A/B recording).
+        command_line: what the summary names as the command.
+        lidar_colour: how the LiDAR cloud is coloured, "height" or "intensity".
+        heading: markdown put above the scene summary (why the recording was made, e.g. a triaged failure).
+        properties: extra recording properties: property name -> (field, value) pairs (e.g. "triage").
+    """
+
+    planned: PlannedScene
+    kind: RecordingKind = RecordingKind.BATCH
+    index: int = 0
+    reason: str = ""
+    latency: ReplanLatency = field(default_factory=ReplanLatency)
+    reference: Reference | None = None
+    label: str = ""
+    command_line: str = ""
+    lidar_colour: str = "height"
+    heading: str = ""
+    properties: tuple[tuple[str, tuple[tuple[str, str | int | float | bool], ...]], ...] = ()
+
+    @property
+    def scene(self) -> Scene:
+        return self.planned.scene
+
+    @property
+    def token(self) -> str:
+        return self.planned.scene.token
+
+    @property
+    def result(self) -> PlanResult:
+        return self.planned.result
+
+    @property
+    def params(self) -> PlanParams:
+        return self.planned.result.params
+
+    @property
+    def scores(self) -> PlanScores | None:
+        return self.planned.scores
+
+    @property
+    def interactive(self) -> bool:
+        return self.kind is RecordingKind.INTERACTIVE
+
+    @property
+    def provisional(self) -> bool:
+        """An early stage of a progressive re-plan: its full plan follows at the same index."""
+        return self.planned.result.provisional
+
+    @property
+    def own_label(self) -> str:
+        return self.label or f"current #{self.index}"
+
+    @property
+    def output_row(self) -> dict[str, float] | None:
+        """The output trajectory's {nc, dac, ttc, ep, comfort, pdms}, or None."""
+        return output_metrics(self.planned.scores)
+
+    def as_reference(self, label: str) -> Reference:
+        """This plan, kept as the reference of later ones."""
+        return Reference(self.result, label, self.scores, self.index)
+
+
+@dataclass(frozen=True)
+class ReplanRecord:
+    """What the page's history keeps of a finished re-plan: the plan and its figures, not the scene (a session
+    walking many scenes must not keep every scene's sensors alive).
+
+    Attributes:
+        index / token / reason / params / result: as on the `Replan`.
+        latency_ms: every stage's milliseconds, `total` = widget event -> page updated.
+        output_row: the output trajectory's nc, dac, ttc, ep, comfort, pdms, or None without a map.
+    """
+
+    index: int
+    token: str
+    reason: str
+    params: PlanParams
+    result: PlanResult
+    latency_ms: dict[str, float]
+    output_row: dict[str, float] | None = None
+
+    @staticmethod
+    def of(replan: Replan) -> ReplanRecord:
+        return ReplanRecord(replan.index, replan.token, replan.reason, replan.params, replan.result,
+                            dict(replan.latency.stages_ms), replan.output_row)
