@@ -353,11 +353,14 @@ class PreviewManager:
                     self.active.append(element)
 
     def on_replan(self, replan: Replan) -> None:
+        self.update(replan.result, None if replan.reference is None else replan.reference.result)
+
+    def update(self, result: PlanResult, reference: PlanResult | None = None) -> None:
         """Every element's `update` from the plan, and the reference's line, in one atomic page update."""
         with self._server.atomic():
             for element in self.active:
-                self._guard(element, "update", element.update, replan.result, replan.params)
-            self.reference.show(None if replan.reference is None else replan.reference.result)
+                self._guard(element, "update", element.update, result, result.params)
+            self.reference.show(reference)
 
     def clear(self) -> None:
         for element in self.active:

@@ -120,7 +120,7 @@ def _score_tab(kind: str) -> rrb.Horizontal:
 def _bev_features_tab() -> rrb.Horizontal:
     return rrb.Horizontal(
         rrb.TensorView(name="F_bev (C, H, W)", origin=paths.BEV_FEATURE,
-                       scalar_mapping=rrb.TensorScalarMapping(colourmap="viridis")),
+                       scalar_mapping=rrb.TensorScalarMapping(colormap="viridis")),
         rrb.Vertical(
             rrb.Spatial2DView(name="F_bev PCA", origin=paths.BEV_PCA),
             rrb.Spatial2DView(name="BEV semantic (predicted)", origin=paths.BEV_SEMANTIC),

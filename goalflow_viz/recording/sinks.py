@@ -34,7 +34,7 @@ RecordingFactory = Callable[[str], Recording]
 class RerunSink:
     """One scene's live recording as a view of the page's re-plans (`on_replan`), on the worker thread."""
 
-    name = "rerun"
+    latency_stage = None  # it stamps its own `rerun` stage, and `total`, before it logs the latency
 
     def __init__(self, rec: Recording) -> None:
         self.rec = rec

@@ -101,7 +101,7 @@ def _strips(strips: object, colour: tuple[int, ...], width: float, **extra: obje
 
 def _poses(poses: np.ndarray, times_s: np.ndarray, sample_index: np.ndarray | None = None) -> rr.DynamicArchetype:
     """N trajectories' full poses as `goalflow.TrajectoryPoses` (`recording.trajectory_poses`)."""
-    columns = trajectory_poses._poses(poses, times_s, sample_index)
+    columns = trajectory_poses.pose_components(poses, times_s, sample_index)
     return rr.DynamicArchetype(trajectory_poses.ARCHETYPE, components=columns)
 
 

@@ -127,7 +127,8 @@ def test_interactive_layout_adds_the_replan_views(tmp_path):
 
 
 def test_interactive_layout_is_named_scene_follows_the_newest_replan_and_plots_parameters_by_scale(tmp_path):
-    from goalflow_viz.interactive.replan_log import SCALAR_PARAM_FIELDS
+    from goalflow_core.model.plan_limits import param_scalars
+    from goalflow_core.model.types import PlanParams
 
     path = tmp_path / "interactive.rbl"
     blueprint.interactive_blueprint(("CAM_F0",)).save(paths.APPLICATION_ID, str(path))
@@ -153,7 +154,7 @@ def test_interactive_layout_is_named_scene_follows_the_newest_replan_and_plots_p
     named = [p for title, query in queries.items() if title != "Other parameters" for p in query]
     assert len(named) == len(set(named))
     other = queries["Other parameters"]
-    for field in (*SCALAR_PARAM_FIELDS, "goal_override_x", "goal_override_y"):
+    for field in param_scalars(PlanParams(goal_override_xy=(1.0, 2.0))):
         assert paths.replan_param(field) in named or f"- {paths.replan_param(field)}" not in other
     assert f"+ {paths.REPLAN_PARAMS}/**" in other
 

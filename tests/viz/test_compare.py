@@ -9,9 +9,9 @@ import pytest
 
 from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.types import GoalSource
-from goalflow_viz import model_source
+from goalflow_viz import model_source, palette
 from goalflow_viz.cli.options import parse_compare_params
-from goalflow_viz.recording import paths, streams
+from goalflow_viz.recording import paths
 from goalflow_viz.recording.trajectory_poses import latest_poses, read_recorded_poses
 from tests.viz.scene_fixture import Recording, run_cli
 
@@ -31,7 +31,7 @@ def test_compare_parameter_set_records_both_plans_side_by_side(monkeypatch, caps
     # plan A is the usual plan; plan B sits at the reference paths, magenta
     assert {paths.PLAN_OUTPUT, paths.PLAN_SAMPLES, paths.PLAN_REFERENCE_OUTPUT} <= rec.entity_paths
     assert rec.last(paths.PLAN_REFERENCE_OUTPUT, "LineStrips3D:colors") == [
-        int.from_bytes(bytes((*streams.REFERENCE_COLOUR, 255)), "big")]
+        int.from_bytes(bytes((*palette.REFERENCE.colour, 255)), "big")]
     records = read_recorded_poses(out)
     plan_a = latest_poses(records, paths.PLAN_OUTPUT).poses
     plan_b = latest_poses(records, paths.PLAN_REFERENCE_OUTPUT).poses

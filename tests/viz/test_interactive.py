@@ -120,9 +120,9 @@ def test_initial_plan_encodes_once_and_logs_replan_one(session: InteractiveSessi
     assert "re-plan #1" in session.status.latency.content
     assert session.status.output.content.startswith("output: **")
     # the split has a map, so the output trajectory gets PDM metrics, shown on the page and in the summary
-    assert first.metrics is not None and set(first.metrics) == {"nc", "dac", "ttc", "ep", "comfort", "pdms"}
-    assert 0.0 <= first.metrics["pdms"] <= 1.0
-    assert f"output: nc {first.metrics['nc']:.3f}" in session.status.metrics.content
+    assert first.output_row is not None and set(first.output_row) == {"nc", "dac", "ttc", "ep", "comfort", "pdms"}
+    assert 0.0 <= first.output_row["pdms"] <= 1.0
+    assert f"output: nc {first.output_row['nc']:.3f}" in session.status.metrics.content
     assert "; chosen: nc" in session.status.metrics.content
     # the snapshot streams are stamped at replan 0 so they stay visible while the replan timeline is scrubbed
     for entity in (paths.camera("CAM_F0"), paths.LIDAR, paths.BEV_SEMANTIC, paths.score_map("final")):
@@ -463,7 +463,7 @@ def test_output_scores_update_on_every_replan(session: InteractiveSession, recor
     for seed in (21, 22, 23):
         session.plan_controls.numeric["seed"].value = seed
         assert session.wait_idle(60) and session.history[-1].params.seed == seed
-        shown = session.history[-1].metrics
+        shown = session.history[-1].output_row
         assert shown is not None and f"output: nc {shown['nc']:.3f}, dac {shown['dac']:.3f}" in \
             session.status.metrics.content
     token = session.loaded_token
@@ -476,7 +476,7 @@ def test_output_scores_update_on_every_replan(session: InteractiveSession, recor
             by_replan[replan] = value[0]
     assert sorted(by_replan) == [r.index for r in session.history]  # one value per re-plan, at its index
     for record in session.history:
-        assert by_replan[record.index] == pytest.approx(record.metrics["pdms"])
+        assert by_replan[record.index] == pytest.approx(record.output_row["pdms"])
     assert rec.column(paths.trajectory_metric("human", "dac"), "Scalars:scalars")
     assert rec.last(paths.METRICS_WHY_FAILED, "TextDocument:text")[0].startswith("Why (output = ")
 
@@ -485,18 +485,19 @@ def test_snapshot_streams_use_the_batch_scene_time_convention(session: Interacti
                                                               planner: GoalFlowPlanner, recordings: MemoryRecordings,
                                                               tmp_path: Path) -> None:
     """Interactive and batch `scene` log the current frame's sensors and the model's outputs at the same `frame` /
-    `timestamp` (`streams.snapshot_time`: the scene's first frame, so they show on open); interactive adds
+    `timestamp` (`streams.scene_time`: the scene's first frame, so they show on open); interactive adds
     replan 0 (snapshot) or the re-plan index (plans)."""
     from goalflow_viz.model_source import LoadedPlanner
     from goalflow_viz.planned_scene import LoadedScene, plan_scene
-    from goalflow_viz.recording.scene_log import log_planned_scene
+    from goalflow_viz.recording.batch import batch_replan
+    from goalflow_viz.recording.log_replan import log_replan
 
     token = session.loaded_token
     interactive = recordings.read(token)
     batch_rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="batch-time", send_properties=False)
     stream = batch_rec.binary_stream()
     batch_session = LoadedScene(dataset.load_scene(token), LoadedPlanner.in_process(planner), "test")
-    log_planned_scene(batch_rec, plan_scene(batch_session, TEST_DEFAULTS, with_metrics=False))
+    log_replan(batch_rec, batch_replan(plan_scene(batch_session, TEST_DEFAULTS, with_metrics=False)))
     batch = Recording(stream.read(flush=True) or b"", tmp_path)
 
     def times(rec: Recording, entity: str) -> set[tuple[int, object]]:
@@ -552,7 +553,7 @@ def test_a_scene_change_resets_the_goal_override_keeps_the_parameters_and_says_s
 def test_the_pinned_plan_stays_beside_later_replans_until_unpin(session: InteractiveSession,
                                                                 recordings: MemoryRecordings,
                                                                 tmp_path: Path) -> None:
-    from goalflow_viz.recording import streams
+    from goalflow_viz import palette
     from goalflow_viz.recording.trajectory_poses import latest_poses, read_recorded_poses
 
     token = session.loaded_token
@@ -562,7 +563,7 @@ def test_the_pinned_plan_stays_beside_later_replans_until_unpin(session: Interac
         deadline = time.monotonic() + 30
         while session.pinned is None and time.monotonic() < deadline:
             time.sleep(0.02)
-        assert session.wait_idle(60) and session.pinned is pinned
+        assert session.wait_idle(60) and session.pinned.result is pinned.result
         for sigma in (0.25, 0.35):
             client.set_value("noise sigma", sigma)
             deadline = time.monotonic() + 30
@@ -570,10 +571,10 @@ def test_the_pinned_plan_stays_beside_later_replans_until_unpin(session: Interac
                 time.sleep(0.02)
             assert session.wait_idle(60)
         current = session.history[-1]
-        assert current.index == pinned.index + 2 and session.pinned is pinned  # re-plans keep the pin
+        assert current.index == pinned.index + 2 and session.pinned.result is pinned.result  # re-plans keep it
         assert client.receive_until(lambda s: any(f"current #{current.index}" in m for m in s.markdown()), 10)
         table = next(m for m in client.state.markdown() if "Δ PDMS" in m)
-        assert f"{current.metrics['pdms'] - pinned.metrics['pdms']:+.3f}" in table
+        assert f"{current.output_row['pdms'] - pinned.output_row['pdms']:+.3f}" in table
         assert "sigma 0.1 → 0.35" in table and f"pinned #{pinned.index}" in table
         assert paths.preview_node("reference") in client.state.scene_nodes()
     session.pin.unpin_button.value = True
@@ -587,12 +588,13 @@ def test_the_pinned_plan_stays_beside_later_replans_until_unpin(session: Interac
     records = read_recorded_poses(rrd)
     for index in (pinned.index, pinned.index + 1):  # the pinned re-plan and the next one show the pin
         shown = latest_poses(records, paths.PLAN_REFERENCE_OUTPUT, replan=index)
-        assert shown is not None
+        assert shown is not None, (index, [(r.time.get("replan"), r.cleared) for r in records
+                                           if r.entity == paths.PLAN_REFERENCE_OUTPUT])
         np.testing.assert_allclose(shown.poses[0], pinned.result.output, atol=1e-6)
     assert not np.allclose(latest_poses(records, paths.PLAN_OUTPUT, replan=pinned.index + 1).poses[0],
                            pinned.result.output)
     assert rec.last(paths.PLAN_REFERENCE_OUTPUT, "LineStrips3D:colors") == [
-        int.from_bytes(bytes((*streams.REFERENCE_COLOUR, 255)), "big")]
+        int.from_bytes(bytes((*palette.REFERENCE.colour, 255)), "big")]
     # Unpin cleared it at the newest re-plan (the one the view follows), and later re-plans draw none
     assert _latest_row_is_a_clear(rec, paths.PLAN_REFERENCE_OUTPUT, current.index)
     assert _latest_row_is_a_clear(rec, paths.PLAN_REFERENCE_OUTPUT, current.index + 1)
@@ -656,7 +658,8 @@ def test_the_preview_has_a_legend_of_its_colours(session: InteractiveSession) ->
         client.drain(0.3)
         html = [m["props"]["content"] for m in client.state.messages if m.get("type") == "GuiHtmlMessage"]
     legend = next(h for h in html if "samples (all M)" in h)
-    for name, (r, g, b), _how in preview.LEGEND_ENTRIES:
-        assert name in legend and f"rgb({r},{g},{b})" in legend, name
+    for role, _how in preview.LEGEND_ENTRIES:
+        r, g, b = role.colour
+        assert role.legend in legend and f"rgb({r},{g},{b})" in legend, role.name
     assert "goal vocabulary: final score" in legend
     assert any(preview.SLIDER_KEY_GUARD_FLAG in h for h in html)  # see test_slider_keys_browser.py

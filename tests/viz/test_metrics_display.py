@@ -11,10 +11,11 @@ import rerun as rr
 from goalflow_core.metrics.pdm import MetricsConfig
 from goalflow_core.metrics.scoring import score_plan, scoring_context_from_patches
 from goalflow_core.model.types import GoalSource, PlanParams
-from goalflow_viz import model_source, planned_scene
+from goalflow_viz import model_source, palette, planned_scene
 from goalflow_viz.planned_scene import LoadedScene, plan_scene
-from goalflow_viz.recording import paths, streams
-from goalflow_viz.recording.scene_log import log_planned_scene
+from goalflow_viz.recording import paths
+from goalflow_viz.recording.batch import batch_replan
+from goalflow_viz.recording.log_replan import log_replan
 from tests.viz import scene_fixture as sf
 from tests.viz.replan_fixtures import TinyPlanner
 
@@ -42,7 +43,7 @@ def _record(tmp_path, with_metrics: bool) -> tuple[sf.Recording, LoadedScene, ob
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="metrics-display", send_properties=False)
     stream = rec.binary_stream()
     planned = plan_scene(scene_session, OFF_ROAD, with_metrics=with_metrics)
-    log_planned_scene(rec, planned, command_line="goalflow-viz scene (test)")
+    log_replan(rec, batch_replan(planned, "goalflow-viz scene (test)"))
     result = planned.result
     data = stream.read(flush=True) or b""
     return sf.Recording(data, tmp_path), scene_session, result
@@ -65,7 +66,7 @@ def test_samples_are_coloured_by_outcome_in_separate_toggleable_groups(recorded)
     assert sum(len(strips) for strips in groups.values()) == SAMPLES
     assert "off_road" in groups  # every sample heads to a goal 13 m off the road
     for outcome in groups:
-        r, g, b, a = streams.OUTCOME_COLOURS[outcome]
+        r, g, b, a = palette.OUTCOME_COLOURS[outcome]
         assert rec.last(paths.plan_outcome(outcome), "LineStrips3D:colors") == [(r << 24) | (g << 16) | (b << 8) | a]
     for outcome in set(paths.OUTCOMES) - set(groups):  # empty groups are cleared, not left stale
         assert paths.plan_outcome(outcome) not in rec.entity_paths or not rec.column(

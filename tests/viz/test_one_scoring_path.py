@@ -12,7 +12,8 @@ from goalflow_viz.data_source import DataSpec, open_dataset
 from goalflow_viz.model_source import load_planner
 from goalflow_viz.planned_scene import named_scores, open_scene_session, output_metrics, plan_scene
 from goalflow_viz.recording import paths
-from goalflow_viz.recording.scene_log import log_planned_scene
+from goalflow_viz.recording.batch import batch_replan
+from goalflow_viz.recording.log_replan import log_replan
 from tests.viz.scene_fixture import Recording
 
 EVAL_COLUMN = {"nc": "NC", "dac": "DAC", "ttc": "TTC", "ep": "EP", "comfort": "C", "pdms": "PDMS"}
@@ -27,7 +28,7 @@ def planned(small_split, tmp_path_factory):
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="one-scoring-path", send_properties=False)
     stream = rec.binary_stream()
     planned = plan_scene(scene_session, params)
-    log_planned_scene(rec, planned, command_line="goalflow-viz scene (test)")
+    log_replan(rec, batch_replan(planned, "goalflow-viz scene (test)"))
     result = planned.result
     recording = Recording(stream.read(flush=True) or b"", tmp_path_factory.mktemp("one_scoring_path"))
     return scene_session, result, recording
@@ -47,8 +48,8 @@ def test_recording_page_and_eval_agree_on_the_output(planned):
 
 def test_a_row_does_not_depend_on_what_else_is_scored(planned):
     scene_session, result, _ = planned
-    with_samples = scene_session.metrics(result, with_samples=True)
-    named_only = scene_session.metrics(result, with_samples=False)
+    with_samples = scene_session.score(result, with_samples=True)
+    named_only = scene_session.score(result, with_samples=False)
     assert with_samples.num_samples == len(result.samples) and named_only.num_samples == 0
     for name in named_only.named:
         assert with_samples.row(name) == named_only.row(name), name

@@ -14,11 +14,12 @@ from pathlib import Path
 
 import psutil
 import pytest
+import rerun as rr
 
 from goalflow_core.data.fileio import remove_stale_temps, temp_owner
 from goalflow_viz.cli.app import INTERRUPTED_MESSAGE
 from goalflow_viz.data_source import DataSpec, open_dataset
-from goalflow_viz.recording import batch
+from goalflow_viz.recording import sinks
 from tests.data_fixtures import build_small_split
 from tests.viz.scene_fixture import Recording, run_cli
 
@@ -175,13 +176,13 @@ def test_record_out_that_is_a_file_is_refused_up_front(monkeypatch, capsys, tmp_
 
 def _interrupt_while_logging(monkeypatch):
     """Ctrl-C in the middle of logging a scene (after real data went into the recording)."""
-    real_log = batch.log_planned_scene
+    real_log = sinks.log_replan
 
     def log_then_interrupt(rec, *args, **kwargs):
-        rec.log("interrupted_here", batch.rr.TextLog("about to be interrupted"))
+        rec.log("interrupted_here", rr.TextLog("about to be interrupted"))
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(batch, "log_planned_scene", log_then_interrupt)
+    monkeypatch.setattr(sinks, "log_replan", log_then_interrupt)
     return real_log
 
 
@@ -354,7 +355,7 @@ def test_write_recording_bytes_replaces_and_cleans(tmp_path):
     target = tmp_path / "s.rrd"
     stale = tmp_path / f".s.rrd.pid{_dead_pid()}.abcdefgh.tmp"
     stale.write_bytes(b"x")
-    batch.write_recording_bytes(target, b"RRF2 first")
-    batch.write_recording_bytes(target, b"RRF2 second")
+    sinks.write_recording_bytes(target, b"RRF2 first")
+    sinks.write_recording_bytes(target, b"RRF2 second")
     assert target.read_bytes() == b"RRF2 second"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.rrd"]

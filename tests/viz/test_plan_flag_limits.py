@@ -5,6 +5,7 @@ planner refuses, and a page started from flags shows the flags' values."""
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +14,7 @@ import pytest
 import viser
 
 from goalflow_core.errors import InvalidParameter
-from goalflow_core.model.plan_limits import LIMITS, MAX_STEPS, check_value
+from goalflow_core.model.plan_limits import LIMITS, MAX_STEPS, SPEC_OF, Widget, check_value
 from goalflow_core.model.types import GoalSource, PlanParams
 from goalflow_viz.cli.options import plan_changes_from_flags
 from goalflow_viz.interactive.controls import (
@@ -22,7 +23,7 @@ from goalflow_viz.interactive.controls import (
     MessageBoard,
     PlanControls,
     RequestGate,
-    _spec,
+    _numeric_spec,
     clamp_numeric,
     widened_to,
 )
@@ -93,7 +94,7 @@ def test_every_widget_range_lies_inside_the_plan_limits() -> None:
             check_value(spec.field, int(edge) if spec.integer else float(edge))  # raises if the page could ask it
     assert GOAL_OVERRIDE_LIMIT_M == 100.0
     with pytest.raises(ValueError, match="inside"):
-        _spec("steps", "steps T", 1, "", view=(1, MAX_STEPS + 1))
+        _numeric_spec(dataclasses.replace(SPEC_OF["steps"], widget=Widget("steps T", view=(1, MAX_STEPS + 1))))
     steps = {s.field: s for s in NUMERIC_SPECS}["steps"]
     assert clamp_numeric(steps, 1e9) == (50, "steps T: 1000000000.0 is outside [1, 50]; clamped to 50")
 

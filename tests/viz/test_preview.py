@@ -10,6 +10,8 @@ import viser
 from shapely.geometry import box
 
 from goalflow_core.model.types import PlanParams, PlanResult
+from goalflow_viz import colourmaps, palette
+from goalflow_viz.geometry import drivable_triangles, outline_segments, trajectory_segments
 from goalflow_viz.interactive.preview import (
     AgentsElement,
     DrivableAreaElement,
@@ -18,10 +20,7 @@ from goalflow_viz.interactive.preview import (
     PreviewManager,
     TrajectoriesElement,
     VocabularyElement,
-    drivable_triangles,
-    outline_segments,
-    score_colors,
-    trajectory_segments,
+    score_colours,
 )
 from tests.viz.scene_fixture import make_encoding, make_plan_result
 
@@ -30,7 +29,8 @@ from tests.viz.scene_fixture import make_encoding, make_plan_result
 def context() -> PreviewContext:
     encoding = make_encoding("tok", vocabulary_size=64)
     boxes = np.array([[10.0, 3.5, 0.8, 4.5, 2.0, 1.6, 0.0], [20.0, -3.5, 0.8, 4.5, 2.0, 1.6, np.pi / 2]])
-    return PreviewContext("tok", drivable_triangles(box(-20, -7, 60, 7)), boxes, encoding.goal_scores)
+    return PreviewContext("tok", drivable_triangles(box(-20, -7, 60, 7)), boxes, ("vehicle", "pedestrian"),
+                          encoding.goal_scores)
 
 
 def _exists(server: viser.ViserServer, name: str) -> bool:
@@ -54,11 +54,14 @@ def test_drivable_area_mesh_covers_the_polygon(server: viser.ViserServer, contex
 def test_agents_outline_every_box_and_the_ego(server: viser.ViserServer, context: PreviewContext) -> None:
     element = AgentsElement()
     element.create(server, context)
-    ego, agents = element.handles
+    ego, agents = element.ego, element.agents
     assert agents.points.shape == (2 * 4, 2, 3)  # 2 boxes x 4 edges
     assert ego.points.shape == (4, 2, 3)
     # the second box is rotated 90 degrees: its 4.5 m side runs along y
     ys = agents.points[4:, :, 1]
+    # each outline in its class colour, as Rerun's annotation context colours the boxes
+    assert np.array_equal(agents.colors[0, 0], palette.agent_colour("vehicle"))
+    assert np.array_equal(agents.colors[4, 0], palette.agent_colour("pedestrian"))
     assert ys.max() - ys.min() == pytest.approx(4.5, abs=1e-4)
     element.remove()
     assert not _exists(server, "/preview/agents") and not _exists(server, "/preview/ego")
@@ -70,14 +73,14 @@ def test_vocabulary_draws_the_final_score_the_plan_ranked(server: viser.ViserSer
     element.create(server, context)
     assert element.handle is not None and element.handle.points.shape == (64, 3)
     assert element.handle.points.dtype == np.float32  # float16 would quantise goals by centimetres
-    assert np.array_equal(element.handle.colors, score_colors(context.goal_scores.final_score))
+    assert np.array_equal(element.handle.colors, score_colours(context.goal_scores.final_score))
     ranked = np.linspace(-3.0, 1.0, 64).astype(np.float32)  # what a plan under other weights ranked
     result = dataclasses.replace(make_plan_result(), goal_final_score=ranked)
     element.update(result, PlanParams(distance_weight=5.0, dac_weight=0.0, progress_weight=0.0))
-    assert np.array_equal(element.handle.colors, score_colors(ranked))
+    assert np.array_equal(element.handle.colors, score_colours(ranked))
     element.update(dataclasses.replace(result, goal_final_score=ranked[::-1].copy()),
                    PlanParams(distance_weight=5.0, dac_weight=0.0, progress_weight=0.0, sigma=0.3))
-    assert np.array_equal(element.handle.colors, score_colors(ranked))  # same weights: the colours stay
+    assert np.array_equal(element.handle.colors, score_colours(ranked))  # same weights: the colours stay
     element.remove()
     assert not _exists(server, "/preview/vocabulary")
 
@@ -88,16 +91,17 @@ def test_trajectories_follow_the_plan_and_hide_the_shadow(server: viser.ViserSer
     element.create(server, context)
     result = make_plan_result(num_samples=6)
     element.update(result, result.params)
-    assert element.samples is not None and element.samples.points.shape == (6 * 8, 2, 3)
-    assert element.chosen is not None
-    assert np.allclose(element.chosen.points[-1, 1, :2], result.chosen[-1, :2])
-    assert element.shadow is not None and element.shadow.visible
+    lines = element.lines
+    assert lines["samples"].points.shape == (6 * 8, 2, 3)
+    assert np.allclose(lines["chosen"].points[-1, 1, :2], result.chosen[-1, :2])
+    assert np.allclose(lines["output"].points[-1, 1, :2], result.output[-1, :2])
+    assert lines["shadow"].visible
     assert element.goal is not None and tuple(element.goal.position[:2]) == pytest.approx((31.0, 0.5))
     no_shadow = make_plan_result(num_samples=10, shadow=False)
     no_shadow = dataclasses.replace(no_shadow, goal_xy=None)
     element.update(no_shadow, no_shadow.params)
-    assert element.samples.points.shape == (10 * 8, 2, 3)  # a new sample count rebuilds the node
-    assert not element.shadow.visible and not element.goal.visible
+    assert element.lines["samples"].points.shape == (10 * 8, 2, 3)  # a new sample count rebuilds the node
+    assert not element.lines["shadow"].visible and not element.goal.visible
     element.remove()
     assert not _exists(server, "/preview/trajectories/samples")
 
@@ -120,18 +124,18 @@ def test_manager_registers_what_exists_and_isolates_failures(server: viser.Viser
     manager = PreviewManager(server, [DrivableAreaElement(), VocabularyElement(), _Broken(), trajectories])
     manager.set_scene(PreviewContext("no_map_no_goals"))
     assert [e.name for e in manager.active] == ["broken", "trajectories"]
-    manager.update(make_plan_result(), PlanParams())
+    manager.update(make_plan_result())
     assert manager.errors == ["preview broken update: RuntimeError: no data"]
-    assert trajectories.samples is not None  # the element after the broken one still drew
+    assert "samples" in trajectories.lines  # the element after the broken one still drew
     manager.clear()
     assert manager.active == [] and not _exists(server, "/preview/trajectories/samples")
 
 
 def test_pure_helpers() -> None:
-    colours = score_colors(np.array([0.0, 0.5, 1.0, np.nan]))
+    colours = score_colours(np.array([0.0, 0.5, 1.0, np.nan]))
     assert colours.dtype == np.uint8 and colours.shape == (4, 3)
-    assert tuple(colours[0]) == (68, 1, 84) and tuple(colours[2]) == (253, 231, 37)
-    assert tuple(colours[3]) == (68, 1, 84)
+    low, high = colourmaps.colourmap_unit(np.array([0.0, 1.0]), palette.SCORE_COLOURMAP)[:, :3]
+    assert tuple(colours[0]) == tuple(low) and tuple(colours[2]) == tuple(high)  # the score maps' own ends
     segs = trajectory_segments(np.array([[1.0, 0.0, 0.0], [2.0, 1.0, 0.0]]), z=0.5)
     assert np.allclose(segs, [[[0, 0, 0.5], [1, 0, 0.5]], [[1, 0, 0.5], [2, 1, 0.5]]])
     square = outline_segments(np.array([[[0, 0], [1, 0], [1, 1], [0, 1]]]), z=0.0)

@@ -18,7 +18,9 @@ from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
 from goalflow_viz.interactive.session import InteractiveSession
 from goalflow_viz.model_source import LoadedPlanner
 from goalflow_viz.planned_scene import LoadedScene, plan_scene
-from goalflow_viz.recording import paths, scene_log, streams, trajectory_poses
+from goalflow_viz.recording import paths, streams, trajectory_poses
+from goalflow_viz.recording.batch import batch_replan
+from goalflow_viz.recording.log_replan import log_replan
 from goalflow_viz.recording.trajectory_poses import (
     PLAN_POSE_TIMES_S,
     latest_poses,
@@ -84,7 +86,7 @@ def _assert_poses(record, expected: np.ndarray) -> None:
 
 
 # ----------------------------------------------------------------------------------------------------------------
-# The batch `scene` recording (scene_log.log_planned_scene, the path `scene` / `record` take)
+# The batch `scene` recording (log_replan.log_replan, the path `scene` / `record` take)
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +100,7 @@ def batch(tmp_path_factory):
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="recorded-poses", send_properties=False)
     stream = rec.binary_stream()
     planned = plan_scene(scene_session, params)
-    scene_log.log_planned_scene(rec, planned)
+    log_replan(rec, batch_replan(planned))
     result = planned.result
     assert result.used_shadow and not np.array_equal(result.output, result.chosen)
     path = tmp / "scene.rrd"
@@ -172,7 +174,8 @@ def test_outcome_groups_carry_their_samples_and_rows(tmp_path: Path) -> None:
     outcome = np.array(["safe", "collision", "safe", "off_road", "safe", "collision"])
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="outcome-poses", send_properties=False)
     stream = rec.binary_stream()
-    streams.log_sample_outcomes(rec, result.samples, outcome, {"pdms": np.linspace(0, 1, 6)}, 0, 0)
+    streams.log_sample_outcomes(rec, result.samples, outcome, {"pdms": np.linspace(0, 1, 6)},
+                                streams.StreamTime(0, 0))
     path = tmp_path / "outcomes.rrd"
     path.write_bytes(stream.read(flush=True) or b"")
     records = read_recorded_poses(path)

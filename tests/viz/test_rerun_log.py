@@ -9,6 +9,7 @@ import rerun as rr
 from goalflow_core.data.types import CAMERA_NAMES
 from goalflow_viz import camera_images, colourmaps
 from goalflow_viz.recording import blueprint, paths, streams
+from goalflow_viz.recording.summary import decision_markdown
 from tests.viz import scene_fixture as sf
 
 NUM_SAMPLES, STEPS, VOCAB = 6, 2, 64
@@ -25,21 +26,21 @@ def recording(tmp_path_factory):
     blueprint.send_blueprint(rec, blueprint.build_blueprint())
     streams.log_setup(rec)
     streams.log_properties(rec, "scene test", {"token": scene.token, "sigma": 0.1, "steps": STEPS})
-    frame, ts = streams.snapshot_time(scene)
+    at = streams.scene_time(scene)
     cams = scene.current_frame.cameras
     streams.log_ego(rec, scene)
-    streams.log_cameras(rec, cams, {n: c.load_jpeg_bytes() for n, c in cams.items()}, frame, ts)
-    streams.log_lidar(rec, sf.make_lidar(500), frame, ts)
-    streams.log_lidar_histogram(rec, np.linspace(0, 1, 256 * 256, dtype=np.float32).reshape(1, 256, 256), frame, ts)
+    streams.log_cameras(rec, cams, {n: c.load_jpeg_bytes() for n, c in cams.items()}, at)
+    streams.log_lidar(rec, sf.make_lidar(500), "height", at)
+    streams.log_lidar_histogram(rec, np.linspace(0, 1, 256 * 256, dtype=np.float32).reshape(1, 256, 256), at)
     streams.log_map(rec, sf.make_map_patch())
     streams.log_agents(rec, scene)
-    streams.log_bev(rec, encoding, frame, ts)
-    streams.log_goal_scores(rec, encoding.goal_scores, frame, ts)
-    streams.log_goal_markers(rec, result, encoding.goal_scores.vocabulary, encoding.ground_truth_goal, frame, ts)
-    streams.log_plan(rec, result, frame, ts)
-    streams.log_denoise_steps(rec, result, frame, ts)
+    streams.log_bev(rec, encoding, at)
+    streams.log_goal_scores(rec, encoding.goal_scores, at)
+    streams.log_goal_markers(rec, result, encoding.goal_scores.vocabulary, encoding.ground_truth_goal, at)
+    streams.log_plan(rec, result, decision_markdown(result), at)
+    streams.log_denoise_steps(rec, result, at)
     streams.log_summary(rec, "# summary")
-    streams.log_text(rec, "RANDOM WEIGHTS", frame, ts, level="WARN")
+    streams.log_text(rec, "RANDOM WEIGHTS", at, level="WARN")
     data = stream.read()
     return sf.Recording(data, tmp), scene, encoding, result, cams
 
@@ -157,10 +158,10 @@ def test_lidar_can_be_coloured_by_intensity(tmp_path):
     points[:, 3] = [0.0, 50.0, 100.0]
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="lidar-colours")
     stream = rec.binary_stream()
-    streams.log_lidar(rec, points, 0, 0, colour_by="intensity")
+    streams.log_lidar(rec, points, "intensity", streams.StreamTime(0, 0))
     colours = sf.Recording(stream.read(), tmp_path).last(paths.LIDAR, "Points3D:colors")
-    rng = colourmaps.value_range(points[:, 3], 1.0, 99.0)
-    expected = colourmaps.apply_colourmap(points[:, 3], "viridis", rng.low, rng.high)
+    span = colourmaps.value_range(points[:, 3], 1.0, 99.0)
+    expected = colourmaps.apply_colourmap(points[:, 3], "viridis", span.low, span.high)
     assert colours == [int.from_bytes(bytes([*c, 255]), "big") for c in expected]
 
 
