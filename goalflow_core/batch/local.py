@@ -1,8 +1,9 @@
 """The local backend: the items in this process (one worker), or chunks handed to spawned worker processes.
 
 Workers ignore Ctrl-C (the whole process group receives it; the driver stops them), unwind on SIGTERM so that a
-half-written temp file is removed, and die with the driver however it ends (kill -9 included). A worker that dies
-loses only its chunk: the items it had not reported run again once, on a fresh worker.
+half-written temp file is removed, and die with the driver however it ends (kill -9 included), without a word on
+the terminal they share with it. A worker that dies loses only its chunk: the items it had not reported run again
+once, on a fresh worker.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from goalflow_core.batch.outcome import (
 )
 
 WORKER_JOIN_TIMEOUT_S = 10.0
+UNWIND_LIMIT_S = 10  # a worker still unwinding this long after a SIGTERM is ended by the kernel
 POLL_S = 0.5
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
@@ -71,16 +73,67 @@ class _Chunk:
     attempt: int = 1
 
 
+def _ignore_signal(signum: int, frame: object) -> None:
+    """A Python-level no-op (SIG_IGN instead would make a signal already caught but not yet handled print "Signal
+    15 ignored due to race condition")."""
+
+
+def _unwind_on_term(signum: int, frame: object) -> None:
+    """The first SIGTERM unwinds the worker normally, so that a half-written temp file is removed; later ones
+    (Linux sends the parent-death signal again each time another thread of a killed driver exits) must not break
+    into that unwinding. An unwinding that hangs is cut short by the kernel (SIGALRM's default action), as nobody
+    may be left to kill the worker."""
+    signal.signal(signal.SIGTERM, _ignore_signal)
+    if hasattr(signal, "alarm"):
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        signal.alarm(UNWIND_LIMIT_S)
+    raise SystemExit(128 + signum)
+
+
+def _exit_at_once(signum: int, frame: object) -> None:
+    """SIGTERM once the worker has stopped serving: nothing is half-written any more, so end without a word
+    (a SystemExit raised in an atexit hook, Rerun's for one, would print "Exception ignored in atexit callback")."""
+    os._exit(128 + signum)
+
+
+def _exit_quietly(code: int) -> None:
+    """End now, skipping atexit hooks and finalizers: for a worker that was stopped or whose driver is gone."""
+    signal.signal(signal.SIGTERM, _ignore_signal)
+    for stream in (sys.stdout, sys.stderr):
+        with suppress(Exception):
+            if stream is not None:
+                stream.flush()
+    os._exit(code)
+
+
 # Each worker has its own pipes, so a worker that dies mid-message can only break its own channel (a queue shared by
 # all workers has one write lock, which a worker killed while holding it would keep for ever). Messages to the
 # driver: ("outcome", chunk id, ItemOutcome) | ("done", chunk id, None); to the worker: a _Chunk, or None to stop.
 def _worker_main(setup: WorkerSetup, tasks: Connection, results: Connection, parent_pid: int) -> None:
-    def on_term(signum: int, frame: object) -> None:
-        raise SystemExit(128 + signum)  # unwind normally, so that a half-written temp file is removed
-
-    signal.signal(signal.SIGTERM, on_term)
+    """Serve chunks until the driver says stop, then exit normally (atexit hooks run; a SIGTERM meanwhile ends the
+    worker at once). Stopped by SIGTERM, or left by its driver (kill -9 included), the worker ends silently: the
+    SIGTERM unwinds it (temp files removed), then it exits without running atexit hooks, which a further SIGTERM
+    could break into."""
+    signal.signal(signal.SIGTERM, _unwind_on_term)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group; the driver stops us
-    die_with_parent(parent_pid)
+    try:
+        die_with_parent(parent_pid)
+        stopped = _serve(setup, tasks, results)
+    except SystemExit as exc:  # SIGTERM: the driver stops us, or it died
+        _exit_quietly(exc.code if isinstance(exc.code, int) else 1)
+    except (EOFError, OSError):  # a pipe to the driver broke: it is gone (the item's own errors are outcomes)
+        _exit_quietly(1)
+    except BaseException:
+        if os.getppid() != parent_pid:  # whatever the driver's death broke, nobody is left to read about it
+            _exit_quietly(1)
+        raise
+    signal.signal(signal.SIGTERM, _exit_at_once)
+    if not stopped:  # the driver is gone
+        _exit_quietly(1)
+
+
+def _serve(setup: WorkerSetup, tasks: Connection, results: Connection) -> bool:
+    """Run the chunks the driver sends; True once it sends None (stop), False when its end of the pipe is gone."""
     function = None
     setup_error = None
     try:
@@ -91,9 +144,9 @@ def _worker_main(setup: WorkerSetup, tasks: Connection, results: Connection, par
         try:
             chunk: _Chunk | None = tasks.recv()
         except EOFError:  # the driver is gone
-            return
+            return False
         if chunk is None:
-            return
+            return True
         if setup_error is not None:
             for outcome in setup_failed(chunk.items, setup_error, chunk.attempt):
                 results.send(("outcome", chunk.id, outcome))

@@ -258,16 +258,6 @@ class CityMap:
             self._roadblock_graph = (roadblock_edges, connector_edges)
         return self._roadblock_graph
 
-    def polygons_global(self, layer_name: str, fids: Sequence[str]) -> dict[str, BaseGeometry]:
-        """fid -> geometry (projected CRS) of the listed fids that exist in `layer_name`."""
-        layer = self.layer(layer_name)
-        out = {}
-        for fid in fids:
-            row = layer.row(str(fid))
-            if row is not None:
-                out[str(fid)] = layer.geometries[row]
-        return out
-
     # ------------------------------------------------------------------------------------------------ query
     def query(
         self, pose_global: np.ndarray, radius: float = 64.0, route_roadblock_ids: Sequence[str] = ()

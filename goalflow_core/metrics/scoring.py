@@ -96,10 +96,6 @@ class PlanScores:
     def why_failed(self, name: str) -> str:
         return self.scores.why_failed(self.named[name])
 
-    def sample_pdms(self) -> np.ndarray:
-        """(M,) PDMS of the samples."""
-        return self.scores.pdms[: self.num_samples]
-
 
 def proximal_box(radius: float, ego_heading_global: float) -> shapely.Polygon:
     """nuPlan's proximal query region in the ego frame: the box ego centre +- radius, axis-aligned in the map frame

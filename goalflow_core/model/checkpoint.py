@@ -64,12 +64,6 @@ class StateDictReport:
             parts.append(f"{len(self.mismatched)} mis-shaped (e.g. {key}: model {want}, file {got})")
         return f"{source} does not fit the model: " + "; ".join(parts) + "; check the config (d_model, vocabulary)"
 
-    def details(self) -> str:
-        """Every offending key, one per line."""
-        lines = [f"missing {k}" for k in self.missing] + [f"unexpected {k}" for k in self.unexpected]
-        lines += [f"mis-shaped {k}: model {w}, file {g}" for k, w, g in self.mismatched]
-        return "\n".join(lines)
-
 
 class CheckpointMismatchError(CheckpointMismatch):
     """CheckpointMismatch carrying the full report (`.report`)."""

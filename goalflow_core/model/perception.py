@@ -273,11 +273,6 @@ def make_bev_downscale(c5_channels: int, d_model: int) -> nn.Conv2d:
     return nn.Conv2d(c5_channels, d_model, kernel_size=1)
 
 
-def bev_downscale(c5_channels: int, d_model: int) -> nn.Conv2d:
-    """Alias of `make_bev_downscale` (the name used in the task brief)."""
-    return make_bev_downscale(c5_channels, d_model)
-
-
 def make_bev_semantic_head(
     in_ch: int = 64, num_classes: int = 7, out_size: tuple[int, int] = (128, 256)
 ) -> nn.Sequential:

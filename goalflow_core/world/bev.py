@@ -14,8 +14,7 @@ import numpy as np
 from shapely.geometry.base import BaseGeometry
 
 from goalflow_core.data.map_types import MapPatch
-from goalflow_core.geometry import box_corners_2d, ego_corners, points_global_to_local
-from goalflow_core.world.layouts import Layout
+from goalflow_core.geometry import box_corners_2d, ego_corners
 
 
 def _hex(color: str) -> tuple[int, int, int]:
@@ -59,23 +58,6 @@ def layers_from_patch(patch: MapPatch) -> BevLayers:
         for geom in table.values():
             target.extend(_rings(geom))
     out.centerlines = [np.asarray(lane.baseline.coords) for lane in patch.lanes]
-    return out
-
-
-def layers_from_layout(layout: Layout, pose: np.ndarray) -> BevLayers:
-    """The layers of a procedural Layout, moved into the ego frame of `pose` (global x, y, heading)."""
-
-    def local(ring: np.ndarray) -> np.ndarray:
-        return points_global_to_local(ring, pose)
-
-    out = BevLayers()
-    out.drivable = [local(rb.polygon) for rb in layout.roadblocks.values() if not rb.is_connector]
-    out.drivable += [local(r) for r in layout.intersections.values()]
-    out.walkways = [local(r) for r in layout.walkways.values()]
-    out.carparks = [local(r) for r, _ in layout.carparks.values()]
-    out.crosswalks = [local(r) for r in layout.crosswalks.values()]
-    out.buildings = [local(p.footprint) for p in layout.prisms if p.kind in ("building", "wall")]
-    out.centerlines = [local(lane.centerline) for lane in layout.lanes.values()]
     return out
 
 

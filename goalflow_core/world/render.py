@@ -223,10 +223,3 @@ def _draw_prisms(canvas: _Canvas, geometry: FrameGeometry, cam_pos: np.ndarray) 
             segs = np.stack([np.column_stack([np.full(len(floors), a[0]), np.full(len(floors), a[1]), floors]),
                              np.column_stack([np.full(len(floors), b[0]), np.full(len(floors), b[1]), floors])], 1)
             canvas.lines(segs, tuple(int(c * 0.72) for c in color), 1)
-
-
-def _pad(poly: np.ndarray, k: int) -> np.ndarray:
-    """(k, 3) polygon: `poly` padded by repeating its last vertex (a no-op for filling)."""
-    if len(poly) >= k:
-        return poly[:k]
-    return np.concatenate([poly, np.repeat(poly[-1:], k - len(poly), axis=0)])

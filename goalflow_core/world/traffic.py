@@ -130,10 +130,6 @@ class Agent:
     crossing: bool = False
     leader: tuple[float, float] | None = None  # cached (gap, leader speed), refreshed every other step
 
-    @property
-    def is_static(self) -> bool:
-        return self.path is None
-
     def box(self) -> np.ndarray:
         """(7,) [x, y, z, length, width, height, yaw], z = box centre height above ground."""
         length, width, height = self.size

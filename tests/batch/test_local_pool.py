@@ -5,15 +5,18 @@ workers that die with a killed driver."""
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import textwrap
 import time
+from contextlib import suppress
 from pathlib import Path
 
 import pytest
 
 from goalflow_core.batch import LocalPool, RayNotInstalled, default_chunk_size, make_backend
+from goalflow_core.batch.local import UNWIND_LIMIT_S
 from goalflow_core.batch.outcome import split_chunks
 from goalflow_core.data.fileio import process_alive
 from goalflow_core.errors import InvalidParameter
@@ -79,7 +82,7 @@ DRIVER = textwrap.dedent("""
     import sys
     from pathlib import Path
     from goalflow_core.batch import LocalPool
-    from tests.batch.workers import FakeSetup
+    from tests.batch.workers import FakeSetup, RerunSetup
 
     if __name__ == "__main__":
         for _ in LocalPool(2).run(FakeSetup(marker_dir=Path(sys.argv[1]), sleep_s=120.0), ["a", "b"], 1):
@@ -102,6 +105,94 @@ def test_workers_die_with_a_killed_driver(tmp_path):
         driver.kill()  # SIGKILL: no cleanup code runs in the driver
         driver.wait()
     deadline = time.monotonic() + 15
+    while any(process_alive(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(process_alive(pid) for pid in pids)
+
+
+QUIET_DRIVER = textwrap.dedent("""
+    import sys
+    import threading
+    import time
+    from pathlib import Path
+    from goalflow_core.batch import LocalPool
+    from tests.batch.workers import RerunSetup
+
+    if __name__ == "__main__":
+        threading.stack_size(256 * 1024)
+        for _ in range(32):  # idle threads, as a real driver has (torch, BLAS, Rerun)
+            threading.Thread(target=time.sleep, args=(600,), daemon=True).start()
+        setup = RerunSetup(Path(sys.argv[1]), Path(sys.argv[2]))
+        for _ in LocalPool(2).run(setup, [f"t{i}" for i in range(4)], 1):
+            pass
+""")
+
+
+def test_workers_of_a_killed_driver_end_silently(tmp_path):
+    """Workers whose driver got kill -9 print nothing on the terminal they share with it (no `Exception ignored in
+    atexit callback: <function rerun_shutdown ...> SystemExit: 143`), however many SIGTERMs they get: Linux sends
+    the parent-death signal again each time another thread of the dead driver exits, at moments a test cannot
+    choose, so the test sends more until the workers are gone. The files they were writing leave no trace."""
+    script = tmp_path / "driver.py"
+    script.write_text(QUIET_DRIVER)
+    markers, out = tmp_path / "markers", tmp_path / "out"
+    markers.mkdir()
+    out.mkdir()
+    stderr_path = tmp_path / "stderr.txt"
+    with stderr_path.open("wb") as stderr:  # the workers inherit it
+        driver = subprocess.Popen([sys.executable, str(script), str(markers), str(out)], cwd=REPO,
+                                  stderr=stderr, env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        deadline = time.monotonic() + 60
+        while len(list(markers.glob("pid-*"))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        pids = [int(p.name.removeprefix("pid-")) for p in markers.glob("pid-*")]
+        assert len(pids) == 2, "the workers did not start"
+        time.sleep(0.3)  # both are logging to Rerun, into their temp files
+        assert len(list(out.glob(".*.tmp"))) == 2
+    finally:
+        driver.kill()
+        driver.wait()
+    deadline = time.monotonic() + 15
+    while any(process_alive(pid) for pid in pids) and time.monotonic() < deadline:
+        for pid in pids:
+            with suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGTERM)
+        time.sleep(0.002)
+    assert not any(process_alive(pid) for pid in pids)
+    assert list(out.iterdir()) == []  # neither a half recording nor its temp file
+    printed = stderr_path.read_text(errors="replace")
+    assert not any(bad in printed for bad in ("Exception ignored", "Traceback", "SystemExit", "Error")), printed
+
+
+HANGING_DRIVER = textwrap.dedent("""
+    import sys
+    from pathlib import Path
+    from goalflow_core.batch import LocalPool
+    from tests.batch.workers import HangingCleanupSetup
+
+    if __name__ == "__main__":
+        for _ in LocalPool(2).run(HangingCleanupSetup(Path(sys.argv[1])), ["a", "b"], 1):
+            pass
+""")
+
+
+def test_a_worker_whose_clean_up_hangs_still_dies_with_its_killed_driver(tmp_path):
+    """Later SIGTERMs do not break into a worker's clean-up, so one that hangs is ended after UNWIND_LIMIT_S."""
+    script = tmp_path / "driver.py"
+    script.write_text(HANGING_DRIVER)
+    driver = subprocess.Popen([sys.executable, str(script), str(tmp_path)], cwd=REPO,
+                              env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        deadline = time.monotonic() + 60
+        while len(list(tmp_path.glob("pid-*"))) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        pids = [int(p.name.removeprefix("pid-")) for p in tmp_path.glob("pid-*")]
+        assert len(pids) == 2, "the workers did not start"
+    finally:
+        driver.kill()
+        driver.wait()
+    deadline = time.monotonic() + UNWIND_LIMIT_S + 10
     while any(process_alive(pid) for pid in pids) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not any(process_alive(pid) for pid in pids)

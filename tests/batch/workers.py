@@ -53,3 +53,68 @@ class FakeSetup:
             raise RuntimeError("cannot load the model")
         return ItemFunction(self.fail, self.disk_full, self.die_once, self.die_always, self.marker_dir,
                             self.sleep_s)
+
+
+@dataclass(frozen=True)
+class RerunItemFunction:
+    marker_dir: Path
+    out_dir: Path
+    seconds: float
+
+    def __call__(self, item: str) -> str:
+        import numpy as np
+        import rerun as rr
+
+        from goalflow_core.data.fileio import atomic_write
+
+        def write(handle) -> None:  # keep Rerun busy, as a worker recording a scene does, writing as it goes
+            rec = rr.RecordingStream("goalflow-batch-test")
+            stream = rec.binary_stream()
+            (self.marker_dir / f"pid-{os.getpid()}").write_text(item)
+            deadline = time.monotonic() + self.seconds
+            while time.monotonic() < deadline:
+                rec.log("points", rr.Points3D(np.random.default_rng().random((2000, 3))))
+                handle.write(stream.read(flush=False) or b"")
+            rec.disconnect()
+
+        atomic_write(self.out_dir / f"{item}.rrd", write)
+        return item
+
+
+@dataclass(frozen=True)
+class RerunSetup:
+    """Imports Rerun in the worker (which registers Rerun's atexit hook); each item then logs to a recording for
+    `seconds`, writing its bytes to `out_dir/<item>.rrd` through a temp file, and writes its worker's pid to
+    marker_dir."""
+
+    marker_dir: Path
+    out_dir: Path
+    seconds: float = 60.0
+
+    def __call__(self) -> RerunItemFunction:
+        import rerun  # noqa: F401  (registers rerun_shutdown with atexit)
+
+        return RerunItemFunction(self.marker_dir, self.out_dir, self.seconds)
+
+
+@dataclass(frozen=True)
+class HangingCleanupSetup:
+    """Each item writes its worker's pid to marker_dir and sleeps; its clean-up (which a SIGTERM reaches) hangs."""
+
+    marker_dir: Path
+
+    def __call__(self) -> HangingCleanup:
+        return HangingCleanup(self.marker_dir)
+
+
+@dataclass(frozen=True)
+class HangingCleanup:
+    marker_dir: Path
+
+    def __call__(self, item: str) -> str:
+        (self.marker_dir / f"pid-{os.getpid()}").write_text(item)
+        try:
+            time.sleep(120)
+        finally:
+            time.sleep(120)
+        return item
