@@ -203,7 +203,7 @@ def main() -> None:
     changes = {k: v for k, v in (("samples", args.samples), ("steps", args.steps)) if v is not None}
     defaults = model.planner.with_defaults(**changes) if changes else defaults
     app = InteractiveSession(server, dataset, model, lambda _token: rec, defaults=defaults,
-                             metrics_fn=(lambda _s, _r: None) if args.no_metrics else None,
+                             scores_fn=(lambda _s, _r: None) if args.no_metrics else None,
                              provisional_samples=args.provisional_samples).start()
     assert app.wait_idle(300), "the first plan did not finish"
     client = None

@@ -112,6 +112,7 @@ class Replan:
 
     @property
     def token(self) -> str:
+        """The scene token."""
         return self.planned.scene.token
 
     @property
@@ -120,10 +121,12 @@ class Replan:
 
     @property
     def params(self) -> PlanParams:
+        """The parameters the plan was made with."""
         return self.planned.result.params
 
     @property
     def scores(self) -> PlanScores | None:
+        """The named trajectories' scores (and every sample's in a batch recording), or None without a map."""
         return self.planned.scores
 
     @property

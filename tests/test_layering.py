@@ -86,12 +86,17 @@ VIZ_FLOORS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("goalflow_viz.planned_scene", ("goalflow_viz.recording", "goalflow_viz.interactive", "goalflow_viz.cli")),
     ("goalflow_viz.data_source", ("goalflow_viz.recording", "goalflow_viz.interactive", "goalflow_viz.cli")),
     ("goalflow_viz.model_source", ("goalflow_viz.recording", "goalflow_viz.interactive", "goalflow_viz.cli")),
+    # the value every view gets, and what both viewers share, know no viewer
+    ("goalflow_viz.replan", ("goalflow_viz.recording", "goalflow_viz.interactive", "goalflow_viz.cli")),
+    ("goalflow_viz.palette", ("goalflow_viz.recording", "goalflow_viz.interactive", "goalflow_viz.cli")),
+    ("goalflow_viz.geometry", ("goalflow_viz.recording", "goalflow_viz.interactive", "goalflow_viz.cli")),
+    ("goalflow_viz.colourmaps", ("goalflow_viz.recording", "goalflow_viz.interactive", "goalflow_viz.cli")),
 )
 
 
 def test_goalflow_viz_floors_import_downwards_only() -> None:
     modules = {_module_name(p): p for p in sorted((ROOT / "goalflow_viz").rglob("*.py"))}
-    assert "goalflow_viz.recording.scene_log" in modules and "goalflow_viz.interactive.session" in modules
+    assert "goalflow_viz.recording.log_replan" in modules and "goalflow_viz.interactive.session" in modules
     offenders = []
     for prefix, forbidden in VIZ_FLOORS:
         for name, path in modules.items():

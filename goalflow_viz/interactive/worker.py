@@ -61,6 +61,7 @@ class LatestWinsSlot(Generic[RequestT]):
 
     @property
     def closed(self) -> bool:
+        """`close` was called: nothing more is accepted."""
         with self._cond:
             return self._closed
 
@@ -137,6 +138,7 @@ class ReplanWorker(Generic[RequestT]):
 
     @property
     def busy(self) -> bool:
+        """A request or task is running now."""
         with self._state:
             return self._busy
 

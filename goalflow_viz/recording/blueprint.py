@@ -198,7 +198,7 @@ def interactive_blueprint(camera_names: Sequence[str] = CAMERA_NAMES) -> rrb.Blu
     """The batch layout as a "Scene" tab plus a "Re-plans" tab (parameter plots by unit and scale, latency, output
     metrics, the re-plan summary). The time panel is on the `replan` timeline and follows the newest re-plan, so
     every view shows the plan just made; clicking or dragging the time cursor stops following and scrubs back
-    through what was tried. The scene's streams are stamped at replan 0 (`recording.scene_log`); the per-frame
+    through what was tried. The scene's streams are stamped at replan 0 (`recording.log_replan`); the per-frame
     agent and ego boxes show on `frame`."""
     base = build_blueprint(camera_names)
     replans = rrb.Horizontal(

@@ -17,12 +17,11 @@ from __future__ import annotations
 
 import time
 
-import rerun as rr
-
 from goalflow_core.model.plan_limits import param_scalars
 from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING
 from goalflow_viz.planned_scene import SAMPLE_METRIC_NAMES, metric_rows, why_failed_line
 from goalflow_viz.recording import blueprint, paths, streams
+from goalflow_viz.recording.streams import Recording
 from goalflow_viz.recording.summary import (
     decision_line,
     decision_markdown,
@@ -36,7 +35,7 @@ from goalflow_viz.replan import Replan
 SCENE_STREAMS_REPLAN = 0  # the `replan` index an interactive recording stamps the scene's streams at
 
 
-def log_replan(rec: rr.RecordingStream, replan: Replan, *, with_scene: bool = True, live: bool = False) -> None:
+def log_replan(rec: Recording, replan: Replan, *, with_scene: bool = True, live: bool = False) -> None:
     """Stream what GoalFlow saw (`with_scene`: the recording does not hold this scene yet) and decided.
 
     `live`: this is the page's own recording, the last view of the re-plan: its latency gains `rerun` (this call)
@@ -58,7 +57,7 @@ def log_replan(rec: rr.RecordingStream, replan: Replan, *, with_scene: bool = Tr
         streams.log_latency(rec, replan.latency.stages_ms, streams.scene_time(replan.scene, replan.index))
 
 
-def _log_header(rec: rr.RecordingStream, replan: Replan) -> None:
+def _log_header(rec: Recording, replan: Replan) -> None:
     """The layout, the recording's name and properties, and the static set-up."""
     cameras = tuple(replan.planned.loaded.sensors.jpegs)
     if replan.interactive:
@@ -81,7 +80,7 @@ def _notes(replan: Replan) -> list[str]:
     return notes + list(loaded.sensors.warnings)  # batch and interactive alike: every camera left out
 
 
-def _log_scene_streams(rec: rr.RecordingStream, replan: Replan) -> None:
+def _log_scene_streams(rec: Recording, replan: Replan) -> None:
     """What the model saw and encoded: warnings, ego, cameras, LiDAR, map, agents, BEV and the goal-score maps."""
     loaded, scene = replan.planned.loaded, replan.scene
     at = streams.scene_time(scene, SCENE_STREAMS_REPLAN if replan.interactive else None)
@@ -100,7 +99,7 @@ def _log_scene_streams(rec: rr.RecordingStream, replan: Replan) -> None:
         streams.log_goal_scores(rec, encoding.goal_scores, at)
 
 
-def _log_plan_streams(rec: rr.RecordingStream, replan: Replan) -> None:
+def _log_plan_streams(rec: Recording, replan: Replan) -> None:
     """What the model decided: goal markers, samples, chosen / shadow / output, the reference, their scores and the
     x_t steps."""
     result, encoding, scores = replan.result, replan.planned.encoding, replan.scores
@@ -125,7 +124,7 @@ def _log_plan_streams(rec: rr.RecordingStream, replan: Replan) -> None:
     streams.log_text(rec, decision_line(replan), at)
 
 
-def _log_compare_metrics(rec: rr.RecordingStream, replan: Replan, at: streams.StreamTime) -> None:
+def _log_compare_metrics(rec: Recording, replan: Replan, at: streams.StreamTime) -> None:
     """Both plans' sub-metrics side by side under `/metrics/a/...` and `/metrics/b/...` when there is a
     reference."""
     if replan.reference is None:
@@ -135,7 +134,7 @@ def _log_compare_metrics(rec: rr.RecordingStream, replan: Replan, at: streams.St
             streams.log_compare_metrics(rec, side, metric_rows(scores.scores, scores.named), at)
 
 
-def _log_replan_streams(rec: rr.RecordingStream, replan: Replan) -> None:
+def _log_replan_streams(rec: Recording, replan: Replan) -> None:
     """What only an interactive re-plan has: every parameter as a scalar series, the final-score cloud under the
     plan's weights (the map goal selection ranked) and the re-plan's summary (with the latency so far)."""
     result, goal_scores = replan.result, replan.planned.encoding.goal_scores

@@ -134,7 +134,7 @@ METRIC_TRAJECTORIES: tuple[str, ...] = ("output", "chosen", "shadow", "human")
 METRICS_WHY_FAILED = f"{METRICS}/why_failed"
 COMPARE_SIDES: tuple[str, ...] = ("a", "b")  # plan A (as usual) and plan B (at PLAN_REFERENCE) of a comparison
 
-# Interactive-only entities (goalflow_viz.replan_log), under one root.
+# Interactive-only entities (recording.log_replan, an interactive re-plan), under one root.
 REPLAN_ROOT = "/replan"
 REPLAN_PARAMS = f"{REPLAN_ROOT}/params"
 REPLAN_LATENCY = f"{REPLAN_ROOT}/latency_ms"

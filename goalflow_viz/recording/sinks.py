@@ -22,12 +22,12 @@ from goalflow_core.data.fileio import atomic_write_bytes, describe_write_error, 
 from goalflow_core.errors import OutputError
 from goalflow_viz.recording import paths
 from goalflow_viz.recording.log_replan import log_replan
+from goalflow_viz.recording.streams import Recording
 from goalflow_viz.replan import Replan
 
 # Rerun's memory sink has no writer thread that can die, so this bounds only a stuck batcher, never a disk.
 FLUSH_TIMEOUT_S = 300.0
 
-Recording = rr.RecordingStream
 RecordingFactory = Callable[[str], Recording]
 
 

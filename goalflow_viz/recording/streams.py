@@ -38,6 +38,8 @@ from goalflow_viz.geometry import (
 from goalflow_viz.recording import paths, trajectory_poses
 from goalflow_viz.recording.trajectory_poses import PLAN_POSE_TIMES_S, frame_times_s
 
+Recording = rr.RecordingStream  # what every module but this one, `blueprint` and `sinks` calls a recording
+
 SCORE_MEANINGS: dict[str, str] = {
     "distance": "Distance (imitation) score: log softmax of the distance logits over the vocabulary.",
     "dac": "DAC score: log sigmoid of the drivable-area-compliance logits.",

@@ -100,7 +100,7 @@ class PoseRecord:
     """One log call's trajectories on one entity, as read back from a recording.
 
     Attributes:
-        entity: the entity path, e.g. `/world/plan/samples` (`goalflow_viz.paths`).
+        entity: the entity path, e.g. `/world/plan/samples` (`recording.paths`).
         poses: (N, P, 3) float32 (x, y, heading), ego frame of the current frame; (0, 0, 3) when the entity was
             cleared at this time (e.g. the shadow trajectory with shadow off).
         times_s: (N, P) float32 seconds after the current frame.

@@ -1,7 +1,7 @@
 """Record the worst scenes of a triage, per failure cause, as `.rrd` files next to its report.
 
-Each recording is made on the one logging path (`batch.RecordJob` -> `scene_log.log_planned_scene`) with the plan
-parameters the triage used, so it shows the failure the triage scored; the failure is named in the recording's
+Each recording is made on the one logging path (`batch.RecordJob` -> `sinks.write_replan` -> `log_replan`) with the
+plan parameters the triage used, so it shows the failure the triage scored; the failure is named in the recording's
 summary (a heading above the scene summary) and in its `triage` property. Files go to
 `<out>/worst/<cause>/<token>.rrd` (`goalflow_core.triage.worst_recording_path`, where the report links them).
 

@@ -1,4 +1,4 @@
-"""The entity-path scheme lives in `goalflow_viz.paths` only: no other module spells a Rerun/Viser path."""
+"""The entity-path scheme lives in `goalflow_viz.recording.paths` only: no other module spells a Rerun/Viser path."""
 
 from __future__ import annotations
 
