@@ -31,6 +31,7 @@ class DataSpec:
         split: --split (else "mini", or the root's only split).
         filter_yaml: --filter, a NAVSIM scene-filter YAML (else NAVSIM's default filter).
         log_names: --log, only scenes of these logs (None: every log).
+        max_scenes: --max-scenes, at most this many scenes (None: the filter's own limit).
     """
 
     data_root: Path | None = None
@@ -38,6 +39,7 @@ class DataSpec:
     split: str | None = None
     filter_yaml: Path | None = None
     log_names: tuple[str, ...] | None = None
+    max_scenes: int | None = None
 
 
 @dataclass(frozen=True)
@@ -104,7 +106,8 @@ def resolve_split(data_root: Path, split: str | None) -> str:
 
 
 def open_dataset(spec: DataSpec) -> OpenedDataset:
-    """Open a split with NAVSIM's scene filter (YAML or defaults), optionally restricted to `spec.log_names`.
+    """Open a split with NAVSIM's scene filter (YAML or defaults), optionally restricted to `spec.log_names` and
+    `spec.max_scenes`.
 
     Maps: --maps-root > $NUPLAN_MAPS_ROOT > <data_root>/maps. Raises DataRootError on a bad root, split or log.
     """
@@ -114,6 +117,8 @@ def open_dataset(spec: DataSpec) -> OpenedDataset:
         maps_root = root / "maps"
     split_name = resolve_split(root, spec.split)
     scene_filter = SceneFilter.from_yaml(spec.filter_yaml) if spec.filter_yaml is not None else SceneFilter()
+    if spec.max_scenes is not None:
+        scene_filter = replace(scene_filter, max_scenes=spec.max_scenes)
     if spec.log_names:
         wanted = tuple(dict.fromkeys(str(n).removesuffix(".pkl") for n in spec.log_names))
         if scene_filter.log_names is not None:

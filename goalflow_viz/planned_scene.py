@@ -212,7 +212,7 @@ def named_scores(session: LoadedScene, result: PlanResult) -> PlanScores | None:
         return None
 
 
-def open_scene_session(opened: OpenedDataset, token: str | None, model: LoadedPlanner) -> LoadedScene:
+def open_loaded_scene(opened: OpenedDataset, token: str | None, model: LoadedPlanner) -> LoadedScene:
     """Load `token` (None: the split's first scene) from an open dataset into a session."""
     dataset = opened.dataset
     if token is None:
@@ -304,5 +304,3 @@ def comparison_markdown(
                      f"{delta} |")
     return "\n".join(lines) + "\n"
 
-
-SceneSession = LoadedScene  # the old name, until the commands move over

@@ -36,12 +36,17 @@ class Reference:
         label: how every view names it ("pinned #3", "B: demo sigma=0.2 ...").
         scores: its named trajectories' scores (output, chosen, shadow, human), or None without a map.
         index: the re-plan it was on the page; 0 for a plan made outside the page's re-plans (plan B).
+        token: the scene it is a plan of.
+        baseline: True (a pinned plan): the comparison is this plan minus the reference; False (plan B of an A/B
+            recording, the variant): the reference minus this plan, B − A.
     """
 
     result: PlanResult
     label: str
     scores: PlanScores | None = None
     index: int = 0
+    token: str = ""
+    baseline: bool = True
 
     @property
     def params(self) -> PlanParams:
@@ -149,7 +154,7 @@ class Replan:
 
     def as_reference(self, label: str) -> Reference:
         """This plan, kept as the reference of later ones."""
-        return Reference(self.result, label, self.scores, self.index)
+        return Reference(self.result, label, self.scores, self.index, self.token)
 
 
 @dataclass(frozen=True)

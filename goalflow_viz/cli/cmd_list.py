@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from goalflow_viz.cli.options import DataRootOption, MapsRootOption, SplitOption
+from goalflow_viz.cli.options import DataOptions, with_option_bundles
 
 if TYPE_CHECKING:  # the data layer (numpy, shapely) is imported only when the command runs
     from goalflow_core.data.openscene import NavsimDataset, SceneIndexRow
@@ -73,22 +73,24 @@ def list_scenes(dataset: NavsimDataset, limit: int | None) -> str:
     return (render_table(cells) + "\n" if cells else "") + summary
 
 
-def register(app: typer.Typer) -> None:
-    @app.command("list")
-    def list_command(
-        data_root: DataRootOption = None,
-        maps_root: MapsRootOption = None,
-        split: SplitOption = None,
-        filter_yaml: Annotated[
-            Path | None, typer.Option("--filter", help="NAVSIM scene-filter YAML (e.g. navtest.yaml).")
-        ] = None,
-        log: Annotated[
-            list[str] | None, typer.Option(help="Only scenes of this log (repeatable).")
-        ] = None,
-        limit: Annotated[int | None, typer.Option(min=1, help="Print at most N scenes.")] = None,
-    ) -> None:
-        """List the scenes of a split: token, log, map, time, driving command, ego speed, sensors and map."""
-        from goalflow_viz.data_source import DataSpec, open_dataset
+@with_option_bundles
+def list_command(
+    *,
+    data: DataOptions,
+    filter_yaml: Annotated[
+        Path | None, typer.Option("--filter", help="NAVSIM scene-filter YAML (e.g. navtest.yaml).")
+    ] = None,
+    log: Annotated[
+        list[str] | None, typer.Option(help="Only scenes of this log (repeatable).")
+    ] = None,
+    limit: Annotated[int | None, typer.Option(min=1, help="Print at most N scenes.")] = None,
+) -> None:
+    """List the scenes of a split: token, log, map, time, driving command, ego speed, sensors and map."""
+    from goalflow_viz.data_source import open_dataset
 
-        opened = open_dataset(DataSpec(data_root, maps_root, split, filter_yaml, tuple(log) if log else None))
-        typer.echo(list_scenes(opened.dataset, limit))
+    opened = open_dataset(data.spec(filter_yaml, log))
+    typer.echo(list_scenes(opened.dataset, limit))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("list")(list_command)

@@ -6,109 +6,148 @@ scene failed.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from goalflow_core.batch import make_backend
-from goalflow_core.data.fileio import check_output_folder
 from goalflow_core.errors import InvalidParameter
 from goalflow_viz.cli.options import (
-    CacheDirOption,
-    CheckpointOption,
-    DataRootOption,
-    MapsRootOption,
+    DataOptions,
     MetricsOption,
-    NaviCheckpointOption,
-    NoCacheOption,
-    RayOption,
-    SamplesOption,
-    SeedOption,
-    SigmaOption,
-    SplitOption,
-    StepsOption,
-    TrustCheckpointOption,
-    VocabularyOption,
+    ModelOptions,
+    PlanOptions,
+    WorkerOptions,
     WriteGoalScoresOption,
+    absolute,
+    check_output_folders,
     loud_warning,
-    plan_changes_from_flags,
-    vocabulary_cache_dir,
+    with_option_bundles,
 )
+
+if TYPE_CHECKING:  # the recording layer loads when the command runs
+    from goalflow_core.batch import Backend
+    from goalflow_viz.data_source import OpenedDataset
+    from goalflow_viz.model_source import LoadedPlanner, ModelSpec
+    from goalflow_viz.recording.batch import BatchSummary, RecordJob
+
+
+@dataclass(frozen=True)
+class RecordOptions:
+    """The parsed command line of `record`.
+
+    Attributes:
+        tokens / filter_yaml / all_scenes: which scenes (exactly one of the three).
+        out: the output folder (one <token>.rrd per scene).
+        workers / data / model: where it runs, the data and the model flags.
+        plan_changes: the plan flags given, as PlanParams field -> value.
+        metrics: score the trajectories; write_goal_scores: also write each scene's navi logits there.
+    """
+
+    tokens: tuple[str, ...]
+    filter_yaml: Path | None
+    all_scenes: bool
+    out: Path
+    workers: WorkerOptions
+    data: DataOptions
+    model: ModelOptions
+    plan_changes: tuple[tuple[str, object], ...]
+    metrics: bool = True
+    write_goal_scores: Path | None = None
+
+
+def check_selection(options: RecordOptions) -> None:
+    """InvalidParameter unless exactly one of TOKENS, --filter and --all chooses the scenes."""
+    chosen = [name for name, on in (("TOKENS", bool(options.tokens)), ("--filter", options.filter_yaml is not None),
+                                    ("--all", options.all_scenes)) if on]
+    if len(chosen) != 1:
+        raise InvalidParameter("give exactly one of TOKENS..., --filter YAML or --all"
+                               + (f" (got {', '.join(chosen)})" if chosen else ""))
+
+
+def record_job(options: RecordOptions) -> RecordJob:
+    """The picklable job the workers run, with absolute paths (a Ray actor may run in another folder)."""
+    from goalflow_viz.recording.batch import RecordJob
+
+    return RecordJob(
+        data=options.data.spec(options.filter_yaml, absolute_paths=True), model=options.model.spec(),
+        plan_changes=options.plan_changes, out_dir=options.out.absolute(), with_metrics=options.metrics,
+        torch_threads=options.workers.torch_threads, goal_scores_out=absolute(options.write_goal_scores),
+    )
+
+
+def scenes_to_record(options: RecordOptions, opened: OpenedDataset) -> list[str]:
+    """The tokens given (once each), else every scene the split (and --filter) selects."""
+    todo = list(dict.fromkeys(options.tokens)) if options.tokens else opened.dataset.tokens()
+    if not todo:
+        raise InvalidParameter(f"no scenes selected in split {opened.dataset.split!r}")
+    return todo
+
+
+def load_model_here(spec: ModelSpec) -> LoadedPlanner:
+    """The model, loaded in this process (the random-weights case said loudly)."""
+    from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING, load_planner
+
+    model = load_planner(spec)
+    if model.random_weights:
+        typer.echo(loud_warning(RANDOM_WEIGHTS_WARNING), err=True)
+    return model
+
+
+def record_with_progress(job: RecordJob, todo: list[str], backend: Backend, opened: OpenedDataset,
+                         model: LoadedPlanner | None) -> BatchSummary:
+    """Record `todo` on `backend` with a progress bar; each skipped scene is one line."""
+    from goalflow_viz.recording import batch
+
+    with typer.progressbar(length=len(todo), label=f"recording {len(todo)} scenes", file=None) as bar:
+        def done(outcome: batch.SceneOutcome) -> None:
+            if outcome.error is not None:
+                typer.echo(f"\nskipped {outcome.token}: {outcome.error}", err=True)
+            bar.update(1)
+
+        return batch.record_scenes(job, todo, backend, done, opened=opened, model=model)
+
+
+def run_record(options: RecordOptions) -> None:
+    """Check the flags and the output, open the split, load the model (in this process unless workers do), record
+    every scene and print the summary; typer.Exit(1) when any scene failed."""
+    from goalflow_viz.data_source import open_dataset
+
+    check_selection(options)
+    backend = options.workers.backend()  # a bad --workers or a missing Ray: one line, before anything loads
+    check_output_folders(("--out", options.out), ("--write-goal-scores", options.write_goal_scores))
+    job = record_job(options)
+    opened = open_dataset(job.data)
+    todo = scenes_to_record(options, opened)
+    model = None if options.workers.parallel else load_model_here(job.model)
+    summary = record_with_progress(job, todo, backend, opened, model)
+    typer.echo(summary.text())
+    if summary.failed:
+        raise typer.Exit(code=1)
+
+
+@with_option_bundles
+def record_command(
+    *,
+    tokens: Annotated[list[str] | None, typer.Argument(help="Scene tokens to record.")] = None,
+    filter_yaml: Annotated[Path | None, typer.Option("--filter", help="NAVSIM scene-filter YAML: record every scene "
+                                                                      "it selects.")] = None,
+    all_scenes: Annotated[bool, typer.Option("--all", help="Record every scene of the split.")] = False,
+    out: Annotated[Path, typer.Option(help="Output folder (one <token>.rrd per scene).")] = Path("recordings"),
+    workers: WorkerOptions,
+    data: DataOptions,
+    model: ModelOptions,
+    plan: PlanOptions,
+    denoise_steps: Annotated[bool, typer.Option(help="Log every x_t on a denoise_step timeline.")] = True,
+    metrics: MetricsOption = True,
+    write_goal_scores: WriteGoalScoresOption = None,
+) -> None:
+    """Write one .rrd per scene for reviews; bad scenes are reported and skipped."""
+    run_record(RecordOptions(
+        tuple(tokens or ()), filter_yaml, all_scenes, out, workers, data, model,
+        tuple(plan.changes(keep_denoise_steps=denoise_steps).items()), metrics, write_goal_scores))
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("record")
-    def record_command(
-        tokens: Annotated[list[str] | None, typer.Argument(help="Scene tokens to record.")] = None,
-        filter_yaml: Annotated[Path | None, typer.Option("--filter", help="NAVSIM scene-filter YAML: record "
-                                                                          "every scene it selects.")] = None,
-        all_scenes: Annotated[bool, typer.Option("--all", help="Record every scene of the split.")] = False,
-        out: Annotated[Path, typer.Option(help="Output folder (one <token>.rrd per scene).")] = Path("recordings"),
-        workers: Annotated[int | None, typer.Option(help="Worker processes (default 1, in this process); with "
-                                                         "--ray, actors (default one per CPU of the cluster).")]
-        = None,
-        ray: RayOption = None,
-        data_root: DataRootOption = None,
-        maps_root: MapsRootOption = None,
-        split: SplitOption = None,
-        checkpoint: CheckpointOption = "demo",
-        navi_checkpoint: NaviCheckpointOption = None,
-        vocabulary: VocabularyOption = None,
-        sigma: SigmaOption = None,
-        steps: StepsOption = None,
-        samples: SamplesOption = None,
-        seed: SeedOption = None,
-        denoise_steps: Annotated[bool, typer.Option(help="Log every x_t on a denoise_step timeline.")] = True,
-        metrics: MetricsOption = True,
-        trust_checkpoint: TrustCheckpointOption = False,
-        cache_dir: CacheDirOption = None,
-        no_cache: NoCacheOption = False,
-        write_goal_scores: WriteGoalScoresOption = None,
-    ) -> None:
-        """Write one .rrd per scene for reviews; bad scenes are reported and skipped."""
-        from goalflow_viz.data_source import DataSpec, open_dataset
-        from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING, ModelSpec, load_planner
-        from goalflow_viz.recording import batch
-
-        chosen = [name for name, on in (("TOKENS", bool(tokens)), ("--filter", filter_yaml is not None),
-                                        ("--all", all_scenes)) if on]
-        if len(chosen) != 1:
-            raise InvalidParameter("give exactly one of TOKENS..., --filter YAML or --all"
-                                   + (f" (got {', '.join(chosen)})" if chosen else ""))
-        backend = make_backend(workers, ray)  # a bad --workers or a missing Ray: one line, before anything loads
-        check_output_folder(out, "--out")  # before the split and the model load, not after
-        if write_goal_scores is not None:
-            check_output_folder(write_goal_scores, "--write-goal-scores")
-        # absolute: workers (a Ray actor may run in another folder) read and write the same paths
-        out, data_root, maps_root, filter_yaml, write_goal_scores = (
-            None if p is None else p.absolute() for p in (out, data_root, maps_root, filter_yaml, write_goal_scores))
-        data = DataSpec(data_root, maps_root, split, filter_yaml)
-        opened = open_dataset(data)
-        todo = list(dict.fromkeys(tokens)) if tokens else opened.dataset.tokens()
-        if not todo:
-            raise InvalidParameter(f"no scenes selected in split {opened.dataset.split!r}")
-        changes = plan_changes_from_flags(sigma=sigma, steps=steps, samples=samples, seed=seed, goal_xy=None,
-                                          goal_source=None, keep_denoise_steps=denoise_steps)
-        parallel = ray is not None or (workers or 1) > 1
-        job = batch.RecordJob(
-            data=data, model=ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint,
-                                       vocabulary_cache_dir(cache_dir, no_cache)),
-            plan_changes=tuple(changes.items()), out_dir=out, with_metrics=metrics,
-            torch_threads=1 if parallel else None, goal_scores_out=write_goal_scores,
-        )
-        model = None
-        if not parallel:
-            model = load_planner(job.model)
-            if model.random_weights:
-                typer.echo(loud_warning(RANDOM_WEIGHTS_WARNING), err=True)
-        with typer.progressbar(length=len(todo), label=f"recording {len(todo)} scenes", file=None) as bar:
-            def done(outcome: batch.SceneOutcome) -> None:
-                if outcome.error is not None:
-                    typer.echo(f"\nskipped {outcome.token}: {outcome.error}", err=True)
-                bar.update(1)
-
-            summary = batch.record_scenes(job, todo, backend, done, opened=opened, model=model)
-        typer.echo(summary.text())
-        if summary.failed:
-            raise typer.Exit(code=1)
+    app.command("record")(record_command)

@@ -1,6 +1,6 @@
 """`goalflow-viz scene TOKEN`: stream everything GoalFlow saw and decided for one scene to Rerun.
 
-Viewer flags follow Rerun's script conventions (`rr.script_add_args`): `--save FILE` alone writes the file and
+Viewer flags follow Rerun's script conventions (Rerun's `script_add_args`): `--save FILE` alone writes the file and
 exits; `--serve` hosts the web viewer and a gRPC stream on localhost and prints the URL; `--connect URL` streams to
 a running viewer; `--spawn` starts the native viewer. With no viewer flag the native viewer is spawned only where a
 display exists; otherwise the command serves (never hangs trying to spawn a viewer that cannot start).
@@ -30,37 +30,25 @@ from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.plan_limits import check_goal_xy
 from goalflow_core.model.types import GoalSource
 from goalflow_viz.cli.options import (
-    CacheDirOption,
-    CheckpointOption,
-    DataRootOption,
-    MapsRootOption,
+    DataOptions,
     MetricsOption,
-    NaviCheckpointOption,
-    NoCacheOption,
-    SamplesOption,
-    SeedOption,
-    SigmaOption,
-    SplitOption,
-    StepsOption,
-    TrustCheckpointOption,
-    VocabularyOption,
+    ModelOptions,
+    PlanOptions,
     compare_flag_check,
     loud_warning,
     parse_compare_params,
-    plan_changes_from_flags,
-    vocabulary_cache_dir,
+    with_option_bundles,
 )
-from goalflow_viz.data_source import DataSpec
-from goalflow_viz.model_source import ModelSpec
 from goalflow_viz.ports import DEFAULT_GRPC_PORT, DEFAULT_VISER_PORT, DEFAULT_WEB_PORT, check_port_free
-from goalflow_viz.rerun_server import exposure_warning, rerun_executable, ssh_hint, start_rerun_server
+from goalflow_viz.rerun_server import RerunServer, exposure_warning, rerun_executable, ssh_hint, start_rerun_server
 
 if TYPE_CHECKING:  # the heavy modules load when a command runs, not when the CLI parses
-    import rerun as rr
-
     from goalflow_core.model.types import PlanParams
-    from goalflow_viz.model_source import LoadedPlanner
-    from goalflow_viz.planned_scene import PlannedScene, SceneSession
+    from goalflow_viz.data_source import DataSpec
+    from goalflow_viz.model_source import LoadedPlanner, ModelSpec
+    from goalflow_viz.planned_scene import LoadedScene, PlannedScene
+    from goalflow_viz.recording.sinks import Recording
+    from goalflow_viz.replan import Reference, Replan
 
 DEFAULT_CONNECT_URL = f"rerun+http://127.0.0.1:{DEFAULT_GRPC_PORT}/proxy"
 FLUSH_TIMEOUT_S = 60.0  # a viewer that stops reading must not hang the command
@@ -149,6 +137,8 @@ class SceneOptions:
         lidar_colour: "height" or "intensity".
         goal_scores: the release's goal_point_scores folder, instead of the navi model.
         interactive / viser_port: open the Viser control page instead, on this port.
+        model_b / compare_changes: plan B's model (`--compare-checkpoint`) and its plan changes from plan A's
+            (`--compare`); None each when not given.
     """
 
     token: str | None
@@ -166,20 +156,11 @@ class SceneOptions:
     interactive: bool = False
     viser_port: int = DEFAULT_VISER_PORT
     host: str = "127.0.0.1"
-    compare_checkpoint: str | None = None
+    model_b: ModelSpec | None = None
     compare_changes: tuple[tuple[str, object], ...] | None = None
 
 
 # ---------------------------------------------------------------------------------------------------- compare (A/B)
-
-
-@dataclass(frozen=True)
-class Comparison:
-    """Plan B of `--compare-checkpoint` / `--compare`, recorded beside plan A (the usual plan)."""
-
-    planned_b: PlannedScene
-    label_a: str
-    label_b: str
 
 
 def plan_label(model: LoadedPlanner, params: PlanParams) -> str:
@@ -188,48 +169,38 @@ def plan_label(model: LoadedPlanner, params: PlanParams) -> str:
             f"seed={params.seed} goal={params.goal_source.value}")
 
 
-def plan_comparison(options: SceneOptions, session_a: SceneSession, planned_a: PlannedScene) -> Comparison | None:
-    """Plan B on the same scene: another checkpoint (its own encoding) and/or plan A's parameters with the
-    `--compare` changes. None when neither flag was given."""
+def plan_b(options: SceneOptions, loaded_a: LoadedScene, planned_a: PlannedScene) -> Reference | None:
+    """Plan B on the same scene, as the reference of plan A: another checkpoint (its own encoding) and/or plan A's
+    parameters with the `--compare` changes. None when neither flag was given."""
     from goalflow_viz.model_source import load_planner
-    from goalflow_viz.planned_scene import SceneSession, plan_scene
+    from goalflow_viz.planned_scene import LoadedScene, plan_scene
+    from goalflow_viz.replan import Reference
 
-    if options.compare_checkpoint is None and options.compare_changes is None:
+    if options.model_b is None and options.compare_changes is None:
         return None
     changes = dict(options.compare_changes or ())
-    if options.compare_checkpoint is not None:
-        model_b = load_planner(replace(options.model, checkpoint=options.compare_checkpoint))
-        session_b = SceneSession(session_a.scene, model_b, session_a.data_description)
+    if options.model_b is not None:
+        model_b = load_planner(options.model_b)
+        loaded_b = LoadedScene(loaded_a.scene, model_b, loaded_a.data_description)
         params_b = model_b.planner.with_defaults(**{**dict(options.plan_changes), **changes,
                                                     "keep_denoise_steps": False})
     else:
-        session_b, params_b = session_a, replace(planned_a.params, keep_denoise_steps=False, **changes)
-    planned_b = plan_scene(session_b, params_b, with_metrics=options.metrics)
-    return Comparison(planned_b, plan_label(session_a.model, planned_a.params), plan_label(session_b.model, params_b))
+        loaded_b, params_b = loaded_a, replace(planned_a.params, keep_denoise_steps=False, **changes)
+    planned_b = plan_scene(loaded_b, params_b, with_metrics=options.metrics)
+    return Reference(planned_b.result, f"B: {plan_label(loaded_b.model, params_b)}", planned_b.scores,
+                     token=loaded_a.scene.token, baseline=False)
 
 
-def log_recording(rec: rr.RecordingStream, planned: PlannedScene, comparison: Comparison | None, command_line: str,
-                  lidar_colour: str) -> None:
-    """The scene into `rec`: one plan, or plans A and B side by side."""
-    from goalflow_viz.recording.scene_log import log_compared_scenes, log_planned_scene
+def scene_replan(options: SceneOptions, loaded: LoadedScene, params: PlanParams, command_line: str) -> Replan:
+    """Plan A (and plan B beside it, as its reference) as the one value every sink logs."""
+    from goalflow_viz.planned_scene import plan_scene
+    from goalflow_viz.replan import Replan
 
-    if comparison is None:
-        log_planned_scene(rec, planned, command_line=command_line, lidar_colour=lidar_colour)
-    else:
-        log_compared_scenes(rec, planned, comparison.planned_b, label_a=comparison.label_a,
-                            label_b=comparison.label_b, command_line=command_line, lidar_colour=lidar_colour)
-
-
-def write_recording(planned: PlannedScene, comparison: Comparison | None, path: Path, command_line: str,
-                    recording_id: str | None = None, lidar_colour: str = "height") -> Path:
-    """`log_recording` into a finished .rrd file (temp file + rename)."""
-    from goalflow_viz.recording import batch
-
-    if comparison is None:  # one plan: the batch writer, as `record` writes it
-        return batch.write_scene_recording(planned, path, command_line, recording_id, lidar_colour)
-    with batch.atomic_rrd(path, recording_id) as rec:
-        log_recording(rec, planned, comparison, command_line, lidar_colour)
-    return Path(path)
+    planned = plan_scene(loaded, params, with_metrics=options.metrics)
+    reference = plan_b(options, loaded, planned)
+    label = "" if reference is None else f"A: {plan_label(loaded.model, planned.params)}"
+    return Replan(planned, reason="scene", reference=reference, label=label, command_line=command_line,
+                  lidar_colour=options.lidar_colour)
 
 
 def check_interactive_flags(save: Path | None, connect: str | None, spawn: bool, goal_scores: Path | None) -> None:
@@ -252,20 +223,9 @@ def run_interactive(options: SceneOptions, echo=typer.echo) -> None:
                 initial_changes=dict(options.plan_changes), echo=echo)
 
 
-def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path | None:
-    """Load, encode, plan and stream one scene; returns the saved file (if any)."""
-    import rerun as rr
-
-    from goalflow_viz.data_source import open_dataset
-    from goalflow_viz.encode_progress import TerminalEncodeProgress
-    from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING, load_planner
-    from goalflow_viz.planned_scene import open_scene_session, plan_scene
-    from goalflow_viz.recording import paths
-
-    if options.interactive:
-        run_interactive(options, echo)
-        return None
-    if options.mode is ViewerMode.SERVE:  # fail before minutes of loading, not after
+def check_viewer_ready(options: SceneOptions) -> None:
+    """Fail before minutes of loading, not after: a busy port, no viewer at --connect, --spawn without a display."""
+    if options.mode is ViewerMode.SERVE:
         check_port_free(options.grpc_port, "Rerun gRPC", "--grpc-port", options.host)
         check_port_free(options.web_port, "Rerun web viewer", "--web-port", options.host)
     if options.mode is ViewerMode.CONNECT:
@@ -273,36 +233,57 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     if options.mode is ViewerMode.SPAWN and not has_display():
         raise InvalidParameter("--spawn needs a display (none found: DISPLAY/WAYLAND_DISPLAY unset); use --serve "
                                "and open the printed URL, or --save FILE.rrd")
+
+
+def load_scene(options: SceneOptions, echo=typer.echo) -> LoadedScene:
+    """Open the split, load the model, and read and encode the scene (a bad token fails before the model loads;
+    a camera fault is reported before the encoder runs)."""
+    from goalflow_viz.data_source import open_dataset
+    from goalflow_viz.encode_progress import TerminalEncodeProgress
+    from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING, load_planner
+    from goalflow_viz.planned_scene import open_loaded_scene
+
     start = time.perf_counter()
     opened = open_dataset(options.data)
     index_ms = (time.perf_counter() - start) * 1e3
     if options.token is not None:
-        opened.dataset.index_row(options.token)  # a bad token fails here, before the model loads
+        opened.dataset.index_row(options.token)
     model = load_planner(options.model)
     if model.random_weights:
         echo(loud_warning(RANDOM_WEIGHTS_WARNING), err=True)
-    scene_session = open_scene_session(opened, options.token, model)
-    scene_session.timings_ms = {"model_load": model.load_ms, "index": index_ms, **scene_session.timings_ms}
-    scene_session.goal_scores_dir = options.goal_scores
+    loaded = open_loaded_scene(opened, options.token, model)
+    loaded.timings_ms = {"model_load": model.load_ms, "index": index_ms, **loaded.timings_ms}
+    loaded.goal_scores_dir = options.goal_scores
     with TerminalEncodeProgress(sys.stderr) as progress:  # the official model takes tens of seconds on a CPU
-        scene_session.encode_progress = progress.callback
-        scene_session.sensors  # noqa: B018 - read first: a camera fault is reported before the encoder runs
-        scene_session.encoding  # noqa: B018
+        loaded.encode_progress = progress.callback
+        loaded.sensors  # noqa: B018 - read first: a camera fault is reported before the encoder runs
+        loaded.encoding  # noqa: B018
+    return loaded
+
+
+def recording_params(options: SceneOptions, loaded: LoadedScene) -> PlanParams:
+    """Plan A's parameters: the checkpoint's defaults with the plan flags."""
     changes = dict(options.plan_changes)
     changes.setdefault("keep_denoise_steps", True)  # a recording is scrubbed at leisure: keep every x_t
-    params = scene_session.default_params(**changes)
-    token = scene_session.scene.token
-    if options.mode is ViewerMode.SAVE:
-        assert options.save is not None
-        planned = plan_scene(scene_session, params, with_metrics=options.metrics)
-        comparison = plan_comparison(options, scene_session, planned)
-        path = write_recording(planned, comparison, options.save, command_line, lidar_colour=options.lidar_colour)
-        echo(f"scene {token}: wrote {path} ({path.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - start:.1f} s"
-             f"; open it with `rerun {path}`")
-        return path
+    return loaded.default_params(**changes)
 
-    rec = rr.RecordingStream(paths.APPLICATION_ID)
-    server = None
+
+def save_scene(options: SceneOptions, replan: Replan, start: float, echo=typer.echo) -> Path:
+    """`--save FILE` alone: write the finished file."""
+    from goalflow_viz.recording.sinks import write_replan
+
+    assert options.save is not None
+    path = write_replan(replan, options.save)
+    echo(f"scene {replan.token}: wrote {path} ({path.stat().st_size / 1e6:.1f} MB) in "
+         f"{time.perf_counter() - start:.1f} s; open it with `rerun {path}`")
+    return path
+
+
+def connect_viewer(options: SceneOptions, rec: Recording, echo=typer.echo) -> RerunServer | None:
+    """Point `rec` at the viewer the mode asks for: a served one (returned, to stop later), a running one, or a
+    spawned native one."""
+    from goalflow_viz.recording.sinks import spawn_viewer
+
     if options.mode is ViewerMode.SERVE:
         warning = exposure_warning(options.host)
         if warning is not None:
@@ -311,24 +292,16 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
         rec.connect_grpc(server.grpc_uri)
         echo(f"Rerun web viewer: {server.web_url}")  # before logging: the page fills in as data streams
         echo(f"  {ssh_hint(server.web_port, server.grpc_port)}")
-    elif options.mode is ViewerMode.CONNECT:
+        return server
+    if options.mode is ViewerMode.CONNECT:
         rec.connect_grpc(options.connect_url)
     else:
-        rr.spawn(port=options.grpc_port, connect=False, executable_path=rerun_executable(), recording=rec)
-        rec.connect_grpc(f"rerun+http://127.0.0.1:{options.grpc_port}/proxy")
-    planned = plan_scene(scene_session, params, with_metrics=options.metrics)
-    comparison = plan_comparison(options, scene_session, planned)
-    log_recording(rec, planned, comparison, command_line, options.lidar_colour)
-    rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
-    saved = None
-    if options.save is not None:  # the same recording (id and plan) as the viewer got, written as a finished file
-        saved = write_recording(planned, comparison, options.save, command_line, rec.get_recording_id(),
-                                options.lidar_colour)
-        echo(f"wrote {saved}")
-    echo(f"scene {token}: logged in {time.perf_counter() - start:.1f} s")
-    if server is None:
-        rec.disconnect()
-        return saved
+        spawn_viewer(rec, options.grpc_port, rerun_executable())
+    return None
+
+
+def serve_until_stopped(server: RerunServer, rec: Recording, echo=typer.echo) -> None:
+    """Keep the served viewer up until Ctrl-C (or until Rerun's server stops), then stop it."""
     echo("serving; press Ctrl-C to stop", err=True)
     try:
         while server.process.poll() is None:
@@ -339,88 +312,127 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     finally:
         rec.disconnect()
         server.stop()
+
+
+def stream_scene(options: SceneOptions, replan: Replan, start: float, echo=typer.echo) -> Path | None:
+    """Stream the re-plan to the viewer (and `--save` the same recording); returns the saved file."""
+    from goalflow_viz.recording.log_replan import log_replan
+    from goalflow_viz.recording.sinks import new_recording, write_replan
+
+    rec = new_recording()
+    server = connect_viewer(options, rec, echo)
+    log_replan(rec, replan)
+    rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+    saved = None
+    if options.save is not None:  # the same recording (id and plan) as the viewer got, written as a finished file
+        saved = write_replan(replan, options.save, rec.get_recording_id())
+        echo(f"wrote {saved}")
+    echo(f"scene {replan.token}: logged in {time.perf_counter() - start:.1f} s")
+    if server is None:
+        rec.disconnect()
+    else:
+        serve_until_stopped(server, rec, echo)
     return saved
 
 
+def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path | None:
+    """Load, encode, plan and stream one scene; returns the saved file (if any)."""
+    if options.interactive:
+        run_interactive(options, echo)
+        return None
+    check_viewer_ready(options)
+    start = time.perf_counter()
+    loaded = load_scene(options, echo)
+    replan = scene_replan(options, loaded, recording_params(options, loaded), command_line)
+    if options.mode is ViewerMode.SAVE:
+        return save_scene(options, replan, start, echo)
+    return stream_scene(options, replan, start, echo)
+
+
+def check_goal_flags(goal: str | None, goal_source: GoalSource | None) -> tuple[float, float] | None:
+    """The --goal override point, checked against --goal-source."""
+    goal_xy = parse_goal(goal)
+    if goal_xy is not None and goal_source not in (None, GoalSource.OVERRIDE):
+        raise InvalidParameter(f"--goal sets an override goal; it contradicts --goal-source {goal_source.value}")
+    if goal_source is GoalSource.OVERRIDE and goal_xy is None:
+        raise InvalidParameter("--goal-source override needs --goal X,Y")
+    return goal_xy
+
+
+def check_output_flags(save: Path | None, interactive: bool, connect: str | None, spawn: bool,
+                       goal_scores: Path | None, comparing: bool) -> None:
+    """A --save name that is no .rrd or cannot be written (said now, not after minutes of loading), and flags
+    that contradict --interactive."""
+    if save is not None and save.suffix != ".rrd":
+        raise InvalidParameter(f"--save {save}: the file name must end in .rrd")
+    if save is not None:
+        check_output_file(save, "--save")
+    if interactive:
+        check_interactive_flags(save, connect, spawn, goal_scores)
+        if comparing:
+            raise InvalidParameter("--compare/--compare-checkpoint record two plans into one recording; with "
+                                   "--interactive use the page's \"Pin as reference\" button instead")
+
+
+@with_option_bundles
+def scene_command(
+    *,
+    token: Annotated[str | None, typer.Argument(help="Scene token (current frame); default: the split's first.")]
+    = None,
+    data: DataOptions,
+    model: ModelOptions,
+    plan: PlanOptions,
+    goal: Annotated[str | None, typer.Option(help="Goal override X,Y in metres (current ego frame).")] = None,
+    goal_source: Annotated[GoalSource | None, typer.Option(help="Where the goal comes from.")] = None,
+    save: Annotated[Path | None, typer.Option(help="Write the recording to FILE.rrd (alone: write and exit).")]
+    = None,
+    serve: Annotated[bool, typer.Option(help="Serve the web viewer + gRPC on localhost, print the URL.")] = False,
+    connect: Annotated[str | None, typer.Option(help=f"Stream to a running viewer (e.g. {DEFAULT_CONNECT_URL}).")]
+    = None,
+    spawn: Annotated[bool, typer.Option(help="Start the native Rerun viewer (needs a display).")] = False,
+    web_port: Annotated[int, typer.Option(help="Web viewer port for --serve (0 = any free port).")]
+    = DEFAULT_WEB_PORT,
+    grpc_port: Annotated[int, typer.Option(help="gRPC port for --serve / --spawn (0 = any free port).")]
+    = DEFAULT_GRPC_PORT,
+    host: Annotated[str, typer.Option(help="Interface the served viewer (and the --interactive page) listens "
+                                           "on; anything but loopback is reachable from other machines.")]
+    = "127.0.0.1",
+    denoise_steps: Annotated[bool | None, typer.Option(
+        help="Log every x_t on a denoise_step timeline (default: on; off with --interactive, where every "
+             "re-plan would log them).")] = None,
+    metrics: MetricsOption = True,
+    lidar_colour: Annotated[LidarColour, typer.Option(help="Colour the LiDAR cloud by height or intensity.")]
+    = LidarColour.HEIGHT,
+    goal_scores: Annotated[Path | None, typer.Option(help="The release's goal_point_scores folder (im/, dac/ "
+                                                          "per-token .npy) instead of the navi model.")] = None,
+    interactive: Annotated[bool, typer.Option(help="Open the Viser control page (sliders re-plan live into "
+                                                   "the served Rerun viewer); Ctrl-C stops.")] = False,
+    viser_port: Annotated[int, typer.Option(help="Viser control page port for --interactive (next free one "
+                                                 "if taken; 0 = any).")] = DEFAULT_VISER_PORT,
+    compare_checkpoint: Annotated[str | None, typer.Option(
+        help="Plan B's checkpoint ('demo' or a file): record it beside plan A on the same scene (B in magenta "
+             "at /world/plan/reference, both plans' metrics under /metrics/a|b).")] = None,
+    compare: Annotated[str | None, typer.Option(
+        help="Plan B's parameter changes from plan A's, FIELD=VALUE,... (e.g. sigma=0.2,steps=1; shadow=off, "
+             "goal_source=none, goal=X;Y): record both plans side by side.", callback=compare_flag_check)]
+    = None,
+) -> None:
+    """Stream everything GoalFlow saw and decided for one scene to Rerun (and/or save an .rrd)."""
+    goal_xy = check_goal_flags(goal, goal_source)
+    check_output_flags(save, interactive, connect, spawn, goal_scores,
+                       comparing=compare_checkpoint is not None or compare is not None)
+    options = SceneOptions(
+        token=token, data=data.spec(), model=model.spec(),
+        plan_changes=tuple(plan.changes(goal_xy=goal_xy, goal_source=goal_source,
+                                        keep_denoise_steps=denoise_steps).items()),
+        save=save, mode=ViewerMode.SERVE if interactive else choose_mode(save, serve, connect, spawn, has_display()),
+        connect_url=connect or DEFAULT_CONNECT_URL, web_port=web_port, grpc_port=grpc_port, metrics=metrics,
+        lidar_colour=lidar_colour.value, goal_scores=goal_scores, interactive=interactive, viser_port=viser_port,
+        host=host, model_b=None if compare_checkpoint is None else model.with_checkpoint(compare_checkpoint).spec(),
+        compare_changes=None if compare is None else tuple(parse_compare_params(compare).items()),
+    )
+    run_scene(options, "goalflow-viz " + shlex.join(sys.argv[1:]))
+
+
 def register(app: typer.Typer) -> None:
-    @app.command("scene")
-    def scene_command(
-        token: Annotated[str | None, typer.Argument(help="Scene token (current frame); default: the split's first.")]
-        = None,
-        data_root: DataRootOption = None,
-        maps_root: MapsRootOption = None,
-        split: SplitOption = None,
-        checkpoint: CheckpointOption = "demo",
-        navi_checkpoint: NaviCheckpointOption = None,
-        vocabulary: VocabularyOption = None,
-        sigma: SigmaOption = None,
-        steps: StepsOption = None,
-        samples: SamplesOption = None,
-        seed: SeedOption = None,
-        goal: Annotated[str | None, typer.Option(help="Goal override X,Y in metres (current ego frame).")] = None,
-        goal_source: Annotated[GoalSource | None, typer.Option(help="Where the goal comes from.")] = None,
-        save: Annotated[Path | None, typer.Option(help="Write the recording to FILE.rrd (alone: write and exit).")]
-        = None,
-        serve: Annotated[bool, typer.Option(help="Serve the web viewer + gRPC on localhost, print the URL.")] = False,
-        connect: Annotated[str | None, typer.Option(help=f"Stream to a running viewer (e.g. {DEFAULT_CONNECT_URL}).")]
-        = None,
-        spawn: Annotated[bool, typer.Option(help="Start the native Rerun viewer (needs a display).")] = False,
-        web_port: Annotated[int, typer.Option(help="Web viewer port for --serve (0 = any free port).")]
-        = DEFAULT_WEB_PORT,
-        grpc_port: Annotated[int, typer.Option(help="gRPC port for --serve / --spawn (0 = any free port).")]
-        = DEFAULT_GRPC_PORT,
-        host: Annotated[str, typer.Option(help="Interface the served viewer (and the --interactive page) listens "
-                                               "on; anything but loopback is reachable from other machines.")]
-        = "127.0.0.1",
-        denoise_steps: Annotated[bool | None, typer.Option(
-            help="Log every x_t on a denoise_step timeline (default: on; off with --interactive, where every "
-                 "re-plan would log them).")] = None,
-        metrics: MetricsOption = True,
-        lidar_colour: Annotated[LidarColour, typer.Option(help="Colour the LiDAR cloud by height or intensity.")]
-        = LidarColour.HEIGHT,
-        trust_checkpoint: TrustCheckpointOption = False,
-        cache_dir: CacheDirOption = None,
-        no_cache: NoCacheOption = False,
-        goal_scores: Annotated[Path | None, typer.Option(help="The release's goal_point_scores folder (im/, dac/ "
-                                                              "per-token .npy) instead of the navi model.")] = None,
-        interactive: Annotated[bool, typer.Option(help="Open the Viser control page (sliders re-plan live into "
-                                                       "the served Rerun viewer); Ctrl-C stops.")] = False,
-        viser_port: Annotated[int, typer.Option(help="Viser control page port for --interactive (next free one "
-                                                     "if taken; 0 = any).")] = DEFAULT_VISER_PORT,
-        compare_checkpoint: Annotated[str | None, typer.Option(
-            help="Plan B's checkpoint ('demo' or a file): record it beside plan A on the same scene (B in magenta "
-                 "at /world/plan/reference, both plans' metrics under /metrics/a|b).")] = None,
-        compare: Annotated[str | None, typer.Option(
-            help="Plan B's parameter changes from plan A's, FIELD=VALUE,... (e.g. sigma=0.2,steps=1; shadow=off, "
-                 "goal_source=none, goal=X;Y): record both plans side by side.", callback=compare_flag_check)]
-        = None,
-    ) -> None:
-        """Stream everything GoalFlow saw and decided for one scene to Rerun (and/or save an .rrd)."""
-        goal_xy = parse_goal(goal)
-        if goal_xy is not None and goal_source not in (None, GoalSource.OVERRIDE):
-            raise InvalidParameter(f"--goal sets an override goal; it contradicts --goal-source {goal_source.value}")
-        if goal_source is GoalSource.OVERRIDE and goal_xy is None:
-            raise InvalidParameter("--goal-source override needs --goal X,Y")
-        if save is not None and save.suffix != ".rrd":
-            raise InvalidParameter(f"--save {save}: the file name must end in .rrd")
-        if save is not None:  # a folder in the way or a read-only folder: say so now, not after minutes of loading
-            check_output_file(save, "--save")
-        if interactive:
-            check_interactive_flags(save, connect, spawn, goal_scores)
-            if compare_checkpoint is not None or compare is not None:
-                raise InvalidParameter("--compare/--compare-checkpoint record two plans into one recording; with "
-                                       "--interactive use the page's \"Pin as reference\" button instead")
-        mode = ViewerMode.SERVE if interactive else choose_mode(save, serve, connect, spawn, has_display())
-        changes = plan_changes_from_flags(sigma=sigma, steps=steps, samples=samples, seed=seed, goal_xy=goal_xy,
-                                          goal_source=goal_source, keep_denoise_steps=denoise_steps)
-        options = SceneOptions(
-            token=token, data=DataSpec(data_root, maps_root, split),
-            model=ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint,
-                            vocabulary_cache_dir(cache_dir, no_cache)),
-            plan_changes=tuple(changes.items()), save=save, mode=mode, connect_url=connect or DEFAULT_CONNECT_URL,
-            web_port=web_port, grpc_port=grpc_port, metrics=metrics, lidar_colour=lidar_colour.value,
-            goal_scores=goal_scores, interactive=interactive, viser_port=viser_port, host=host,
-            compare_checkpoint=compare_checkpoint,
-            compare_changes=None if compare is None else tuple(parse_compare_params(compare).items()),
-        )
-        run_scene(options, "goalflow-viz " + shlex.join(sys.argv[1:]))
+    app.command("scene")(scene_command)

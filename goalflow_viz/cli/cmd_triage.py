@@ -11,202 +11,122 @@ over the same OUT resumes: scenes already scored by the same checkpoint, paramet
 from __future__ import annotations
 
 from contextlib import ExitStack
+from dataclasses import dataclass, replace
 from enum import Enum
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from goalflow_core.batch import make_backend
-from goalflow_core.data.fileio import check_output_folder
 from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.types import GoalSource
 from goalflow_viz.cli.options import (
-    CacheDirOption,
-    CheckpointOption,
-    DataRootOption,
-    MapsRootOption,
-    NaviCheckpointOption,
-    NoCacheOption,
-    RayOption,
-    SamplesOption,
-    SeedOption,
-    SigmaOption,
-    SplitOption,
-    StepsOption,
-    TrustCheckpointOption,
-    VocabularyOption,
+    DataOptions,
+    ModelOptions,
+    PlanOptions,
+    ScoringOptions,
+    WorkerOptions,
     WriteGoalScoresOption,
+    absolute,
+    check_output_folders,
     parse_plan_settings,
-    plan_changes_from_flags,
-    vocabulary_cache_dir,
+    with_option_bundles,
 )
+
+if TYPE_CHECKING:  # the triage and recording layers load when the command runs
+    from goalflow_core.batch import Backend
+    from goalflow_core.triage import PlannerSpec, TriageJob, TriageResults, TriageSummary
+    from goalflow_viz.data_source import OpenedDataset
+    from goalflow_viz.model_source import ModelSpec
 
 COMMAND_LINE = "goalflow-viz triage"
 
 
-def register(app: typer.Typer) -> None:
-    @app.command("triage")
-    def triage_command(
-        out: Annotated[Path, typer.Option(help="Output folder: triage.json, triage.md, pdms_histogram.png and "
-                                               "worst/<cause>/<token>.rrd; a rerun resumes.")] = Path("triage"),
-        data_root: DataRootOption = None,
-        maps_root: MapsRootOption = None,
-        split: SplitOption = None,
-        filter_yaml: Annotated[Path | None, typer.Option("--filter", help="NAVSIM scene-filter YAML.")] = None,
-        limit: Annotated[int | None, typer.Option(min=1, help="Triage only the split's first N scenes.")] = None,
-        checkpoint: CheckpointOption = "demo",
-        navi_checkpoint: NaviCheckpointOption = None,
-        vocabulary: VocabularyOption = None,
-        trust_checkpoint: TrustCheckpointOption = False,
-        cache_dir: CacheDirOption = None,
-        no_cache: NoCacheOption = False,
-        write_goal_scores: WriteGoalScoresOption = None,
-        goal_scores: Annotated[Path | None, typer.Option(
-            help="The release's per-token goal logits (im/, dac/) instead of the navi model.")] = None,
-        sigma: SigmaOption = None,
-        steps: StepsOption = None,
-        samples: SamplesOption = None,
-        seed: SeedOption = None,
-        goal_source: Annotated[GoalSource | None, typer.Option(help="Where plan A's goal comes from.")] = None,
-        compare_checkpoint: Annotated[str | None, typer.Option(
-            help="A/B: score plan B with this checkpoint too and rank scenes by B's regression.")] = None,
-        compare_set: Annotated[list[str] | None, typer.Option(
-            help="A/B: plan B's parameter changes from A's as FIELD=VALUE (repeatable, or several separated by "
-                 "commas, as scene --compare takes them), e.g. seed=1 or goal_source=ground_truth,sigma=0.2.")]
-        = None,
-        worst: Annotated[int, typer.Option(min=0, help="Worst scenes per cause listed and recorded as .rrd.")] = 5,
-        record_worst: Annotated[bool, typer.Option(help="Record the worst scenes per cause as .rrd.")] = True,
-        metrics_version: Annotated[str, typer.Option(help="PDMS version: v1.1 or v1.0.")] = "v1.1",
-        interpolated_states: Annotated[bool, typer.Option(
-            "--interpolated-states", help="Deviation from NAVSIM, for speed: score poses interpolated at 10 Hz "
-            "instead of NAVSIM's LQR tracker + kinematic bicycle.")] = False,
-        progress_threshold: Annotated[float, typer.Option(
-            min=0.0, max=1.0, help="EP below this is a progress failure when nothing else failed.")] = 0.5,
-        workers: Annotated[int | None, typer.Option(help="Worker processes (default 1, in this process); with "
-                                                         "--ray, actors (default one per CPU of the cluster).")]
-        = None,
-        ray: RayOption = None,
-        chunk_size: Annotated[int | None, typer.Option(min=1, help="Scenes per chunk handed to a worker.")] = None,
-    ) -> None:
-        """Plan and score every scene, name each failure's cause, report, and record the worst scenes per cause."""
-        from goalflow_core.metrics import MetricsConfig
-        from goalflow_core.triage import DataSpec as TriageData
-        from goalflow_core.triage import PlannerSpec, TriageJob, run_triage, write_report
-        from goalflow_viz.data_source import DataSpec, open_dataset
-        from goalflow_viz.model_source import ModelSpec
-        from goalflow_viz.recording.batch import RecordJob
-        from goalflow_viz.recording.worst_scenes import record_worst_scenes
+@dataclass(frozen=True)
+class TriageOptions:
+    """The parsed command line of `triage`.
 
-        if metrics_version not in ("v1.1", "v1.0"):
-            raise InvalidParameter(f"--metrics-version must be v1.1 or v1.0, got {metrics_version!r}")
-        changes = plan_changes_from_flags(sigma=sigma, steps=steps, samples=samples, seed=seed, goal_xy=None,
-                                          goal_source=goal_source, keep_denoise_steps=None)
-        plain_changes = {k: v.value if isinstance(v, GoalSource) else v for k, v in changes.items()}
-        compare_changes = {k: v.value if isinstance(v, Enum) else v  # as the run's JSON description holds them
-                           for k, v in parse_plan_settings(compare_set or [], "--compare-set").items()}
-        backend = make_backend(workers, ray)  # a bad --workers or a missing Ray: one line, before anything loads
-        check_output_folder(out, "--out")
-        if write_goal_scores is not None:
-            check_output_folder(write_goal_scores, "--write-goal-scores")
-        cache = vocabulary_cache_dir(cache_dir, no_cache)
-        # absolute: workers (a Ray actor may run in another folder) read and write the same paths
-        out, data_root, maps_root, filter_yaml, write_goal_scores, cache = (
-            None if p is None else p.absolute()
-            for p in (out, data_root, maps_root, filter_yaml, write_goal_scores, cache))
-        parallel = ray is not None or (workers or 1) > 1
+    Attributes:
+        out: the output folder (a rerun resumes); data / filter_yaml / limit: the scenes.
+        model / goal_scores / write_goal_scores: plan A's model, the release's goal logits to use instead of the
+            navi model, and where to write each scene's navi logits.
+        plan_changes: plan A's plan flags as PlanParams field -> value (enums as such).
+        compare_checkpoint / compare_changes: plan B's checkpoint and its plan changes from A's (JSON values).
+        worst / record_worst: the worst scenes per cause listed, and whether they are recorded as .rrd.
+        scoring / progress_threshold: how plans are scored and when a low EP is a progress failure.
+        workers / chunk_size: where scenes run and how many a worker gets at a time.
+    """
 
-        data = DataSpec(data_root, maps_root, split, filter_yaml)
-        opened = open_dataset(data)
-        dataset = opened.dataset
-        tokens = dataset.tokens()[:limit] if limit else dataset.tokens()
-        if not tokens:
-            raise InvalidParameter(f"no scenes selected in split {dataset.split!r}")
-        plan_a = PlannerSpec(checkpoint, _path(navi_checkpoint), _path(vocabulary), trust_checkpoint,
-                             tuple(sorted(plain_changes.items())), _path(goal_scores), "A", _path(cache),
-                             _path(write_goal_scores))
-        plan_b = None
-        if compare_checkpoint is not None or compare_changes:
-            both = {**plain_changes, **compare_changes}
-            plan_b = PlannerSpec(compare_checkpoint or checkpoint, plan_a.navi_checkpoint, plan_a.vocabulary,
-                                 trust_checkpoint, tuple(sorted(both.items())), plan_a.goal_scores_dir, "B",
-                                 plan_a.vocabulary_cache_dir)
-        state_mode = "interpolated" if interpolated_states else "lqr_bicycle"
-        job = TriageJob(TriageData(dataset.data_root, dataset.split, dataset.maps_root, filter_yaml), plan_a,
-                        plan_b, MetricsConfig(version=metrics_version, state_mode=state_mode), progress_threshold,
-                        torch_threads=1 if parallel else None)
-        run_info: dict[str, Any] = {
-            "data": opened.description, "data_root": str(dataset.data_root), "split": dataset.split,
-            "maps_root": None if dataset.maps_root is None else str(dataset.maps_root),
-            "checkpoint": checkpoint, "plan_changes": plain_changes, "metrics": f"{metrics_version}, {state_mode}",
-            "progress_threshold": progress_threshold, "label_a": _label(checkpoint, plain_changes),
-        }
-        if plan_b is not None:
-            run_info |= {"compare_checkpoint": plan_b.checkpoint, "compare_changes": dict(plan_b.plan_changes),
-                         "label_b": _label(plan_b.checkpoint, compare_changes)}
-        typer.echo(f"triage of {len(tokens)} scenes from {opened.description} on {backend.name}, into {out}",
-                   err=True)
+    out: Path
+    data: DataOptions
+    filter_yaml: Path | None
+    limit: int | None
+    model: ModelOptions
+    goal_scores: Path | None
+    write_goal_scores: Path | None
+    plan_changes: dict[str, object]
+    compare_checkpoint: str | None
+    compare_changes: dict[str, object]
+    worst: int
+    record_worst: bool
+    scoring: ScoringOptions
+    progress_threshold: float
+    workers: WorkerOptions
+    chunk_size: int | None
 
-        with ExitStack() as bars:
-            bar = None
+    @property
+    def plain_changes(self) -> dict[str, object]:
+        """Plan A's changes as the run's JSON description holds them (enums by value)."""
+        return {k: v.value if isinstance(v, Enum) else v for k, v in self.plan_changes.items()}
 
-            def progress(outcome, done: int, total: int) -> None:
-                nonlocal bar
-                if bar is None:
-                    reused = len(tokens) - total
-                    label = f"triaging {total} scenes" + (f" ({reused} already scored in {out}, skipped)"
-                                                          if reused else "")
-                    bar = bars.enter_context(typer.progressbar(length=total, label=label, show_eta=True))
-                if not outcome.ok:
-                    typer.echo(f"\nskipped {outcome.item}: {outcome.error}", err=True)
-                bar.update(1)
+    @property
+    def has_plan_b(self) -> bool:
+        return self.compare_checkpoint is not None or bool(self.compare_changes)
 
-            summary = run_triage(job, tokens, out, backend, run_info, progress, worst=worst, chunk_size=chunk_size)
-        results = summary.results
-        if summary.reused:
-            typer.echo(f"resumed: {summary.reused} scenes already scored in {out} were skipped", err=True)
-
-        recorded_text = ""
-        if record_worst and worst > 0 and results.records:
-            record_job = RecordJob(data, ModelSpec(checkpoint, navi_checkpoint, vocabulary, trust_checkpoint, cache),
-                                   tuple(changes.items()), out, torch_threads=1 if parallel else None,
-                                   command_line=COMMAND_LINE)
-            with ExitStack() as bars:
-                rec_bar = None
-
-                def started(todo: int, kept: int) -> None:
-                    nonlocal rec_bar
-                    if todo:
-                        label = f"recording the {todo} worst scenes" + (f" ({kept} kept)" if kept else "")
-                        rec_bar = bars.enter_context(typer.progressbar(length=todo, label=label, show_eta=True))
-
-                def recorded(outcome) -> None:
-                    if outcome.error is not None:
-                        typer.echo(f"\nnot recorded {outcome.token}: {outcome.error}", err=True)
-                    if rec_bar is not None:
-                        rec_bar.update(1)
-
-                batch_summary, kept = record_worst_scenes(results, out, worst, record_job, backend, started,
-                                                          recorded)
-            write_report(out, results, worst)  # again, now linking the recordings
-            recorded_text = f"; {len(batch_summary.written) + kept} worst-scene recordings under {out / 'worst'}" \
-                            + (f" ({kept} kept from an earlier run)" if kept else "")
-        md_path, png_path = summary.report or (out / "triage.md", out / "pdms_histogram.png")
-        typer.echo(f"triaged {len(results.records)} scenes in {summary.seconds:.1f} s ({summary.scored} scored now, "
-                   f"{summary.reused} reused, {len(summary.failed)} failed) on {backend.name}")
-        typer.echo(_cause_line(results))
-        typer.echo(f"report: {md_path}, histogram: {png_path}{recorded_text}")
-        if summary.stopped_by is not None:
-            typer.echo(f"stopped early: {summary.stopped_by.error}", err=True)
-        if summary.failed:
-            typer.echo(f"{len(summary.failed)} scenes failed:")
-            for failure in summary.failed:
-                typer.echo(f"  {failure.token}: {failure.error}")
-            raise typer.Exit(code=1)
+    def with_absolute_paths(self) -> TriageOptions:
+        """Workers (a Ray actor may run in another folder) read and write the same paths."""
+        return replace(self, out=self.out.absolute(), filter_yaml=absolute(self.filter_yaml),
+                       write_goal_scores=absolute(self.write_goal_scores))
 
 
 def _path(value: Path | None) -> str | None:
     return None if value is None else str(value)
+
+
+def planner_spec(model: ModelSpec, changes: dict[str, object], label: str, goal_scores: Path | None,
+                 write_goal_scores: Path | None = None) -> PlannerSpec:
+    """A triage plan (`goalflow_core.triage.PlannerSpec`) of the model flags and the plan changes."""
+    from goalflow_core.triage import PlannerSpec
+
+    return PlannerSpec(model.checkpoint, _path(model.navi_checkpoint), _path(model.vocabulary), model.trust_pickle,
+                       tuple(sorted(changes.items())), _path(goal_scores), label, _path(model.vocabulary_cache_dir),
+                       _path(write_goal_scores))
+
+
+def selected_tokens(options: TriageOptions, opened: OpenedDataset) -> list[str]:
+    """The split's scenes (the first --limit of them)."""
+    dataset = opened.dataset
+    tokens = dataset.tokens()[:options.limit] if options.limit else dataset.tokens()
+    if not tokens:
+        raise InvalidParameter(f"no scenes selected in split {dataset.split!r}")
+    return tokens
+
+
+def triage_job(options: TriageOptions, opened: OpenedDataset) -> TriageJob:
+    """Plans A (and B) on the opened split, scored as the flags say."""
+    from goalflow_core.triage import DataSpec as TriageData
+    from goalflow_core.triage import TriageJob
+
+    dataset = opened.dataset
+    plain = options.plain_changes
+    plan_a = planner_spec(options.model.spec(), plain, "A", options.goal_scores, options.write_goal_scores)
+    plan_b = None
+    if options.has_plan_b:
+        plan_b = planner_spec(options.model.with_checkpoint(options.compare_checkpoint).spec(),
+                              {**plain, **options.compare_changes}, "B", options.goal_scores)
+    return TriageJob(TriageData(dataset.data_root, dataset.split, dataset.maps_root, options.filter_yaml), plan_a,
+                     plan_b, options.scoring.config(), options.progress_threshold,
+                     torch_threads=options.workers.torch_threads)
 
 
 def _label(checkpoint: str, changes: dict[str, object]) -> str:
@@ -214,8 +134,159 @@ def _label(checkpoint: str, changes: dict[str, object]) -> str:
     return f"{Path(checkpoint).name}" + (f" ({shown})" if shown else "")
 
 
-def _cause_line(results) -> str:
+def run_info(options: TriageOptions, opened: OpenedDataset, job: TriageJob) -> dict[str, Any]:
+    """The run's description in triage.json (what `serve --triage` reads back)."""
+    dataset, plain, checkpoint = opened.dataset, options.plain_changes, options.model.checkpoint
+    info: dict[str, Any] = {
+        "data": opened.description, "data_root": str(dataset.data_root), "split": dataset.split,
+        "maps_root": None if dataset.maps_root is None else str(dataset.maps_root),
+        "checkpoint": checkpoint, "plan_changes": plain, "metrics": options.scoring.description,
+        "progress_threshold": options.progress_threshold, "label_a": _label(checkpoint, plain),
+    }
+    if job.compare is not None:
+        info |= {"compare_checkpoint": job.compare.checkpoint, "compare_changes": dict(job.compare.plan_changes),
+                 "label_b": _label(job.compare.checkpoint, options.compare_changes)}
+    return info
+
+
+def score_with_progress(options: TriageOptions, job: TriageJob, tokens: list[str], backend: Backend,
+                        info: dict[str, Any]) -> TriageSummary:
+    """Plan and score every scene not already scored in OUT, with a progress bar; each skipped scene is a line."""
+    from goalflow_core.triage import run_triage as triage_scenes
+
+    out = options.out
+    with ExitStack() as bars:
+        bar = None
+
+        def progress(outcome, done: int, total: int) -> None:
+            nonlocal bar
+            if bar is None:
+                reused = len(tokens) - total
+                label = f"triaging {total} scenes" + (f" ({reused} already scored in {out}, skipped)"
+                                                      if reused else "")
+                bar = bars.enter_context(typer.progressbar(length=total, label=label, show_eta=True))
+            if not outcome.ok:
+                typer.echo(f"\nskipped {outcome.item}: {outcome.error}", err=True)
+            bar.update(1)
+
+        summary = triage_scenes(job, tokens, out, backend, info, progress, worst=options.worst,
+                                chunk_size=options.chunk_size)
+    if summary.reused:
+        typer.echo(f"resumed: {summary.reused} scenes already scored in {out} were skipped", err=True)
+    return summary
+
+
+def record_worst(options: TriageOptions, results: TriageResults, backend: Backend) -> str:
+    """Record the worst scenes per cause as .rrd (with a progress bar), link them from the report, and say so in
+    a line's tail ("" when nothing is recorded)."""
+    from goalflow_core.triage import write_report
+    from goalflow_viz.recording.batch import RecordJob
+    from goalflow_viz.recording.worst_scenes import record_worst_scenes
+
+    if not (options.record_worst and options.worst > 0 and results.records):
+        return ""
+    out = options.out
+    job = RecordJob(options.data.spec(options.filter_yaml, absolute_paths=True), options.model.spec(),
+                    tuple(options.plan_changes.items()), out, torch_threads=options.workers.torch_threads,
+                    command_line=COMMAND_LINE)
+    with ExitStack() as bars:
+        rec_bar = None
+
+        def started(todo: int, kept: int) -> None:
+            nonlocal rec_bar
+            if todo:
+                label = f"recording the {todo} worst scenes" + (f" ({kept} kept)" if kept else "")
+                rec_bar = bars.enter_context(typer.progressbar(length=todo, label=label, show_eta=True))
+
+        def recorded(outcome) -> None:
+            if outcome.error is not None:
+                typer.echo(f"\nnot recorded {outcome.token}: {outcome.error}", err=True)
+            if rec_bar is not None:
+                rec_bar.update(1)
+
+        batch_summary, kept = record_worst_scenes(results, out, options.worst, job, backend, started, recorded)
+    write_report(out, results, options.worst)  # again, now linking the recordings
+    return f"; {len(batch_summary.written) + kept} worst-scene recordings under {out / 'worst'}" \
+           + (f" ({kept} kept from an earlier run)" if kept else "")
+
+
+def _cause_line(results: TriageResults) -> str:
     from goalflow_core.triage.ranking import cause_counts
 
     counts = cause_counts(results.records)
     return "causes: " + ", ".join(f"{cause.label} {n}" for cause, n in counts.items())
+
+
+def print_summary(options: TriageOptions, summary: TriageSummary, backend: Backend, recorded_text: str) -> None:
+    """What was triaged, the causes and where the report is; typer.Exit(1) when any scene failed."""
+    results, out = summary.results, options.out
+    md_path, png_path = summary.report or (out / "triage.md", out / "pdms_histogram.png")
+    typer.echo(f"triaged {len(results.records)} scenes in {summary.seconds:.1f} s ({summary.scored} scored now, "
+               f"{summary.reused} reused, {len(summary.failed)} failed) on {backend.name}")
+    typer.echo(_cause_line(results))
+    typer.echo(f"report: {md_path}, histogram: {png_path}{recorded_text}")
+    if summary.stopped_by is not None:
+        typer.echo(f"stopped early: {summary.stopped_by.error}", err=True)
+    if summary.failed:
+        typer.echo(f"{len(summary.failed)} scenes failed:")
+        for failure in summary.failed:
+            typer.echo(f"  {failure.token}: {failure.error}")
+        raise typer.Exit(code=1)
+
+
+def run_triage(options: TriageOptions) -> None:
+    """Check the flags and the output, open the split, score every scene (resuming OUT), report, record the worst
+    scenes per cause and print the summary."""
+    from goalflow_viz.data_source import open_dataset
+
+    backend = options.workers.backend()  # a bad --workers or a missing Ray: one line, before anything loads
+    check_output_folders(("--out", options.out), ("--write-goal-scores", options.write_goal_scores))
+    options.model.spec()  # contradicting cache flags: one line, before the split opens
+    options = options.with_absolute_paths()
+    opened = open_dataset(options.data.spec(options.filter_yaml, absolute_paths=True))
+    tokens = selected_tokens(options, opened)
+    job = triage_job(options, opened)
+    info = run_info(options, opened, job)
+    typer.echo(f"triage of {len(tokens)} scenes from {opened.description} on {backend.name}, into {options.out}",
+               err=True)
+    summary = score_with_progress(options, job, tokens, backend, info)
+    print_summary(options, summary, backend, record_worst(options, summary.results, backend))
+
+
+@with_option_bundles
+def triage_command(
+    *,
+    out: Annotated[Path, typer.Option(help="Output folder: triage.json, triage.md, pdms_histogram.png and "
+                                           "worst/<cause>/<token>.rrd; a rerun resumes.")] = Path("triage"),
+    data: DataOptions,
+    filter_yaml: Annotated[Path | None, typer.Option("--filter", help="NAVSIM scene-filter YAML.")] = None,
+    limit: Annotated[int | None, typer.Option(min=1, help="Triage only the split's first N scenes.")] = None,
+    model: ModelOptions,
+    write_goal_scores: WriteGoalScoresOption = None,
+    goal_scores: Annotated[Path | None, typer.Option(
+        help="The release's per-token goal logits (im/, dac/) instead of the navi model.")] = None,
+    plan: PlanOptions,
+    goal_source: Annotated[GoalSource | None, typer.Option(help="Where plan A's goal comes from.")] = None,
+    compare_checkpoint: Annotated[str | None, typer.Option(
+        help="A/B: score plan B with this checkpoint too and rank scenes by B's regression.")] = None,
+    compare_set: Annotated[list[str] | None, typer.Option(
+        help="A/B: plan B's parameter changes from A's as FIELD=VALUE (repeatable, or several separated by "
+             "commas, as scene --compare takes them), e.g. seed=1 or goal_source=ground_truth,sigma=0.2.")] = None,
+    worst: Annotated[int, typer.Option(min=0, help="Worst scenes per cause listed and recorded as .rrd.")] = 5,
+    record_worst: Annotated[bool, typer.Option(help="Record the worst scenes per cause as .rrd.")] = True,
+    scoring: ScoringOptions,
+    progress_threshold: Annotated[float, typer.Option(
+        min=0.0, max=1.0, help="EP below this is a progress failure when nothing else failed.")] = 0.5,
+    workers: WorkerOptions,
+    chunk_size: Annotated[int | None, typer.Option(min=1, help="Scenes per chunk handed to a worker.")] = None,
+) -> None:
+    """Plan and score every scene, name each failure's cause, report, and record the worst scenes per cause."""
+    compare_changes = {k: v.value if isinstance(v, Enum) else v  # as the run's JSON description holds them
+                       for k, v in parse_plan_settings(compare_set or [], "--compare-set").items()}
+    run_triage(TriageOptions(
+        out, data, filter_yaml, limit, model, goal_scores, write_goal_scores, plan.changes(goal_source=goal_source),
+        compare_checkpoint, compare_changes, worst, record_worst, scoring, progress_threshold, workers, chunk_size))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("triage")(triage_command)

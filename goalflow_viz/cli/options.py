@@ -1,5 +1,6 @@
-"""What several commands share: option aliases declared once (Annotated types for Typer parameters), the plan flags
-as PlanParams changes, and the loud warning frame.
+"""What several commands share: option aliases declared once (Annotated types for Typer parameters), the option
+bundles built from them (`DataOptions`, `ModelOptions`, `PlanOptions`, `WorkerOptions`, `ScoringOptions`, spread into
+a command's parameters by `with_option_bundles`), the plan flags as PlanParams changes, and the loud warning frame.
 
 The plan flags are checked against `goalflow_core.model.plan_limits` while the command line is parsed, so a bad value
 is one line before anything is loaded (the same limits bound the sliders and the Python API).
@@ -8,15 +9,26 @@ is one line before anything is loaded (the same limits bound the sliders and the
 from __future__ import annotations
 
 import dataclasses
+import functools
+import inspect
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any, Self, TypeVar, get_type_hints
 
 import typer
 
+from goalflow_core.data.fileio import check_output_folder
 from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.plan_limits import LIMITS, check_goal_xy, check_value
 from goalflow_core.model.types import GoalSource, PlanParams, ShadowRule
+
+if TYPE_CHECKING:  # the data and model layers load when a command runs, not when the CLI parses
+    from goalflow_core.batch import Backend
+    from goalflow_core.metrics import MetricsConfig
+    from goalflow_viz.data_source import DataSpec
+    from goalflow_viz.model_source import ModelSpec
+
+CommandT = TypeVar("CommandT", bound=Callable[..., Any])
 
 
 def plan_flag_check(field: str, flag: str) -> Callable[[float | None], float | None]:
@@ -178,7 +190,7 @@ SeedOption = Annotated[int | None, typer.Option(
 MetricsOption = Annotated[bool, typer.Option(help="Score every trajectory with the PDM-style metrics (needs a map).")]
 RayOption = Annotated[str | None, typer.Option(
     "--ray", metavar="auto|local|ADDRESS",
-    help="Run on Ray (the optional [cluster] extra): 'auto' joins a running Ray or starts a local one, 'local' "
+    help="Run on Ray (the optional \\[cluster] extra): 'auto' joins a running Ray or starts a local one, 'local' "
          "always starts a local one, else a cluster address (HOST:6379 or ray://HOST:10001).")]
 CacheDirOption = Annotated[Path | None, typer.Option(
     "--cache-dir", metavar="DIR",
@@ -202,3 +214,193 @@ def vocabulary_cache_dir(cache_dir: Path | None, no_cache: bool) -> Path | None:
     from goalflow_core.model.vocabulary_cache import default_cache_dir
 
     return cache_dir if cache_dir is not None else default_cache_dir()
+
+
+WorkersOption = Annotated[int | None, typer.Option(
+    help="Worker processes (default 1, in this process); with --ray, actors (default one per CPU of the cluster).")]
+METRICS_VERSIONS = ("v1.1", "v1.0")
+
+
+def _check_metrics_version(value: str) -> str:
+    if value not in METRICS_VERSIONS:
+        raise InvalidParameter(f"--metrics-version must be {' or '.join(METRICS_VERSIONS)}, got {value!r}")
+    return value
+
+
+MetricsVersionOption = Annotated[str, typer.Option(help="PDMS version: v1.1 or v1.0.",
+                                                   callback=_check_metrics_version)]
+InterpolatedStatesOption = Annotated[bool, typer.Option(
+    "--interpolated-states", help="Deviation from NAVSIM, for speed: score the poses interpolated at 10 Hz instead "
+    "of simulating them with NAVSIM's LQR tracker + kinematic bicycle (the default).")]
+
+
+# ---------------------------------------------------------------------------------------------------- option bundles
+
+
+class OptionBundle:
+    """Options several commands share, declared once: a frozen dataclass whose fields are Typer parameters
+    (Annotated option aliases with their defaults). A command takes the bundle as one parameter and
+    `with_option_bundles` spreads it into the options Typer sees."""
+
+    @classmethod
+    def typer_parameters(cls) -> list[inspect.Parameter]:
+        """The bundle's fields as the keyword parameters Typer reads (name, Annotated type, default)."""
+        hints = get_type_hints(cls, include_extras=True)
+        return [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default, annotation=hints[f.name])
+                for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
+
+    def with_defaults(self, given: Callable[[str], bool], **defaults: object) -> Self:
+        """This bundle with each flag that was not given on the command line (`given(name)` false) set to
+        `defaults[name]`; a None default keeps the flag's own."""
+        unknown = set(defaults) - {f.name for f in dataclasses.fields(self)}  # type: ignore[arg-type]
+        assert not unknown, f"{type(self).__name__} has no {sorted(unknown)}"
+        return dataclasses.replace(self, **{name: value for name, value in defaults.items()  # type: ignore[type-var]
+                                            if value is not None and not given(name)})
+
+
+def with_option_bundles(command: CommandT) -> CommandT:
+    """`command` as Typer is to see it: each parameter typed with an `OptionBundle` class stands, in its place, for
+    the bundle's options (same flags, help texts and defaults), and `command` is called with the bundle built from
+    them. Every other parameter passes through unchanged."""
+    hints = get_type_hints(command, include_extras=True)
+    parameters: list[inspect.Parameter] = []
+    bundles: dict[str, tuple[type[OptionBundle], tuple[str, ...]]] = {}
+    for param in inspect.signature(command).parameters.values():
+        kind = hints.get(param.name, param.annotation)
+        if isinstance(kind, type) and issubclass(kind, OptionBundle):
+            spread = kind.typer_parameters()
+            bundles[param.name] = (kind, tuple(p.name for p in spread))
+            parameters += spread
+        else:
+            parameters.append(param.replace(kind=inspect.Parameter.KEYWORD_ONLY, annotation=kind))
+    names = [p.name for p in parameters]
+    clashes = sorted({n for n in names if names.count(n) > 1})
+    assert not clashes, f"{command.__name__}: parameters {clashes} are declared twice (once by a bundle)"
+
+    @functools.wraps(command)
+    def typer_command(**kwargs: Any) -> Any:
+        for name, (kind, fields) in bundles.items():
+            kwargs[name] = kind(**{field: kwargs.pop(field) for field in fields})
+        return command(**kwargs)
+
+    typer_command.__signature__ = inspect.Signature(parameters, return_annotation=hints.get("return"))  # type: ignore[attr-defined]
+    typer_command.__annotations__ = {p.name: p.annotation for p in parameters}
+    return typer_command  # type: ignore[return-value]
+
+
+def absolute(path: Path | None) -> Path | None:
+    """`path` made absolute (workers, and a Ray actor that may run in another folder, read the same files)."""
+    return None if path is None else Path(path).absolute()
+
+
+def check_output_folders(*folders: tuple[str, Path | None]) -> None:
+    """Refuse, before anything loads, each given (flag, folder) that could not be written (one line naming it)."""
+    for flag, folder in folders:
+        if folder is not None:
+            check_output_folder(folder, flag)
+
+
+@dataclasses.dataclass(frozen=True)
+class DataOptions(OptionBundle):
+    """`--data-root`, `--maps-root`, `--split`: where scenes come from (see `goalflow_viz.data_source`)."""
+
+    data_root: DataRootOption = None
+    maps_root: MapsRootOption = None
+    split: SplitOption = None
+
+    def spec(self, filter_yaml: Path | None = None, log_names: Iterable[str] | None = None,
+             max_scenes: int | None = None, *, absolute_paths: bool = False) -> DataSpec:
+        """The `DataSpec` of these flags and a command's own selection flags; `absolute_paths` for workers."""
+        from goalflow_viz.data_source import DataSpec
+
+        fix = absolute if absolute_paths else (lambda path: path)
+        return DataSpec(fix(self.data_root), fix(self.maps_root), self.split, fix(filter_yaml),
+                        tuple(log_names) if log_names else None, max_scenes)
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelOptions(OptionBundle):
+    """`--checkpoint`, `--navi-checkpoint`, `--vocabulary`, `--trust-checkpoint`, `--cache-dir`, `--no-cache`:
+    which planner runs (see `goalflow_viz.model_source`)."""
+
+    checkpoint: CheckpointOption = "demo"
+    navi_checkpoint: NaviCheckpointOption = None
+    vocabulary: VocabularyOption = None
+    trust_checkpoint: TrustCheckpointOption = False
+    cache_dir: CacheDirOption = None
+    no_cache: NoCacheOption = False
+
+    def spec(self) -> ModelSpec:
+        """The `ModelSpec` of these flags (InvalidParameter when --cache-dir and --no-cache contradict); the cache
+        folder is absolute, so workers share it."""
+        from goalflow_viz.model_source import ModelSpec
+
+        return ModelSpec(self.checkpoint, self.navi_checkpoint, self.vocabulary, self.trust_checkpoint,
+                         absolute(vocabulary_cache_dir(self.cache_dir, self.no_cache)))
+
+    def with_checkpoint(self, checkpoint: str | None) -> ModelOptions:
+        """The same flags with another `--checkpoint` (plan B's); None keeps this one."""
+        return self if checkpoint is None else dataclasses.replace(self, checkpoint=checkpoint)
+
+
+@dataclasses.dataclass(frozen=True)
+class PlanOptions(OptionBundle):
+    """`--sigma`, `--steps`, `--samples`, `--seed`: the plan flags every planning command takes."""
+
+    sigma: SigmaOption = None
+    steps: StepsOption = None
+    samples: SamplesOption = None
+    seed: SeedOption = None
+
+    def changes(self, *, goal_xy: tuple[float, float] | None = None, goal_source: GoalSource | None = None,
+                keep_denoise_steps: bool | None = None) -> dict[str, object]:
+        """PlanParams field -> value for these flags and a command's goal flags (`plan_changes_from_flags`)."""
+        return plan_changes_from_flags(sigma=self.sigma, steps=self.steps, samples=self.samples, seed=self.seed,
+                                       goal_xy=goal_xy, goal_source=goal_source,
+                                       keep_denoise_steps=keep_denoise_steps)
+
+
+@dataclasses.dataclass(frozen=True)
+class WorkerOptions(OptionBundle):
+    """`--workers`, `--ray`: where a batch command runs its scenes."""
+
+    workers: WorkersOption = None
+    ray: RayOption = None
+
+    @property
+    def parallel(self) -> bool:
+        """Whether scenes run outside this process (several workers, or Ray)."""
+        return self.ray is not None or (self.workers or 1) > 1
+
+    @property
+    def torch_threads(self) -> int | None:
+        """Intra-op threads per worker: 1 when workers share the CPUs, else torch's default (None)."""
+        return 1 if self.parallel else None
+
+    def backend(self) -> Backend:
+        """The batch backend; a bad --workers or a missing Ray is one line, before anything loads."""
+        from goalflow_core.batch import make_backend
+
+        return make_backend(self.workers, self.ray)
+
+
+@dataclasses.dataclass(frozen=True)
+class ScoringOptions(OptionBundle):
+    """`--metrics-version`, `--interpolated-states`: how trajectories are scored."""
+
+    metrics_version: MetricsVersionOption = "v1.1"
+    interpolated_states: InterpolatedStatesOption = False
+
+    @property
+    def state_mode(self) -> str:
+        return "interpolated" if self.interpolated_states else "lqr_bicycle"
+
+    @property
+    def description(self) -> str:
+        """e.g. `v1.1, lqr_bicycle`."""
+        return f"{self.metrics_version}, {self.state_mode}"
+
+    def config(self) -> MetricsConfig:
+        from goalflow_core.metrics import MetricsConfig
+
+        return MetricsConfig(version=_check_metrics_version(self.metrics_version), state_mode=self.state_mode)

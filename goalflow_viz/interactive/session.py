@@ -389,7 +389,7 @@ class InteractiveSession:
             return
         if made is not None:
             result, label = made
-            self.set_reference(Reference(result, label, self._scores_fn(shown.loaded, result)))
+            self.set_reference(Reference(result, label, self._scores_fn(shown.loaded, result), 0, shown.token))
 
     def _pin_current(self) -> None:
         """Keep the loaded scene's last plan as the reference (worker thread: serialised with re-plans)."""

@@ -14,6 +14,7 @@ as on any page; the next scene brings its own B.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -164,8 +165,7 @@ def plan_b_of(run: TriageRun, spec: ModelSpec) -> PlanB | None:
     model = None
     if run.compare_checkpoint != run.checkpoint:
         with single_threaded_torch():  # the re-plan worker is to be the only thread with an OpenMP team
-            model = load_planner(ModelSpec(run.compare_checkpoint, spec.navi_checkpoint, spec.vocabulary,
-                                           spec.trust_pickle, spec.vocabulary_cache_dir))
+            model = load_planner(dataclasses.replace(spec, checkpoint=run.compare_checkpoint))
     return PlanB(f"B ({run.label_b or run.compare_checkpoint})", tuple(sorted(run.compare_changes.items())), model)
 
 

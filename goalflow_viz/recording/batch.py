@@ -19,7 +19,7 @@ from goalflow_core.data.fileio import describe_write_error, remove_stale_temps
 from goalflow_core.errors import OutputError
 from goalflow_viz.data_source import DataSpec, OpenedDataset, open_dataset
 from goalflow_viz.model_source import LoadedPlanner, ModelSpec, load_planner
-from goalflow_viz.planned_scene import PlannedScene, open_scene_session, plan_scene
+from goalflow_viz.planned_scene import PlannedScene, open_loaded_scene, plan_scene
 from goalflow_viz.recording.sinks import write_replan
 from goalflow_viz.replan import Replan
 
@@ -107,7 +107,7 @@ class RecordSceneFunction:
     model: LoadedPlanner
 
     def __call__(self, token: str) -> tuple[Path, int]:
-        session = open_scene_session(self.opened, token, self.model)
+        session = open_loaded_scene(self.opened, token, self.model)
         params = session.default_params(**dict(self.job.plan_changes))
         planned = plan_scene(session, params, with_metrics=self.job.with_metrics)
         if self.job.goal_scores_out is not None:

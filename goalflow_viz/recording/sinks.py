@@ -54,6 +54,12 @@ def new_recording(recording_id: str | None = None, *, send_properties: bool = Tr
     return rr.RecordingStream(paths.APPLICATION_ID, recording_id=recording_id, send_properties=send_properties)
 
 
+def spawn_viewer(rec: Recording, grpc_port: int, executable: str | None) -> None:
+    """Start the native viewer listening on `grpc_port` and stream `rec` to it (needs a display)."""
+    rr.spawn(port=grpc_port, connect=False, executable_path=executable, recording=rec)
+    rec.connect_grpc(f"rerun+http://127.0.0.1:{grpc_port}/proxy")
+
+
 def grpc_recording_factory(grpc_uri: str) -> RecordingFactory:
     """Per-token recordings streaming into one gRPC server (the viewer lists them side by side; the orchestrator
     sends the blueprint and the recording name)."""

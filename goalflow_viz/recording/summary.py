@@ -44,8 +44,11 @@ def comparison_text(replan: Replan) -> str:
     reference = replan.reference
     if reference is None:
         return ""
-    return comparison_markdown(reference.label, reference.output_row, replan.own_label, replan.output_row,
-                               param_differences(reference.params, replan.params))
+    if reference.baseline:
+        return comparison_markdown(reference.label, reference.output_row, replan.own_label, replan.output_row,
+                                   param_differences(reference.params, replan.params))
+    return comparison_markdown(replan.own_label, replan.output_row, reference.label, reference.output_row,
+                               param_differences(replan.params, reference.params))
 
 
 def _comparison_section(replan: Replan) -> list[str]:

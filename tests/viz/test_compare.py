@@ -63,7 +63,7 @@ def test_compare_checkpoint_plans_the_same_scene_with_another_model(monkeypatch,
     assert code == 0, err
     rec = Recording(out)
     summary = rec.last(paths.SUMMARY, "TextDocument:text")[0]
-    assert f"B**: {ckpt}" in summary  # plan B is named by its checkpoint
+    assert f"**B: {ckpt} " in summary  # plan B is named by its checkpoint
     records = read_recorded_poses(out)
     plan_a = latest_poses(records, paths.PLAN_OUTPUT).poses
     plan_b = latest_poses(records, paths.PLAN_REFERENCE_OUTPUT).poses

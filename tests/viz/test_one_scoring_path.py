@@ -10,7 +10,7 @@ from goalflow_core.metrics.scoring import build_scoring_context
 from goalflow_core.training.evaluate import metric_values
 from goalflow_viz.data_source import DataSpec, open_dataset
 from goalflow_viz.model_source import load_planner
-from goalflow_viz.planned_scene import named_scores, open_scene_session, output_metrics, plan_scene
+from goalflow_viz.planned_scene import named_scores, open_loaded_scene, output_metrics, plan_scene
 from goalflow_viz.recording import paths
 from goalflow_viz.recording.batch import batch_replan
 from goalflow_viz.recording.log_replan import log_replan
@@ -23,7 +23,7 @@ EVAL_COLUMN = {"nc": "NC", "dac": "DAC", "ttc": "TTC", "ep": "EP", "comfort": "C
 def planned(small_split, tmp_path_factory):
     data_root, split, maps_root = small_split
     opened = open_dataset(DataSpec(data_root, maps_root, split))
-    scene_session = open_scene_session(opened, opened.dataset.tokens()[0], load_planner())
+    scene_session = open_loaded_scene(opened, opened.dataset.tokens()[0], load_planner())
     params = scene_session.default_params(samples=16, steps=2, seed=3)
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="one-scoring-path", send_properties=False)
     stream = rec.binary_stream()

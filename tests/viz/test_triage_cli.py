@@ -213,22 +213,23 @@ def test_serve_triage_of_an_ab_triage_pins_plan_b_beside_a_on_every_scene(split_
         return rec
 
     session = InteractiveSession(server, walk.source(dataset), model, recording_for,
-                                 initial_token=walk.first_token(dataset), initial_params=params_a)
+                                 initial_token=walk.first_token(dataset), initial_params=params_a,
+                                 reference_for_scene=walk.reference_for_scene)
     try:
         walk.add_to_page(session)
         session.start()
         assert session.wait_idle(120)
         first, second = (r.token for r in results.records)
-        assert session.loaded_token == first and session.pinned_label == plan_b.label
+        assert session.loaded_token == first and session.pinned.label == plan_b.label
         expected = model.planner.plan(session.loaded_encoding, params_b)  # B as the triage planned it
         np.testing.assert_allclose(session.pinned.result.output, expected.output, atol=1e-6)
-        assert session.pinned.metrics["pdms"] == pytest.approx(results.records[0].compare.pdms, abs=1e-6)
+        assert session.pinned.output_row["pdms"] == pytest.approx(results.records[0].compare.pdms, abs=1e-6)
         table = session.pin.table.content
         current = session.history[-1]
         assert current.params.sigma == params_a.sigma  # the page plans A; B is the reference
         assert f"| metric | {plan_b.label} | current #{current.index} |" in table
         assert f"Δ PDMS (current #{current.index} − {plan_b.label}): " \
-               f"{current.metrics['pdms'] - session.pinned.metrics['pdms']:+.3f}" in table
+               f"{current.output_row['pdms'] - session.pinned.output_row['pdms']:+.3f}" in table
         assert "sigma 0.3 →" in table
         _assert_reference_logged(streams[first].read(flush=True), tmp_path / "first", expected.output, plan_b.label,
                                  current.index)
@@ -238,7 +239,7 @@ def test_serve_triage_of_an_ab_triage_pins_plan_b_beside_a_on_every_scene(split_
         session.navigator.next_button.value = True  # the next scene brings its own B
         assert session.wait_idle(120) and session.loaded_token == second
         assert session.pinned is not None and session.pinned.token == second
-        assert session.pinned_label == plan_b.label and plan_b.label in session.pin.table.content
+        assert session.pinned.label == plan_b.label and plan_b.label in session.pin.table.content
         expected = model.planner.plan(session.loaded_encoding, params_b)
         np.testing.assert_allclose(session.pinned.result.output, expected.output, atol=1e-6)
         _assert_reference_logged(streams[second].read(flush=True), tmp_path / "second", expected.output,
@@ -253,7 +254,7 @@ def test_plan_b_of_a_compare_checkpoint_loads_it_once_and_plans_b_on_its_own_enc
     from goalflow_core.errors import MissingFileError
     from goalflow_core.model.types import GoalSource
     from goalflow_viz.model_source import demo_checkpoint_path
-    from goalflow_viz.planned_scene import SceneSession
+    from goalflow_viz.planned_scene import LoadedScene
 
     data, tokens, _ = split_with_a_bad_scene
     other = tmp_path / "other.pt"
@@ -265,7 +266,7 @@ def test_plan_b_of_a_compare_checkpoint_loads_it_once_and_plans_b_on_its_own_enc
     assert plan_b is not None and plan_b.model is not None and plan_b.model.checkpoint == str(other)
     assert plan_b.model.planner is not model_a.planner
     scene = NavsimDataset(data.data_root, data.split, data.maps_root).load_scene(tokens[0])
-    result, label = plan_b.plan(SceneSession(scene, model_a))
+    result, label = plan_b.plan(LoadedScene(scene, model_a))
     assert label == "B (other.pt (goal_source=ground_truth))"
     assert result.params.goal_source is GoalSource.GROUND_TRUTH and result.params.samples == 8
     b_planner = plan_b.model.planner
@@ -278,7 +279,7 @@ def test_plan_b_of_a_compare_checkpoint_loads_it_once_and_plans_b_on_its_own_enc
 
 def _assert_reference_logged(data: bytes, folder, output, label: str, replan: int) -> None:
     """The recording shows `output` at the reference entity, labelled `label`, at re-plan `replan`."""
-    from goalflow_viz.recording import streams as rerun_streams
+    from goalflow_viz import palette
     from goalflow_viz.recording.trajectory_poses import latest_poses, read_recorded_poses
 
     folder.mkdir()
@@ -290,7 +291,7 @@ def _assert_reference_logged(data: bytes, folder, output, label: str, replan: in
     rec = Recording(rrd)
     assert rec.last(paths.PLAN_REFERENCE_OUTPUT, "LineStrips3D:labels")[0].startswith(f"{label}: output = ")
     assert rec.last(paths.PLAN_REFERENCE_OUTPUT, "LineStrips3D:colors") == [
-        int.from_bytes(bytes((*rerun_streams.REFERENCE_COLOUR, 255)), "big")]
+        int.from_bytes(bytes((*palette.REFERENCE.colour, 255)), "big")]
 
 
 def test_serve_triage_of_a_folder_without_a_triage_is_one_line(monkeypatch, capsys, tmp_path):
