@@ -9,7 +9,6 @@ of their own.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -24,7 +23,7 @@ from goalflow_core.errors import GoalflowError, SceneNotFound
 from goalflow_core.metrics.pdm import TrajectoryMetrics
 from goalflow_core.metrics.scoring import PlanScores, ScoringContext, build_scoring_context, score_plan
 from goalflow_core.model.features import STRIP_CAMERAS
-from goalflow_core.model.types import EncodeProgressCallback, GoalSource, PlanParams, PlanResult, SceneEncoding
+from goalflow_core.model.types import EncodeProgressCallback, PlanParams, PlanResult, SceneEncoding
 from goalflow_viz.camera_images import read_display_images
 from goalflow_viz.data_source import OpenedDataset
 from goalflow_viz.encode_progress import accepts_progress
@@ -257,50 +256,3 @@ def why_failed_line(scores: TrajectoryMetrics, named: Mapping[str, int], used_sh
     if used_shadow and "chosen" in named:
         line += f" | chosen: {scores.why_failed(named['chosen'])}"
     return line
-
-
-COMPARED_METRICS: tuple[tuple[str, str], ...] = (
-    ("pdms", "PDMS"), ("nc", "NC"), ("dac", "DAC"), ("ttc", "TTC"), ("ep", "EP"), ("comfort", "C"),
-)
-
-
-def param_differences(base: PlanParams, other: PlanParams) -> list[str]:
-    """One "field base -> other" line per PlanParams field that differs (what changed between two plans)."""
-    def show(value: object) -> str:
-        if isinstance(value, float):
-            return f"{value:g}"
-        return str(getattr(value, "value", value))
-
-    def effective(params: PlanParams, name: str) -> object:
-        # The page always holds an override point; it only steers the plan when the goal source is override.
-        if name == "goal_override_xy" and params.goal_source is not GoalSource.OVERRIDE:
-            return None
-        return getattr(params, name)
-
-    return [f"{f.name} {show(effective(base, f.name))} → {show(effective(other, f.name))}"
-            for f in dataclasses.fields(PlanParams) if effective(base, f.name) != effective(other, f.name)]
-
-
-def comparison_markdown(
-    base_label: str, base: Mapping[str, float] | None, other_label: str, other: Mapping[str, float] | None,
-    changes: list[str] | None = None,
-) -> str:
-    """Two plans' output metrics side by side with Δ = other - base, as markdown: a "Δ PDMS" headline, then one
-    row per metric (COMPARED_METRICS). `base` / `other`: {nc, dac, ttc, ep, comfort, pdms} of the output
-    trajectory, or None (no map). `changes`: the parameter differences to list (`param_differences`)."""
-    lines = []
-    if base is not None and other is not None:
-        lines.append(f"**Δ PDMS ({other_label} − {base_label}): {other['pdms'] - base['pdms']:+.3f}**")
-    else:
-        lines.append("**Δ PDMS: n/a** (no metrics without a map)")
-    if changes is not None:
-        lines += ["", "changed: " + ("; ".join(changes) if changes else "nothing (same parameters)")]
-    lines += ["", f"| metric | {base_label} | {other_label} | Δ |", "|---|---|---|---|"]
-    for key, name in COMPARED_METRICS:
-        a = None if base is None else base.get(key)
-        b = None if other is None else other.get(key)
-        delta = "-" if a is None or b is None else f"{b - a:+.3f}"
-        lines.append(f"| {name} | {'-' if a is None else f'{a:.3f}'} | {'-' if b is None else f'{b:.3f}'} | "
-                     f"{delta} |")
-    return "\n".join(lines) + "\n"
-

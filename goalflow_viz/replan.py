@@ -10,14 +10,16 @@ A batch recording (`RecordingKind.BATCH`) has one plan on the `frame` / `timesta
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 
 from goalflow_core.data.types import Scene
 from goalflow_core.metrics.scoring import PlanScores
-from goalflow_core.model.types import PlanParams, PlanResult
-from goalflow_viz.planned_scene import PlannedScene, output_metrics
+from goalflow_core.model.types import GoalSource, PlanParams, PlanResult
+from goalflow_viz.planned_scene import PlannedScene, metric_rows, output_metrics, why_failed_line
 
 
 class RecordingKind(StrEnum):
@@ -56,6 +58,10 @@ class Reference:
     def output_row(self) -> dict[str, float] | None:
         """Its output trajectory's {nc, dac, ttc, ep, comfort, pdms}, or None."""
         return output_metrics(self.scores)
+
+    def metric_rows(self) -> dict[str, dict[str, float]]:
+        """Its named trajectories' {nc, dac, ttc, ep, comfort, pdms}; empty without scores."""
+        return {} if self.scores is None else metric_rows(self.scores.scores, self.scores.named)
 
 
 @dataclass
@@ -152,6 +158,33 @@ class Replan:
         """The output trajectory's {nc, dac, ttc, ep, comfort, pdms}, or None."""
         return output_metrics(self.planned.scores)
 
+    def metric_rows(self, names: tuple[str, ...] | None = None) -> dict[str, dict[str, float]]:
+        """Trajectory name -> {nc, dac, ttc, ep, comfort, pdms} of the named trajectories (only `names`, when
+        given, those that exist); empty without scores."""
+        scores = self.planned.scores
+        if scores is None:
+            return {}
+        named = scores.named if names is None else {n: scores.named[n] for n in names if n in scores.named}
+        return metric_rows(scores.scores, named)
+
+    def why_failed(self) -> str | None:
+        """The "why did it fail" line of the output (and of the chosen one when the shadow was output)."""
+        scores = self.planned.scores
+        return None if scores is None else why_failed_line(scores.scores, scores.named, self.result.used_shadow)
+
+    def comparison(self) -> str:
+        """The reference against this plan, as markdown: Δ PDMS, what changed, a metrics table with deltas; empty
+        without a reference. A pinned reference is the base (this − it); plan B of an A/B recording is the
+        variant (B − A)."""
+        reference = self.reference
+        if reference is None:
+            return ""
+        if reference.baseline:
+            return comparison_markdown(reference.label, reference.output_row, self.own_label, self.output_row,
+                                       param_differences(reference.params, self.params))
+        return comparison_markdown(self.own_label, self.output_row, reference.label, reference.output_row,
+                                   param_differences(self.params, reference.params))
+
     def as_reference(self, label: str) -> Reference:
         """This plan, kept as the reference of later ones."""
         return Reference(self.result, label, self.scores, self.index, self.token)
@@ -180,3 +213,50 @@ class ReplanRecord:
     def of(replan: Replan) -> ReplanRecord:
         return ReplanRecord(replan.index, replan.token, replan.reason, replan.params, replan.result,
                             dict(replan.latency.stages_ms), replan.output_row)
+
+
+COMPARED_METRICS: tuple[tuple[str, str], ...] = (
+    ("pdms", "PDMS"), ("nc", "NC"), ("dac", "DAC"), ("ttc", "TTC"), ("ep", "EP"), ("comfort", "C"),
+)
+
+
+def param_differences(base: PlanParams, other: PlanParams) -> list[str]:
+    """One "field base -> other" line per PlanParams field that differs (what changed between two plans)."""
+    def show(value: object) -> str:
+        if isinstance(value, float):
+            return f"{value:g}"
+        return str(getattr(value, "value", value))
+
+    def effective(params: PlanParams, name: str) -> object:
+        # The page always holds an override point; it only steers the plan when the goal source is override.
+        if name == "goal_override_xy" and params.goal_source is not GoalSource.OVERRIDE:
+            return None
+        return getattr(params, name)
+
+    return [f"{f.name} {show(effective(base, f.name))} → {show(effective(other, f.name))}"
+            for f in dataclasses.fields(PlanParams) if effective(base, f.name) != effective(other, f.name)]
+
+
+def comparison_markdown(
+    base_label: str, base: Mapping[str, float] | None, other_label: str, other: Mapping[str, float] | None,
+    changes: list[str] | None = None,
+) -> str:
+    """Two plans' output metrics side by side with Δ = other - base, as markdown: a "Δ PDMS" headline, then one
+    row per metric (COMPARED_METRICS). `base` / `other`: {nc, dac, ttc, ep, comfort, pdms} of the output
+    trajectory, or None (no map). `changes`: the parameter differences to list (`param_differences`)."""
+    lines = []
+    if base is not None and other is not None:
+        lines.append(f"**Δ PDMS ({other_label} − {base_label}): {other['pdms'] - base['pdms']:+.3f}**")
+    else:
+        lines.append("**Δ PDMS: n/a** (no metrics without a map)")
+    if changes is not None:
+        lines += ["", "changed: " + ("; ".join(changes) if changes else "nothing (same parameters)")]
+    lines += ["", f"| metric | {base_label} | {other_label} | Δ |", "|---|---|---|---|"]
+    for key, name in COMPARED_METRICS:
+        a = None if base is None else base.get(key)
+        b = None if other is None else other.get(key)
+        delta = "-" if a is None or b is None else f"{b - a:+.3f}"
+        lines.append(f"| {name} | {'-' if a is None else f'{a:.3f}'} | {'-' if b is None else f'{b:.3f}'} | "
+                     f"{delta} |")
+    return "\n".join(lines) + "\n"
+

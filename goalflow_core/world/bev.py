@@ -23,8 +23,8 @@ def _hex(color: str) -> tuple[int, int, int]:
     return (b, g, r)  # cv2 draws BGR
 
 
-CLASS_COLORS = {"vehicle": _hex("#699CDB"), "pedestrian": _hex("#b07aa1"), "bicycle": _hex("#E38C47")}
-STATIC_COLOR = _hex("#edc948")
+CLASS_COLOURS = {"vehicle": _hex("#699CDB"), "pedestrian": _hex("#b07aa1"), "bicycle": _hex("#E38C47")}
+STATIC_COLOUR = _hex("#edc948")
 
 
 @dataclass
@@ -103,7 +103,7 @@ def draw_bev(layers: BevLayers, radius: float = 40.0, size_px: int = 640, boxes:
     if boxes is not None and len(boxes):
         corners = box_corners_2d(np.asarray(boxes))
         for box, ring, name in zip(boxes, corners, names or [""] * len(corners), strict=True):
-            cv2.fillPoly(img, [to_px(ring)], CLASS_COLORS.get(name, STATIC_COLOR), cv2.LINE_AA, shift=2)
+            cv2.fillPoly(img, [to_px(ring)], CLASS_COLOURS.get(name, STATIC_COLOUR), cv2.LINE_AA, shift=2)
             cv2.polylines(img, [to_px(ring)], True, (0, 0, 0), 1, cv2.LINE_AA, shift=2)
             tip = box[:2] + (box[3] / 2 + 1.0) * np.array([np.cos(box[6]), np.sin(box[6])])
             cv2.line(img, tuple(to_px(box[:2])), tuple(to_px(tip)), (0, 0, 0), 1, cv2.LINE_AA, shift=2)

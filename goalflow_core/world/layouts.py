@@ -45,7 +45,7 @@ COLOR_RAILING: RGB = (88, 92, 98)
 COLOR_POLE: RGB = (120, 120, 126)
 COLOR_TRUNK: RGB = (96, 72, 48)
 COLOR_CROWN: RGB = (68, 118, 56)
-BUILDING_COLORS: tuple[RGB, ...] = (
+BUILDING_COLOURS: tuple[RGB, ...] = (
     (205, 186, 156), (172, 162, 150), (150, 162, 178), (214, 204, 188), (186, 140, 110), (140, 146, 140),
 )
 
@@ -536,7 +536,7 @@ class _Builder:
                 footprint = Polygon(ring)
                 if not blocked.intersects(footprint) and not previous.intersects(footprint):
                     previous = footprint
-                    color = BUILDING_COLORS[int(self.rng.integers(len(BUILDING_COLORS)))]
+                    color = BUILDING_COLOURS[int(self.rng.integers(len(BUILDING_COLOURS)))]
                     height = float(self.rng.choice([self.rng.uniform(4.0, 9.0), self.rng.uniform(10.0, 28.0)]))
                     lay.prisms.append(Prism(_ccw(ring), 0.0, height, color, "building"))
                 s += length + self.rng.uniform(0.5, 7.0)

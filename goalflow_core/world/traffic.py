@@ -27,11 +27,11 @@ VEHICLE_TYPES: dict[str, tuple[float, float, float]] = {  # length, width, heigh
     "car": (4.6, 1.9, 1.5), "suv": (4.9, 2.0, 1.8), "van": (5.4, 2.05, 2.2), "truck": (8.5, 2.5, 3.2),
     "bus": (11.5, 2.55, 3.1),
 }
-VEHICLE_COLORS: tuple[RGB, ...] = (
+VEHICLE_COLOURS: tuple[RGB, ...] = (
     (196, 30, 36), (28, 70, 170), (230, 230, 226), (26, 26, 30), (150, 154, 160), (30, 120, 60), (220, 160, 20),
     (120, 30, 110), (210, 90, 20), (60, 150, 200),
 )
-PEDESTRIAN_COLORS: tuple[RGB, ...] = ((200, 40, 140), (40, 160, 200), (230, 200, 30), (90, 200, 80), (240, 110, 60))
+PEDESTRIAN_COLOURS: tuple[RGB, ...] = ((200, 40, 140), (40, 160, 200), (230, 200, 30), (90, 200, 80), (240, 110, 60))
 
 
 def idm_acceleration(speed: float, desired_speed: float, gap: float, closing_speed: float,
@@ -343,7 +343,7 @@ def make_vehicle(token: str, layout: Layout, lane_ids: list[int], s: float, rng:
     size = np.array(VEHICLE_TYPES[kind])
     path = Path.from_lanes(layout, lane_ids)
     desired = layout.lanes[lane_ids[0]].speed_limit_mps * rng.uniform(0.8, 1.02) * speed_factor
-    color = VEHICLE_COLORS[int(rng.integers(len(VEHICLE_COLORS)))] if kind in ("car", "suv") else \
+    color = VEHICLE_COLOURS[int(rng.integers(len(VEHICLE_COLOURS)))] if kind in ("car", "suv") else \
         ((236, 236, 230) if kind != "bus" else (230, 190, 30))
     agent = Agent(token, "vehicle", kind, size, color, np.zeros(3), path, s, 0.0, desired * rng.uniform(0.7, 1.0),
                   0.0, desired)
@@ -368,7 +368,7 @@ def make_pedestrian(token: str, points: np.ndarray, rng: np.random.Generator, cr
     pts = pl.resample(points, 1.0)
     path = Path(pts, pl.cumulative_length(pts), [(-1, 0.0, float(pl.cumulative_length(pts)[-1]))])
     speed = float(rng.uniform(1.1, 1.6))
-    color = PEDESTRIAN_COLORS[int(rng.integers(len(PEDESTRIAN_COLORS)))]
+    color = PEDESTRIAN_COLOURS[int(rng.integers(len(PEDESTRIAN_COLOURS)))]
     agent = Agent(token, "pedestrian", "pedestrian", np.array([0.6, 0.6, float(rng.uniform(1.6, 1.9))]), color,
                   np.zeros(3), path, s, 0.0, 0.0, 0.0, speed, start_time, crossing=crossing)
     agent.update_pose()
@@ -379,7 +379,7 @@ def make_static(token: str, kind: str, pose: np.ndarray, rng: np.random.Generato
     """A parked car (class vehicle), a traffic cone or a barrier at a global box-centre pose (x, y, yaw)."""
     if kind == "parked":
         size = np.array(VEHICLE_TYPES["car" if rng.random() < 0.7 else "suv"])
-        color = VEHICLE_COLORS[int(rng.integers(len(VEHICLE_COLORS)))]
+        color = VEHICLE_COLOURS[int(rng.integers(len(VEHICLE_COLOURS)))]
         return Agent(token, "vehicle", "parked", size, color, np.asarray(pose, dtype=np.float64))
     if kind == "cone":
         return Agent(token, "traffic_cone", "cone", np.array([0.4, 0.4, 0.7]), (250, 110, 20),

@@ -22,12 +22,9 @@ from typing import Any
 import numpy as np
 import viser
 
-from goalflow_core.metrics.scoring import PlanScores
 from goalflow_core.model.plan_limits import GOAL_LIMIT_M, LIMITS, ParamKind, ParamSpec, specs_of
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult
-from goalflow_viz.planned_scene import metric_rows
 from goalflow_viz.recording import paths
-from goalflow_viz.recording.summary import comparison_text
 from goalflow_viz.replan import Replan
 
 GOAL_OVERRIDE_LIMIT_M = GOAL_LIMIT_M  # |x|, |y| of a user goal, the same limit `plan` enforces
@@ -517,7 +514,7 @@ class PinControls:
         if replan.provisional:
             return
         what = f"re-plan **#{reference.index}**" if reference.index else f"**{reference.label}**"
-        self.table.content = f"reference: {what} (magenta in both viewers)\n\n" + comparison_text(replan)
+        self.table.content = f"reference: {what} (magenta in both viewers)\n\n" + replan.comparison()
         self.unpin_button.disabled = False
         self._comparing = True
 
@@ -552,7 +549,7 @@ class StatusPanel:
         """The plan's stage, latency (total = widget event -> this panel) and the shown trajectories' metrics."""
         latency = {**replan.latency.stages_ms, "total": replan.latency.since_submitted_ms()}
         self.show_plan(replan.index, replan.result, latency)
-        self.show_metrics(shown_metric_rows(replan.scores))
+        self.show_metrics(replan.metric_rows(("output", "chosen")) or None)
 
     def show_plan(self, replan_index: int, result: PlanResult, latency_ms: Mapping[str, float]) -> None:
         parts = ", ".join(f"{name} {ms:.1f}" for name, ms in latency_ms.items() if name != "total")
@@ -575,11 +572,3 @@ class StatusPanel:
             return
         lines = [f"{name}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()) for name, row in metrics.items()]
         self.metrics.content = "metrics (NAVSIM v1.1 PDM score, LQR states, EP vs PDM-Closed): " + "; ".join(lines)
-
-
-def shown_metric_rows(scores: PlanScores | None) -> dict[str, dict[str, float]] | None:
-    """The output's and the scorer's chosen trajectory's metrics (the page shows both), or None."""
-    if scores is None:
-        return None
-    shown = {name: scores.named[name] for name in ("output", "chosen") if name in scores.named}
-    return metric_rows(scores.scores, shown)

@@ -19,7 +19,7 @@ import time
 
 from goalflow_core.model.plan_limits import param_scalars
 from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING
-from goalflow_viz.planned_scene import SAMPLE_METRIC_NAMES, metric_rows, why_failed_line
+from goalflow_viz.planned_scene import SAMPLE_METRIC_NAMES
 from goalflow_viz.recording import blueprint, paths, streams
 from goalflow_viz.recording.streams import Recording
 from goalflow_viz.recording.summary import (
@@ -117,8 +117,7 @@ def _log_plan_streams(rec: Recording, replan: Replan) -> None:
             sub = {name: getattr(table, name)[:count] for name in SAMPLE_METRIC_NAMES}
             labels = [f"sample {i}: {table.why_failed(i)}" for i in range(count)]
             streams.log_sample_outcomes(rec, result.samples, table.outcome[:count], sub, at, labels=labels)
-        streams.log_trajectory_metrics(rec, metric_rows(scores.scores, scores.named),
-                                       why_failed_line(scores.scores, scores.named, result.used_shadow), at)
+        streams.log_trajectory_metrics(rec, replan.metric_rows(), replan.why_failed() or "", at)
     _log_compare_metrics(rec, replan, at)
     streams.log_denoise_steps(rec, result, at)
     streams.log_text(rec, decision_line(replan), at)
@@ -129,9 +128,9 @@ def _log_compare_metrics(rec: Recording, replan: Replan, at: streams.StreamTime)
     reference."""
     if replan.reference is None:
         return
-    for side, scores in zip(paths.COMPARE_SIDES, (replan.scores, replan.reference.scores), strict=True):
-        if scores is not None:
-            streams.log_compare_metrics(rec, side, metric_rows(scores.scores, scores.named), at)
+    for side, rows in zip(paths.COMPARE_SIDES, (replan.metric_rows(), replan.reference.metric_rows()), strict=True):
+        if rows:
+            streams.log_compare_metrics(rec, side, rows, at)
 
 
 def _log_replan_streams(rec: Recording, replan: Replan) -> None:

@@ -9,7 +9,7 @@ from goalflow_core.metrics.scoring import PlanScores
 from goalflow_core.model.plan_limits import param_scalars, recorded_properties
 from goalflow_core.model.types import PlanResult
 from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING
-from goalflow_viz.planned_scene import comparison_markdown, param_differences, why_failed_line
+from goalflow_viz.planned_scene import why_failed_line
 from goalflow_viz.recording import paths
 from goalflow_viz.replan import Replan
 
@@ -38,19 +38,6 @@ def _provisional_note(result: PlanResult) -> list[str]:
     return [f"> **PROVISIONAL ({result.stage_label}): the full plan and its metrics follow**", ""]
 
 
-def comparison_text(replan: Replan) -> str:
-    """The reference against this plan: Δ PDMS, what changed, and a metrics table with deltas (markdown); empty
-    without a reference."""
-    reference = replan.reference
-    if reference is None:
-        return ""
-    if reference.baseline:
-        return comparison_markdown(reference.label, reference.output_row, replan.own_label, replan.output_row,
-                                   param_differences(reference.params, replan.params))
-    return comparison_markdown(replan.own_label, replan.output_row, reference.label, reference.output_row,
-                               param_differences(replan.params, reference.params))
-
-
 def _comparison_section(replan: Replan) -> list[str]:
     reference = replan.reference
     if reference is None:
@@ -58,7 +45,7 @@ def _comparison_section(replan: Replan) -> list[str]:
     which = "shadow" if reference.result.used_shadow else "chosen"
     return ["## Comparison (A/B)", "", f"- **{replan.own_label}**: drawn as usual (`{paths.PLAN_OUTPUT}`)",
             f"- **{reference.label}**: drawn in magenta at `{paths.PLAN_REFERENCE_OUTPUT}`; output = {which}, "
-            f"{reference.result.output_reason}", "", comparison_text(replan)]
+            f"{reference.result.output_reason}", "", replan.comparison()]
 
 
 def summary_markdown(replan: Replan) -> str:

@@ -93,7 +93,7 @@ def test_compare_sets_parse_into_checked_plan_changes():
 
 def test_param_differences_ignore_an_override_point_the_goal_source_does_not_use() -> None:
     from goalflow_core.model.types import GoalSource, PlanParams
-    from goalflow_viz.planned_scene import param_differences
+    from goalflow_viz.replan import param_differences
 
     predicted = PlanParams(goal_source=GoalSource.PREDICTED)
     held_point = PlanParams(goal_source=GoalSource.PREDICTED, goal_override_xy=(0.0, 0.0), sigma=0.3)
