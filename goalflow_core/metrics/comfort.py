@@ -142,7 +142,7 @@ def comfort_signals(acceleration: np.ndarray, headings: np.ndarray, dt: float) -
     }
 
 
-_BOUNDS: dict[str, tuple[float, float]] = {
+COMFORT_BOUNDS: dict[str, tuple[float, float]] = {  # nuPlan's six bounds, (low, high) exclusive
     "lon_acceleration": (MIN_LON_ACCEL, MAX_LON_ACCEL),
     "lat_acceleration": (-MAX_ABS_LAT_ACCEL, MAX_ABS_LAT_ACCEL),
     "jerk": (-MAX_ABS_JERK, MAX_ABS_JERK),
@@ -152,14 +152,21 @@ _BOUNDS: dict[str, tuple[float, float]] = {
 }
 
 
-def comfort_checks(acceleration: np.ndarray, headings: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per-check pass flags (M, 6) in COMFORT_CHECK_NAMES order, and the first violating step (M, 6), -1 if none."""
-    signals = comfort_signals(acceleration, headings, dt)
-    passed = np.zeros((headings.shape[0], len(COMFORT_CHECK_NAMES)), dtype=bool)
+def bound_checks(signals: dict[str, np.ndarray], bounds: dict[str, tuple[float, float]] = COMFORT_BOUNDS
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Pass flags (M, 6) in COMFORT_CHECK_NAMES order (low < signal < high at every step) and the first failing
+    step (M, 6) along the signals' time axis, -1 where the check passes."""
+    first = next(iter(signals.values()))
+    passed = np.zeros((first.shape[0], len(COMFORT_CHECK_NAMES)), dtype=bool)
     first_step = np.full(passed.shape, -1, dtype=np.int64)
     for k, name in enumerate(COMFORT_CHECK_NAMES):
-        low, high = _BOUNDS[name]
+        low, high = bounds[name]
         inside = (signals[name] > low) & (signals[name] < high)
         passed[:, k] = inside.all(axis=-1)
         first_step[:, k] = np.where(passed[:, k], -1, np.argmin(inside, axis=-1))
     return passed, first_step
+
+
+def comfort_checks(acceleration: np.ndarray, headings: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-check pass flags (M, 6) in COMFORT_CHECK_NAMES order, and the first violating step (M, 6), -1 if none."""
+    return bound_checks(comfort_signals(acceleration, headings, dt))

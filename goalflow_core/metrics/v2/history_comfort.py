@@ -35,16 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from goalflow_core.metrics.comfort import (
-    COMFORT_CHECK_NAMES,
-    MAX_ABS_JERK,
-    MAX_ABS_LAT_ACCEL,
-    MAX_ABS_LON_JERK,
-    MAX_ABS_YAW_ACCEL,
-    MAX_ABS_YAW_RATE,
-    MAX_LON_ACCEL,
-    MIN_LON_ACCEL,
-)
+from goalflow_core.metrics.comfort import COMFORT_BOUNDS, COMFORT_CHECK_NAMES, bound_checks
 from goalflow_core.metrics.v2.signals import (
     centre_acceleration,
     jerk,
@@ -54,14 +45,7 @@ from goalflow_core.metrics.v2.signals import (
 )
 
 HISTORY_STEP_US = 100_000  # the scorer's resampling step (int(0.1 * 1e6))
-HISTORY_BOUNDS: dict[str, tuple[float, float]] = {
-    "lon_acceleration": (MIN_LON_ACCEL, MAX_LON_ACCEL),
-    "lat_acceleration": (-MAX_ABS_LAT_ACCEL, MAX_ABS_LAT_ACCEL),
-    "jerk": (-MAX_ABS_JERK, MAX_ABS_JERK),
-    "lon_jerk": (-MAX_ABS_LON_JERK, MAX_ABS_LON_JERK),
-    "yaw_acceleration": (-MAX_ABS_YAW_ACCEL, MAX_ABS_YAW_ACCEL),
-    "yaw_rate": (-MAX_ABS_YAW_RATE, MAX_ABS_YAW_RATE),
-}
+HISTORY_BOUNDS = COMFORT_BOUNDS  # v2.2 keeps nuPlan's six bounds
 
 
 @dataclass(frozen=True)
@@ -170,21 +154,6 @@ def comfort_signals_v2(headings: np.ndarray, acceleration: np.ndarray, yaw_rate:
         "yaw_acceleration": yaw_derivative(headings, times, deriv=2, poly_order=3),
         "yaw_rate": yaw_derivative(headings, times, deriv=1, poly_order=2),
     }
-
-
-def bound_checks(signals: dict[str, np.ndarray], bounds: dict[str, tuple[float, float]] = HISTORY_BOUNDS
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Pass flags (M, 6) in COMFORT_CHECK_NAMES order (low < signal < high at every step) and the first failing
-    step (M, 6) along the signals' time axis, -1 where the check passes."""
-    first = next(iter(signals.values()))
-    passed = np.zeros((first.shape[0], len(COMFORT_CHECK_NAMES)), dtype=bool)
-    first_step = np.full(passed.shape, -1, dtype=np.int64)
-    for k, name in enumerate(COMFORT_CHECK_NAMES):
-        low, high = bounds[name]
-        inside = (signals[name] > low) & (signals[name] < high)
-        passed[:, k] = inside.all(axis=-1)
-        first_step[:, k] = np.where(passed[:, k], -1, np.argmin(inside, axis=-1))
-    return passed, first_step
 
 
 def history_comfort_checks(history: HistoryStates | None, headings: np.ndarray, acceleration: np.ndarray,
