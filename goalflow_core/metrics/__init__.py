@@ -20,7 +20,9 @@ from goalflow_core.metrics.pdm import (
     OUTCOME_SAFE,
     VERSION_V1_0,
     VERSION_V1_1,
+    VERSION_V2_2,
     MetricsConfig,
+    PreviousPlan,
     SceneContext,
     TrajectoryMetrics,
     build_scene_context,
@@ -45,9 +47,9 @@ from goalflow_core.metrics.states import (
 
 __all__ = [
     "COMFORT_CHECK_NAMES", "OUTCOME_COLLISION", "OUTCOME_OFF_ROAD", "OUTCOME_OTHER", "OUTCOME_SAFE",
-    "STATE_MODE_INTERPOLATED", "STATE_MODE_LQR", "VERSION_V1_0", "VERSION_V1_1",
+    "STATE_MODE_INTERPOLATED", "STATE_MODE_LQR", "VERSION_V1_0", "VERSION_V1_1", "VERSION_V2_2",
     "AgentObservation", "EgoStates", "LQRParams", "MetricsConfig", "PDMClosedConfig", "PDMClosedReference",
-    "PlanScores", "RouteCenterline", "SceneContext", "ScoringContext", "build_scoring_context",
+    "PlanScores", "PreviousPlan", "RouteCenterline", "SceneContext", "ScoringContext", "build_scoring_context",
     "pdm_closed_reference", "score_plan",
     "TrajectoryMetrics", "build_observation", "build_route_centerline", "build_scene_context", "compute_states",
     "drivable_area_of", "given_centerline", "goal_dac_labels", "interpolate_poses", "interpolated_states",

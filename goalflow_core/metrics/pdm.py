@@ -15,6 +15,8 @@ states at 0.1 s in the current ego frame:
   metrics.scoring); without a reference a trajectory is normalised by its own progress;
 - comfort: the six NAVSIM bounds on Savitzky-Golay derivatives.
 PDMS v1.1 (default) = NC * DAC * (5 TTC + 5 EP + 2 C) / 12; v1.0 (GoalFlow's NAVSIM) also multiplies DDC.
+v2.2 (`_score_states_v22`, the sub-metrics of metrics.v2) scores NAVSIM v2.2's EPDMS = NC * DAC * DDC * TLC *
+(5 EP + 5 TTC + 2 LK + 2 HC + 2 EC) / 16 (/ 14 without EC), after the human filter.
 
 Implementation (vectorised over candidates x time): corner / centre containment with `shapely.contains_xy` on the
 prepared drivable union and on each lane polygon (bounding-box prefiltered); box overlaps with a float32
@@ -39,10 +41,28 @@ from goalflow_core.metrics.comfort import COMFORT_CHECK_NAMES, comfort_checks
 from goalflow_core.metrics.observation import AgentObservation, observation_from_scene
 from goalflow_core.metrics.route import CENTERLINE_GIVEN, RouteCenterline, build_route_centerline, progress_along
 from goalflow_core.metrics.states import STATE_MODE_LQR, STATE_MODES, EgoStates, compute_states
+from goalflow_core.metrics.v2.epdms import (
+    HUMAN_FILTER_MODES,
+    HUMAN_FILTER_OFF,
+    HUMAN_FILTER_RECOMPUTE,
+    SUB_METRIC_COLUMNS,
+    EPDMSWeights,
+    ScorerRows,
+    apply_human_filter,
+    final_scores,
+    pairwise_progress_v2,
+    scorer_rows,
+)
+from goalflow_core.metrics.v2.extended_comfort import extended_comfort
+from goalflow_core.metrics.v2.history_comfort import HistoryStates, history_comfort_checks
+from goalflow_core.metrics.v2.lane import driving_direction_v2, in_intersections, lane_keeping
+from goalflow_core.metrics.v2.signals import bicycle_yaw_rates
+from goalflow_core.metrics.v2.ttc import ttc_within_horizon
 
 VERSION_V1_1 = "v1.1"
 VERSION_V1_0 = "v1.0"
-VERSIONS: tuple[str, ...] = (VERSION_V1_1, VERSION_V1_0)
+VERSION_V2_2 = "v2.2"
+VERSIONS: tuple[str, ...] = (VERSION_V1_1, VERSION_V1_0, VERSION_V2_2)
 
 OUTCOME_SAFE = "safe"
 OUTCOME_COLLISION = "collision"
@@ -68,7 +88,10 @@ class MetricsConfig:
     """Scoring options (defaults = NAVSIM's default_scoring_parameters.yaml and PDMScorerConfig).
 
     Attributes:
-        version: "v1.1" (PDMS without DDC) or "v1.0" (GoalFlow's NAVSIM: DDC is a multiplier).
+        version: "v1.1" (PDMS without DDC), "v1.0" (GoalFlow's NAVSIM: DDC is a multiplier) or "v2.2" (NAVSIM
+            v2.2's EPDMS: NC x DAC x DDC x TLC x (5 EP + 5 TTC + 2 LK + 2 HC + 2 EC) / 16, metrics.v2).
+        human_filter: v2.2 only: "recompute" (the v2.2 tag, after NAVSIM #151: the filtered columns change the
+            score), "columns_only" (before #151: only the shown columns change) or "off" (metrics.v2.epdms).
         state_mode: "lqr_bicycle" (default: NAVSIM's LQR tracker + kinematic bicycle at 10 Hz) or "interpolated"
             (a named fast deviation: the poses interpolated, unsimulated).
         ddc_variant: "fixed_window" (v1.1's 1 s window) or "goalflow_v1.0_bug" (the window slices candidates).
@@ -89,8 +112,14 @@ class MetricsConfig:
     ddc_compliance_threshold: float = 2.0
     ddc_violation_threshold: float = 6.0
     ddc_variant: str = DDC_FIXED
+    human_filter: str = HUMAN_FILTER_RECOMPUTE
+    lane_keeping_weight: float = 2.0  # v2.2
+    history_comfort_weight: float = 2.0  # v2.2
+    extended_comfort_weight: float = 2.0  # v2.2
 
     def __post_init__(self) -> None:
+        if self.human_filter not in HUMAN_FILTER_MODES:
+            raise InvalidParameter(f"human_filter must be one of {HUMAN_FILTER_MODES}, got {self.human_filter!r}")
         if self.version not in VERSIONS:
             raise InvalidParameter(f"metrics version must be one of {VERSIONS}, got {self.version!r}")
         if self.state_mode not in STATE_MODES:
@@ -114,6 +143,12 @@ class SceneContext:
         intersections: the union of intersection polygons (TTC's "ego in an intersection"), prepared.
         lane_ids / lane_polygons / lane_bounds / lane_on_route: lane + connector polygons (prepared), their ids,
             (L, 4) bounds and on-route mask.
+        intersection_polygons: the patch's intersection polygons one by one (v2.2's LK and DDC test each alone).
+        red_lights: v2.2's TLC input, per simulated step the red on-route connectors (id, polygon)
+            (metrics.v2.inputs.red_light_polygons); () scores TLC = 1.
+        history: v2.2's HC past (metrics.v2.history_comfort.HistoryStates), None: HC = 1 (no past trajectory).
+        dropped_track_tokens: the tracks the v2.2 log-replay policy removed from `observation` (overlapping the
+            ego at t = 0); () for v1.x.
     """
 
     map_patch: MapPatch
@@ -128,11 +163,18 @@ class SceneContext:
     lane_polygons: tuple[BaseGeometry, ...] = field(repr=False)
     lane_bounds: np.ndarray = field(repr=False)
     lane_on_route: np.ndarray = field(repr=False)
+    intersection_polygons: tuple[BaseGeometry, ...] = field(default=(), repr=False)
+    red_lights: tuple[tuple[tuple[str, BaseGeometry], ...], ...] = field(default=(), repr=False)
+    history: HistoryStates | None = field(default=None, repr=False)
+    dropped_track_tokens: tuple[str, ...] = ()
 
 
 def build_scene_context(map_patch: MapPatch, observation: AgentObservation, ego_velocity: np.ndarray,
                         ego_acceleration: np.ndarray, centerline: RouteCenterline | None = None,
-                        route_lane_ids: frozenset[str] | None = None) -> SceneContext:
+                        route_lane_ids: frozenset[str] | None = None,
+                        red_lights: tuple[tuple[tuple[str, BaseGeometry], ...], ...] = (),
+                        history: HistoryStates | None = None,
+                        dropped_track_tokens: tuple[str, ...] = ()) -> SceneContext:
     """Index a map patch and observation once for repeated scoring.
 
     `centerline` / `route_lane_ids` default to the patch's own (the stand-in centerline of metrics.route and the
@@ -160,9 +202,11 @@ def build_scene_context(map_patch: MapPatch, observation: AgentObservation, ego_
                    else np.zeros((0, 4)))
     if centerline is None:
         centerline = build_route_centerline(map_patch)
+    intersection_polygons = tuple(p for p in map_patch.intersections.values() if p is not None and not p.is_empty)
     return SceneContext(map_patch, observation, np.asarray(ego_velocity, dtype=np.float64)[:2],
                         np.asarray(ego_acceleration, dtype=np.float64)[:2], route_lane_ids, centerline, drivable,
-                        intersections, tuple(lane.id for lane in lanes), lane_polygons, lane_bounds, lane_on_route)
+                        intersections, tuple(lane.id for lane in lanes), lane_polygons, lane_bounds, lane_on_route,
+                        intersection_polygons, tuple(red_lights), history, tuple(dropped_track_tokens))
 
 
 def scene_context_from_scene(scene: Scene, map_patch: MapPatch) -> SceneContext:
@@ -204,9 +248,21 @@ class TrajectoryMetrics:
         pdms: the PDM score of `version`.
         multiple_lanes / non_drivable / oncoming: (M, 41) bool ego area flags.
         outcome: (M,) str, "safe" | "collision" | "off_road" | "other_failure".
-        version: "v1.1" | "v1.0".  state_mode: "interpolated" | "lqr_bicycle".
+        version: "v1.1" | "v1.0" | "v2.2".  state_mode: "interpolated" | "lqr_bicycle".
         ep_reference: what EP is normalised against.  centerline: how the EP line was built.
         states: the scored ego states (M, 41).
+    v2.2 only (None under v1.x; under v2.2 nc, dac, ddc, ttc and ep hold v2.2's values as NAVSIM's CSV shows
+    them, i.e. after the human filter, ddc without the intersection points, ttc over start steps 0 .. 31, ep
+    normalised as v2.2 does, and pdms is the EPDMS; comfort stays v1.1's, for reference):
+        tlc: traffic light compliance {0, 1}.  tlc_step: first step the ego touches a red on-route connector.
+        tlc_connector: that connector's id ("" if none).
+        lk: lane keeping {0, 1}.  lk_step: the step the 2 s run off the centerline completes, -1 if LK = 1.
+        hc: history comfort {0, 1}.  hc_checks: (M, 6) bool per check over the logged past + the 41 states.
+        hc_step: first violating simulated step (0 when the violation already lies in the logged past), -1 if none.
+        ec: extended comfort {0, 1}, NaN without the previous frame's plan (EPDMS then / 14).
+        epdms: the v2.2 final score (= pdms).
+        rescued: (M,) tuples of the sub-metric columns the human filter set to 1.
+        human_filter: the filter mode ("recompute", "columns_only", "off"; "" for v1.x).
     """
 
     nc: np.ndarray
@@ -237,6 +293,18 @@ class TrajectoryMetrics:
     centerline: str
     states: EgoStates
     dt: float = 0.1
+    tlc: np.ndarray | None = None
+    tlc_step: np.ndarray | None = None
+    tlc_connector: np.ndarray | None = None
+    lk: np.ndarray | None = None
+    lk_step: np.ndarray | None = None
+    hc: np.ndarray | None = None
+    hc_checks: np.ndarray | None = None
+    hc_step: np.ndarray | None = None
+    ec: np.ndarray | None = None
+    epdms: np.ndarray | None = None
+    rescued: np.ndarray | None = None
+    human_filter: str = ""
 
     def __len__(self) -> int:
         return int(self.pdms.shape[0])
@@ -249,13 +317,19 @@ class TrajectoryMetrics:
         }
         out.update({name: int(getattr(self, name)[i]) for name in ("nc_step", "dac_step", "ddc_step", "ttc_step",
                                                                    "comfort_step")})
+        if self.version == VERSION_V2_2:
+            out.update({name: float(getattr(self, name)[i]) for name in ("tlc", "lk", "hc", "ec", "epdms")})
+            out.update({name: int(getattr(self, name)[i]) for name in ("tlc_step", "lk_step", "hc_step")})
+            out.update(rescued=",".join(self.rescued[i]), human_filter=self.human_filter)
         out.update(outcome=str(self.outcome[i]), version=self.version, state_mode=self.state_mode)
         return out
 
     def failing_metrics(self, i: int) -> list[tuple[int, str, str]]:
         """(step, metric, description) of every failing sub-metric of sample i, earliest first (ties: NC, DAC, DDC,
         TTC, comfort). `metric` is the row key ("nc", "dac", "ddc", "ttc", "comfort"). DDC counts only for v1.0,
-        where it is part of the PDMS."""
+        where it is part of the PDMS. Under v2.2 the EPDMS sub-metrics: NC, DAC, DDC, TLC, TTC, LK, HC, EC."""
+        if self.version == VERSION_V2_2:
+            return self._failing_metrics_v22(i)
         found: list[tuple[int, int, str, str]] = []
         t = self.dt
         if self.nc[i] < 1.0:
@@ -280,6 +354,44 @@ class TrajectoryMetrics:
         found.sort()
         return [(s, metric, text) for s, _, metric, text in found]
 
+    def _failing_metrics_v22(self, i: int) -> list[tuple[int, str, str]]:
+        found: list[tuple[int, int, str, str]] = []
+        t = self.dt
+        if self.nc[i] < 1.0:
+            s = int(self.nc_step[i])
+            found.append((s, 0, "nc", f"NC={self.nc[i]:g} at step {s} ({s * t:.1f} s): at-fault "
+                                      f"{self.nc_collision_type[i]} collision with track {self.nc_track[i]!r}"))
+        if self.dac[i] < 1.0:
+            s = int(self.dac_step[i])
+            found.append((s, 1, "dac", f"DAC=0 at step {s} ({s * t:.1f} s): a footprint corner leaves the drivable "
+                                       "area"))
+        if self.ddc[i] < 1.0:
+            s = int(self.ddc_step[i])
+            found.append((s, 2, "ddc", f"DDC={self.ddc[i]:g} at step {s} ({s * t:.1f} s): driving against traffic "
+                                       "(intersections excepted)"))
+        if self.tlc[i] < 1.0:
+            s = int(self.tlc_step[i])
+            found.append((s, 3, "tlc", f"TLC=0 at step {s} ({s * t:.1f} s): the ego touches on-route lane connector "
+                                       f"{self.tlc_connector[i]!r} while its light is red"))
+        if self.ttc[i] < 1.0:
+            s = int(self.ttc_step[i])
+            found.append((s, 4, "ttc", f"TTC=0 at step {s} ({s * t:.1f} s): within 1 s of track "
+                                       f"{self.ttc_track[i]!r}"))
+        if self.lk[i] < 1.0:
+            s = int(self.lk_step[i])
+            found.append((s, 5, "lk", f"LK=0 at step {s} ({s * t:.1f} s): 2 s more than 0.5 m off the PDM-Closed "
+                                      "centerline"))
+        if self.hc[i] < 1.0:
+            s = int(self.hc_step[i])
+            names = ", ".join(n for n, ok in zip(COMFORT_CHECK_NAMES, self.hc_checks[i], strict=True) if not ok)
+            found.append((s, 6, "hc", f"HC=0 from step {s} ({s * t:.1f} s): {names} out of bounds over the logged "
+                                      "past + plan"))
+        if self.ec[i] < 1.0:  # NaN compares False: no predecessor, no failure
+            found.append((0, 7, "ec", "EC=0: the plan's acceleration / jerk / yaw rates differ from the previous "
+                                      "frame's plan (RMS over the overlap)"))
+        found.sort()
+        return [(s, metric, text) for s, _, metric, text in found]
+
     def failures(self, i: int) -> list[tuple[int, str]]:
         """(step, description) of every failing sub-metric of sample i, earliest first (see `failing_metrics`)."""
         return [(s, text) for s, _, text in self.failing_metrics(i)]
@@ -287,13 +399,17 @@ class TrajectoryMetrics:
     def why_failed(self, i: int) -> str:
         """One line: the earliest failing sub-metric of sample i and its step, then any others."""
         failures = self.failures(i)
+        score = "EPDMS" if self.version == VERSION_V2_2 else "PDMS"
+        extra = ""
+        if self.version == VERSION_V2_2 and self.rescued[i]:
+            extra = f"; human filter rescued {', '.join(self.rescued[i])}"
         if not failures:
-            return (f"no failing sub-metric: PDMS {self.version} {self.pdms[i]:.3f} (EP {self.ep[i]:.3f}, "
-                    f"{self.state_mode} states)")
+            return (f"no failing sub-metric: {score} {self.version} {self.pdms[i]:.3f} (EP {self.ep[i]:.3f}, "
+                    f"{self.state_mode} states{extra})")
         text = failures[0][1]
         if len(failures) > 1:
             text += "; also " + "; ".join(f for _, f in failures[1:])
-        return f"{text} [PDMS {self.version} {self.pdms[i]:.3f}, {self.state_mode} states]"
+        return f"{text} [{score} {self.version} {self.pdms[i]:.3f}, {self.state_mode} states{extra}]"
 
 
 @dataclass(frozen=True)
@@ -639,10 +755,157 @@ def normalised_progress(weighted_progress: np.ndarray, multiplier: np.ndarray, r
     return np.where(best > threshold_m, ratio, np.where(multiplier == 0.0, 0.0, 1.0))
 
 
+@dataclass(frozen=True)
+class PreviousPlan:
+    """The previous frame's plan as v2.2's extended comfort reads it (one trajectory).
+
+    Attributes:
+        headings: (T,) rear-axle headings rad of its 41 simulated states (any fixed frame).
+        acceleration: (T, 2) rear-axle (longitudinal, lateral) m/s^2 of those states.
+        interval_s: this frame's start time minus the previous one's (0.5 s in a 2 Hz log; < 0.55 s).
+    """
+
+    headings: np.ndarray
+    acceleration: np.ndarray
+    interval_s: float
+
+    @staticmethod
+    def of(states: EgoStates, row: int, interval_s: float) -> PreviousPlan:
+        """Row `row` of the previous frame's scored states."""
+        return PreviousPlan(np.asarray(states.poses[row, :, 2], dtype=np.float64),
+                            np.asarray(states.acceleration[row], dtype=np.float64), float(interval_s))
+
+
+def _traffic_light_compliance(geometry: _EgoGeometry, red_lights: tuple[tuple[tuple[str, BaseGeometry], ...], ...]
+                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """TLC (M,), its first step (M,) and the red connector met there (M,): v2.2's
+    `_calculate_traffic_light_compliance`, the ego polygon of each step (t = 0 included) intersecting (touching
+    counts) a red on-route connector polygon of that step."""
+    m, t = geometry.centers.shape[:2]
+    scores = np.ones(m)
+    steps = np.full(m, -1, dtype=np.int64)
+    connectors = np.full(m, "", dtype=object)
+    polygons = None
+    for step in range(min(t, len(red_lights))):
+        if not red_lights[step]:
+            continue
+        if polygons is None:
+            polygons = shapely.polygons(geometry.corners)  # (M, T)
+        open_rows = scores == 1.0
+        for connector_id, polygon in red_lights[step]:
+            if not open_rows.any():
+                break
+            hit = open_rows & shapely.intersects(polygons[:, step], polygon)
+            scores[hit] = 0.0
+            steps[hit] = step
+            connectors[hit] = connector_id
+            open_rows &= ~hit
+    return scores, steps, connectors
+
+
+_V2_COLUMNS = dict(zip(SUB_METRIC_COLUMNS, ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc"), strict=True))
+
+
+def _score_states_v22(states: EgoStates, context: SceneContext, config: MetricsConfig,
+                      reference_progress_m: float | None, reference_name: str, human_rows: ScorerRows | None,
+                      previous_plan: PreviousPlan | None) -> TrajectoryMetrics:
+    """NAVSIM v2.2's PDMScorer rows (+ the human filter and compute_final_scores) of precomputed states; the
+    context carries v2.2's observation, red lights and history (metrics.scoring builds them)."""
+    m, t = states.poses.shape[:2]
+    dt = float(states.times_s[1])
+    geometry = _EgoGeometry.of(states)
+    areas = compute_ego_areas(states, context, geometry)
+    boxes = _TrackBoxes.of(context.observation)
+    overlaps = _overlaps_now(states, context.observation, geometry, boxes)
+    nc, nc_step, nc_track, nc_type = _no_at_fault_collisions(states, areas, context.observation, config, overlaps,
+                                                             geometry)
+    off_road = areas.non_drivable
+    dac = np.where(off_road.any(axis=1), 0.0, 1.0)
+    dac_step = np.where(off_road.any(axis=1), off_road.argmax(axis=1), -1)
+    dac_last = np.where(off_road[:, -1], 0.0, 1.0)
+    centers = geometry.centers
+    centre_in_intersection = in_intersections(centers, context.intersection_polygons)
+    ddc, ddc_step, _ = driving_direction_v2(centers, areas.oncoming, centre_in_intersection, config.ddc_horizon_s,
+                                            dt, config.ddc_compliance_threshold, config.ddc_violation_threshold)
+    tlc, tlc_step, tlc_connector = _traffic_light_compliance(geometry, context.red_lights)
+    ttc_all, ttc_step_all, ttc_track = _time_to_collision(states, areas, context.observation, config, overlaps,
+                                                          geometry, boxes)
+    ttc, ttc_step = ttc_within_horizon(ttc_all, ttc_step_all, (t - 1) - int(max(config.ttc_future_steps)))
+    ttc_track = np.where(ttc_step < 0, "", ttc_track).astype(object)
+
+    ep_raw = progress_along(context.centerline.line, centers[:, 0], centers[:, -1])
+    multiplier = nc * dac * ddc * tlc
+    reference = 0.0 if reference_progress_m is None else float(reference_progress_m)
+    ep = pairwise_progress_v2(ep_raw, multiplier, reference, config.progress_distance_threshold)
+    lk, lk_step = lane_keeping(centers, context.centerline.line, context.intersection_polygons, interval_s=dt)
+
+    yaw_rate, yaw_acceleration = bicycle_yaw_rates(states.velocity[..., 0], states.steering_angle, dt)
+    hc_checks, hc_first = history_comfort_checks(context.history, states.poses[..., 2], states.acceleration,
+                                                 yaw_rate, yaw_acceleration, dt)
+    hc = hc_checks.all(axis=1).astype(np.float64)
+    past = 0 if context.history is None else len(context.history)
+    first_any = np.where(hc_first < 0, np.iinfo(np.int64).max, hc_first).min(axis=1)
+    hc_step = np.where(hc < 1.0, np.maximum(first_any - past, 0), -1)
+    if previous_plan is None:
+        ec = np.full(m, np.nan)
+    else:
+        ec = extended_comfort(states.poses[..., 2], states.acceleration, previous_plan.headings,
+                              previous_plan.acceleration, previous_plan.interval_s, dt)
+
+    weights = EPDMSWeights(config.progress_weight, config.ttc_weight, config.lane_keeping_weight,
+                           config.history_comfort_weight, config.extended_comfort_weight)
+    raw_rows = scorer_rows(nc, dac, ddc, tlc, ep, ttc, lk, hc, weights)
+    rows = raw_rows if human_rows is None else apply_human_filter(raw_rows, human_rows, config.human_filter)
+    epdms = final_scores(rows, ec)
+    rescued = np.empty(m, dtype=object)
+    for i in range(m):
+        rescued[i] = tuple(_V2_COLUMNS[name] for name in SUB_METRIC_COLUMNS
+                           if getattr(rows, name)[i] != getattr(raw_rows, name)[i])
+    shown = {_V2_COLUMNS[name]: np.asarray(getattr(rows, name), dtype=np.float64) for name in SUB_METRIC_COLUMNS}
+
+    checks, check_steps = comfort_checks(states.acceleration, states.poses[..., 2], dt)  # v1.1's, for reference
+    comfort = checks.all(axis=1).astype(np.float64)
+    comfort_step = np.where(comfort < 1.0, np.where(check_steps < 0, t, check_steps).min(axis=1), -1)
+
+    other = ((shown["ttc"] < 1.0) | (shown["ddc"] < 1.0) | (shown["tlc"] < 1.0) | (shown["lk"] < 1.0)
+             | (shown["hc"] < 1.0) | (ec < 1.0))
+    outcome = np.select([shown["nc"] < 1.0, shown["dac"] < 1.0, other],
+                        [OUTCOME_COLLISION, OUTCOME_OFF_ROAD, OUTCOME_OTHER], default=OUTCOME_SAFE).astype(object)
+    threshold = config.progress_distance_threshold
+    if reference_progress_m is None:
+        ep_reference = (f"own raw progress / (raw x NC*DAC*DDC*TLC), clipped to 1 (no reference trajectory; "
+                        f"<= {threshold:g} m -> 1)")
+    else:
+        ep_reference = (f"raw progress / max(own, {reference_name} = {reference:.2f} m) of raw progress x "
+                        f"NC*DAC*DDC*TLC, clipped to 1 (NAVSIM v2.2's pairwise normalisation; <= {threshold:g} m "
+                        "-> 1)")
+    filter_mode = config.human_filter if human_rows is not None else HUMAN_FILTER_OFF
+    return TrajectoryMetrics(
+        nc=shown["nc"], nc_step=nc_step, nc_track=nc_track, nc_collision_type=nc_type,
+        dac=shown["dac"], dac_step=dac_step, dac_last_point=dac_last, ddc=shown["ddc"],
+        ddc_step=ddc_step, ttc=shown["ttc"], ttc_step=ttc_step, ttc_track=ttc_track, ep=shown["ep"],
+        ep_raw_m=ep_raw, comfort=comfort, comfort_checks=checks, comfort_step=comfort_step,
+        pdms=epdms, multiple_lanes=areas.multiple_lanes, non_drivable=areas.non_drivable,
+        oncoming=areas.oncoming, outcome=outcome, version=config.version,
+        state_mode=states.state_mode, ep_reference=ep_reference, centerline=context.centerline.description,
+        states=states, dt=dt, tlc=shown["tlc"], tlc_step=tlc_step, tlc_connector=tlc_connector, lk=shown["lk"],
+        lk_step=lk_step, hc=shown["hc"], hc_checks=hc_checks, hc_step=hc_step, ec=ec, epdms=epdms,
+        rescued=rescued, human_filter=filter_mode,
+    )
+
+
 def score_states(states: EgoStates, context: SceneContext, config: MetricsConfig | None = None,
-                 reference_progress_m: float | None = None, reference_name: str = "PDM-Closed") -> TrajectoryMetrics:
-    """Score precomputed states. Each row is independent of the others: EP pairs it with the reference only."""
+                 reference_progress_m: float | None = None, reference_name: str = "PDM-Closed", *,
+                 human_rows: ScorerRows | None = None, previous_plan: PreviousPlan | None = None
+                 ) -> TrajectoryMetrics:
+    """Score precomputed states. Each row is independent of the others: EP pairs it with the reference only.
+
+    v2.2 only: `human_rows` (the human's unfiltered v2.2 rows, metrics.scoring) switches the human filter on
+    (config.human_filter), `previous_plan` gives EC (NaN without it)."""
     config = config or MetricsConfig()
+    if config.version == VERSION_V2_2:
+        return _score_states_v22(states, context, config, reference_progress_m, reference_name, human_rows,
+                                 previous_plan)
     m, t = states.poses.shape[:2]
     geometry = _EgoGeometry.of(states)
     areas = compute_ego_areas(states, context, geometry)

@@ -52,6 +52,7 @@ from goalflow_core.metrics import lane_graph as lg
 from goalflow_core.metrics.observation import AGENT_CLASS_NAMES, AgentObservation
 from goalflow_core.metrics.pdm import (
     VERSION_V1_1,
+    VERSION_V2_2,
     MetricsConfig,
     TrajectoryMetrics,
     aggregate_pdms,
@@ -67,6 +68,7 @@ from goalflow_core.metrics.states import (
     sample_times,
     simulate_lqr_reference,
 )
+from goalflow_core.metrics.v2.epdms import EPDMSWeights, normalised_progress_v2, scorer_rows
 
 CENTERLINE_PDM_CLOSED = "PDM-Closed's Dijkstra centerline over the corrected route's lanes (NAVSIM v1.1)"
 RED_LIGHT_PREFIX = "red_light_"
@@ -374,7 +376,16 @@ class PDMClosedReference:
 
 def _aggregate(metrics: TrajectoryMetrics, config: MetricsConfig) -> np.ndarray:
     """PDMScorer._aggregate_scores over the proposals: EP normalised by the best proposal's progress x
-    multipliers (the pairwise rule with that best as the reference)."""
+    multipliers (the pairwise rule with that best as the reference). Under v2.2 (`_aggregate_pdm_scores` at
+    refs/tags/v2.2): multipliers NC x DAC x DDC x TLC, EP = clip(raw / max(raw x multipliers), 0, 1) (1 for all
+    at most 5 m), the score (5 EP + 5 TTC + 2 LK + 2 HC) / 14 (no past trajectory: HC = 1)."""
+    if config.version == VERSION_V2_2:
+        multiplier = metrics.nc * metrics.dac * metrics.ddc * metrics.tlc
+        ep = normalised_progress_v2(metrics.ep_raw_m, multiplier, config.progress_distance_threshold)
+        weights = EPDMSWeights(config.progress_weight, config.ttc_weight, config.lane_keeping_weight,
+                               config.history_comfort_weight, config.extended_comfort_weight)
+        return scorer_rows(metrics.nc, metrics.dac, metrics.ddc, metrics.tlc, ep, metrics.ttc, metrics.lk,
+                           metrics.hc, weights).pdm_score
     multiplier = metrics.nc * metrics.dac
     weighted_progress = metrics.ep_raw_m * multiplier
     ep = normalised_progress(weighted_progress, multiplier, float(weighted_progress.max()),
@@ -413,6 +424,10 @@ def pdm_closed_reference(map_patch: MapPatch, annotations: Annotations, ego_velo
 
     objects = forecast_objects(annotations, config)
     red_lights = red_light_obstacles(graph, traffic_lights, route_lane_ids)
+    # v2.2's scorer checks TLC against every red route connector of the observation, the current statuses held
+    # at every step (PDMObservation.update), the ones the ego lies within included.
+    scored_red_lights = tuple(tuple((token[len(RED_LIGHT_PREFIX):], polygon) for token, polygon in red_lights)
+                              for _ in range(config.proposal_num_poses + 1))
     # Obstacles overlapping the ego now are ignored from then on (red lights only when the ego lies within).
     overlap = shapely.intersects(footprint, shapely.polygons(objects.corners_at(0.0))) if objects.tokens \
         else np.zeros(0, dtype=bool)
@@ -432,7 +447,8 @@ def pdm_closed_reference(map_patch: MapPatch, annotations: Annotations, ego_velo
     states = simulate_reference(proposals.poses, v, acc, config.lqr)
     centerline_ref = RouteCenterline(centerline.line, tuple(lane.id for lane in plan), CENTERLINE_PDM_CLOSED)
     context = build_scene_context(replace(map_patch, route_roadblock_ids=tuple(route)),
-                                  forecast_observation(objects, config), v, acc, centerline=centerline_ref)
+                                  forecast_observation(objects, config), v, acc, centerline=centerline_ref,
+                                  red_lights=scored_red_lights if config.metrics.version == VERSION_V2_2 else ())
     metrics = score_states(states, context, config.metrics)
     scores = _aggregate(metrics, config.metrics)
     best = int(np.argmax(scores))

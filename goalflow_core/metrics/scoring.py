@@ -14,6 +14,11 @@ at 10 Hz (unless the config names the "interpolated" deviation), the PDM scorer,
 max(own, PDM-Closed) progress x multipliers. Rows are independent of one another, so a trajectory gets the same
 numbers whether it is scored alone (eval), with the other named ones (the interactive page) or with all samples
 (a recording).
+
+`MetricsConfig(version="v2.2")` scores NAVSIM v2.2's EPDMS instead (metrics.v2): the context then holds v2.2's
+observation (4 s, tracks overlapping the ego at t = 0 dropped), the red on-route connectors per step, the logged
+past for HC, PDM-Closed's multiplier NC x DAC x DDC x TLC for EP, and the logged human's own v2.2 rows for the
+human filter (config.human_filter); `score_plan(..., previous_plan=)` gives EC.
 """
 
 from __future__ import annotations
@@ -33,19 +38,23 @@ from goalflow_core.geometry import EGO_REAR_AXLE_TO_CENTER
 from goalflow_core.metrics.observation import observation_from_scene
 from goalflow_core.metrics.pdm import (
     VERSION_V1_0,
+    VERSION_V2_2,
     MetricsConfig,
+    PreviousPlan,
     SceneContext,
     TrajectoryMetrics,
     build_scene_context,
     score_states,
 )
-from goalflow_core.metrics.pdm_closed import PDMClosedReference, pdm_closed_reference_from_scene
+from goalflow_core.metrics.pdm_closed import PDMClosedConfig, PDMClosedReference, pdm_closed_reference_from_scene
 from goalflow_core.metrics.states import (
     STATE_MODE_LQR,
     EgoStates,
     compute_states,
     interpolated_states,
 )
+from goalflow_core.metrics.v2.epdms import HUMAN_FILTER_OFF, EPDMSWeights, ScorerRows, scorer_rows
+from goalflow_core.metrics.v2.inputs import history_from_scene, scene_red_lights, v22_observation
 
 NAVSIM_MAP_RADIUS_M = 100.0  # MetricCacheProcessor._map_radius: drivable map around the ego centre
 PDM_CLOSED_MAP_RADIUS_M = 200.0  # route lanes for PDM-Closed's centerline (NAVSIM reads the whole map)
@@ -64,6 +73,8 @@ class ScoringContext:
         reference_scores: the reference's own scores under the GT observation (1 row), None without reference.
         reference_progress_m: the reference's raw progress x multipliers, the EP normaliser; None without reference.
         reference_note: why there is no reference ("" when there is one).
+        human_rows: v2.2 only: the logged human trajectory's own rows (scored alone, no past: NAVSIM's human
+            filter run), None when the filter is off or the human could not be scored.
     """
 
     token: str
@@ -73,6 +84,35 @@ class ScoringContext:
     reference_scores: TrajectoryMetrics | None
     reference_progress_m: float | None
     reference_note: str = ""
+    human_rows: ScorerRows | None = None
+
+
+HUMAN_POSES = 8  # the human trajectory NAVSIM scores: 4 s at 2 Hz
+
+
+def _v22_rows(scores: TrajectoryMetrics, config: MetricsConfig) -> ScorerRows:
+    """The unfiltered v2.2 scorer rows of scores computed without a human filter."""
+    weights = EPDMSWeights(config.progress_weight, config.ttc_weight, config.lane_keeping_weight,
+                           config.history_comfort_weight, config.extended_comfort_weight)
+    return scorer_rows(scores.nc, scores.dac, scores.ddc, scores.tlc, scores.ep, scores.ttc, scores.lk, scores.hc,
+                       weights)
+
+
+def _human_rows(scene: Scene, context: SceneContext, config: MetricsConfig) -> ScorerRows | None:
+    """The human filter's run (evaluate/pdm_score.py): the logged future (float32, as NAVSIM's Trajectory holds
+    it) simulated like any plan and scored alone, without the past trajectory (HC = 1) and without a reference
+    (EP = 1); None on synthetic scenes (17-character tokens), with the filter off or without 8 future poses."""
+    if config.human_filter == HUMAN_FILTER_OFF or len(scene.token) == 17:
+        return None
+    try:
+        human = np.asarray(scene.future_trajectory(HUMAN_POSES), dtype=np.float32).astype(np.float64)
+    except (ValueError, IndexError):
+        return None
+    if human.shape != (HUMAN_POSES, 3):
+        return None
+    states = compute_states(human[None], context.ego_velocity, context.ego_acceleration, config.state_mode)
+    scores = score_states(states, dataclasses.replace(context, history=None), config, reference_progress_m=None)
+    return _v22_rows(scores, config)
 
 
 @dataclass(frozen=True)
@@ -150,6 +190,8 @@ def scoring_context_from_patches(scene: Scene, drivable_patch: MapPatch, route_p
     """The scoring context from map patches already in the ego frame: `drivable_patch` is what the scorer sees
     (`scoring_map_patch`), `route_patch` what PDM-Closed plans on (default: the same patch)."""
     config = config or MetricsConfig()
+    if config.version == VERSION_V2_2:
+        return _scoring_context_v22(scene, drivable_patch, route_patch, config)
     ego = scene.current_frame.ego
     observation = observation_from_scene(scene)
     try:
@@ -169,6 +211,35 @@ def scoring_context_from_patches(scene: Scene, drivable_patch: MapPatch, route_p
     return ScoringContext(scene.token, context, config, reference, scores, progress)
 
 
+def _scoring_context_v22(scene: Scene, drivable_patch: MapPatch, route_patch: MapPatch | None,
+                         config: MetricsConfig) -> ScoringContext:
+    """v2.2's metric cache (metric_cache_processor.py at refs/tags/v2.2) and the log-replay policy's drop: see
+    metrics.v2.inputs. PDM-Closed picks its proposal with the v2.2 scorer, as NAVSIM v2.2's does."""
+    ego = scene.current_frame.ego
+    observation, dropped = v22_observation(scene)
+    plan_patch = drivable_patch if route_patch is None else route_patch
+    extras = dict(red_lights=scene_red_lights(scene, plan_patch), history=history_from_scene(scene),
+                  dropped_track_tokens=dropped)
+    try:
+        planner = PDMClosedConfig(metrics=MetricsConfig(version=VERSION_V2_2, state_mode=STATE_MODE_LQR,
+                                                        human_filter=HUMAN_FILTER_OFF))
+        reference = pdm_closed_reference_from_scene(scene, plan_patch, planner)
+        note = ""
+    except MapError as err:
+        reference, note = None, str(err)
+    if reference is None:
+        context = build_scene_context(drivable_patch, observation, ego.velocity_ego, ego.acceleration_ego, **extras)
+        return ScoringContext(scene.token, context, config, None, None, None, note or "no PDM-Closed reference",
+                              _human_rows(scene, context, config))
+    context = build_scene_context(drivable_patch, observation, ego.velocity_ego, ego.acceleration_ego,
+                                  centerline=reference.centerline, route_lane_ids=reference.route_lane_ids, **extras)
+    scores = score_states(_reference_states(reference, context, config), context, config, reference_progress_m=None)
+    multiplier = scores.nc * scores.dac * scores.ddc * scores.tlc
+    progress = float(scores.ep_raw_m[0] * multiplier[0])
+    return ScoringContext(scene.token, context, config, reference, scores, progress, "",
+                          _human_rows(scene, context, config))
+
+
 def _reference_states(reference: PDMClosedReference, context: SceneContext, config: MetricsConfig) -> EgoStates:
     """The reference's states as pdm_score simulates them: PDM-Closed's chosen proposal tracked by the LQR + bicycle
     from the logged ego state (the reference carries them); in the interpolated deviation, its poses unsimulated."""
@@ -179,10 +250,11 @@ def _reference_states(reference: PDMClosedReference, context: SceneContext, conf
 
 
 def score_plan(context: ScoringContext, trajectories: Mapping[str, np.ndarray],
-               samples: np.ndarray | None = None) -> PlanScores:
+               samples: np.ndarray | None = None, previous_plan: PreviousPlan | None = None) -> PlanScores:
     """Score named (8, 3) trajectories and optional samples (M, 8, 3), ego frame, poses at 0.5 .. 4.0 s.
 
     Every view (recording, interactive page, eval) calls this, so one trajectory always gets one set of numbers.
+    previous_plan: v2.2 only, the previous frame's plan states for EC (NaN without; ignored by v1.x).
     """
     rows = [] if samples is None else [np.asarray(samples, dtype=np.float64).reshape(-1, 8, 3)]
     num_samples = 0 if samples is None else len(rows[0])
@@ -198,5 +270,9 @@ def score_plan(context: ScoringContext, trajectories: Mapping[str, np.ndarray],
     batch = np.concatenate(rows, axis=0)
     scene = context.scene_context
     states = compute_states(batch, scene.ego_velocity, scene.ego_acceleration, context.config.state_mode)
-    scores = score_states(states, scene, context.config, context.reference_progress_m)
+    if context.config.version == VERSION_V2_2:
+        scores = score_states(states, scene, context.config, context.reference_progress_m,
+                              human_rows=context.human_rows, previous_plan=previous_plan)
+    else:
+        scores = score_states(states, scene, context.config, context.reference_progress_m)
     return PlanScores(scores, num_samples, named)

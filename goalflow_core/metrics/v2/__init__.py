@@ -1,7 +1,10 @@
 """NAVSIM v2.2's EPDMS sub-metrics that v1.1 does not have, as self-contained pure functions (issue 25).
 
-Not wired into the scoring path yet (metrics.scoring still scores NAVSIM v1.1): each function takes the arrays it
-needs and follows NAVSIM's code at refs/tags/v2.2 (commit 359c7f7):
+Wired into the one scoring path by `MetricsConfig(version="v2.2")` (metrics.pdm's v2.2 branch of score_states,
+metrics.scoring's v2.2 context, PDM-Closed's v2.2 proposal scoring); v1.1 stays the default. Each function takes the
+arrays it needs and follows NAVSIM's code at refs/tags/v2.2 (commit 359c7f7):
+- inputs: what v2.2's metric cache and log-replay policy take from a scene (the 4-s observation without the tracks
+  overlapping the ego at t = 0, the red on-route connectors per step, the logged past for HC);
 - signals: v2.2's comfort signal extraction (windows 8 / 15 / 5, centre-shifted accelerations, bicycle yaw rates);
 - history_comfort: HC over the logged past resampled at 0.1 s followed by the 41 simulated states;
 - extended_comfort: EC between this frame's plan and the previous frame's, its predecessor mapping, NaN without one;
