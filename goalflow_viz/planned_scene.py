@@ -9,6 +9,7 @@ of their own.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -20,7 +21,7 @@ import numpy as np
 from goalflow_core.data.map_types import MapPatch
 from goalflow_core.data.types import Scene
 from goalflow_core.errors import GoalflowError, SceneNotFound
-from goalflow_core.metrics.pdm import TrajectoryMetrics
+from goalflow_core.metrics.pdm import VERSION_V2_2, MetricsConfig, TrajectoryMetrics
 from goalflow_core.metrics.scoring import PlanScores, ScoringContext, build_scoring_context, score_plan
 from goalflow_core.model.features import STRIP_CAMERAS
 from goalflow_core.model.types import EncodeProgressCallback, PlanParams, PlanResult, SceneEncoding
@@ -34,6 +35,11 @@ TRAJECTORY_METRIC_NAMES: tuple[str, ...] = ("nc", "dac", "ttc", "ep", "comfort",
 SAMPLE_METRIC_NAMES: tuple[str, ...] = (
     "pdms", "nc", "dac", "ttc", "ep", "comfort", "nc_step", "dac_step", "ttc_step", "comfort_step",
 )  # attached to every sample strip; steps index the 41 scored states (0.1 s), -1 = never failed
+TRAJECTORY_METRIC_NAMES_V2_2: tuple[str, ...] = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec", "epdms")
+SAMPLE_METRIC_NAMES_V2_2: tuple[str, ...] = (
+    "epdms", "nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec",
+    "nc_step", "dac_step", "ddc_step", "tlc_step", "ttc_step", "lk_step", "hc_step",
+)  # EC is NaN without a previous plan: left out where it is (`metric_rows`, `sample_metrics`)
 HUMAN_POSES = 8  # 4 s at 2 Hz, the poses every trajectory is scored on
 MAP_RADIUS_M = 64.0  # NAVSIM's BEV plots and GoalFlow's map queries use +-32..64 m around the ego
 NO_METRICS_NOTE = "turned off (--no-metrics)"
@@ -70,6 +76,8 @@ class LoadedScene:
         goal_scores_dir: the release's per-token goal_point_scores (im/, dac/) to use instead of the navi model.
         encode_progress: called as each stage of `encode` starts (`goalflow_viz.encode_progress`), when the
             planner's `encode` takes a progress callback.
+        metrics_config: how trajectories are scored (`--metrics-version`, `--interpolated-states`); None: the
+            default (`MetricsConfig()`, v1.1).
     """
 
     scene: Scene
@@ -78,6 +86,12 @@ class LoadedScene:
     timings_ms: dict[str, float] = field(default_factory=dict)
     goal_scores_dir: Path | None = None
     encode_progress: EncodeProgressCallback | None = None
+    metrics_config: MetricsConfig | None = None
+
+    @property
+    def scoring_config(self) -> MetricsConfig:
+        """The config that scores this scene's trajectories."""
+        return self.metrics_config if self.metrics_config is not None else MetricsConfig()
 
     @cached_property
     def sensors(self) -> SceneSensors:
@@ -138,14 +152,14 @@ class LoadedScene:
         if self.scene.map is None:
             return None
         start = time.perf_counter()
-        context = build_scoring_context(self.scene)
+        context = build_scoring_context(self.scene, self.metrics_config)
         self.timings_ms["scoring_context"] = _ms(start)
         return context
 
     def score(self, result: PlanResult, with_samples: bool = True) -> PlanScores | None:
-        """NAVSIM v1.1 scores of the output, chosen, shadow and human trajectories (and of every sample), or None
-        without a map. Each row is scored beside PDM-Closed only, so the numbers do not depend on what else is
-        scored with it."""
+        """NAVSIM scores (`scoring_config`) of the output, chosen, shadow and human trajectories (and of every
+        sample), or None without a map. Each row is scored beside PDM-Closed only, so the numbers do not depend on
+        what else is scored with it."""
         context = self.scoring_context
         if context is None:
             return None
@@ -211,8 +225,10 @@ def named_scores(session: LoadedScene, result: PlanResult) -> PlanScores | None:
         return None
 
 
-def open_loaded_scene(opened: OpenedDataset, token: str | None, model: LoadedPlanner) -> LoadedScene:
-    """Load `token` (None: the split's first scene) from an open dataset into a session."""
+def open_loaded_scene(opened: OpenedDataset, token: str | None, model: LoadedPlanner,
+                      metrics_config: MetricsConfig | None = None) -> LoadedScene:
+    """Load `token` (None: the split's first scene) from an open dataset into a session scored by
+    `metrics_config` (None: the default)."""
     dataset = opened.dataset
     if token is None:
         tokens = dataset.tokens()
@@ -223,7 +239,7 @@ def open_loaded_scene(opened: OpenedDataset, token: str | None, model: LoadedPla
     scene = dataset.load_scene(token)
     if not scene.has_map:
         warn(f"scene {token} has no map ({scene.map_missing_reason}); it loads without map layers and metrics")
-    session = LoadedScene(scene, model, opened.description)
+    session = LoadedScene(scene, model, opened.description, metrics_config=metrics_config)
     session.timings_ms["load_scene"] = _ms(start)
     return session
 
@@ -238,13 +254,31 @@ def plan_trajectories(result: PlanResult, scene: Scene) -> dict[str, np.ndarray]
     return named
 
 
+def trajectory_metric_names(version: str) -> tuple[str, ...]:
+    """The rows a named trajectory's metrics hold under `version` (v1.x: TRAJECTORY_METRIC_NAMES)."""
+    return TRAJECTORY_METRIC_NAMES_V2_2 if version == VERSION_V2_2 else TRAJECTORY_METRIC_NAMES
+
+
 def metric_rows(scores: TrajectoryMetrics, named: Mapping[str, int]) -> dict[str, dict[str, float]]:
-    """Trajectory name -> {nc, dac, ttc, ep, comfort, pdms} of the named rows of a TrajectoryMetrics."""
-    return {name: {m: float(getattr(scores, m)[i]) for m in TRAJECTORY_METRIC_NAMES} for name, i in named.items()}
+    """Trajectory name -> {nc, dac, ttc, ep, comfort, pdms} (v2.2: nc, dac, ddc, tlc, ep, ttc, lk, hc, ec,
+    epdms; EC only where it is not NaN) of the named rows of a TrajectoryMetrics."""
+    names = trajectory_metric_names(scores.version)
+    rows = {name: {m: float(getattr(scores, m)[i]) for m in names} for name, i in named.items()}
+    return {name: {m: v for m, v in row.items() if not (m == "ec" and math.isnan(v))} for name, row in rows.items()}
+
+
+def sample_metrics(scores: TrajectoryMetrics, count: int) -> dict[str, np.ndarray]:
+    """The first `count` rows' per-sample values every sample strip carries (SAMPLE_METRIC_NAMES; v2.2:
+    SAMPLE_METRIC_NAMES_V2_2, EC left out when no sample has one)."""
+    names = SAMPLE_METRIC_NAMES_V2_2 if scores.version == VERSION_V2_2 else SAMPLE_METRIC_NAMES
+    values = {name: np.asarray(getattr(scores, name)[:count]) for name in names}
+    if "ec" in values and np.isnan(values["ec"].astype(np.float64)).all():
+        del values["ec"]
+    return values
 
 
 def output_metrics(scores: PlanScores | None) -> dict[str, float] | None:
-    """The output trajectory's {nc, dac, ttc, ep, comfort, pdms}, or None."""
+    """The output trajectory's {nc, dac, ttc, ep, comfort, pdms} (v2.2: `metric_rows`' v2.2 rows), or None."""
     return None if scores is None else metric_rows(scores.scores, {"output": scores.named["output"]})["output"]
 
 

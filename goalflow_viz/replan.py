@@ -246,7 +246,8 @@ def comparison_markdown(
     trajectory, or None (no map). `changes`: the parameter differences to list (`param_differences`)."""
     lines = []
     if base is not None and other is not None:
-        lines.append(f"**Δ PDMS ({other_label} − {base_label}): {other['pdms'] - base['pdms']:+.3f}**")
+        score = "epdms" if "epdms" in other else "pdms"  # v2.2 rows name their score EPDMS
+        lines.append(f"**Δ {score.upper()} ({other_label} − {base_label}): {other[score] - base[score]:+.3f}**")
     else:
         lines.append("**Δ PDMS: n/a** (no metrics without a map)")
     if changes is not None:

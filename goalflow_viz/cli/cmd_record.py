@@ -14,6 +14,7 @@ import typer
 
 from goalflow_core.errors import InvalidParameter
 from goalflow_viz.cli.options import (
+    AnyScoringOptions,
     DataOptions,
     MetricsOption,
     ModelOptions,
@@ -43,6 +44,7 @@ class RecordOptions:
         workers / data / model: where it runs, the data and the model flags.
         plan_changes: the plan flags given, as PlanParams field -> value.
         metrics: score the trajectories; write_goal_scores: also write each scene's navi logits there.
+        scoring: how they are scored (`--metrics-version` v1.1, v1.0 or v2.2, `--interpolated-states`).
     """
 
     tokens: tuple[str, ...]
@@ -55,6 +57,7 @@ class RecordOptions:
     plan_changes: tuple[tuple[str, object], ...]
     metrics: bool = True
     write_goal_scores: Path | None = None
+    scoring: AnyScoringOptions = AnyScoringOptions()
 
 
 def check_selection(options: RecordOptions) -> None:
@@ -74,6 +77,7 @@ def record_job(options: RecordOptions) -> RecordJob:
         data=options.data.spec(options.filter_yaml, absolute_paths=True), model=options.model.spec(),
         plan_changes=options.plan_changes, out_dir=options.out.absolute(), with_metrics=options.metrics,
         torch_threads=options.workers.torch_threads, goal_scores_out=absolute(options.write_goal_scores),
+        metrics_config=options.scoring.config(),
     )
 
 
@@ -141,12 +145,13 @@ def record_command(
     plan: PlanOptions,
     denoise_steps: Annotated[bool, typer.Option(help="Log every x_t on a denoise_step timeline.")] = True,
     metrics: MetricsOption = True,
+    scoring: AnyScoringOptions,
     write_goal_scores: WriteGoalScoresOption = None,
 ) -> None:
     """Write one .rrd per scene for reviews; bad scenes are reported and skipped."""
     run_record(RecordOptions(
         tuple(tokens or ()), filter_yaml, all_scenes, out, workers, data, model,
-        tuple(plan.changes(keep_denoise_steps=denoise_steps).items()), metrics, write_goal_scores))
+        tuple(plan.changes(keep_denoise_steps=denoise_steps).items()), metrics, write_goal_scores, scoring))
 
 
 def register(app: typer.Typer) -> None:

@@ -30,6 +30,7 @@ from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.plan_limits import check_goal_xy
 from goalflow_core.model.types import GoalSource
 from goalflow_viz.cli.options import (
+    AnyScoringOptions,
     DataOptions,
     MetricsOption,
     ModelOptions,
@@ -139,6 +140,8 @@ class SceneOptions:
         interactive / viser_port: open the Viser control page instead, on this port.
         model_b / compare_changes: plan B's model (`--compare-checkpoint`) and its plan changes from plan A's
             (`--compare`); None each when not given.
+        scoring: how both plans are scored (`--metrics-version` v1.1, v1.0 or v2.2, `--interpolated-states`);
+            the interactive page scores with the default.
     """
 
     token: str | None
@@ -158,6 +161,7 @@ class SceneOptions:
     host: str = "127.0.0.1"
     model_b: ModelSpec | None = None
     compare_changes: tuple[tuple[str, object], ...] | None = None
+    scoring: AnyScoringOptions = AnyScoringOptions()
 
 
 # ---------------------------------------------------------------------------------------------------- compare (A/B)
@@ -181,7 +185,8 @@ def plan_b(options: SceneOptions, loaded_a: LoadedScene, planned_a: PlannedScene
     changes = dict(options.compare_changes or ())
     if options.model_b is not None:
         model_b = load_planner(options.model_b)
-        loaded_b = LoadedScene(loaded_a.scene, model_b, loaded_a.data_description)
+        loaded_b = LoadedScene(loaded_a.scene, model_b, loaded_a.data_description,
+                               metrics_config=loaded_a.metrics_config)
         params_b = model_b.planner.with_defaults(**{**dict(options.plan_changes), **changes,
                                                     "keep_denoise_steps": False})
     else:
@@ -217,6 +222,9 @@ def run_interactive(options: SceneOptions, echo=typer.echo) -> None:
     plan flags as the widgets' starting values; blocks until Ctrl-C."""
     from goalflow_viz.interactive.servers import ServeConfig, serve_split
 
+    if options.scoring != AnyScoringOptions():
+        raise InvalidParameter("--interactive scores with the default (v1.1, lqr_bicycle); --metrics-version and "
+                               "--interpolated-states are for recordings (--save, --serve, --connect, --spawn)")
     config = ServeConfig(host=options.host, viser_port=options.viser_port, grpc_port=options.grpc_port,
                          web_port=options.web_port)
     serve_split(options.data, options.model, config, token=options.token, metrics=options.metrics,
@@ -244,6 +252,7 @@ def load_scene(options: SceneOptions, echo=typer.echo) -> LoadedScene:
     from goalflow_viz.planned_scene import open_loaded_scene
 
     start = time.perf_counter()
+    metrics_config = options.scoring.config()
     opened = open_dataset(options.data)
     index_ms = (time.perf_counter() - start) * 1e3
     if options.token is not None:
@@ -251,7 +260,7 @@ def load_scene(options: SceneOptions, echo=typer.echo) -> LoadedScene:
     model = load_planner(options.model)
     if model.random_weights:
         echo(loud_warning(RANDOM_WEIGHTS_WARNING), err=True)
-    loaded = open_loaded_scene(opened, options.token, model)
+    loaded = open_loaded_scene(opened, options.token, model, metrics_config)
     loaded.timings_ms = {"model_load": model.load_ms, "index": index_ms, **loaded.timings_ms}
     loaded.goal_scores_dir = options.goal_scores
     with TerminalEncodeProgress(sys.stderr) as progress:  # the official model takes tens of seconds on a CPU
@@ -401,6 +410,7 @@ def scene_command(
         help="Log every x_t on a denoise_step timeline (default: on; off with --interactive, where every "
              "re-plan would log them).")] = None,
     metrics: MetricsOption = True,
+    scoring: AnyScoringOptions,
     lidar_colour: Annotated[LidarColour, typer.Option(help="Colour the LiDAR cloud by height or intensity.")]
     = LidarColour.HEIGHT,
     goal_scores: Annotated[Path | None, typer.Option(help="The release's goal_point_scores folder (im/, dac/ "
@@ -429,7 +439,7 @@ def scene_command(
         connect_url=connect or DEFAULT_CONNECT_URL, web_port=web_port, grpc_port=grpc_port, metrics=metrics,
         lidar_colour=lidar_colour.value, goal_scores=goal_scores, interactive=interactive, viser_port=viser_port,
         host=host, model_b=None if compare_checkpoint is None else model.with_checkpoint(compare_checkpoint).spec(),
-        compare_changes=None if compare is None else tuple(parse_compare_params(compare).items()),
+        compare_changes=None if compare is None else tuple(parse_compare_params(compare).items()), scoring=scoring,
     )
     run_scene(options, "goalflow-viz " + shlex.join(sys.argv[1:]))
 

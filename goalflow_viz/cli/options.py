@@ -1,6 +1,7 @@
 """What several commands share: option aliases declared once (Annotated types for Typer parameters), the option
-bundles built from them (`DataOptions`, `ModelOptions`, `PlanOptions`, `WorkerOptions`, `ScoringOptions`, spread into
-a command's parameters by `with_option_bundles`), the plan flags as PlanParams changes, and the loud warning frame.
+bundles built from them (`DataOptions`, `ModelOptions`, `PlanOptions`, `WorkerOptions`, `ScoringOptions` and
+`AnyScoringOptions`, spread into a command's parameters by `with_option_bundles`), the plan flags as PlanParams
+changes, and the loud warning frame.
 
 The plan flags are checked against `goalflow_core.model.plan_limits` while the command line is parsed, so a bad value
 is one line before anything is loaded (the same limits bound the sliders and the Python API).
@@ -13,7 +14,7 @@ import functools
 import inspect
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Self, TypeVar, get_type_hints
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Self, TypeVar, get_type_hints
 
 import typer
 
@@ -218,17 +219,26 @@ def vocabulary_cache_dir(cache_dir: Path | None, no_cache: bool) -> Path | None:
 
 WorkersOption = Annotated[int | None, typer.Option(
     help="Worker processes (default 1, in this process); with --ray, actors (default one per CPU of the cluster).")]
-METRICS_VERSIONS = ("v1.1", "v1.0")
+METRICS_VERSIONS = ("v1.1", "v1.0", "v2.2")  # every version a command may take (ScoringOptions.ACCEPTED says which)
+V1_METRICS_VERSIONS = ("v1.1", "v1.0")  # the v1.x-shaped commands (eval, triage: their tables and causes)
 
 
-def _check_metrics_version(value: str) -> str:
-    if value not in METRICS_VERSIONS:
-        raise InvalidParameter(f"--metrics-version must be {' or '.join(METRICS_VERSIONS)}, got {value!r}")
-    return value
+def metrics_version_check(accepted: tuple[str, ...]) -> Callable[[str], str]:
+    """The --metrics-version check of a command that takes `accepted`: one line naming them otherwise."""
+    def check(value: str) -> str:
+        if value not in accepted:
+            raise InvalidParameter(f"--metrics-version must be {' or '.join(accepted)}, got {value!r}")
+        return value
+
+    return check
 
 
+_check_metrics_version = metrics_version_check(V1_METRICS_VERSIONS)
 MetricsVersionOption = Annotated[str, typer.Option(help="PDMS version: v1.1 or v1.0.",
                                                    callback=_check_metrics_version)]
+AnyMetricsVersionOption = Annotated[str, typer.Option(
+    help="Scores: PDMS v1.1 or v1.0, or NAVSIM v2.2's EPDMS.",
+    callback=metrics_version_check(METRICS_VERSIONS))]
 InterpolatedStatesOption = Annotated[bool, typer.Option(
     "--interpolated-states", help="Deviation from NAVSIM, for speed: score the poses interpolated at 10 Hz instead "
     "of simulating them with NAVSIM's LQR tracker + kinematic bicycle (the default).")]
@@ -386,8 +396,10 @@ class WorkerOptions(OptionBundle):
 
 @dataclasses.dataclass(frozen=True)
 class ScoringOptions(OptionBundle):
-    """`--metrics-version`, `--interpolated-states`: how trajectories are scored."""
+    """`--metrics-version`, `--interpolated-states`: how trajectories are scored. `ACCEPTED`: the versions the
+    command taking this bundle scores (eval and triage: v1.x; `AnyScoringOptions`: v2.2 too)."""
 
+    ACCEPTED: ClassVar[tuple[str, ...]] = V1_METRICS_VERSIONS
     metrics_version: MetricsVersionOption = "v1.1"
     interpolated_states: InterpolatedStatesOption = False
 
@@ -403,4 +415,14 @@ class ScoringOptions(OptionBundle):
     def config(self) -> MetricsConfig:
         from goalflow_core.metrics import MetricsConfig
 
-        return MetricsConfig(version=_check_metrics_version(self.metrics_version), state_mode=self.state_mode)
+        version = metrics_version_check(self.ACCEPTED)(self.metrics_version)
+        return MetricsConfig(version=version, state_mode=self.state_mode)
+
+
+@dataclasses.dataclass(frozen=True)
+class AnyScoringOptions(ScoringOptions):
+    """`ScoringOptions` of the commands that record (record, scene): v1.1, v1.0 or v2.2 (EPDMS)."""
+
+    ACCEPTED: ClassVar[tuple[str, ...]] = METRICS_VERSIONS
+    metrics_version: AnyMetricsVersionOption = "v1.1"
+    interpolated_states: InterpolatedStatesOption = False

@@ -17,6 +17,7 @@ from pathlib import Path
 from goalflow_core.batch import Backend, ItemOutcome, LocalPool
 from goalflow_core.data.fileio import describe_write_error, remove_stale_temps
 from goalflow_core.errors import OutputError
+from goalflow_core.metrics.pdm import MetricsConfig
 from goalflow_viz.data_source import DataSpec, OpenedDataset, open_dataset
 from goalflow_viz.model_source import LoadedPlanner, ModelSpec, load_planner
 from goalflow_viz.planned_scene import PlannedScene, open_loaded_scene, plan_scene
@@ -75,6 +76,7 @@ class RecordJob:
         command_line: what the recordings' summaries name as the command.
         goal_scores_out: also write each scene's navi logits as the release's per-token goal-score files here
             (`--write-goal-scores`; a later run reads them with `--goal-scores`), or None.
+        metrics_config: how the trajectories are scored (`--metrics-version`); None: the default (v1.1).
     """
 
     data: DataSpec
@@ -86,6 +88,7 @@ class RecordJob:
     targets: Mapping[str, RecordTarget] = field(default_factory=dict)
     command_line: str = ""
     goal_scores_out: Path | None = None
+    metrics_config: MetricsConfig | None = None
 
     def target(self, token: str) -> RecordTarget:
         return self.targets.get(token) or RecordTarget(self.out_dir / f"{token}.rrd")
@@ -107,7 +110,7 @@ class RecordSceneFunction:
     model: LoadedPlanner
 
     def __call__(self, token: str) -> tuple[Path, int]:
-        session = open_loaded_scene(self.opened, token, self.model)
+        session = open_loaded_scene(self.opened, token, self.model, self.job.metrics_config)
         params = session.default_params(**dict(self.job.plan_changes))
         planned = plan_scene(session, params, with_metrics=self.job.with_metrics)
         if self.job.goal_scores_out is not None:

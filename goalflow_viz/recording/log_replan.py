@@ -19,7 +19,7 @@ import time
 
 from goalflow_core.model.plan_limits import param_scalars
 from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING
-from goalflow_viz.planned_scene import SAMPLE_METRIC_NAMES
+from goalflow_viz.planned_scene import sample_metrics
 from goalflow_viz.recording import blueprint, paths, streams
 from goalflow_viz.recording.streams import Recording
 from goalflow_viz.recording.summary import (
@@ -114,7 +114,7 @@ def _log_plan_streams(rec: Recording, replan: Replan) -> None:
     if scores is not None:
         if scores.num_samples:
             count, table = scores.num_samples, scores.scores
-            sub = {name: getattr(table, name)[:count] for name in SAMPLE_METRIC_NAMES}
+            sub = sample_metrics(table, count)
             labels = [f"sample {i}: {table.why_failed(i)}" for i in range(count)]
             streams.log_sample_outcomes(rec, result.samples, table.outcome[:count], sub, at, labels=labels)
         streams.log_trajectory_metrics(rec, replan.metric_rows(), replan.why_failed() or "", at)

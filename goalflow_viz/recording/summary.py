@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from goalflow_core.metrics.pdm import VERSION_V2_2
 from goalflow_core.metrics.scoring import PlanScores
 from goalflow_core.model.plan_limits import param_scalars, recorded_properties
 from goalflow_core.model.types import PlanResult
 from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING
-from goalflow_viz.planned_scene import why_failed_line
+from goalflow_viz.planned_scene import TRAJECTORY_METRIC_NAMES_V2_2, why_failed_line
 from goalflow_viz.recording import paths
 from goalflow_viz.replan import Replan
 
@@ -19,16 +20,31 @@ def _metrics_markdown(metrics: PlanScores | None, note: str | None = None, used_
         why = note or "the scene has no map"
         return [f"*Metrics: not available for this scene ({why}).*"]
     scores = metrics.scores
-    lines = [f"| trajectory | NC | DAC | TTC | EP | C | PDMS {scores.version} |", "|---|---|---|---|---|---|---|"]
-    for name, i in metrics.named.items():
-        lines.append(f"| {name} | {scores.nc[i]:g} | {scores.dac[i]:g} | {scores.ttc[i]:g} | {scores.ep[i]:.3f} | "
-                     f"{scores.comfort[i]:g} | {scores.pdms[i]:.3f} |")
+    if scores.version == VERSION_V2_2:
+        lines = _metrics_table_v22(metrics)
+    else:
+        lines = [f"| trajectory | NC | DAC | TTC | EP | C | PDMS {scores.version} |", "|---|---|---|---|---|---|---|"]
+        for name, i in metrics.named.items():
+            lines.append(f"| {name} | {scores.nc[i]:g} | {scores.dac[i]:g} | {scores.ttc[i]:g} | "
+                         f"{scores.ep[i]:.3f} | {scores.comfort[i]:g} | {scores.pdms[i]:.3f} |")
     lines += ["", f"**{why_failed_line(scores, metrics.named, used_shadow)}**", "",
               f"States: {scores.state_mode}; EP: {scores.ep_reference}; centerline: {scores.centerline}.", ""]
     if metrics.num_samples:
         outcomes, counts = np.unique(scores.outcome[: metrics.num_samples], return_counts=True)
         lines.append("Samples by outcome: " + ", ".join(f"{o} {c}" for o, c in zip(outcomes, counts, strict=True)))
     return lines
+
+
+def _metrics_table_v22(metrics: PlanScores) -> list[str]:
+    """The named trajectories' v2.2 sub-metrics and EPDMS (EC "-" without a previous plan), and the filter."""
+    scores = metrics.scores
+    heads = [name.upper() for name in TRAJECTORY_METRIC_NAMES_V2_2[:-1]] + ["EPDMS v2.2"]
+    lines = ["| trajectory | " + " | ".join(heads) + " |", "|---|" + "---|" * len(heads)]
+    for name, i in metrics.named.items():
+        cells = ["-" if np.isnan(float(getattr(scores, m)[i])) else f"{float(getattr(scores, m)[i]):.3f}"
+                 for m in TRAJECTORY_METRIC_NAMES_V2_2]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return [*lines, "", f"Human filter: {scores.human_filter or 'off'}."]
 
 
 def _provisional_note(result: PlanResult) -> list[str]:
@@ -141,13 +157,18 @@ def replan_summary_markdown(replan: Replan) -> str:
 
 
 def recording_properties(replan: Replan) -> dict[str, str | int | float | bool]:
-    """What makes a recording self-describing: token, log, checkpoint and every plan parameter."""
+    """What makes a recording self-describing: token, log, checkpoint, the metrics version (and v2.2's human
+    filter mode) and every plan parameter."""
     loaded = replan.planned.loaded
+    config = loaded.scoring_config
+    scoring: dict[str, str] = {"metrics_version": config.version}
+    if config.version == VERSION_V2_2:
+        scoring["human_filter"] = config.human_filter
     return {
         "token": loaded.scene.token, "log_name": loaded.scene.metadata.log_name,
         "split": loaded.scene.metadata.split, "checkpoint": loaded.model.checkpoint,
         "config": loaded.model.config_name, "random_weights": loaded.model.random_weights,
-        **recorded_properties(replan.params),
+        **scoring, **recorded_properties(replan.params),
     }
 
 
