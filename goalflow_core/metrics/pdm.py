@@ -62,6 +62,9 @@ from goalflow_core.metrics.v2.ttc import ttc_within_horizon
 VERSION_V1_1 = "v1.1"
 VERSION_V1_0 = "v1.0"
 VERSION_V2_2 = "v2.2"
+# the sub-metrics `failing_metrics` names, in its tie order
+_V1_FAILURE_KEYS: tuple[str, ...] = ("nc", "dac", "ddc", "ttc", "comfort")
+_V22_FAILURE_KEYS: tuple[str, ...] = ("nc", "dac", "ddc", "tlc", "ttc", "lk", "hc", "ec")
 VERSIONS: tuple[str, ...] = (VERSION_V1_1, VERSION_V1_0, VERSION_V2_2)
 
 OUTCOME_SAFE = "safe"
@@ -328,69 +331,40 @@ class TrajectoryMetrics:
         """(step, metric, description) of every failing sub-metric of sample i, earliest first (ties: NC, DAC, DDC,
         TTC, comfort). `metric` is the row key ("nc", "dac", "ddc", "ttc", "comfort"). DDC counts only for v1.0,
         where it is part of the PDMS. Under v2.2 the EPDMS sub-metrics: NC, DAC, DDC, TLC, TTC, LK, HC, EC."""
-        if self.version == VERSION_V2_2:
-            return self._failing_metrics_v22(i)
-        found: list[tuple[int, int, str, str]] = []
-        t = self.dt
-        if self.nc[i] < 1.0:
-            s = int(self.nc_step[i])
-            found.append((s, 0, "nc", f"NC={self.nc[i]:g} at step {s} ({s * t:.1f} s): at-fault "
-                                      f"{self.nc_collision_type[i]} collision with track {self.nc_track[i]!r}"))
-        if self.dac[i] < 1.0:
-            s = int(self.dac_step[i])
-            found.append((s, 1, "dac", f"DAC=0 at step {s} ({s * t:.1f} s): a footprint corner leaves the drivable "
-                                       "area"))
-        if self.version == VERSION_V1_0 and self.ddc[i] < 1.0:
-            s = int(self.ddc_step[i])
-            found.append((s, 2, "ddc", f"DDC={self.ddc[i]:g} at step {s} ({s * t:.1f} s): driving against traffic"))
-        if self.ttc[i] < 1.0:
-            s = int(self.ttc_step[i])
-            found.append((s, 3, "ttc", f"TTC=0 at step {s} ({s * t:.1f} s): within 1 s of track "
-                                       f"{self.ttc_track[i]!r}"))
-        if self.comfort[i] < 1.0:
-            s = int(self.comfort_step[i])
-            names = ", ".join(n for n, ok in zip(COMFORT_CHECK_NAMES, self.comfort_checks[i], strict=True) if not ok)
-            found.append((s, 4, "comfort", f"comfort=0 from step {s} ({s * t:.1f} s): {names} out of bounds"))
+        keys = _V22_FAILURE_KEYS if self.version == VERSION_V2_2 else _V1_FAILURE_KEYS
+        found = [(failure[0], order, key, failure[1]) for order, key in enumerate(keys)
+                 if (failure := self._failure(key, i)) is not None]
         found.sort()
         return [(s, metric, text) for s, _, metric, text in found]
 
-    def _failing_metrics_v22(self, i: int) -> list[tuple[int, str, str]]:
-        found: list[tuple[int, int, str, str]] = []
-        t = self.dt
-        if self.nc[i] < 1.0:
-            s = int(self.nc_step[i])
-            found.append((s, 0, "nc", f"NC={self.nc[i]:g} at step {s} ({s * t:.1f} s): at-fault "
-                                      f"{self.nc_collision_type[i]} collision with track {self.nc_track[i]!r}"))
-        if self.dac[i] < 1.0:
-            s = int(self.dac_step[i])
-            found.append((s, 1, "dac", f"DAC=0 at step {s} ({s * t:.1f} s): a footprint corner leaves the drivable "
-                                       "area"))
-        if self.ddc[i] < 1.0:
-            s = int(self.ddc_step[i])
-            found.append((s, 2, "ddc", f"DDC={self.ddc[i]:g} at step {s} ({s * t:.1f} s): driving against traffic "
-                                       "(intersections excepted)"))
-        if self.tlc[i] < 1.0:
-            s = int(self.tlc_step[i])
-            found.append((s, 3, "tlc", f"TLC=0 at step {s} ({s * t:.1f} s): the ego touches on-route lane connector "
-                                       f"{self.tlc_connector[i]!r} while its light is red"))
-        if self.ttc[i] < 1.0:
-            s = int(self.ttc_step[i])
-            found.append((s, 4, "ttc", f"TTC=0 at step {s} ({s * t:.1f} s): within 1 s of track "
-                                       f"{self.ttc_track[i]!r}"))
-        if self.lk[i] < 1.0:
-            s = int(self.lk_step[i])
-            found.append((s, 5, "lk", f"LK=0 at step {s} ({s * t:.1f} s): 2 s more than 0.5 m off the PDM-Closed "
-                                      "centerline"))
-        if self.hc[i] < 1.0:
-            s = int(self.hc_step[i])
-            names = ", ".join(n for n, ok in zip(COMFORT_CHECK_NAMES, self.hc_checks[i], strict=True) if not ok)
-            found.append((s, 6, "hc", f"HC=0 from step {s} ({s * t:.1f} s): {names} out of bounds over the logged "
-                                      "past + plan"))
-        if self.ec[i] < 1.0:  # NaN compares False: no predecessor, no failure
-            found.append((0, 7, "ec", "EC=0: the plan's acceleration / jerk / yaw rates differ from the previous "
-                                      "frame's plan (RMS over the overlap)"))
-        found.sort()
-        return [(s, metric, text) for s, _, metric, text in found]
+    def _failure(self, key: str, i: int) -> tuple[int, str] | None:
+        """(step, description) when sub-metric `key` of sample i fails and counts under this version, else None."""
+        value = float(getattr(self, key)[i])
+        if not value < 1.0 or (key == "ddc" and self.version == VERSION_V1_1):  # NaN EC: no predecessor, no failure
+            return None
+        if key == "ec":
+            return 0, ("EC=0: the plan's acceleration / jerk / yaw rates differ from the previous frame's plan (RMS "
+                       "over the overlap)")
+        s = int(getattr(self, f"{key}_step")[i])
+        at = f"at step {s} ({s * self.dt:.1f} s)"
+        if key in ("comfort", "hc"):
+            checks = self.comfort_checks[i] if key == "comfort" else self.hc_checks[i]
+            names = ", ".join(n for n, ok in zip(COMFORT_CHECK_NAMES, checks, strict=True) if not ok)
+            where = "" if key == "comfort" else " over the logged past + plan"
+            return s, f"{'comfort' if key == 'comfort' else 'HC'}=0 from step {s} ({s * self.dt:.1f} s): {names} " \
+                      f"out of bounds{where}"
+        texts = {
+            "nc": lambda: f"NC={value:g} {at}: at-fault {self.nc_collision_type[i]} collision with track "
+                          f"{self.nc_track[i]!r}",
+            "dac": lambda: f"DAC=0 {at}: a footprint corner leaves the drivable area",
+            "ddc": lambda: f"DDC={value:g} {at}: driving against traffic"
+                           + (" (intersections excepted)" if self.version == VERSION_V2_2 else ""),
+            "tlc": lambda: f"TLC=0 {at}: the ego touches on-route lane connector {self.tlc_connector[i]!r} while its "
+                           "light is red",
+            "ttc": lambda: f"TTC=0 {at}: within 1 s of track {self.ttc_track[i]!r}",
+            "lk": lambda: f"LK=0 {at}: 2 s more than 0.5 m off the PDM-Closed centerline",
+        }
+        return s, texts[key]()
 
     def failures(self, i: int) -> list[tuple[int, str]]:
         """(step, description) of every failing sub-metric of sample i, earliest first (see `failing_metrics`)."""
