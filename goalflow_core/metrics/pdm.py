@@ -780,6 +780,21 @@ def _traffic_light_compliance(geometry: _EgoGeometry, red_lights: tuple[tuple[tu
 _V2_COLUMNS = dict(zip(SUB_METRIC_COLUMNS, ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc"), strict=True))
 
 
+def _collisions_and_drivable_area(states: EgoStates, context: SceneContext, config: MetricsConfig) -> tuple:
+    """What every version scores first: the ego geometry and areas, the track boxes and those overlapping the ego
+    now, NC (value,
+    step, track, collision type) and DAC (value, step, last-state value)."""
+    geometry = _EgoGeometry.of(states)
+    areas = compute_ego_areas(states, context, geometry)
+    boxes = _TrackBoxes.of(context.observation)
+    overlaps = _overlaps_now(states, context.observation, geometry, boxes)
+    nc = _no_at_fault_collisions(states, areas, context.observation, config, overlaps, geometry)
+    off_road = areas.non_drivable
+    dac = (np.where(off_road.any(axis=1), 0.0, 1.0), np.where(off_road.any(axis=1), off_road.argmax(axis=1), -1),
+           np.where(off_road[:, -1], 0.0, 1.0))
+    return geometry, areas, boxes, overlaps, nc, dac
+
+
 def _score_states_v22(states: EgoStates, context: SceneContext, config: MetricsConfig,
                       reference_progress_m: float | None, reference_name: str, human_rows: ScorerRows | None,
                       previous_plan: PreviousPlan | None) -> TrajectoryMetrics:
@@ -787,16 +802,8 @@ def _score_states_v22(states: EgoStates, context: SceneContext, config: MetricsC
     context carries v2.2's observation, red lights and history (metrics.scoring builds them)."""
     m, t = states.poses.shape[:2]
     dt = float(states.times_s[1])
-    geometry = _EgoGeometry.of(states)
-    areas = compute_ego_areas(states, context, geometry)
-    boxes = _TrackBoxes.of(context.observation)
-    overlaps = _overlaps_now(states, context.observation, geometry, boxes)
-    nc, nc_step, nc_track, nc_type = _no_at_fault_collisions(states, areas, context.observation, config, overlaps,
-                                                             geometry)
-    off_road = areas.non_drivable
-    dac = np.where(off_road.any(axis=1), 0.0, 1.0)
-    dac_step = np.where(off_road.any(axis=1), off_road.argmax(axis=1), -1)
-    dac_last = np.where(off_road[:, -1], 0.0, 1.0)
+    geometry, areas, boxes, overlaps, (nc, nc_step, nc_track, nc_type), (dac, dac_step, dac_last) = \
+        _collisions_and_drivable_area(states, context, config)
     centers = geometry.centers
     centre_in_intersection = in_intersections(centers, context.intersection_polygons)
     ddc, ddc_step, _ = driving_direction_v2(centers, areas.oncoming, centre_in_intersection, config.ddc_horizon_s,
@@ -881,16 +888,8 @@ def score_states(states: EgoStates, context: SceneContext, config: MetricsConfig
         return _score_states_v22(states, context, config, reference_progress_m, reference_name, human_rows,
                                  previous_plan)
     m, t = states.poses.shape[:2]
-    geometry = _EgoGeometry.of(states)
-    areas = compute_ego_areas(states, context, geometry)
-    boxes = _TrackBoxes.of(context.observation)
-    overlaps = _overlaps_now(states, context.observation, geometry, boxes)
-    nc, nc_step, nc_track, nc_type = _no_at_fault_collisions(states, areas, context.observation, config, overlaps,
-                                                             geometry)
-    off_road = areas.non_drivable
-    dac = np.where(off_road.any(axis=1), 0.0, 1.0)
-    dac_step = np.where(off_road.any(axis=1), off_road.argmax(axis=1), -1)
-    dac_last = np.where(off_road[:, -1], 0.0, 1.0)
+    geometry, areas, boxes, overlaps, (nc, nc_step, nc_track, nc_type), (dac, dac_step, dac_last) = \
+        _collisions_and_drivable_area(states, context, config)
     ddc, ddc_step = _driving_direction(states, areas, config, geometry)
     ttc, ttc_step, ttc_track = _time_to_collision(states, areas, context.observation, config, overlaps, geometry,
                                                   boxes)
