@@ -254,6 +254,7 @@ class NavsimDataset:
         self._map_repository = map_repository
         self._log_cache: OrderedDict[str, list[dict[str, Any]]] = OrderedDict()
         self._camera_folders: dict[str, int] = {}  # log -> CAM folders holding a JPEG (for sensor_status)
+        self._previous: dict[str, str] | None = None  # token -> predecessor (previous_token), built on first use
 
     @staticmethod
     def _cut(index: SplitIndex, scene_filter: SceneFilter) -> list[SceneWindow]:
@@ -296,6 +297,19 @@ class NavsimDataset:
             ego_speed=float(summary.speeds[window.current]),
             time_gaps=find_time_gaps(stamps),
         )
+
+    def previous_token(self, token: str) -> str | None:
+        """The scene token 0.5 s before `token` in the same log, or None: NAVSIM v2.2's predecessor rule
+        (`metrics.v2.previous_tokens` over this split's scene tokens), which extended comfort pairs plans by."""
+        self._window(token)  # an unknown token fails here, with its message
+        if self._previous is None:
+            from goalflow_core.metrics.v2.extended_comfort import previous_tokens
+
+            rows = [(w.token, w.log_name, int(self.index.logs[w.log_name].timestamps_us[w.current]))
+                    for w in self._windows]
+            tokens, logs, starts = zip(*rows, strict=True) if rows else ((), (), ())
+            self._previous = previous_tokens(tokens, logs, starts)
+        return self._previous.get(token)
 
     def _window(self, token: str) -> SceneWindow:
         window = self._by_token.get(token)

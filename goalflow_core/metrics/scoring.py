@@ -18,7 +18,7 @@ numbers whether it is scored alone (eval), with the other named ones (the intera
 `MetricsConfig(version="v2.2")` scores NAVSIM v2.2's EPDMS instead (metrics.v2): the context then holds v2.2's
 observation (4 s, tracks overlapping the ego at t = 0 dropped), the red on-route connectors per step, the logged
 past for HC, PDM-Closed's multiplier NC x DAC x DDC x TLC for EP, and the logged human's own v2.2 rows for the
-human filter (config.human_filter); `score_plan(..., previous_plan=)` gives EC.
+human filter (config.human_filter); `score_plan(..., previous_frame=)` gives EC (metrics.previous_frame).
 """
 
 from __future__ import annotations
@@ -47,6 +47,7 @@ from goalflow_core.metrics.pdm import (
     score_states,
 )
 from goalflow_core.metrics.pdm_closed import PDMClosedConfig, PDMClosedReference, pdm_closed_reference_from_scene
+from goalflow_core.metrics.previous_frame import PreviousFrame, previous_plan_rows
 from goalflow_core.metrics.states import (
     STATE_MODE_LQR,
     EgoStates,
@@ -250,11 +251,14 @@ def _reference_states(reference: PDMClosedReference, context: SceneContext, conf
 
 
 def score_plan(context: ScoringContext, trajectories: Mapping[str, np.ndarray],
-               samples: np.ndarray | None = None, previous_plan: PreviousPlan | None = None) -> PlanScores:
+               samples: np.ndarray | None = None, previous_plan: PreviousPlan | None = None,
+               previous_frame: PreviousFrame | None = None) -> PlanScores:
     """Score named (8, 3) trajectories and optional samples (M, 8, 3), ego frame, poses at 0.5 .. 4.0 s.
 
     Every view (recording, interactive page, eval) calls this, so one trajectory always gets one set of numbers.
-    previous_plan: v2.2 only, the previous frame's plan states for EC (NaN without; ignored by v1.x).
+    v2.2 only (ignored by v1.x), for EC (NaN without either): previous_frame, the same planner's plan of the scene
+    0.5 s earlier (metrics.previous_frame pairs each row with it), or previous_plan, one previous plan's states
+    for every row.
     """
     rows = [] if samples is None else [np.asarray(samples, dtype=np.float64).reshape(-1, 8, 3)]
     num_samples = 0 if samples is None else len(rows[0])
@@ -271,6 +275,8 @@ def score_plan(context: ScoringContext, trajectories: Mapping[str, np.ndarray],
     scene = context.scene_context
     states = compute_states(batch, scene.ego_velocity, scene.ego_acceleration, context.config.state_mode)
     if context.config.version == VERSION_V2_2:
+        if previous_frame is not None:
+            previous_plan = previous_plan_rows(previous_frame, context.config, named, len(batch))
         scores = score_states(states, scene, context.config, context.reference_progress_m,
                               human_rows=context.human_rows, previous_plan=previous_plan)
     else:
