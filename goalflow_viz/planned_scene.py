@@ -22,6 +22,7 @@ from goalflow_core.data.map_types import MapPatch
 from goalflow_core.data.types import Scene
 from goalflow_core.errors import GoalflowError, SceneNotFound
 from goalflow_core.metrics.pdm import VERSION_V2_2, MetricsConfig, TrajectoryMetrics
+from goalflow_core.metrics.previous_frame import PreviousFrame, ScenesByToken, previous_frame_from
 from goalflow_core.metrics.scoring import PlanScores, ScoringContext, build_scoring_context, score_plan
 from goalflow_core.model.features import STRIP_CAMERAS
 from goalflow_core.model.types import EncodeProgressCallback, PlanParams, PlanResult, SceneEncoding
@@ -77,7 +78,10 @@ class LoadedScene:
         encode_progress: called as each stage of `encode` starts (`goalflow_viz.encode_progress`), when the
             planner's `encode` takes a progress callback.
         metrics_config: how trajectories are scored (`--metrics-version`, `--interpolated-states`); None: the
-            default (`MetricsConfig()`, v1.1).
+            default (`MetricsConfig()`, v1.1). Assigning another config re-scores without re-planning: each
+            config's scoring context is built once.
+        split: the scene's split (`load_previous_scene`), for v2.2's extended comfort: the scene 0.5 s
+            earlier is encoded once and planned with each plan's parameters (`previous_frame`); None: EC is NaN.
     """
 
     scene: Scene
@@ -87,6 +91,8 @@ class LoadedScene:
     goal_scores_dir: Path | None = None
     encode_progress: EncodeProgressCallback | None = None
     metrics_config: MetricsConfig | None = None
+    split: ScenesByToken | None = None
+    _contexts: dict[MetricsConfig, ScoringContext | None] = field(default_factory=dict, repr=False)
 
     @property
     def scoring_config(self) -> MetricsConfig:
@@ -146,15 +152,37 @@ class LoadedScene:
         self.timings_ms["plan"] = _ms(start)
         return result
 
-    @cached_property
+    @property
     def scoring_context(self) -> ScoringContext | None:
-        """NAVSIM's metric cache for this scene (PDM-Closed run once), or None without a map."""
+        """NAVSIM's metric cache for this scene under `scoring_config` (PDM-Closed run once per config), or None
+        without a map."""
         if self.scene.map is None:
             return None
+        config = self.scoring_config
+        if config not in self._contexts:
+            start = time.perf_counter()
+            self._contexts[config] = build_scoring_context(self.scene, config)
+            self.timings_ms["scoring_context"] = _ms(start)
+        return self._contexts[config]
+
+    @cached_property
+    def previous_scene(self) -> LoadedScene | None:
+        """The scene 0.5 s earlier in the same log with this scene's planner (its encoding cached), or None."""
+        before = None if self.split is None else self.split.load_previous_scene(self.scene.token)
+        if before is None:
+            return None
+        return LoadedScene(before, self.model, self.data_description, goal_scores_dir=self.goal_scores_dir)
+
+    def previous_frame(self, params: PlanParams) -> PreviousFrame | None:
+        """v2.2's EC input: the previous scene planned with `params` (None under v1.x or without one)."""
+        if self.scoring_config.version != VERSION_V2_2 or self.previous_scene is None:
+            return None
         start = time.perf_counter()
-        context = build_scoring_context(self.scene, self.metrics_config)
-        self.timings_ms["scoring_context"] = _ms(start)
-        return context
+        before = self.previous_scene
+        result = before.model.planner.plan(before.encoding, params)
+        frame = previous_frame_from(self.scene, before.scene, plan_trajectories(result, before.scene))
+        self.timings_ms["previous_frame"] = _ms(start)
+        return frame
 
     def score(self, result: PlanResult, with_samples: bool = True) -> PlanScores | None:
         """NAVSIM scores (`scoring_config`) of the output, chosen, shadow and human trajectories (and of every
@@ -163,9 +191,10 @@ class LoadedScene:
         context = self.scoring_context
         if context is None:
             return None
+        previous = self.previous_frame(result.params)
         start = time.perf_counter()
         scores = score_plan(context, plan_trajectories(result, self.scene),
-                            result.samples if with_samples else None)
+                            result.samples if with_samples else None, previous_frame=previous)
         self.timings_ms["metrics"] = _ms(start)
         return scores
 
@@ -239,7 +268,7 @@ def open_loaded_scene(opened: OpenedDataset, token: str | None, model: LoadedPla
     scene = dataset.load_scene(token)
     if not scene.has_map:
         warn(f"scene {token} has no map ({scene.map_missing_reason}); it loads without map layers and metrics")
-    session = LoadedScene(scene, model, opened.description, metrics_config=metrics_config)
+    session = LoadedScene(scene, model, opened.description, metrics_config=metrics_config, split=dataset)
     session.timings_ms["load_scene"] = _ms(start)
     return session
 

@@ -254,7 +254,6 @@ class NavsimDataset:
         self._map_repository = map_repository
         self._log_cache: OrderedDict[str, list[dict[str, Any]]] = OrderedDict()
         self._camera_folders: dict[str, int] = {}  # log -> CAM folders holding a JPEG (for sensor_status)
-        self._previous: dict[str, str] | None = None  # token -> predecessor (previous_token), built on first use
 
     @staticmethod
     def _cut(index: SplitIndex, scene_filter: SceneFilter) -> list[SceneWindow]:
@@ -299,17 +298,32 @@ class NavsimDataset:
         )
 
     def previous_token(self, token: str) -> str | None:
-        """The scene token 0.5 s before `token` in the same log, or None: NAVSIM v2.2's predecessor rule
-        (`metrics.v2.previous_tokens` over this split's scene tokens), which extended comfort pairs plans by."""
-        self._window(token)  # an unknown token fails here, with its message
-        if self._previous is None:
-            from goalflow_core.metrics.v2.extended_comfort import previous_tokens
+        """The frame 0.5 s before `token`'s in the same log, as a scene (None when there is none): v2.2's
+        extended comfort pairs a scene with it (`load_previous_scene`)."""
+        window = self._previous_window(self._window(token))
+        return None if window is None else window.token
 
-            rows = [(w.token, w.log_name, int(self.index.logs[w.log_name].timestamps_us[w.current]))
-                    for w in self._windows]
-            tokens, logs, starts = zip(*rows, strict=True) if rows else ((), (), ())
-            self._previous = previous_tokens(tokens, logs, starts)
-        return self._previous.get(token)
+    def load_previous_scene(self, token: str, with_map: bool = True) -> Scene | None:
+        """The scene one frame before `token`'s, cut with this split's window (`previous_token`), or None."""
+        window = self._previous_window(self._window(token))
+        return None if window is None else self._load_window(window, with_map)
+
+    def _previous_window(self, window: SceneWindow) -> SceneWindow | None:
+        """The window one frame earlier in the log: the scene NAVSIM's predecessor rule pairs `window` with on an
+        every-frame split (`metrics.v2.previous_tokens`: the same log, at most 0.55 s earlier). It need not be a
+        scene of this split: a strided filter skips it, and then NAVSIM has no predecessor (EC NaN) where this has
+        one. None at the log's start, across a time gap, or where the filter wants a route and that frame has none."""
+        from goalflow_core.metrics.v2.extended_comfort import previous_tokens
+
+        summary = self.index.logs[window.log_name]
+        current = window.current - 1
+        if window.start < 1 or (self.scene_filter.has_route and not summary.has_route[current]):
+            return None
+        tokens = [summary.tokens[current], window.token]
+        stamps = [int(summary.timestamps_us[current]), int(summary.timestamps_us[window.current])]
+        if not previous_tokens(tokens, [window.log_name] * 2, stamps):
+            return None
+        return SceneWindow(tokens[0], window.log_name, window.start - 1, current, window.num_frames)
 
     def _window(self, token: str) -> SceneWindow:
         window = self._by_token.get(token)
@@ -342,7 +356,10 @@ class NavsimDataset:
 
     def load_scene(self, token: str, with_map: bool = True) -> Scene:
         """The scene whose current frame is `token`; sensors stay lazy, the city map is attached when available."""
-        window = self._window(token)
+        return self._load_window(self._window(token), with_map)
+
+    def _load_window(self, window: SceneWindow, with_map: bool) -> Scene:
+        token = window.token
         source = str(self.log_dir / f"{window.log_name}.pkl")
         frames_raw = self.log_frames(window.log_name)[window.start : window.start + window.num_frames]
         if len(frames_raw) != window.num_frames or str(frames_raw[window.current - window.start]["token"]) != token:

@@ -2,8 +2,10 @@
 
 NAVSIM v2.2 scores every frame of a log and then compares each token's simulated plan with its predecessor's
 (scene_aggregator.py; the predecessor rule is `metrics.v2.previous_tokens`). A debugger shows one scene at a
-time, so the predecessor is planned here on demand, by the same planner with the same parameters (it is the same
-agent, one frame earlier), and its trajectories are simulated from that frame's own logged ego state.
+time, so the predecessor (`OpenSceneDataset.previous_token`: the log's frame 0.5 s earlier, cut as a scene, even
+where a strided filter did not make it one) is planned here on demand, by the same planner with the same
+parameters (it is the same agent, one frame earlier), and its trajectories are simulated from that frame's own
+logged ego state.
 
 Pairing (`previous_plan_rows`): each named trajectory is compared with the previous frame's trajectory of the same
 name ("output" with the previous output, "human" with the previous logged human, "shadow" with the previous
@@ -34,7 +36,7 @@ class ScenesByToken(Protocol):
 
     def previous_token(self, token: str) -> str | None: ...
 
-    def load_scene(self, token: str, with_map: bool = True) -> Scene: ...
+    def load_previous_scene(self, token: str, with_map: bool = True) -> Scene | None: ...
 
 
 @dataclass(frozen=True)
@@ -77,15 +79,18 @@ def previous_plan_rows(previous: PreviousFrame, config: MetricsConfig, named: Ma
                         np.asarray(states.acceleration[source], dtype=np.float64), float(previous.interval_s))
 
 
-def previous_frame_of(scenes: ScenesByToken, scene: Scene, plan: PlanFunction) -> PreviousFrame | None:
-    """Load and plan `scene`'s predecessor (None when the log has no frame 0.5 s earlier that is a scene of the
-    split); `plan` must be the planner and parameters that planned `scene`, returning at least "output"."""
-    token = scenes.previous_token(scene.token)
-    if token is None:
-        return None
-    before = scenes.load_scene(token)
+def previous_frame_from(scene: Scene, before: Scene, trajectories: Mapping[str, np.ndarray]) -> PreviousFrame:
+    """`before`'s plan (`trajectories`, its ego frame) as `scene`'s previous frame (pure)."""
     ego = before.current_frame.ego
-    trajectories = {name: np.asarray(poses, dtype=np.float64) for name, poses in plan(before).items()}
     interval = observation_interval_s(scene.current_frame.timestamp_us, before.current_frame.timestamp_us)
-    return PreviousFrame(token, trajectories, np.asarray(ego.velocity_ego, dtype=np.float64),
+    return PreviousFrame(before.token, {name: np.asarray(poses, dtype=np.float64) for name, poses in
+                                        trajectories.items()},
+                         np.asarray(ego.velocity_ego, dtype=np.float64),
                          np.asarray(ego.acceleration_ego, dtype=np.float64), interval)
+
+
+def previous_frame_of(scenes: ScenesByToken, scene: Scene, plan: PlanFunction) -> PreviousFrame | None:
+    """Load and plan `scene`'s predecessor (None when the log has no frame 0.5 s earlier); `plan` must be the
+    planner and parameters that planned `scene`, returning at least "output"."""
+    before = scenes.load_previous_scene(scene.token)
+    return None if before is None else previous_frame_from(scene, before, plan(before))

@@ -186,7 +186,7 @@ def plan_b(options: SceneOptions, loaded_a: LoadedScene, planned_a: PlannedScene
     if options.model_b is not None:
         model_b = load_planner(options.model_b)
         loaded_b = LoadedScene(loaded_a.scene, model_b, loaded_a.data_description,
-                               metrics_config=loaded_a.metrics_config)
+                               metrics_config=loaded_a.metrics_config, split=loaded_a.split)
         params_b = model_b.planner.with_defaults(**{**dict(options.plan_changes), **changes,
                                                     "keep_denoise_steps": False})
     else:

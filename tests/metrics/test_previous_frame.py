@@ -33,11 +33,22 @@ def test_the_predecessor_is_the_scene_half_a_second_earlier_in_the_same_log(ever
             assert earlier == [], f"{token} has earlier scenes in its log but no predecessor"
             continue
         paired += 1
-        assert rows[previous].log_name == row.log_name
+        assert rows[previous].log_name == row.log_name  # on an every-frame split it is a scene of the split
         assert abs(row.timestamp_us - rows[previous].timestamp_us - 500_000) <= 50_000
     assert 0 < paired < len(rows)  # each log's first scene has none
     with pytest.raises(SceneNotFound):
         every_frame.previous_token("not-a-token")
+
+
+def test_a_strided_split_still_pairs_a_scene_with_the_frame_before_it(small_split, every_frame):
+    data_root, split, maps_root = small_split
+    strided = NavsimDataset(data_root, split, maps_root=maps_root, scene_filter=SceneFilter(frame_interval=2))
+    token = next(t for t in strided.tokens() if every_frame.previous_token(t) is not None)
+    previous = strided.previous_token(token)
+    assert previous == every_frame.previous_token(token) and previous not in strided
+    scene = strided.load_previous_scene(token)
+    assert scene is not None and scene.token == previous
+    assert scene.current_frame.timestamp_us == every_frame.load_scene(previous).current_frame.timestamp_us
 
 
 def _named(scene: Scene) -> dict[str, np.ndarray]:
@@ -58,7 +69,7 @@ def test_each_named_row_meets_its_own_previous_trajectory_and_samples_meet_the_o
     samples = np.stack([named["human"], named["output"]])
     scores = score_plan(context, named, samples, previous_frame=previous)
 
-    before = every_frame.load_scene(previous.token)
+    before = every_frame.load_previous_scene(token)
     ego = before.current_frame.ego
     states = compute_states(np.stack([previous.trajectories["output"], previous.trajectories["human"]]),
                             ego.velocity_ego, ego.acceleration_ego, V22.state_mode)
