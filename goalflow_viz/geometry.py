@@ -101,3 +101,50 @@ def drivable_triangles(geometry: BaseGeometry | None) -> np.ndarray:
     tris = shapely.constrained_delaunay_triangles(geometry)
     coords = [np.asarray(t.exterior.coords)[:3, :2] for t in getattr(tris, "geoms", [])]
     return np.stack(coords) if coords else np.zeros((0, 3, 2))
+
+
+def footprint(corners: np.ndarray) -> tuple[np.ndarray, float, float, float]:
+    """A rectangle's (4, 2) corners FL, RL, RR, FR -> its centre (2,), length, width and yaw (rad)."""
+    c = np.asarray(corners, dtype=np.float64)
+    along, across = c[0] - c[1], c[0] - c[3]
+    return c.mean(axis=0), float(np.hypot(*along)), float(np.hypot(*across)), float(np.arctan2(along[1], along[0]))
+
+
+def lift(xy: np.ndarray, z: float) -> np.ndarray:
+    """(..., 2) ground points -> (..., 3) float32 at height z (segments (n, 2, 2) -> (n, 2, 3) strips)."""
+    xy = np.asarray(xy, dtype=np.float32)
+    return np.concatenate([xy, np.full(xy.shape[:-1] + (1,), z, dtype=np.float32)], axis=-1)
+
+
+# A comfort-signal plot in a 2D view: x = 10 units per second (one per 0.1-s step), y = the signal over its larger
+# bound magnitude, 10 units per bound, clipped at SERIES_CLIP bounds, drawn up (2D views point y down).
+SERIES_X_PER_S = 10.0
+SERIES_Y_PER_BOUND = 10.0
+SERIES_CLIP = 3.0
+
+
+def series_plot(times_s: np.ndarray, values: np.ndarray, bounds: tuple[float, float], history_length: int
+                ) -> dict[str, np.ndarray]:
+    """The strips (n, 2) of one bounded signal as a plot: "history" (times <= 0, the logged past, joined to the
+    plan at t = 0), "plan", the "low" / "high" bound lines, the "zero" axis, the "now" line (t = 0), and
+    "violations" (k, 2): the samples outside the bounds (strict: low < v < high passes)."""
+    times = np.asarray(times_s, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    low, high = bounds
+    scale = max(abs(low), abs(high))
+
+    def to_plot(t: np.ndarray, v: np.ndarray) -> np.ndarray:
+        y = -np.clip(v / scale, -SERIES_CLIP, SERIES_CLIP) * SERIES_Y_PER_BOUND
+        return np.stack([t * SERIES_X_PER_S, y], axis=-1).astype(np.float32)
+
+    span = np.array([times[0], times[-1]])
+    top = SERIES_CLIP * SERIES_Y_PER_BOUND
+    bad = ~((values > low) & (values < high))
+    return {
+        "history": to_plot(times[: history_length + 1], values[: history_length + 1]),
+        "plan": to_plot(times[history_length:], values[history_length:]),
+        "low": to_plot(span, np.full(2, low)), "high": to_plot(span, np.full(2, high)),
+        "zero": to_plot(span, np.zeros(2)),
+        "now": np.array([[0.0, -top], [0.0, top]], dtype=np.float32),
+        "violations": to_plot(times[bad], values[bad]),
+    }

@@ -42,8 +42,21 @@ DRIVABLE = Role("drivable", (95, 95, 100), "drivable area")
 HISTORY = Role("history", (200, 200, 200), "ego history")
 DENOISE = Role("denoise", (120, 220, 255), "x_t of every sample at each flow step", alpha=90)
 
+# The geometry behind NAVSIM v2.2's sub-metrics (Rerun only: `/world/metrics_v22`, the HC signal plots).
+RED_LIGHT = Role("red_light", (255, 40, 40), "TLC: the red on-route lane connector the output meets")
+LK_CORRIDOR = Role("lk_corridor", (0, 220, 200), "LK: the 0.5 m corridor around the PDM-Closed centerline")
+METRIC_FAILURE = Role("metric_failure", (255, 255, 80), "where a v2.2 rule failed: LK's 2-s run, DDC's 1-s window")
+OFF_ROUTE = Role("off_route", (170, 255, 60), "DDC: ego-centre travel off every on-route lane")
+INTERSECTION = Role("intersection", (150, 150, 255), "intersections, where DDC and LK are off")
+METRIC_EGO = Role("metric_ego", (245, 245, 245), "the ego box at the step a v2.2 rule failed (TLC, TTC)")
+TTC_AGENT = Role("ttc_agent", (255, 0, 120), "TTC: the agent the ego comes within 1 s of")
+COMFORT_BOUND = Role("comfort_bound", (255, 70, 70), "HC: a comfort bound")
+PREVIOUS_PLAN = Role("previous_plan", (0, 190, 255), "EC: the previous frame's plan over the overlap")
+METRIC_ROLES: tuple[Role, ...] = (RED_LIGHT, LK_CORRIDOR, METRIC_FAILURE, OFF_ROUTE, INTERSECTION, METRIC_EGO,
+                                  TTC_AGENT, COMFORT_BOUND, PREVIOUS_PLAN)
+
 ROLES: tuple[Role, ...] = (OUTPUT, CHOSEN, SHADOW, SHADOW_SAMPLES, SAMPLES, REFERENCE, HUMAN, GOAL, TOP_K, EGO,
-                           AGENTS, PREDICTED_AGENTS, DRIVABLE, HISTORY, DENOISE)
+                           AGENTS, PREDICTED_AGENTS, DRIVABLE, HISTORY, DENOISE, *METRIC_ROLES)
 
 
 def rgba(role: Role) -> tuple[int, int, int, int]:

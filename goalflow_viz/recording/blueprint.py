@@ -26,6 +26,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from goalflow_core.data.types import CAMERA_NAMES
+from goalflow_core.metrics.comfort import COMFORT_CHECK_NAMES
 from goalflow_core.model.plan_limits import param_scalars, plot_of
 from goalflow_core.model.types import PlanParams
 from goalflow_viz.recording import paths
@@ -40,6 +41,8 @@ CAMERA_GRID: tuple[tuple[str | None, ...], ...] = (
 CAMERA_OVERLAYS: tuple[str, ...] = (
     paths.PLAN_SAMPLES, paths.PLAN_CHOSEN, paths.PLAN_SHADOW, paths.PLAN_OUTPUT, f"{paths.PLAN_REFERENCE}/**",
     paths.EGO_HUMAN_FUTURE, paths.AGENT_BOXES, paths.GOAL_SELECTED,
+    # v2.2's failing geometry where the camera helps: the red connectors, TTC's boxes and LK's corridor
+    paths.V22_TLC_CONNECTOR, paths.V22_TTC_EGO, paths.V22_TTC_AGENT, paths.V22_LK_CORRIDOR, paths.V22_LK_RUN,
 )
 CAMERA_HIDDEN_OVERLAYS: tuple[str, ...] = (paths.PLAN_SAMPLES,)
 SCENE_TAB_TITLE = "Scene"
@@ -74,7 +77,7 @@ def _bev_cell() -> rrb.Spatial3DView:
         origin=paths.WORLD,
         contents=[f"+ {paths.MAP}/**", f"+ {paths.AGENTS}/**", paths.EGO_BOX, paths.LIDAR, paths.score_map("final"),
                   paths.PLAN_SAMPLES, paths.PLAN_OUTPUT, f"{paths.PLAN_REFERENCE}/**", paths.EGO_HUMAN_FUTURE,
-                  paths.GOAL_SELECTED],
+                  paths.GOAL_SELECTED, f"{paths.METRICS_V22}/**"],
         eye_controls=rrb.EyeControls3D(position=(12.0, 0.0, 55.0), look_target=(12.0, 0.0, 0.0), eye_up=(1, 0, 0)),
         background=(20, 20, 25),
         line_grid=rrb.LineGrid3D(visible=False),
@@ -131,19 +134,36 @@ def _bev_features_tab() -> rrb.Horizontal:
     )
 
 
+HC_TAB_TITLE = "HC comfort signals"
+# The HC plots' frame (geometry.series_plot units): the 1.5 s past to the 4 s plan, three bounds either way.
+_HC_BOUNDS = rrb.VisualBounds2D(x_range=(-16.0, 41.0), y_range=(-32.0, 32.0))
+
+
+def hc_signals_tab() -> rrb.Grid:
+    """v2.2: HC's six comfort signals of the output, one plot each (logged past grey, plan red, bounds red, the
+    samples out of bounds marked), drawn when HC fails."""
+    plots = [rrb.Spatial2DView(name=f"HC: {name}", origin=paths.hc_signal(name), visual_bounds=_HC_BOUNDS)
+             for name in COMFORT_CHECK_NAMES]
+    return rrb.Grid(*plots, grid_columns=2, name=HC_TAB_TITLE)
+
+
 def build_blueprint(
-    camera_names: Sequence[str] = CAMERA_NAMES, active_tab: int = 0, samples_by_outcome: bool = False
+    camera_names: Sequence[str] = CAMERA_NAMES, active_tab: int = 0, samples_by_outcome: bool = False,
+    metrics_v22: bool = False,
 ) -> rrb.Blueprint:
     """The default layout: large 3D/BEV + score/BEV tabs on the left; camera grid and summary on the right.
 
     `active_tab` picks the left tab shown first: 0 scene, 1-3 the final/distance/DAC score maps, 4 BEV features.
     `samples_by_outcome`: the recording has metrics: per-outcome sample groups, shown instead of the plain sample
     batch, and the "why did it fail" line as a tab next to the summary.
+    `metrics_v22`: the recording scores NAVSIM v2.2: a last left tab plots HC's comfort signals (the v2.2
+    geometry under `/world/metrics_v22` shows in the scene view, the BEV cell and the cameras either way).
     """
     left = rrb.Tabs(
         _main_view(samples_by_outcome),
         *(_score_tab(kind) for kind in ("final", "distance", "dac")),
         _bev_features_tab(),
+        *([hc_signals_tab()] if metrics_v22 else []),
         active_tab=active_tab,
     )
     right = rrb.Vertical(

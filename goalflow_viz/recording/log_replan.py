@@ -17,6 +17,12 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
+from goalflow_core.geometry import global_to_local
+from goalflow_core.metrics.pdm import VERSION_V2_2
+from goalflow_core.metrics.previous_frame import OUTPUT
+from goalflow_core.metrics.v2.explain import explain, previous_output_poses
 from goalflow_core.model.plan_limits import param_scalars
 from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING
 from goalflow_viz.planned_scene import sample_metrics
@@ -63,7 +69,9 @@ def _log_header(rec: Recording, replan: Replan) -> None:
     if replan.interactive:
         layout = blueprint.interactive_blueprint(cameras)
     else:
-        layout = blueprint.build_blueprint(cameras, samples_by_outcome=replan.scores is not None)
+        scores = replan.scores
+        layout = blueprint.build_blueprint(cameras, samples_by_outcome=scores is not None,
+                                           metrics_v22=scores is not None and scores.scores.version == VERSION_V2_2)
     blueprint.send_blueprint(rec, layout)
     streams.log_properties(rec, recording_name(replan), recording_properties(replan), replan.properties)
     streams.log_setup(rec)
@@ -118,9 +126,37 @@ def _log_plan_streams(rec: Recording, replan: Replan) -> None:
             labels = [f"sample {i}: {table.why_failed(i)}" for i in range(count)]
             streams.log_sample_outcomes(rec, result.samples, table.outcome[:count], sub, at, labels=labels)
         streams.log_trajectory_metrics(rec, replan.metric_rows(), replan.why_failed() or "", at)
+        _log_metric_explanation(rec, replan, at)
     _log_compare_metrics(rec, replan, at)
     streams.log_denoise_steps(rec, result, at)
     streams.log_text(rec, decision_line(replan), at)
+
+
+def _log_metric_explanation(rec: Recording, replan: Replan, at: streams.StreamTime) -> None:
+    """v2.2 only: the geometry behind the output's failing sub-metrics (metrics.v2.explain), EC's overlap where
+    the plan was scored against a previous frame."""
+    scores, context = replan.scores, replan.planned.loaded.scoring_context
+    if scores is None or context is None or scores.scores.version != VERSION_V2_2 or OUTPUT not in scores.named:
+        return
+    row = scores.named[OUTPUT]
+    previous = _previous_output(replan, context.config.state_mode) if scores.scores.ec[row] == 0.0 else (None, None)
+    found = explain(context.scene_context, scores.scores, row, *previous)
+    streams.log_metric_explanation(rec, found, at, clear_first=replan.interactive)
+
+
+def _previous_output(replan: Replan, state_mode: str) -> tuple[np.ndarray | None, float | None]:
+    """The previous frame's simulated output in the current ego frame and the frames' interval (the previous scene
+    planned again with this plan's parameters, as scoring did), when this scene's history holds that frame's
+    pose; (None, None) otherwise."""
+    previous = replan.planned.loaded.previous_frame(replan.params)
+    if previous is None or OUTPUT not in previous.trajectories:
+        return None, None
+    scene = replan.scene
+    frame = next((f for f in scene.frames if f.token == previous.token), None)
+    if frame is None:
+        return None, None
+    pose = global_to_local(np.asarray(frame.ego.pose_global), scene.current_frame.ego.pose_global)
+    return previous_output_poses(previous, pose, state_mode), previous.interval_s
 
 
 def _log_compare_metrics(rec: Recording, replan: Replan, at: streams.StreamTime) -> None:

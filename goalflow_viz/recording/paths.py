@@ -35,6 +35,10 @@ z up, metres; `ViewCoordinates.RIGHT_HAND_Z_UP`). Nothing else in the package sp
 /world/plan/reference/output            the plan compared against (a pinned plan, or plan B of a compare
                                         recording): its output trajectory, magenta
 /world/plan/reference/chosen            ... its chosen trajectory, when that differs from its output
+/world/metrics_v22/...                  v2.2 recordings only: the geometry behind the output's failing sub-metrics
+                                        (metrics.v2.explain): tlc/{connector,ego}, intersections,
+                                        lk/{corridor,failing_run}, ddc/{off_route,window}, ttc/{ego,agent},
+                                        ec/{output,previous}
 /model_input/lidar_histogram            the LiDAR histogram the model saw (image, forward up)
 /bev/feature                            F_bev as a (C, H, W) tensor
 /bev/pca                                a PCA false-colour image of F_bev
@@ -44,6 +48,8 @@ z up, metres; `ViewCoordinates.RIGHT_HAND_Z_UP`). Nothing else in the package sp
 /plan_decision                          which trajectory was output and why (markdown)
 /metrics/<trajectory>/<metric>          Scalars: nc, dac, ttc, ep, comfort, pdms of the output, chosen, shadow and
                                         human trajectories (when metrics exist)
+/metrics/output/hc_signals/<signal>     v2.2, HC failing: each comfort signal over the logged past + plan against
+                                        its bounds (a 2D plot: x = 10 per s, y = 10 per bound)
 /metrics/why_failed                     one line: the output's first failing sub-metric and its time step
 /metrics/{a,b}/<trajectory>/<metric>    `scene --compare*` only: plan A's and plan B's sub-metrics side by side
 /summary                                the scene summary (markdown)
@@ -63,6 +69,7 @@ Timelines: `frame` (sequence, index into the scene's frames), `timestamp` (NAVSI
 from __future__ import annotations
 
 from goalflow_core.data.types import CAMERA_NAMES
+from goalflow_core.metrics.comfort import COMFORT_CHECK_NAMES
 
 APPLICATION_ID = "goalflow_viz"
 
@@ -117,6 +124,20 @@ PLAN_REFERENCE = f"{PLAN}/reference"
 PLAN_REFERENCE_OUTPUT = f"{PLAN_REFERENCE}/output"
 PLAN_REFERENCE_CHOSEN = f"{PLAN_REFERENCE}/chosen"
 
+# v2.2's sub-metric geometry of the output trajectory (recording.streams.log_metric_explanation).
+METRICS_V22 = f"{WORLD}/metrics_v22"
+V22_TLC_CONNECTOR = f"{METRICS_V22}/tlc/connector"
+V22_TLC_EGO = f"{METRICS_V22}/tlc/ego"
+V22_INTERSECTIONS = f"{METRICS_V22}/intersections"
+V22_LK_CORRIDOR = f"{METRICS_V22}/lk/corridor"
+V22_LK_RUN = f"{METRICS_V22}/lk/failing_run"
+V22_DDC_OFF_ROUTE = f"{METRICS_V22}/ddc/off_route"
+V22_DDC_WINDOW = f"{METRICS_V22}/ddc/window"
+V22_TTC_EGO = f"{METRICS_V22}/ttc/ego"
+V22_TTC_AGENT = f"{METRICS_V22}/ttc/agent"
+V22_EC_OUTPUT = f"{METRICS_V22}/ec/output"
+V22_EC_PREVIOUS = f"{METRICS_V22}/ec/previous"
+
 LIDAR_HISTOGRAM = "/model_input/lidar_histogram"
 
 BEV = "/bev"
@@ -132,6 +153,7 @@ LOG = "/log"
 METRICS = "/metrics"
 METRIC_TRAJECTORIES: tuple[str, ...] = ("output", "chosen", "shadow", "human")
 METRICS_WHY_FAILED = f"{METRICS}/why_failed"
+HC_SIGNALS = f"{METRICS}/output/hc_signals"
 COMPARE_SIDES: tuple[str, ...] = ("a", "b")  # plan A (as usual) and plan B (at PLAN_REFERENCE) of a comparison
 
 # Interactive-only entities (recording.log_replan, an interactive re-plan), under one root.
@@ -164,6 +186,13 @@ def trajectory_metric(trajectory: str, metric: str) -> str:
     if trajectory not in METRIC_TRAJECTORIES:
         raise ValueError(f"unknown trajectory {trajectory!r}; expected one of {', '.join(METRIC_TRAJECTORIES)}")
     return f"{METRICS}/{trajectory}/{metric}"
+
+
+def hc_signal(name: str) -> str:
+    """The plot of one of HC's six comfort signals (metrics.comfort.COMFORT_CHECK_NAMES) of the output."""
+    if name not in COMFORT_CHECK_NAMES:
+        raise ValueError(f"unknown comfort signal {name!r}; expected one of {', '.join(COMFORT_CHECK_NAMES)}")
+    return f"{HC_SIGNALS}/{name}"
 
 
 def compare_metric(side: str, trajectory: str, metric: str) -> str:

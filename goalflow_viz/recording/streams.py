@@ -24,14 +24,19 @@ import rerun as rr
 from goalflow_core.data.map_types import MapPatch
 from goalflow_core.data.types import AGENT_CLASSES, Camera, Scene
 from goalflow_core.geometry import EGO_HEIGHT, EGO_LENGTH, EGO_REAR_AXLE_TO_CENTER, EGO_WIDTH, global_to_local
+from goalflow_core.metrics.comfort import COMFORT_CHECK_NAMES
+from goalflow_core.metrics.v2.explain import EcOverlap, Explanation, HcSignals, TlcGeometry, TtcGeometry
 from goalflow_core.model.types import GoalScores, PlanResult, SceneEncoding
 from goalflow_viz import colourmaps, palette
 from goalflow_viz.camera_images import image_header
 from goalflow_viz.geometry import (
     bev_image,
+    footprint,
+    lift,
     outlines,
     polygons_of,
     poses_to_points,
+    series_plot,
     triangulate,
     yaw_quaternions,
 )
@@ -465,6 +470,140 @@ def log_trajectory_metrics(
         for metric, value in row.items():
             rec.log(paths.trajectory_metric(trajectory, metric), rr.Scalars(float(value)))
     rec.log(paths.METRICS_WHY_FAILED, rr.TextDocument(why_failed, media_type=rr.MediaType.MARKDOWN))
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# The geometry behind NAVSIM v2.2's sub-metrics (metrics.v2.explain: what is drawn when)
+
+METRIC_Z = 0.09  # above the map lines and goals, below the trajectories
+METRIC_AGENT_HEIGHT = 1.6  # TTC's agent box (the footprint test is 2D)
+
+
+def _footprint_boxes(corners: Sequence[np.ndarray], height: float, colour: tuple[int, ...],
+                     labels: Sequence[str]) -> rr.Boxes3D:
+    """Wireframe boxes of 2D footprints (each (4, 2) FL, RL, RR, FR) standing on the ground."""
+    shapes = [footprint(c) for c in corners]
+    return rr.Boxes3D(centers=[[s[0][0], s[0][1], height / 2] for s in shapes],
+                      half_sizes=[[s[1] / 2, s[2] / 2, height / 2] for s in shapes],
+                      quaternions=yaw_quaternions([s[3] for s in shapes]), colors=[colour],
+                      radii=rr.Radius.ui_points(2.5), labels=list(labels))
+
+
+def _seconds(step: int, dt: float) -> str:
+    return f"{step * dt:.1f} s (step {step})"
+
+
+def _rescued(shown: float) -> str:
+    """A label's note where the rule fired but the human filter set the shown column back to 1."""
+    return " (rescued by the human filter)" if shown == 1.0 else ""
+
+
+def _log_tlc(rec: rr.RecordingStream, tlc: TlcGeometry | None, dt: float) -> None:
+    if tlc is None:
+        return
+    rescued = _rescued(tlc.shown)
+    label = f"TLC: red connector {tlc.connector_id} met at {_seconds(tlc.step, dt)}{rescued}"
+    rec.log(paths.V22_TLC_CONNECTOR, _strips(outlines(polygons_of(tlc.polygon), METRIC_Z), palette.RED_LIGHT.colour,
+                                             4.0, labels=[label]))
+    rec.log(paths.V22_TLC_EGO, _footprint_boxes([tlc.ego_corners], EGO_HEIGHT, palette.METRIC_EGO.colour,
+                                                [f"ego at {_seconds(tlc.step, dt)}"]))
+
+
+def _log_lane_metrics(rec: rr.RecordingStream, explanation: Explanation) -> None:
+    """LK's corridor and failing run, DDC's off-route segments and window, the exempting intersections."""
+    dt, lk, ddc = explanation.dt, explanation.lk, explanation.ddc
+    if explanation.intersections:
+        rec.log(paths.V22_INTERSECTIONS, _strips(
+            outlines([p for g in explanation.intersections for p in polygons_of(g)], METRIC_Z),
+            palette.INTERSECTION.colour, 2.0, labels=["intersection: DDC and LK are off here"]))
+    if lk is not None:
+        rec.log(paths.V22_LK_CORRIDOR, _strips(outlines(polygons_of(lk.corridor), METRIC_Z),
+                                               palette.LK_CORRIDOR.colour, 1.5, labels=["LK: 0.5 m corridor"]))
+        run = lift(lk.run_centres, TRAJECTORY_Z + 0.05)
+        first, last = (int(lk.run_steps[0]), int(lk.run_steps[-1])) if len(run) else (lk.step, lk.step)
+        label = (f"LK: > 0.5 m off for 2 s, {first * dt:.1f}-{last * dt:.1f} s (failed at step {lk.step})"
+                 f"{_rescued(lk.shown)}")
+        rec.log(paths.V22_LK_RUN, _strips([run], palette.METRIC_FAILURE.colour, 3.0, labels=[label]),
+                rr.Points3D(run, colors=[palette.METRIC_FAILURE.colour], radii=rr.Radius.ui_points(3.0)))
+    if ddc is not None:
+        rec.log(paths.V22_DDC_OFF_ROUTE, _strips(lift(ddc.segments, TRAJECTORY_Z + 0.04), palette.OFF_ROUTE.colour,
+                                                 3.0, labels=["DDC: off every on-route lane"], show_labels=False))
+        start, end = ddc.window
+        label = (f"DDC: {ddc.window_m:.1f} m off-route in {start * dt:.1f}-{end * dt:.1f} s (window ends at step "
+                 f"{end}){_rescued(ddc.shown)}")
+        rec.log(paths.V22_DDC_WINDOW, _strips(lift(ddc.window_segments, TRAJECTORY_Z + 0.045),
+                                              palette.METRIC_FAILURE.colour, 5.0, labels=[label]))
+
+
+def _log_ttc(rec: rr.RecordingStream, ttc: TtcGeometry | None, dt: float) -> None:
+    if ttc is None:
+        return
+    egos, ego_labels = [ttc.ego_corners], [f"TTC: ego at {_seconds(ttc.step, dt)}{_rescued(ttc.shown)}"]
+    agents, agent_labels = [], []
+    if ttc.agent_corners is not None:
+        agents.append(ttc.agent_corners)
+        agent_labels.append(f"track {ttc.track} at {ttc.step * dt:.1f} s")
+    if ttc.projected_ego_corners is not None and ttc.future > 0:
+        ahead = f"{ttc.future * dt:.1f} s ahead"
+        egos.append(ttc.projected_ego_corners)
+        ego_labels.append(f"ego pushed {ahead}")
+        agents.append(ttc.projected_agent_corners)
+        agent_labels.append(f"track {ttc.track} {ahead}")
+    rec.log(paths.V22_TTC_EGO, _footprint_boxes(egos, EGO_HEIGHT, palette.METRIC_EGO.colour, ego_labels))
+    if agents:
+        rec.log(paths.V22_TTC_AGENT, _footprint_boxes(agents, METRIC_AGENT_HEIGHT, palette.TTC_AGENT.colour,
+                                                      agent_labels))
+
+
+def _log_ec(rec: rr.RecordingStream, ec: EcOverlap | None) -> None:
+    if ec is None:
+        return
+    n = len(ec.current)
+    rec.log(paths.V22_EC_OUTPUT, _strips(poses_to_points(ec.current, TRAJECTORY_Z + 0.06)[None],
+                                         palette.OUTPUT.colour, 2.0, labels=[f"EC: output, {n} states overlap"]))
+    rec.log(paths.V22_EC_PREVIOUS, _strips(poses_to_points(ec.previous, TRAJECTORY_Z + 0.06)[None],
+                                           palette.PREVIOUS_PLAN.colour, 2.0,
+                                           labels=[f"EC: previous frame's plan (offset {ec.offset} steps)"]))
+
+
+def _log_hc_signal(rec: rr.RecordingStream, hc: HcSignals, name: str) -> None:
+    """One comfort signal as a 2D plot (`geometry.series_plot`): the logged past grey, the plan in the output's
+    colour, the bounds red, the out-of-bounds samples marked."""
+    low, high = hc.bounds[name]
+    plot = series_plot(hc.times_s, hc.values[name], (low, high), hc.history_length)
+    values = hc.values[name]
+    peak = float(values[np.argmax(np.abs(values))])
+    state = f"out of bounds from {hc.times_s[hc.first_failure[name]]:+.1f} s" if hc.first_failure[name] >= 0 \
+        else "within bounds"
+    parts = [("zero", palette.MAP_LINE_COLOUR, "0"), ("now", palette.MAP_LINE_COLOUR, "now (t = 0)"),
+             ("low", palette.COMFORT_BOUND.colour, f"{low:g}"), ("high", palette.COMFORT_BOUND.colour, f"{high:g}"),
+             ("history", palette.HISTORY.colour, "logged past"),
+             ("plan", palette.OUTPUT.colour, f"{name}: peak {peak:+.2f}, {state}")]
+    parts = [part for part in parts if len(plot[part[0]]) >= 2]
+    rec.log(paths.hc_signal(name),
+            rr.LineStrips2D([plot[key] for key, _, _ in parts], colors=[c for _, c, _ in parts],
+                            labels=[text for _, _, text in parts], radii=rr.Radius.ui_points(1.5)),
+            rr.Points2D(plot["violations"], colors=[palette.COMFORT_BOUND.colour], radii=rr.Radius.ui_points(3.0)),
+            rr.AnyValues(times_s=hc.times_s.astype(np.float32), values=values.astype(np.float32)))
+
+
+def log_metric_explanation(rec: rr.RecordingStream, explanation: Explanation, at: StreamTime,
+                           clear_first: bool = False) -> None:
+    """The geometry behind the output's v2.2 sub-metrics (`metrics.v2.explain.explain`: drawn only where a rule
+    fires) under `paths.METRICS_V22` (ego frame) and HC's six signal plots under `paths.HC_SIGNALS`.
+
+    `clear_first`: clear what an earlier re-plan drew there (an interactive recording)."""
+    set_time(rec, at)
+    if clear_first:
+        rec.log(paths.METRICS_V22, rr.Clear(recursive=True))
+        rec.log(paths.HC_SIGNALS, rr.Clear(recursive=True))
+    _log_tlc(rec, explanation.tlc, explanation.dt)
+    _log_lane_metrics(rec, explanation)
+    _log_ttc(rec, explanation.ttc, explanation.dt)
+    _log_ec(rec, explanation.ec)
+    if explanation.hc is not None:
+        for name in COMFORT_CHECK_NAMES:
+            _log_hc_signal(rec, explanation.hc, name)
 
 
 def log_denoise_steps(rec: rr.RecordingStream, result: PlanResult, at: StreamTime) -> None:

@@ -33,8 +33,9 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from goalflow_core.geometry import ego_corners
+from goalflow_core.geometry import ego_corners, local_to_global
 from goalflow_core.metrics.comfort import COMFORT_BOUNDS, COMFORT_CHECK_NAMES, bound_checks
+from goalflow_core.metrics.states import compute_states
 from goalflow_core.metrics.v2.extended_comfort import overlap_offset
 from goalflow_core.metrics.v2.history_comfort import HistoryStates, comfort_signals_v2, padded_comfort_inputs
 from goalflow_core.metrics.v2.lane import (
@@ -50,6 +51,7 @@ from goalflow_core.metrics.v2.ttc import TTC_FUTURE_STEPS
 if TYPE_CHECKING:
     from goalflow_core.metrics.observation import AgentObservation
     from goalflow_core.metrics.pdm import SceneContext, TrajectoryMetrics
+    from goalflow_core.metrics.previous_frame import PreviousFrame
 
 CORRIDOR_MARGIN_M = 15.0  # how far around the trajectory's centres the LK corridor is kept
 
@@ -101,6 +103,7 @@ class TtcGeometry:
     future: int
     projected_ego_corners: np.ndarray | None
     projected_agent_corners: np.ndarray | None
+    shown: float = 0.0  # the shown TTC (1.0 where the human filter rescued it)
 
 
 @dataclass(frozen=True)
@@ -133,6 +136,7 @@ class Explanation:
     """What each v2.2 sub-metric looked at for one row (see the module docstring for when each is set)."""
 
     row: int
+    dt: float = 0.1  # the states' step, seconds
     tlc: TlcGeometry | None = None
     lk: LkGeometry | None = None
     ddc: DdcGeometry | None = None
@@ -266,7 +270,7 @@ def ttc_geometry(scores: TrajectoryMetrics, row: int, observation: AgentObservat
     pose = scores.states.poses[row, step]
     ego = ego_corners(pose)
     agent = None if track < 0 else _agent_corners(observation, step, track)
-    speed = float(scores.states.speed[row, step])
+    speed, shown = float(scores.states.speed[row, step]), float(scores.ttc[row])
     for future in future_steps:
         other = None if track < 0 else _agent_corners(observation, step + int(future), track)
         if other is None:
@@ -274,8 +278,8 @@ def ttc_geometry(scores: TrajectoryMetrics, row: int, observation: AgentObservat
         shift = speed * float(future) * scores.dt * np.array([np.cos(pose[2]), np.sin(pose[2])])
         pushed = ego + shift
         if shapely.intersects(shapely.Polygon(pushed), shapely.Polygon(other)):
-            return TtcGeometry(step, token, ego, agent, int(future), pushed, other)
-    return TtcGeometry(step, token, ego, agent, -1, None, None)
+            return TtcGeometry(step, token, ego, agent, int(future), pushed, other, shown)
+    return TtcGeometry(step, token, ego, agent, -1, None, None, shown)
 
 
 def hc_signals(scores: TrajectoryMetrics, row: int, history: HistoryStates | None) -> HcSignals:
@@ -302,6 +306,16 @@ def ec_overlap(current_poses: np.ndarray, previous_poses: np.ndarray, interval_s
     return EcOverlap(k, current[:-k], previous[k:])
 
 
+def previous_output_poses(previous: PreviousFrame, previous_pose: np.ndarray, state_mode: str) -> np.ndarray:
+    """(41, 3) the previous frame's output as EC compares it (simulated from that frame's logged ego state, as
+    metrics.previous_frame does), moved into the current ego frame; previous_pose: (3,) that frame's rear-axle
+    pose in the current ego frame."""
+    poses = np.asarray(previous.trajectories["output"], dtype=np.float64)[None]
+    states = compute_states(poses, np.asarray(previous.ego_velocity, dtype=np.float64),
+                            np.asarray(previous.ego_acceleration, dtype=np.float64), state_mode)
+    return local_to_global(states.poses[0], np.asarray(previous_pose, dtype=np.float64))
+
+
 def explain(context: SceneContext, scores: TrajectoryMetrics, row: int, previous_poses: np.ndarray | None = None,
             previous_interval_s: float | None = None) -> Explanation:
     """What each v2.2 sub-metric of `row` looked at (module docstring); an empty Explanation for v1.x scores.
@@ -310,14 +324,14 @@ def explain(context: SceneContext, scores: TrajectoryMetrics, row: int, previous
     previous_interval_s (this frame's start minus the previous one's), for EC; None: no EC overlap.
     """
     if scores.tlc is None:
-        return Explanation(row)
+        return Explanation(row, scores.dt)
     hc = hc_signals(scores, row, context.history) if _step(scores.hc_step, row) >= 0 else None
     ec = None
     ec_value = float(scores.ec[row])
     if previous_poses is not None and previous_interval_s is not None and ec_value == 0.0:
         ec = ec_overlap(scores.states.poses[row], previous_poses, previous_interval_s, scores.dt)
-    return Explanation(row, tlc=tlc_geometry(scores, row, context.red_lights), lk=lk_geometry(scores, row, context),
-                       ddc=ddc_geometry(scores, row, context),
+    return Explanation(row, scores.dt, tlc=tlc_geometry(scores, row, context.red_lights),
+                       lk=lk_geometry(scores, row, context), ddc=ddc_geometry(scores, row, context),
                        intersections=exempting_intersections(scores, row, context),
                        ttc=ttc_geometry(scores, row, context.observation), hc=hc, ec=ec)
 
@@ -325,4 +339,4 @@ def explain(context: SceneContext, scores: TrajectoryMetrics, row: int, previous
 __all__ = ["CORRIDOR_MARGIN_M", "DdcGeometry", "EcOverlap", "Explanation", "HcSignals", "LkGeometry",
            "TlcGeometry", "TtcGeometry", "box_corners", "corridor", "ddc_geometry", "ec_overlap",
            "exempting_intersections", "explain", "hc_signals", "lane_keeping_run", "lk_geometry", "off_route_steps",
-           "tlc_geometry", "ttc_geometry"]
+           "previous_output_poses", "tlc_geometry", "ttc_geometry"]
