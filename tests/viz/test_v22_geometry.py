@@ -17,8 +17,9 @@ import rerun as rr
 from goalflow_core.data.types import Scene
 from goalflow_core.metrics.comfort import COMFORT_BOUNDS, COMFORT_CHECK_NAMES
 from goalflow_core.metrics.pdm import MetricsConfig
+from goalflow_core.metrics.previous_frame import PreviousFrame
 from goalflow_core.metrics.scoring import scoring_context_from_patches
-from goalflow_core.metrics.v2.explain import explain
+from goalflow_core.metrics.v2.explain import explain, previous_output_poses
 from goalflow_core.model.types import GoalSource, PlanParams
 from goalflow_viz import model_source, palette
 from goalflow_viz.geometry import SERIES_X_PER_S, SERIES_Y_PER_BOUND, footprint, lift, series_plot
@@ -160,3 +161,34 @@ def test_footprint_and_lift() -> None:
     np.testing.assert_allclose(centre, [1.0, 0.0])
     assert (length, width, yaw) == (4.0, 2.0, 0.0)
     assert lift(np.zeros((3, 2, 2)), 0.5).shape == (3, 2, 3)
+
+
+def _turning(speed: float, yaw_rate: float) -> np.ndarray:
+    """(8, 3) poses at 0.5 .. 4.0 s on a circle of `speed` / `yaw_rate` from the origin."""
+    t = np.arange(1, 9) * 0.5
+    radius, heading = speed / yaw_rate, yaw_rate * t
+    return np.stack([radius * np.sin(heading), radius * (1 - np.cos(heading)), heading], axis=-1)
+
+
+def test_ec_draws_both_plans_over_their_overlap(tmp_path) -> None:
+    session = _session(tmp_path, V22)
+    scene = session.scene
+    before = scene.frames[scene.current_index - 1]  # 0.5 s earlier: 2 m behind, same heading
+    previous = PreviousFrame(before.token, {"output": _turning(4.0, 0.6)}, np.array([4.0, 0.0]), np.zeros(2), 0.5)
+    session.previous_frame = lambda params: previous  # what LoadedScene(split=) plans for the scene before
+    rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="v22-ec", send_properties=False)
+    stream = rec.binary_stream()
+    planned = plan_scene(session, LEFT_OFF)
+    log_replan(rec, batch_replan(planned, "goalflow-viz scene (test)"))
+    read = sf.Recording(stream.read(flush=True) or b"", tmp_path)
+    row = planned.scores.named["output"]
+    assert planned.scores.scores.ec[row] == 0.0  # a left turn 0.5 s ago, a straight swerve now
+    (current,) = read.last(paths.V22_EC_OUTPUT, "LineStrips3D:strips")
+    (earlier,) = read.last(paths.V22_EC_PREVIOUS, "LineStrips3D:strips")
+    assert len(current) == len(earlier) == 36  # 41 - round(0.5 / 0.1) states at the same times
+    states = planned.scores.scores.states
+    np.testing.assert_allclose(np.asarray(current)[:, :2], states.poses[row, :36, :2], atol=1e-4)
+    expected = previous_output_poses(previous, np.array([-2.0, 0.0, 0.0]), V22.state_mode)[5:]
+    np.testing.assert_allclose(np.asarray(earlier)[:, :2], expected[:, :2], atol=1e-3)
+    assert np.asarray(earlier)[0, 0] == pytest.approx(expected[0, 0], abs=1e-3) and expected[0, 1] > 0.0
+    assert _colour(read, paths.V22_EC_PREVIOUS, "LineStrips3D:colors") == palette.PREVIOUS_PLAN.colour
