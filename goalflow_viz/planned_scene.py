@@ -156,14 +156,22 @@ class LoadedScene:
     def scoring_context(self) -> ScoringContext | None:
         """NAVSIM's metric cache for this scene under `scoring_config` (PDM-Closed run once per config), or None
         without a map."""
+        config = self.scoring_config
+        if config in self._contexts:
+            return self._contexts[config]
         if self.scene.map is None:
             return None
-        config = self.scoring_config
         if config not in self._contexts:
             start = time.perf_counter()
             self._contexts[config] = build_scoring_context(self.scene, config)
             self.timings_ms["scoring_context"] = _ms(start)
         return self._contexts[config]
+
+    def use_scoring_context(self, context: ScoringContext) -> None:
+        """Score with `context` (and its config) from now on: a context built from a map patch the scene's own map
+        would not give (`metrics.scoring.scoring_context_from_patches`)."""
+        self.metrics_config = context.config
+        self._contexts[context.config] = context
 
     @cached_property
     def previous_scene(self) -> LoadedScene | None:

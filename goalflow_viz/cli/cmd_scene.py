@@ -141,7 +141,7 @@ class SceneOptions:
         model_b / compare_changes: plan B's model (`--compare-checkpoint`) and its plan changes from plan A's
             (`--compare`); None each when not given.
         scoring: how both plans are scored (`--metrics-version` v1.1, v1.0 or v2.2, `--interpolated-states`);
-            the interactive page scores with the default.
+            the interactive page starts with it (its dropdown switches the version).
     """
 
     token: str | None
@@ -222,13 +222,10 @@ def run_interactive(options: SceneOptions, echo=typer.echo) -> None:
     plan flags as the widgets' starting values; blocks until Ctrl-C."""
     from goalflow_viz.interactive.servers import ServeConfig, serve_split
 
-    if options.scoring != AnyScoringOptions():
-        raise InvalidParameter("--interactive scores with the default (v1.1, lqr_bicycle); --metrics-version and "
-                               "--interpolated-states are for recordings (--save, --serve, --connect, --spawn)")
     config = ServeConfig(host=options.host, viser_port=options.viser_port, grpc_port=options.grpc_port,
                          web_port=options.web_port)
     serve_split(options.data, options.model, config, token=options.token, metrics=options.metrics,
-                initial_changes=dict(options.plan_changes), echo=echo)
+                initial_changes=dict(options.plan_changes), echo=echo, metrics_config=options.scoring.config())
 
 
 def check_viewer_ready(options: SceneOptions) -> None:

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from goalflow_viz.cli.options import DataOptions, ModelOptions, with_option_bundles
+from goalflow_viz.cli.options import AnyScoringOptions, DataOptions, ModelOptions, with_option_bundles
 from goalflow_viz.ports import DEFAULT_GRPC_PORT, DEFAULT_VISER_PORT, DEFAULT_WEB_PORT
 
 if TYPE_CHECKING:  # the interactive layer loads when the command runs
@@ -34,6 +34,8 @@ class ServeOptions:
         config: where the servers listen.
         metrics: score the output trajectory on every re-plan.
         triage: a `goalflow-viz triage` output folder to walk instead of the whole split.
+        scoring: the version the page starts scoring with (`--metrics-version`; the page's dropdown switches it)
+            and `--interpolated-states`.
     """
 
     token: str | None
@@ -42,6 +44,7 @@ class ServeOptions:
     config: ServeConfig
     metrics: bool = True
     triage: Path | None = None
+    scoring: AnyScoringOptions = AnyScoringOptions()
 
 
 @dataclass(frozen=True)
@@ -83,7 +86,8 @@ def run_serve(options: ServeOptions, given: Callable[[str], bool]) -> None:
         start = triage_start(options, given)
         options, walk, changes = start.options, start.walk, start.changes
     serve_split(options.data.spec(), options.model.spec(), options.config, token=options.token,
-                metrics=options.metrics, initial_changes=changes, echo=typer.echo, walk=walk)
+                metrics=options.metrics, initial_changes=changes, echo=typer.echo, walk=walk,
+                metrics_config=options.scoring.config())
 
 
 @with_option_bundles
@@ -93,6 +97,7 @@ def serve_command(
     token: Annotated[str | None, typer.Option(help="The first scene (default: the split's first).")] = None,
     data: DataOptions,
     model: ModelOptions,
+    scoring: AnyScoringOptions,
     host: Annotated[str, typer.Option(help="Interface both servers listen on.")] = "127.0.0.1",
     port: Annotated[int, typer.Option(help="Viser control page port (next free one if taken; 0 = any).")]
     = DEFAULT_VISER_PORT,
@@ -115,7 +120,7 @@ def serve_command(
         return source is not None and source.name != "DEFAULT"
 
     config = ServeConfig(host=host, viser_port=port, grpc_port=grpc_port, web_port=web_port)
-    run_serve(ServeOptions(token, data, model, config, metrics, triage), given)
+    run_serve(ServeOptions(token, data, model, config, metrics, triage, scoring), given)
 
 
 def register(app: typer.Typer) -> None:

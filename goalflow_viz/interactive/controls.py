@@ -479,6 +479,49 @@ class ActionButtons:
         self.save_button.on_click(lambda event: on_save(event.client))
 
 
+METRICS_VERSION_LABELS: dict[str, str] = {
+    "v1.1": "NAVSIM v1.1 PDMS (the paper's)",
+    "v1.0": "NAVSIM v1.0 PDMS (GoalFlow's scorer)",
+    "v2.2": "NAVSIM v2.2 EPDMS",
+}
+RESCORE_REASON = "metrics version"  # the reason of a re-score: the same plan, scored under another version
+
+
+def scores_label(replan: Replan) -> str:
+    """How the page names the scores it shows: "NAVSIM v2.2 EPDMS, human filter recompute, lqr_bicycle states"."""
+    scores = replan.scores
+    if scores is None:
+        return "no scores"
+    table = scores.scores
+    label = METRICS_VERSION_LABELS.get(table.version, table.version)
+    filtered = f", human filter {table.human_filter}" if table.human_filter else ""
+    return f"{label}{filtered}, {table.state_mode} states"
+
+
+class ScoringControls:
+    """Which NAVSIM version scores everything the page and its recording show. A switch re-scores the shown plan
+    without re-planning (and every later re-plan scores with it); the panel says what the last scores cost."""
+
+    latency_stage = "viser"
+
+    def __init__(self, server: viser.ViserServer, initial_version: str, on_change: Callable[[str], None]) -> None:
+        gui = server.gui
+        with gui.add_folder("Scoring"):
+            self.version = gui.add_dropdown(
+                "metrics version", options=tuple(METRICS_VERSION_LABELS), initial_value=initial_version,
+                hint="v1.1: the paper's PDMS; v1.0: GoalFlow's bundled scorer; v2.2: EPDMS (TLC, LK, HC, EC; "
+                     "EC plans the frame 0.5 s earlier too). Switching re-scores without re-planning.")
+            self.note = gui.add_markdown(f"scores: {METRICS_VERSION_LABELS[initial_version]}")
+        self.version.on_update(lambda _event: on_change(str(self.version.value)))
+
+    def on_replan(self, replan: Replan) -> None:
+        ms = replan.latency.stages_ms.get("metrics")
+        cost = "" if ms is None else f" ({ms:.1f} ms"
+        if cost and replan.reason == RESCORE_REASON:
+            cost += ", re-scored without re-planning"
+        self.note.content = f"scores: **{scores_label(replan)}**{cost + ')' if cost else ''}"
+
+
 PIN_LABEL = "Pin as reference"
 UNPIN_LABEL = "Unpin"
 NO_PIN_TEXT = ("reference: none. **Pin as reference** keeps the current plan (magenta) and compares every later "
@@ -549,7 +592,7 @@ class StatusPanel:
         """The plan's stage, latency (total = widget event -> this panel) and the shown trajectories' metrics."""
         latency = {**replan.latency.stages_ms, "total": replan.latency.since_submitted_ms()}
         self.show_plan(replan.index, replan.result, latency)
-        self.show_metrics(replan.metric_rows(("output", "chosen")) or None)
+        self.show_metrics(replan.metric_rows(("output", "chosen")) or None, scores_label(replan))
 
     def show_plan(self, replan_index: int, result: PlanResult, latency_ms: Mapping[str, float]) -> None:
         parts = ", ".join(f"{name} {ms:.1f}" for name, ms in latency_ms.items() if name != "total")
@@ -565,10 +608,11 @@ class StatusPanel:
         else:
             self.stage.content = f"showing re-plan #{replan_index}: final, {result.stage_label}"
 
-    def show_metrics(self, metrics: Mapping[str, Mapping[str, float]] | None) -> None:
-        """metrics: trajectory name ("output", "chosen", ...) -> metric name -> value, or None (no map)."""
+    def show_metrics(self, metrics: Mapping[str, Mapping[str, float]] | None, label: str) -> None:
+        """metrics: trajectory name ("output", "chosen", ...) -> metric name -> value, or None (no map); label:
+        which scorer made them (`scores_label`)."""
         if not metrics:
             self.metrics.content = "metrics: - (needs a map)"
             return
         lines = [f"{name}: " + ", ".join(f"{k} {v:.3f}" for k, v in row.items()) for name, row in metrics.items()]
-        self.metrics.content = "metrics (NAVSIM v1.1 PDM score, LQR states, EP vs PDM-Closed): " + "; ".join(lines)
+        self.metrics.content = f"metrics ({label}, EP vs PDM-Closed): " + "; ".join(lines)

@@ -17,6 +17,8 @@ import viser
 
 from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.errors import GoalflowError
+from goalflow_core.metrics.pdm import MetricsConfig
+from goalflow_core.metrics.previous_frame import ScenesByToken
 from goalflow_core.model.types import PlanParams
 from goalflow_viz.data_source import DataSpec, open_dataset
 from goalflow_viz.interactive.session import (
@@ -95,7 +97,8 @@ def serve_interactive(
     recording_for: RecordingFactory | None = None, scores_fn: ScoresFn | None = None,
     data_description: str | None = None, reference_for_scene: SceneReferenceFn | None = None,
     echo: Callable[[str], None] = print, stop: threading.Event | None = None,
-    on_page: Callable[[InteractiveSession], object] | None = None,
+    on_page: Callable[[InteractiveSession], object] | None = None, metrics_config: MetricsConfig | None = None,
+    split: ScenesByToken | None = None,
 ) -> None:
     """Serve the control page (and Rerun) until Ctrl-C or `stop` is set; then shut everything down cleanly.
 
@@ -122,7 +125,7 @@ def serve_interactive(
         session = InteractiveSession(
             running.viser_server, source, planner, recording_for, initial_token=initial_token, defaults=defaults,
             initial_params=initial_params, scores_fn=scores_fn, data_description=data_description,
-            reference_for_scene=reference_for_scene,
+            reference_for_scene=reference_for_scene, metrics_config=metrics_config, split=split,
         )
         if on_page is not None:
             on_page(session)
@@ -166,12 +169,13 @@ class SceneWalk(Protocol):
 def serve_split(
     data: DataSpec, model_spec: ModelSpec, config: ServeConfig, *, token: str | None = None, metrics: bool = True,
     initial_changes: Mapping[str, object] | None = None, echo: Callable[..., None], walk: SceneWalk | None = None,
+    metrics_config: MetricsConfig | None = None,
 ) -> None:
     """Load the planner and the split, then serve the interactive session until Ctrl-C.
 
     `initial_changes` (PlanParams field -> value, e.g. from `scene` flags) set where the widgets start; "reset to
     checkpoint defaults" still returns to the checkpoint's own parameters. `walk`: walk only some scenes (default:
-    every scene of the split).
+    every scene of the split). `metrics_config`: how the page scores at the start (default v1.1).
     """
     with single_threaded_torch():  # the re-plan worker is to be the only thread with an OpenMP team
         model = load_planner(model_spec)
@@ -188,5 +192,6 @@ def serve_split(
         source, model, initial_token=token, initial_params=initial, config=config,
         scores_fn=None if metrics else (lambda _loaded, _result: None), data_description=opened.description,
         echo=echo, on_page=None if walk is None else walk.add_to_page,
-        reference_for_scene=None if walk is None else walk.reference_for_scene,
+        reference_for_scene=None if walk is None else walk.reference_for_scene, metrics_config=metrics_config,
+        split=opened.dataset,
     )

@@ -15,6 +15,9 @@ latest row there and the timeline ends with final plans. A newer request waiting
 the full plan (the iterator is closed; that index keeps its labelled provisional). Only full plans become
 `history`, the pin and the saved snapshot.
 
+The "metrics version" dropdown re-scores the last plan (and its reference) under another NAVSIM version without
+re-planning (`rescore`, reason "metrics version"); later re-plans score under it too.
+
 Pin and Unpin change the reference of the last plan: the same plan is shown again to every view with its new
 reference (reason "pin" / "unpin"), so the page, the recording and a saved snapshot agree.
 
@@ -38,18 +41,22 @@ import viser
 from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.data.types import Scene
 from goalflow_core.errors import GoalflowError, SceneNotFound
+from goalflow_core.metrics.pdm import MetricsConfig
+from goalflow_core.metrics.previous_frame import ScenesByToken
 from goalflow_core.metrics.scoring import PlanScores
 from goalflow_core.model.flow_cache import FlowCache
 from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
 from goalflow_viz.data_source import describe_dataset
 from goalflow_viz.encode_progress import EncodeProgressDisplay
 from goalflow_viz.interactive.controls import (
+    RESCORE_REASON,
     ActionButtons,
     MessageBoard,
     PinControls,
     PlanControls,
     RequestGate,
     SceneNavigator,
+    ScoringControls,
     StatusPanel,
 )
 from goalflow_viz.interactive.preview import PreviewContext, PreviewLegend, PreviewManager
@@ -164,6 +171,9 @@ class InteractiveSession:
         provisional_samples: K of a progressive re-plan's provisional stage: None lets the planner's
             `estimate_plan` decide (provisional only for slow plans), 0 never, K > 0 always (when K < M).
         reference_for_scene: makes each freshly loaded scene's reference plan (e.g. an A/B triage's plan B).
+        metrics_config: how scores are made at the start (`--metrics-version`, `--interpolated-states`); the
+            page's "metrics version" dropdown switches the version (`rescore`). Default: v1.1.
+        split: the split the scenes come from (`load_previous_scene`), for v2.2's extended comfort; None: EC NaN.
     """
 
     def __init__(
@@ -171,7 +181,8 @@ class InteractiveSession:
         recording_for: RecordingFactory, *, initial_token: str | None = None, defaults: PlanParams | None = None,
         initial_params: PlanParams | None = None, scores_fn: ScoresFn | None = None,
         data_description: str | None = None, provisional_samples: int | None = None,
-        reference_for_scene: SceneReferenceFn | None = None,
+        reference_for_scene: SceneReferenceFn | None = None, metrics_config: MetricsConfig | None = None,
+        split: ScenesByToken | None = None,
     ) -> None:
         tokens = list(source.tokens())
         token = check_initial_token(tokens, initial_token)
@@ -185,6 +196,8 @@ class InteractiveSession:
             data_description = describe_dataset(source, False) if is_dataset else type(source).__name__
         self._data_description = data_description
         self._provisional_samples = provisional_samples
+        self.metrics_config = metrics_config or MetricsConfig()
+        self._split = split
         self.defaults = defaults or getattr(getattr(self.planner, "config", None), "plan", None) or PlanParams()
         self._history = History()
         self._replan_counts: dict[str, int] = {}  # token -> last index on its `replan` timeline
@@ -213,10 +226,13 @@ class InteractiveSession:
         self.actions = ActionButtons(server, self.gate, self.plan_controls, self.defaults, self._request_save)
         self.pin = PinControls(server, on_pin=lambda: self.worker.run_task(self._pin_current),
                                on_unpin=lambda: self.worker.run_task(self._unpin))
+        self.scoring = ScoringControls(server, self.metrics_config.version,
+                                       on_change=lambda version: self.worker.run_task(lambda: self.rescore(version)))
         self.preview = PreviewManager(server)
         self.legend = PreviewLegend(server)
         # the order a re-plan reaches them; the status panel last of the page, so its total covers the page
-        self.page_views: tuple[ReplanView, ...] = (self.preview, self.plan_controls, self.pin, self.status)
+        self.page_views: tuple[ReplanView, ...] = (self.preview, self.plan_controls, self.pin, self.scoring,
+                                                   self.status)
 
     # -- lifecycle ---------------------------------------------------------------------------------------------
 
@@ -285,7 +301,8 @@ class InteractiveSession:
         # every stage on the page from the start: a page that says nothing for seconds looks broken
         with EncodeProgressDisplay(lambda line, _final: self.status.show_loading(token, line),
                                    show_after_s=0.0) as progress:
-            loaded = LoadedScene(scene, self.model, self._data_description, encode_progress=progress.callback)
+            loaded = LoadedScene(scene, self.model, self._data_description, encode_progress=progress.callback,
+                                 metrics_config=self.metrics_config, split=self._split)
             loaded.encoding  # noqa: B018 - encode now, once per scene visit
         self.encode_count += 1
         if token not in self._sinks:
@@ -367,6 +384,31 @@ class InteractiveSession:
                                      latency=ReplanLatency(time.perf_counter()))
         self._present(shown, replan)
         shown.last = replan
+
+    def rescore(self, version: str) -> None:
+        """Score everything from now on under `version`, and the shown plan (and its reference) again at once,
+        without re-planning; its latency is the re-score's (worker thread)."""
+        self.metrics_config = dataclasses.replace(self.metrics_config, version=version)
+        shown = self._shown
+        if shown is None:
+            return
+        shown.loaded.metrics_config = self.metrics_config
+        last = shown.last
+        if last is None:
+            return
+        latency = ReplanLatency(time.perf_counter())
+        started = time.perf_counter()
+        planned = dataclasses.replace(last.planned, scores=self._scores_fn(shown.loaded, last.result))
+        reference = last.reference
+        if reference is not None:
+            reference = dataclasses.replace(reference, scores=self._scores_fn(shown.loaded, reference.result))
+            self.pinned = reference
+        latency.add("metrics", (time.perf_counter() - started) * 1e3)
+        replan = dataclasses.replace(last, planned=planned, reference=reference, reason=RESCORE_REASON,
+                                     latency=latency)
+        self._present(shown, replan)
+        shown.last = replan
+        self._history.add(replan)
 
     def set_reference(self, reference: Reference) -> None:
         """Make `reference` the loaded scene's reference plan: drawn in magenta in both viewers and compared with

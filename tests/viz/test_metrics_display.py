@@ -33,8 +33,8 @@ def _scene_session(tmp_path) -> LoadedScene:
     scene_session.__dict__["map_patch"] = patch
     # Unsimulated states: the fixture's geometry (every sample leaves the road before it meets an agent) is laid
     # out for the poses as planned; the LQR default rounds the turn into the oncoming agent at y = -3.5 first.
-    scene_session.__dict__["scoring_context"] = scoring_context_from_patches(
-        scene, patch, config=MetricsConfig(state_mode="interpolated"))
+    scene_session.use_scoring_context(scoring_context_from_patches(
+        scene, patch, config=MetricsConfig(state_mode="interpolated")))
     return scene_session
 
 

@@ -67,7 +67,7 @@ def test_eval_refuses_v22_with_one_line(monkeypatch, capsys, small_split, tmp_pa
     assert err.strip() == "error: --metrics-version must be v1.1 or v1.0, got 'v2.2'"
 
 
-def test_scene_save_v22_and_interactive_refuses_it(monkeypatch, capsys, small_split, tmp_path):
+def test_scene_save_v22(monkeypatch, capsys, small_split, tmp_path):
     data_root, split, maps_root = small_split
     common = ["--data-root", str(data_root), "--maps-root", str(maps_root), "--split", split,
               "--metrics-version", "v2.2"]
@@ -78,5 +78,3 @@ def test_scene_save_v22_and_interactive_refuses_it(monkeypatch, capsys, small_sp
     rec = Recording(save)
     assert rec.properties()["metrics_version"] == "v2.2"
     assert paths.trajectory_metric("output", "epdms") in rec.entity_paths
-    code, _, err = run_cli(monkeypatch, capsys, "scene", *common, "--interactive")
-    assert code != 0 and len(err.strip().splitlines()) == 1 and "--interactive" in err
