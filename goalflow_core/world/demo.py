@@ -20,7 +20,7 @@ from goalflow_core.world.generate import GenerationConfig, generate_dataset
 
 ENV_DEMO_DATA = "GOALFLOW_VIZ_DATA"
 DEMO_SPLIT = "demo"
-DEMO_FORMAT_VERSION = 4  # bump when the generator's output changes (a new folder is generated)
+DEMO_FORMAT_VERSION = 5  # bump when the generator's output changes (a new folder is generated)
 COMPLETE_MARKER = "demo_complete.json"
 
 
@@ -28,7 +28,7 @@ def default_demo_config() -> GenerationConfig:
     """The default demo split: 10 logs over every layout (the 4-way junction approached with each command), 28 frames
     each (two non-overlapping 4+10 scenes per log, 20 scenes), 640x360 cameras; about half a minute of CPU per core
     on 2 cores."""
-    return GenerationConfig(split=DEMO_SPLIT, n_logs=10, frames_per_log=28, image_width=640, seed=0)
+    return GenerationConfig(split=DEMO_SPLIT, n_logs=15, frames_per_log=28, image_width=640, seed=0)
 
 
 def demo_base_dir() -> Path:

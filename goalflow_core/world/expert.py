@@ -74,16 +74,18 @@ class EgoRoute:
 
 
 def plan_route(layout: Layout, start_lane: int, turn: str | None = None, lane_change: str | None = None,
-               lane_change_s: float = 30.0, nudges: tuple[tuple[float, float, float], ...] = ()) -> EgoRoute:
-    """Plan the route: optional lane change ("left"/"right") starting at `lane_change_s` on the start lane, then
-    the connector of `turn` at the next junction. `nudges` = (s_start, s_end, offset) lateral bumps on the path."""
+               lane_change_s: float = 30.0, nudges: tuple[tuple[float, ...], ...] = (),
+               lane_change_length: float = LANE_CHANGE_LENGTH) -> EgoRoute:
+    """Plan the route: optional lane change ("left"/"right") starting at `lane_change_s` on the start lane and
+    blending over `lane_change_length` metres, then the connector of `turn` at the next junction. `nudges` =
+    (s_start, s_end, offset[, ramp]) lateral bumps on the path (left positive; ramp: metres, default 14)."""
     lane = layout.lanes[start_lane]
     if lane_change is not None:
         target = lane.left_neighbor if lane_change == "left" else lane.right_neighbor
         if target is None:
             raise ValueError(f"lane {start_lane} has no {lane_change} neighbour")
-        s0 = float(np.clip(lane_change_s, 5.0, lane.length - LANE_CHANGE_LENGTH - 5.0))
-        s1 = s0 + LANE_CHANGE_LENGTH
+        s0 = float(np.clip(lane_change_s, 5.0, lane.length - lane_change_length - 5.0))
+        s1 = s0 + lane_change_length
         rest = choose_lane_sequence(layout, target, turn)
         path = _lane_change_path(layout, start_lane, rest, s0, s1)
         lane_ids, change = [start_lane, *rest], (s0, s1)
@@ -91,8 +93,8 @@ def plan_route(layout: Layout, start_lane: int, turn: str | None = None, lane_ch
         lane_ids = choose_lane_sequence(layout, start_lane, turn)
         path, change = Path.from_lanes(layout, lane_ids, step=0.5), None
     applied = []
-    for s_a, s_b, off in nudges:
-        path = _nudged(path, s_a, s_b, off)
+    for s_a, s_b, off, *ramp in nudges:
+        path = _nudged(path, s_a, s_b, off, *ramp)
         applied.append((0.5 * (s_a + s_b), off))
     return EgoRoute(lane_ids, roadblocks_of(layout, lane_ids), path, change, tuple(applied))
 
@@ -223,15 +225,23 @@ class EgoState:
 
 
 class ExpertDriver:
-    """Drives `route.path` with IDM behind obstacles and red lights; `step` advances it by dt."""
+    """Drives `route.path` with IDM behind obstacles and red lights; `step` advances it by dt.
 
-    def __init__(self, layout: Layout, route: EgoRoute, s0: float, speed0: float) -> None:
+    `emergency_jerk` (m/s^3, None: the default limits) lets the braking build up that fast when IDM asks for more
+    than 3 m/s^2 (a driver who stamps on the brake), `time_gap` is IDM's desired headway (s); the demo world's
+    hard-braking scenario tailgates with both.
+    """
+
+    def __init__(self, layout: Layout, route: EgoRoute, s0: float, speed0: float,
+                 emergency_jerk: float | None = None, time_gap: float = 1.5) -> None:
         self.layout = layout
         self.route = route
         self.v_allowed = speed_profile(route.path, layout)
         self.kappa = np.convolve(pl.curvature(route.path.points), np.ones(9) / 9, mode="same")
         self.stops = route.path.stop_points(layout)
         self.state = EgoState(s0, speed0)
+        self.emergency_jerk = emergency_jerk
+        self.time_gap = time_gap
 
     def pose(self) -> np.ndarray:
         """(3,) global rear-axle (x, y, heading)."""
@@ -261,10 +271,12 @@ class ExpertDriver:
         if red < gap:
             gap, lead_speed = red, 0.0
         target = idm_acceleration(st.speed, self.desired_speed(), gap, st.speed - lead_speed, accel=IDM_ACCEL,
-                                  decel=2.0, time_gap=1.5, min_gap=3.0)
+                                  decel=2.0, time_gap=self.time_gap, min_gap=3.0)
         target = float(np.clip(target, -6.0, 2.0))
         # Jerk limit, looser when braking harder is needed (safety over comfort).
         up, down = MAX_JERK * dt, (3.0 if target < -3.0 else MAX_JERK) * dt
+        if self.emergency_jerk is not None and target < -3.0:
+            down = self.emergency_jerk * dt
         accel = float(np.clip(target, st.accel - down, st.accel + up))
         if st.speed <= 0.0 and accel < 0.0:
             accel = 0.0

@@ -6,7 +6,11 @@ holding several layouts placed at plausible UTM coordinates, and one log per sce
 
 Scenarios cycle through: junction left / straight / right turns (the same junction approached with different
 commands), a parked car blocking the ego lane and a slow truck ahead (lane changes to either side), left and right
-curves (one with a nudge around a van sticking into the lane), and a two-to-one lane merge.
+curves (one with a nudge around a van sticking into the lane), and a two-to-one lane merge. Then the scenarios in
+which the logged drive itself breaks a NAVSIM v2.2 rule (appended to the cycle, so the first ten logs are unchanged):
+a red-light run (the light turns red when the ego can no longer stop comfortably, and it goes on: TLC), a slow
+lane change (90 m of blend: LK), a wrong-way pass of a broken-down truck in the oncoming lane (DDC, LK) and hard
+braking behind a leader that brakes hard twice (HC).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+import shapely
 
 from goalflow_core.data.types import CAMERA_NAMES, NAVSIM_INTERVAL_US
 from goalflow_core.data.writer import (
@@ -29,16 +34,17 @@ from goalflow_core.data.writer import (
     write_gpkg_map,
     write_maps_json,
 )
-from goalflow_core.geometry import EGO_WIDTH, global_to_local
+from goalflow_core.geometry import EGO_FRONT_LENGTH, EGO_WIDTH, global_to_local
 from goalflow_core.world import polyline as pl
-from goalflow_core.world.expert import EGO_TOKEN, ExpertDriver, driving_command, plan_route
-from goalflow_core.world.layouts import Layout, build_layout
+from goalflow_core.world.expert import EGO_TOKEN, EgoRoute, ExpertDriver, driving_command, plan_route
+from goalflow_core.world.layouts import Lane, Layout, build_layout
 from goalflow_core.world.lidar import cast_lidar
 from goalflow_core.world.map_export import map_layers, max_id
 from goalflow_core.world.render import render_camera
 from goalflow_core.world.rig import LidarConfig, camera_rig, image_size_for_width
 from goalflow_core.world.scene import StaticScenery, frame_geometry
 from goalflow_core.world.traffic import (
+    VEHICLE_TYPES,
     Agent,
     SignalPlan,
     make_static,
@@ -75,7 +81,16 @@ SCENARIO_CYCLE: tuple[tuple[str, str, str | None], ...] = (
     ("curve_right", "nudge", None),
     ("cross", "junction", "right"),
     ("tee", "junction", "left"),
+    # The logged drive breaks a NAVSIM v2.2 rule (appended: logs 0-9 stay as they were).
+    ("cross", "red_light_run", "straight"),
+    ("straight", "wrong_way", None),
+    ("straight", "slow_lane_change", None),
+    ("straight", "hard_brake", None),
+    ("tee", "red_light_run", "left"),
 )
+# Scenarios whose logged ego drive breaks a NAVSIM v2.2 rule, and the rule (scored human, filter off).
+RULE_SCENARIOS: dict[str, str] = {"red_light_run": "tlc", "slow_lane_change": "lk", "wrong_way": "ddc",
+                                  "hard_brake": "hc"}
 LAYOUT_SLOTS: tuple[str, ...] = ("cross", "straight", "curve_left", "curve_right", "tee", "merge")
 
 
@@ -187,6 +202,7 @@ class ScenarioState:
     agents: list[Agent]
     signals: SignalPlan
     route_roadblock_ids: list[int]
+    hooks: list[Callable[[float, float], None]] = field(default_factory=list)  # (t, dt) after each traffic step
 
 
 def _approach_lanes(layout: Layout, turn: str) -> list[int]:
@@ -196,6 +212,8 @@ def _approach_lanes(layout: Layout, turn: str) -> list[int]:
 
 def setup_scenario(layout: Layout, spec: LogSpec) -> ScenarioState:
     """Place the ego, its route, the blockage (if any) and the traffic for `spec` (deterministic in spec.seed)."""
+    if spec.scenario in RULE_SCENARIOS:
+        return setup_rule_scenario(layout, spec)
     rng = np.random.default_rng(spec.seed)
     token = lambda i: deterministic_token(f"{spec.seed}/{spec.log_name}/track/{i}")  # noqa: E731
     statics: list[Agent] = []
@@ -274,6 +292,161 @@ def setup_scenario(layout: Layout, spec: LogSpec) -> ScenarioState:
     return ScenarioState(driver, agents, signals, route.roadblock_ids)
 
 
+# ---------------------------------------------------------------------------------------------- rule scenarios
+# The logged drive breaks one NAVSIM v2.2 rule in the first scene of its log (4 history frames: the ego's future
+# that is scored starts at t = 1.5 s); each is timed for it from the start (t = -WARMUP_S).
+DILEMMA_DECEL = 5.5  # the light turns red once stopping would take more than this (m/s^2; the expert stops up to 4.5)
+SLOW_LANE_CHANGE_LENGTH = 90.0  # metres of blend (the default lane change takes 38)
+WRONG_WAY_RAMP = 30.0  # metres to swing over into the oncoming lane and back
+HARD_BRAKE_TIMES = (1.0, 9.5)  # s, the leader's emergency stops (the first one makes the ego brake at ~6 m/s^2)
+HARD_BRAKE_DECEL = 7.0
+HARD_BRAKE_JERK = 15.0  # m/s^3, how fast the ego's braking builds up
+HARD_BRAKE_TIME_GAP = 0.6  # s, the ego's (tailgating) headway
+
+
+@dataclass
+class HardBrakes:
+    """Scripted emergency stops of one vehicle: from each of `times` it brakes at `decel` to a standstill and waits
+    `hold_s`, overriding its IDM step (a hook of `simulate`, run after each traffic step); then it drives on at
+    `resume_speed` (IDM's desired speed; None: unchanged)."""
+
+    agent: Agent
+    times: tuple[float, ...]
+    decel: float
+    hold_s: float = 0.5
+    resume_speed: float | None = None
+    _prev: tuple[float, float] | None = None
+    _until: float | None = None
+
+    def __call__(self, t: float, dt: float) -> None:
+        a = self._prev
+        if self._until is not None and t >= self._until:
+            self._until = None
+            if self.resume_speed is not None:
+                self.agent.desired_speed = self.resume_speed
+        if self._until is None and a is not None and any(abs(t - t0) < dt / 2 for t0 in self.times):
+            self._until = t + a[1] / self.decel + self.hold_s
+        if self._until is not None and a is not None:
+            s, v = a
+            new_speed = max(0.0, v - self.decel * dt)
+            agent = self.agent
+            agent.s, agent.speed, agent.accel = s + 0.5 * (v + new_speed) * dt, new_speed, (new_speed - v) / dt
+            agent.update_pose()
+        self._prev = (self.agent.s, self.agent.speed)
+
+
+def _dilemma_time(layout: Layout, route: EgoRoute, s0: float, speed0: float) -> float:
+    """When the free-driving ego (no traffic, no lights) gets too close to its first stop line to stop there at
+    DILEMMA_DECEL: the moment its light turns red in a red-light run (inf if it never does)."""
+    driver = ExpertDriver(layout, route, s0, speed0)
+    s_stop = driver.stops[0][0]
+    t = -WARMUP_S
+    while t < 30.0:
+        gap = s_stop - (driver.state.s + EGO_FRONT_LENGTH)
+        if gap < 0.0:
+            break
+        if driver.state.speed ** 2 / (2.0 * max(gap, 0.1)) > DILEMMA_DECEL:
+            return round(t, 6)
+        driver.step([], SignalPlan([]), t, SIM_DT)
+        t += SIM_DT
+    return float("inf")
+
+
+def _lane_containing(layout: Layout, xy: np.ndarray, exclude_roadblock: int) -> Lane | None:
+    point = shapely.Point(float(xy[0]), float(xy[1]))
+    for lane in sorted(layout.lanes.values(), key=lambda lane: lane.id):
+        if not lane.is_connector and lane.roadblock_id != exclude_roadblock and lane.polygon.contains(point):
+            return lane
+    return None
+
+
+def setup_rule_scenario(layout: Layout, spec: LogSpec) -> ScenarioState:
+    """The RULE_SCENARIOS: ego, route, props and traffic, deterministic in spec.seed (see the module docstring)."""
+    rng = np.random.default_rng(spec.seed)
+    token = lambda i: deterministic_token(f"{spec.seed}/{spec.log_name}/track/{i}")  # noqa: E731
+    statics: list[Agent] = []
+    keep_clear: list[tuple[np.ndarray, float]] = []
+    hooks: list[Callable[[float, float], None]] = []
+    drop_lanes: set[int] = set()
+    signals = SignalPlan([])
+    emergency_jerk, time_gap = None, 1.5
+    if spec.scenario == "red_light_run":
+        turn = spec.turn or "straight"
+        lanes = _approach_lanes(layout, turn)
+        start = layout.lanes[lanes[int(rng.integers(len(lanes)))]]
+        assert start.stop_line_s is not None
+        if turn == "straight":
+            speed0, back = float(rng.uniform(9.5, 11.0)), float(rng.uniform(36.0, 42.0))
+        else:
+            speed0, back = float(rng.uniform(8.0, 9.0)), float(rng.uniform(30.0, 34.0))
+        s0 = start.stop_line_s - EGO_FRONT_LENGTH - back
+        route = plan_route(layout, start.id, turn)
+        t_red = _dilemma_time(layout, route, s0, speed0)
+        ego_connector = next(i for i in route.lane_ids if layout.lanes[i].is_connector)
+        k = next(j for j, phase in enumerate(layout.signal_phases) if ego_connector in phase)
+        plan = SignalPlan(layout.signal_phases)
+        # The ego's green ends (all-red clearance, then the next approach) at t_red.
+        signals = SignalPlan(layout.signal_phases, offset_s=k * (plan.green_s + plan.clearance_s) + plan.green_s
+                             - t_red)
+        stop_xy = pl.interpolate_pose(start.centerline, start.cum, start.stop_line_s)[:2]
+        keep_clear.append((stop_xy, 40.0))  # nobody queues ahead of the ego at the light
+    else:
+        entries = [lane for lane in layout.entry_lanes() if lane.length > 300]
+        if spec.scenario == "wrong_way":
+            entries = [lane for lane in entries if lane.left_neighbor is None]
+        elif spec.scenario == "slow_lane_change":
+            entries = [lane for lane in entries if lane.left_neighbor or lane.right_neighbor]
+        start = entries[int(rng.integers(len(entries)))]
+        s0 = float(rng.uniform(15.0, 30.0))
+        speed0 = float(rng.uniform(9.0, 10.5))
+        route = None
+        if spec.scenario == "wrong_way":
+            # A broken-down truck (and two cones) in the leftmost lane: the ego passes in the oncoming lane.
+            s_block = s0 + float(rng.uniform(62.0, 68.0))
+            x, y, h = pl.interpolate_pose(start.centerline, start.cum, s_block)
+            truck = make_static(token(900), "parked", np.array([x, y, h]), rng)
+            truck.kind, truck.size, truck.color = "truck", np.array(VEHICLE_TYPES["truck"]), (236, 236, 230)
+            statics.append(truck)
+            for j, back in enumerate((6.0, 8.5)):
+                cx, cy, _ = pl.interpolate_pose(start.centerline, start.cum, s_block - back)
+                statics.append(make_static(token(901 + j), "cone", np.array([cx, cy, h]), rng))
+            left = np.array([x - start.width * np.sin(h), y + start.width * np.cos(h)])
+            oncoming = _lane_containing(layout, left, start.roadblock_id)
+            assert oncoming is not None, "the leftmost lane has no oncoming lane beside it"
+            drop_lanes.add(oncoming.id)
+            nudge = (s_block - 9.0, s_block + 8.0, start.width, WRONG_WAY_RAMP)
+            route = plan_route(layout, start.id, None, nudges=(nudge,))
+            keep_clear.append((np.array([x, y]), 70.0))
+        elif spec.scenario == "slow_lane_change":
+            sides = [side for side, n in (("left", start.left_neighbor), ("right", start.right_neighbor)) if n]
+            side = sides[int(rng.integers(len(sides)))]
+            truck = make_vehicle(token(900), layout, [start.id], s0 + 75.0, rng, "truck", speed_factor=0.4)
+            truck.speed = truck.desired_speed = 5.0
+            statics.append(truck)
+            target = layout.lanes[start.left_neighbor if side == "left" else start.right_neighbor]
+            route = plan_route(layout, start.id, None, side, s0 + 8.0, lane_change_length=SLOW_LANE_CHANGE_LENGTH)
+            mid = pl.interpolate_pose(target.centerline, target.cum, s0 + 60.0)[:2]
+            keep_clear.append((mid, 60.0))
+        else:  # hard_brake
+            gap0 = 3.0 + HARD_BRAKE_TIME_GAP * speed0  # about the tailgating ego's IDM gap at that speed
+            leader = make_vehicle(token(900), layout, [start.id], s0 + EGO_FRONT_LENGTH + gap0 + 2.3, rng, "car")
+            leader.speed = leader.desired_speed = speed0
+            statics.append(leader)
+            # It drives on slower, so the ego (free speed: the lane's limit) closes up to its headway again.
+            hooks.append(HardBrakes(leader, HARD_BRAKE_TIMES, HARD_BRAKE_DECEL, resume_speed=0.6 * speed0))
+            emergency_jerk, time_gap = HARD_BRAKE_JERK, HARD_BRAKE_TIME_GAP
+            route = plan_route(layout, start.id, None)
+            ahead = pl.interpolate_pose(start.centerline, start.cum, s0 + 70.0)[:2]
+            keep_clear.append((ahead, 55.0))
+    driver = ExpertDriver(layout, route, s0, speed0, emergency_jerk=emergency_jerk, time_gap=time_gap)
+    keep_clear.append((driver.pose()[:2], 18.0))
+    agents = spawn_traffic(layout, rng, token, keep_clear, focus=(driver.pose()[:2], FOCUS_RADIUS))
+    agents = [a for a in agents if all(np.hypot(*(a.pose[:2] - s.pose[:2])) > 8.0 for s in statics)
+              and not (a.path is not None and a.path.lane_spans[0][0] in drop_lanes)]
+    agents.extend(statics)
+    return ScenarioState(driver, agents, signals, route.roadblock_ids, hooks)
+
+
 def _ends_in_single_lane(layout: Layout, lane_id: int) -> bool:
     lane = layout.lanes[lane_id]
     for c in lane.successors:
@@ -317,6 +490,8 @@ def simulate(state: ScenarioState, n_frames: int) -> list[FrameSnapshot]:
             break
         state.driver.step(obstacles_of(state.agents), state.signals, t, SIM_DT)
         step_traffic(state.agents, state.driver.obstacle(), layout, state.signals, t, SIM_DT, step)
+        for hook in state.hooks:
+            hook(t, SIM_DT)
         t += SIM_DT
     return snapshots
 
