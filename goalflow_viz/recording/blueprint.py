@@ -13,7 +13,9 @@
 
 Camera views pull in the 3D trajectories, goals and agent boxes, so Rerun projects them through each Pinhole; they
 show the output, chosen, shadow and reference (pinned / plan B) trajectories, and the sample batch is one toggle away
-(hidden by default: 128 wide samples would cover every tile).
+(hidden by default: 128 wide samples would cover every tile). A v2.2 recording's failing geometry
+(`/world/metrics_v22`: red connectors, TTC boxes, the LK corridor and run) is projected there too, and its HC
+signal plots get a tab of their own.
 The three score maps are separate entities: the main view shows the final score; the distance and DAC clouds
 are hidden there (toggle them in the blueprint panel) and each has its own tab with its colour legend.
 """
