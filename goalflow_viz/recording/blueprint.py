@@ -216,13 +216,13 @@ def parameter_plots() -> rrb.Grid:
     return rrb.Grid(*views, grid_columns=2, name="Parameters")
 
 
-def interactive_blueprint(camera_names: Sequence[str] = CAMERA_NAMES) -> rrb.Blueprint:
+def interactive_blueprint(camera_names: Sequence[str] = CAMERA_NAMES, metrics_v22: bool = False) -> rrb.Blueprint:
     """The batch layout as a "Scene" tab plus a "Re-plans" tab (parameter plots by unit and scale, latency, output
     metrics, the re-plan summary). The time panel is on the `replan` timeline and follows the newest re-plan, so
     every view shows the plan just made; clicking or dragging the time cursor stops following and scrubs back
     through what was tried. The scene's streams are stamped at replan 0 (`recording.log_replan`); the per-frame
-    agent and ego boxes show on `frame`."""
-    base = build_blueprint(camera_names)
+    agent and ego boxes show on `frame`. `metrics_v22`: the scene opens scored under v2.2 (its HC plots' tab)."""
+    base = build_blueprint(camera_names, metrics_v22=metrics_v22)
     replans = rrb.Horizontal(
         rrb.Vertical(
             parameter_plots(),

@@ -66,12 +66,12 @@ def log_replan(rec: Recording, replan: Replan, *, with_scene: bool = True, live:
 def _log_header(rec: Recording, replan: Replan) -> None:
     """The layout, the recording's name and properties, and the static set-up."""
     cameras = tuple(replan.planned.loaded.sensors.jpegs)
+    scores = replan.scores
+    metrics_v22 = scores is not None and scores.scores.version == VERSION_V2_2
     if replan.interactive:
-        layout = blueprint.interactive_blueprint(cameras)
+        layout = blueprint.interactive_blueprint(cameras, metrics_v22=metrics_v22)
     else:
-        scores = replan.scores
-        layout = blueprint.build_blueprint(cameras, samples_by_outcome=scores is not None,
-                                           metrics_v22=scores is not None and scores.scores.version == VERSION_V2_2)
+        layout = blueprint.build_blueprint(cameras, samples_by_outcome=scores is not None, metrics_v22=metrics_v22)
     blueprint.send_blueprint(rec, layout)
     streams.log_properties(rec, recording_name(replan), recording_properties(replan), replan.properties)
     streams.log_setup(rec)
@@ -126,7 +126,7 @@ def _log_plan_streams(rec: Recording, replan: Replan) -> None:
             labels = [f"sample {i}: {table.why_failed(i)}" for i in range(count)]
             streams.log_sample_outcomes(rec, result.samples, table.outcome[:count], sub, at, labels=labels)
         streams.log_trajectory_metrics(rec, replan.metric_rows(), replan.why_failed() or "", at)
-        _log_metric_explanation(rec, replan, at)
+    _log_metric_explanation(rec, replan, at)
     _log_compare_metrics(rec, replan, at)
     streams.log_denoise_steps(rec, result, at)
     streams.log_text(rec, decision_line(replan), at)
@@ -137,6 +137,8 @@ def _log_metric_explanation(rec: Recording, replan: Replan, at: streams.StreamTi
     the plan was scored against a previous frame."""
     scores, context = replan.scores, replan.planned.loaded.scoring_context
     if scores is None or context is None or scores.scores.version != VERSION_V2_2 or OUTPUT not in scores.named:
+        if replan.interactive:  # the page may have switched from v2.2: what an earlier re-plan drew goes
+            streams.clear_metric_explanation(rec, at)
         return
     row = scores.named[OUTPUT]
     previous = _previous_output(replan, context.config.state_mode) if scores.scores.ec[row] == 0.0 else (None, None)

@@ -587,16 +587,22 @@ def _log_hc_signal(rec: rr.RecordingStream, hc: HcSignals, name: str) -> None:
             rr.AnyValues(times_s=hc.times_s.astype(np.float32), values=values.astype(np.float32)))
 
 
+def clear_metric_explanation(rec: rr.RecordingStream, at: StreamTime) -> None:
+    """Clear the v2.2 geometry and HC plots an earlier re-plan drew (`log_metric_explanation`)."""
+    set_time(rec, at)
+    rec.log(paths.METRICS_V22, rr.Clear(recursive=True))
+    rec.log(paths.HC_SIGNALS, rr.Clear(recursive=True))
+
+
 def log_metric_explanation(rec: rr.RecordingStream, explanation: Explanation, at: StreamTime,
                            clear_first: bool = False) -> None:
     """The geometry behind the output's v2.2 sub-metrics (`metrics.v2.explain.explain`: drawn only where a rule
     fires) under `paths.METRICS_V22` (ego frame) and HC's six signal plots under `paths.HC_SIGNALS`.
 
     `clear_first`: clear what an earlier re-plan drew there (an interactive recording)."""
-    set_time(rec, at)
     if clear_first:
-        rec.log(paths.METRICS_V22, rr.Clear(recursive=True))
-        rec.log(paths.HC_SIGNALS, rr.Clear(recursive=True))
+        clear_metric_explanation(rec, at)
+    set_time(rec, at)
     _log_tlc(rec, explanation.tlc, explanation.dt)
     _log_lane_metrics(rec, explanation)
     _log_ttc(rec, explanation.ttc, explanation.dt)

@@ -27,6 +27,7 @@ from goalflow_viz.planned_scene import LoadedScene, plan_scene
 from goalflow_viz.recording import blueprint, paths
 from goalflow_viz.recording.batch import batch_replan
 from goalflow_viz.recording.log_replan import log_replan
+from goalflow_viz.replan import RecordingKind, Replan
 from tests.viz import scene_fixture as sf
 from tests.viz.replan_fixtures import TinyPlanner
 
@@ -192,3 +193,21 @@ def test_ec_draws_both_plans_over_their_overlap(tmp_path) -> None:
     np.testing.assert_allclose(np.asarray(earlier)[:, :2], expected[:, :2], atol=1e-3)
     assert np.asarray(earlier)[0, 0] == pytest.approx(expected[0, 0], abs=1e-3) and expected[0, 1] > 0.0
     assert _colour(read, paths.V22_EC_PREVIOUS, "LineStrips3D:colors") == palette.PREVIOUS_PLAN.colour
+
+
+def test_an_interactive_recording_clears_the_geometry_once_scores_are_not_v22(tmp_path) -> None:
+    session = _session(tmp_path, V22)
+    session._contexts[V11] = scoring_context_from_patches(session.scene, session.map_patch, config=V11)
+    rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="v22-interactive", send_properties=False)
+    stream = rec.binary_stream()
+    log_replan(rec, Replan(plan_scene(session, LEFT_OFF), RecordingKind.INTERACTIVE, index=1, reason="start"))
+    session.metrics_config = V11  # the page's metrics-version switch
+    log_replan(rec, Replan(plan_scene(session, LEFT_OFF), RecordingKind.INTERACTIVE, index=2, reason="version"),
+               with_scene=False)
+    read = sf.Recording(stream.read(flush=True) or b"", tmp_path)
+    assert read.column(paths.V22_TLC_CONNECTOR, "LineStrips3D:strips")  # drawn at re-plan 1 ...
+    for root in (paths.METRICS_V22, paths.HC_SIGNALS):  # ... and cleared, recursively, at re-plans 1 and 2
+        clears = [(b.column(paths.TIMELINE_REPLAN).to_pylist(), b.column("Clear:is_recursive").to_pylist())
+                  for b in read.batches[root] if "Clear:is_recursive" in b.schema.names]
+        replans = sorted(r for indices, _ in clears for r in indices)
+        assert replans == [1, 2] and all(v == [True] for _, flags in clears for v in flags), root
