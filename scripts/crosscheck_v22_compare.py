@@ -10,6 +10,11 @@ package or the tests imports it.
 
     .venv/bin/python scripts/crosscheck_v22_compare.py --data-root /tmp/v22_data --split demo \\
         --json /tmp/v22_crosscheck [--maps-root DIR] [--names human constant_velocity] [--report out.json]
+        [--traffic auto|log_replay|reactive]
+
+--traffic auto (default) reads the harness's `traffic_agents` ("reactive" for a --reactive run) and scores with
+MetricsConfig(traffic="reactive") there: each trajectory (and the human of the filter) then gets its own IDM
+rollout, and the EP reference compared is PDM-Closed's under that candidate's traffic.
 
 Also printed per scene kind: the EP reference (PDM-Closed's raw progress x NC*DAC*DDC*TLC, ours against the one
 NAVSIM scored beside the candidate), the scenes where they differ and our PDM-Closed's max pose distance from
@@ -31,7 +36,7 @@ import numpy as np
 
 from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.data.scene_filter import SceneFilter
-from goalflow_core.metrics.pdm import MetricsConfig, PreviousPlan
+from goalflow_core.metrics.pdm import MetricsConfig, PreviousPlan, reactive_reference_progress
 from goalflow_core.metrics.scoring import build_scoring_context, score_plan
 from goalflow_core.metrics.v2.epdms import pairwise_progress_v2
 from goalflow_core.metrics.v2.extended_comfort import observation_interval_s
@@ -64,6 +69,11 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
                             scene_filter=SceneFilter(frame_interval=1))
     known = set(dataset.tokens())
     records = load_records(Path(args.json))
+    traffic = args.traffic
+    if traffic == "auto":
+        kinds = {r.get("traffic_agents", "non_reactive") for r in records}
+        traffic = "reactive" if kinds == {"reactive"} else "log_replay"
+    filters = {label: dataclasses.replace(config, traffic=traffic) for label, config in FILTERS.items()}
     flips: list[dict[str, Any]] = []
     stats: dict[str, dict[str, Any]] = {}
     plans: dict[tuple[str, str], PreviousPlan] = {}  # (token, name) -> our simulated states there
@@ -78,8 +88,8 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
             continue
         scene = dataset.load_scene(token)
         starts[token] = scene.current_frame.timestamp_us
-        context = build_scoring_context(scene, FILTERS["filter_on"])
-        contexts = {"filter_on": context, "filter_off": dataclasses.replace(context, config=FILTERS["filter_off"])}
+        context = build_scoring_context(scene, filters["filter_on"])
+        contexts = {"filter_on": context, "filter_off": dataclasses.replace(context, config=filters["filter_off"])}
         for name, theirs in record["trajectories"].items():
             if args.names and name not in args.names or not theirs.get("valid", True) or "filter_on" not in theirs:
                 continue
@@ -113,13 +123,18 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
                     plans[(token, name)] = PreviousPlan.of(plan.scores.states, 0, 0.5)
                     navsim_reference = theirs["pdm_closed_scored_with_it"]
                     ref = navsim_reference["progress_raw_m"] * navsim_reference["multiplier"]
-                    if context.reference_progress_m is not None:
-                        reference_diffs.append(abs(context.reference_progress_m - ref))
-                        if abs(context.reference_progress_m - ref) > 1e-4 and token not in reference_scenes:
+                    our_ref = context.reference_progress_m
+                    per_candidate = reactive_reference_progress(plan.scores.states, context.scene_context,
+                                                                context.config)
+                    if per_candidate is not None:
+                        our_ref = float(per_candidate[0])
+                    if our_ref is not None:
+                        reference_diffs.append(abs(our_ref - ref))
+                        if abs(our_ref - ref) > 1e-4 and token not in reference_scenes:
                             theirs_poses = np.asarray(record["pdm_closed"]["poses"], dtype=np.float64)
                             ours_poses = np.asarray(context.reference.poses, dtype=np.float64)
                             reference_scenes[token] = {
-                                "ours_m": context.reference_progress_m, "navsim_m": ref,
+                                "ours_m": our_ref, "navsim_m": ref,
                                 "max_pose_diff_m": float(np.abs(theirs_poses[:, :2] - ours_poses[:, :2]).max())}
                     scores = plan.scores
                     raw_multiplier = np.array([ours[m] for m in ("nc", "dac", "ddc", "tlc")]).prod()
@@ -130,7 +145,7 @@ def compare(args: argparse.Namespace) -> dict[str, Any]:
                     simulated = np.asarray(theirs.get("simulated_poses") or [], dtype=np.float64)
                     if simulated.shape == plan.scores.states.poses[0].shape:
                         pose_diffs.append(float(np.abs(simulated[:, :2] - plan.scores.states.poses[0, :, :2]).max()))
-    return {"scenes": len(records), "missing_in_our_split": missing, "stats": stats, "flips": flips,
+    return {"scenes": len(records), "traffic": traffic, "missing_in_our_split": missing, "stats": stats, "flips": flips,
             "max_abs_reference_progress_diff_m": max(reference_diffs, default=None),
             "reference_differs": reference_scenes, "max_abs_ep_diff_with_navsim_reference": ep_with_their_reference,
             "max_abs_simulated_xy_diff_m": max(pose_diffs, default=None)}
@@ -146,9 +161,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="trajectory names to compare (none given: all)")
     parser.add_argument("--report", default=None, help="write the full comparison here (JSON)")
     parser.add_argument("--show", type=int, default=20, help="flips to print")
+    parser.add_argument("--traffic", choices=("auto", "log_replay", "reactive"), default="auto",
+                        help="our traffic policy (auto: the harness's, from its JSON)")
     args = parser.parse_args(argv)
     result = compare(args)
-    print(f"scenes: {result['scenes']} (not in our split: {len(result['missing_in_our_split'])})")
+    print(f"scenes: {result['scenes']} (not in our split: {len(result['missing_in_our_split'])}), traffic "
+          f"{result['traffic']}")
     for key, entry in sorted(result["stats"].items()):
         flipped = ", ".join(f"{m} {n}" for m, n in entry["flips"].items() if n) or "none"
         diffs = ", ".join(f"{m} {v:.2e}" for m, v in entry["max_abs_diff"].items())

@@ -8,6 +8,7 @@ observation; its speed decides "stopped track" and its class decides agent (NC 0
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -145,3 +146,66 @@ def observation_from_scene(scene: Scene, horizon_s: float = OBSERVATION_HORIZON_
                if (scene.frames[i].timestamp_us - t0) / 1e6 <= horizon_s + 1e-6]
     times = np.array([(scene.frames[i].timestamp_us - t0) / 1e6 for i in indices])
     return build_observation(times, [scene.boxes_in_current_frame(i) for i in indices], horizon_s)
+
+
+@dataclass(frozen=True)
+class PerSampleObservation:
+    """An observation that differs per candidate (reactive traffic): the same K tracks, boxes per sample.
+
+    Attributes:
+        times_s: (T,) seconds after the current frame.
+        boxes: (M, T, K, 7) float64 [x, y, z, length, width, height, yaw]; NaN where a track does not exist.
+        valid: (M, T, K) bool.
+        track_tokens / names / is_agent / first_speed: as AgentObservation (one per track, the same for every
+            sample: a track's first observation is the logged t = 0 one or, for one appearing later, replayed).
+    """
+
+    times_s: np.ndarray
+    boxes: np.ndarray
+    valid: np.ndarray
+    track_tokens: tuple[str, ...]
+    names: np.ndarray
+    is_agent: np.ndarray
+    first_speed: np.ndarray
+
+    per_sample = True
+
+    @property
+    def num_tracks(self) -> int:
+        return len(self.track_tokens)
+
+    @property
+    def num_samples(self) -> int:
+        return int(self.boxes.shape[0])
+
+    @property
+    def num_times(self) -> int:
+        return int(self.times_s.shape[0])
+
+    @property
+    def radii(self) -> np.ndarray:
+        """(K,) bounding-circle radius of each track's box (half its diagonal), metres."""
+        if not self.num_times or not self.num_samples:
+            return np.zeros(self.num_tracks)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a track absent everywhere: NaN -> 0
+            lengths = np.nanmax(self.boxes[..., 3], axis=(0, 1))
+            widths = np.nanmax(self.boxes[..., 4], axis=(0, 1))
+        return 0.5 * np.hypot(np.nan_to_num(lengths), np.nan_to_num(widths))
+
+    def padded_centers(self, num_times: int) -> np.ndarray:
+        """(M, num_times, K, 2) box centres, NaN where a track does not exist or past the last sample."""
+        out = np.full((self.num_samples, num_times, self.num_tracks, 2), np.nan)
+        n = min(num_times, self.num_times)
+        out[:, :n] = np.where(self.valid[:, :n, :, None], self.boxes[:, :n, :, :2], np.nan)
+        return out
+
+    def sample(self, i: int) -> AgentObservation:
+        """Candidate i's observation as an AgentObservation."""
+        return AgentObservation(self.times_s, self.boxes[i], self.valid[i], self.track_tokens, self.names,
+                                self.is_agent, self.first_speed)
+
+    def select(self, rows: np.ndarray) -> PerSampleObservation:
+        """The observation of some candidates (rows)."""
+        return PerSampleObservation(self.times_s, self.boxes[rows], self.valid[rows], self.track_tokens, self.names,
+                                    self.is_agent, self.first_speed)

@@ -27,6 +27,7 @@ reference's sequential skip lists reduce to "the earliest event of each (candida
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -36,9 +37,9 @@ from shapely.geometry.base import BaseGeometry
 from goalflow_core.data.map_types import MapPatch
 from goalflow_core.data.types import Scene
 from goalflow_core.errors import InvalidParameter, MapError
-from goalflow_core.geometry import EGO_LENGTH, EGO_WIDTH, wrap_angle
+from goalflow_core.geometry import EGO_LENGTH, EGO_WIDTH, box_corners_2d, wrap_angle
 from goalflow_core.metrics.comfort import COMFORT_CHECK_NAMES, comfort_checks
-from goalflow_core.metrics.observation import AgentObservation, observation_from_scene
+from goalflow_core.metrics.observation import AgentObservation, PerSampleObservation, observation_from_scene
 from goalflow_core.metrics.route import CENTERLINE_GIVEN, RouteCenterline, build_route_centerline, progress_along
 from goalflow_core.metrics.states import STATE_MODE_LQR, STATE_MODES, EgoStates, compute_states
 from goalflow_core.metrics.v2.epdms import (
@@ -55,6 +56,7 @@ from goalflow_core.metrics.v2.epdms import (
 )
 from goalflow_core.metrics.v2.extended_comfort import extended_comfort
 from goalflow_core.metrics.v2.history_comfort import HistoryStates, history_comfort_checks
+from goalflow_core.metrics.v2.inputs import reactive_observation
 from goalflow_core.metrics.v2.lane import driving_direction_v2, in_intersections, lane_keeping
 from goalflow_core.metrics.v2.signals import bicycle_yaw_rates
 from goalflow_core.metrics.v2.ttc import ttc_within_horizon
@@ -83,6 +85,9 @@ _COLLISION_TYPES = (COLLISION_STOPPED_EGO, COLLISION_STOPPED_TRACK, COLLISION_AC
 EGO_BOUNDING_RADIUS = 0.5 * float(np.hypot(EGO_LENGTH, EGO_WIDTH))  # box centre -> corner
 
 DDC_FIXED = "fixed_window"
+TRAFFIC_LOG_REPLAY = "log_replay"
+TRAFFIC_REACTIVE = "reactive"
+TRAFFIC_MODES: tuple[str, ...] = (TRAFFIC_LOG_REPLAY, TRAFFIC_REACTIVE)
 DDC_GOALFLOW_BUG = "goalflow_v1.0_bug"
 
 
@@ -98,6 +103,9 @@ class MetricsConfig:
         state_mode: "lqr_bicycle" (default: NAVSIM's LQR tracker + kinematic bicycle at 10 Hz) or "interpolated"
             (a named fast deviation: the poses interpolated, unsimulated).
         ddc_variant: "fixed_window" (v1.1's 1 s window) or "goalflow_v1.0_bug" (the window slices candidates).
+        traffic: v2.2 only: "log_replay" (default, NAVSIM's non_reactive) or "reactive" (NAVSIM's navsim_IDM
+            policy: every candidate's simulated states drive its own IDM rollout of the vehicles, and NC, TTC and
+            the EP reference's NC are computed against that candidate's traffic; metrics.v2.reactive).
     """
 
     version: str = VERSION_V1_1
@@ -119,8 +127,13 @@ class MetricsConfig:
     lane_keeping_weight: float = 2.0  # v2.2
     history_comfort_weight: float = 2.0  # v2.2
     extended_comfort_weight: float = 2.0  # v2.2
+    traffic: str = TRAFFIC_LOG_REPLAY  # v2.2
 
     def __post_init__(self) -> None:
+        if self.traffic not in TRAFFIC_MODES:
+            raise InvalidParameter(f"traffic must be one of {TRAFFIC_MODES}, got {self.traffic!r}")
+        if self.traffic == TRAFFIC_REACTIVE and self.version != VERSION_V2_2:
+            raise InvalidParameter("reactive traffic is NAVSIM v2.2's (version='v2.2'); v1.x replays the log")
         if self.human_filter not in HUMAN_FILTER_MODES:
             raise InvalidParameter(f"human_filter must be one of {HUMAN_FILTER_MODES}, got {self.human_filter!r}")
         if self.version not in VERSIONS:
@@ -152,6 +165,7 @@ class SceneContext:
         history: v2.2's HC past (metrics.v2.history_comfort.HistoryStates), None: HC = 1 (no past trajectory).
         dropped_track_tokens: the tracks the v2.2 log-replay policy removed from `observation` (overlapping the
             ego at t = 0); () for v1.x.
+        reactive: v2.2 reactive traffic's inputs (metrics.v2.inputs.ReactiveTraffic), None under log replay.
     """
 
     map_patch: MapPatch
@@ -170,6 +184,7 @@ class SceneContext:
     red_lights: tuple[tuple[tuple[str, BaseGeometry], ...], ...] = field(default=(), repr=False)
     history: HistoryStates | None = field(default=None, repr=False)
     dropped_track_tokens: tuple[str, ...] = ()
+    reactive: object | None = field(default=None, repr=False)
 
 
 def build_scene_context(map_patch: MapPatch, observation: AgentObservation, ego_velocity: np.ndarray,
@@ -177,7 +192,8 @@ def build_scene_context(map_patch: MapPatch, observation: AgentObservation, ego_
                         route_lane_ids: frozenset[str] | None = None,
                         red_lights: tuple[tuple[tuple[str, BaseGeometry], ...], ...] = (),
                         history: HistoryStates | None = None,
-                        dropped_track_tokens: tuple[str, ...] = ()) -> SceneContext:
+                        dropped_track_tokens: tuple[str, ...] = (), reactive: object | None = None
+                        ) -> SceneContext:
     """Index a map patch and observation once for repeated scoring.
 
     `centerline` / `route_lane_ids` default to the patch's own (the stand-in centerline of metrics.route and the
@@ -209,7 +225,7 @@ def build_scene_context(map_patch: MapPatch, observation: AgentObservation, ego_
     return SceneContext(map_patch, observation, np.asarray(ego_velocity, dtype=np.float64)[:2],
                         np.asarray(ego_acceleration, dtype=np.float64)[:2], route_lane_ids, centerline, drivable,
                         intersections, tuple(lane.id for lane in lanes), lane_polygons, lane_bounds, lane_on_route,
-                        intersection_polygons, tuple(red_lights), history, tuple(dropped_track_tokens))
+                        intersection_polygons, tuple(red_lights), history, tuple(dropped_track_tokens), reactive)
 
 
 def scene_context_from_scene(scene: Scene, map_patch: MapPatch) -> SceneContext:
@@ -469,7 +485,8 @@ def _close_pairs(ego_centers: np.ndarray, agent_centers: np.ndarray, agent_radii
                  mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(sample, time, track) index triples whose bounding circles overlap (the exact test follows in shapely).
 
-    ego_centers (M, T, 2); agent_centers (T, K, 2) with NaN where a track is absent; mask (M, T) optional.
+    ego_centers (M, T, 2); agent_centers (T, K, 2) with NaN where a track is absent, or (M, T, K, 2) per sample
+    (reactive traffic); mask (M, T) optional.
     """
     # 1 cm of slack keeps the float32 broad phase conservative; the exact float64 test follows.
     radius = (EGO_BOUNDING_RADIUS + agent_radii + 0.01).astype(np.float32)  # (K,)
@@ -483,13 +500,20 @@ def _close_pairs(ego_centers: np.ndarray, agent_centers: np.ndarray, agent_radii
     low = np.where(finite, ego, np.float32(np.inf)).min(axis=0, initial=np.float32(np.inf))  # (T, 2)
     high = np.where(finite, ego, np.float32(-np.inf)).max(axis=0, initial=np.float32(-np.inf))
     inside = ((agents >= low[:, None] - radius[None, :, None]) & (agents <= high[:, None] + radius[None, :, None]))
-    tracks = np.flatnonzero(inside.all(axis=-1).any(axis=0))  # NaN (absent tracks, all-masked times) compares False
+    near = inside.all(axis=-1)
+    if agents.ndim == 4:
+        near = near.any(axis=0)
+    tracks = np.flatnonzero(near.any(axis=0))  # NaN (absent tracks, all-masked times) compares False
     if len(tracks) == 0:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, empty
     # Fine phase by broadcasting over (M, T, K') (contiguous, no gathered copies of the ego centres).
-    dx = ego[..., 0][:, :, None] - agents[None, :, tracks, 0]
-    dy = ego[..., 1][:, :, None] - agents[None, :, tracks, 1]
+    if agents.ndim == 4:
+        dx = ego[..., 0][:, :, None] - agents[:, :, tracks, 0]
+        dy = ego[..., 1][:, :, None] - agents[:, :, tracks, 1]
+    else:
+        dx = ego[..., 0][:, :, None] - agents[None, :, tracks, 0]
+        dy = ego[..., 1][:, :, None] - agents[None, :, tracks, 1]
     dx *= dx
     dy *= dy
     dx += dy
@@ -528,7 +552,8 @@ def _rectangles_intersect_trig(ax: np.ndarray, ay: np.ndarray, a_half_l: np.ndar
 
 @dataclass(frozen=True)
 class _TrackBoxes:
-    """The GT boxes as the separating-axis test reads them: (T * K,) arrays, flat index time * K + track."""
+    """The GT boxes as the separating-axis test reads them: (T * K,) arrays, flat index time * K + track (per-sample
+    observations: (M * T * K,), flat index (sample * T + time) * K + track)."""
 
     x: np.ndarray
     y: np.ndarray
@@ -537,21 +562,47 @@ class _TrackBoxes:
     cos: np.ndarray
     sin: np.ndarray
     num_tracks: int
+    num_times: int = 0  # > 0: per-sample boxes
 
     @staticmethod
-    def of(obs: AgentObservation) -> _TrackBoxes:
+    def of(obs: AgentObservation | PerSampleObservation) -> _TrackBoxes:
         flat = obs.boxes.reshape(-1, obs.boxes.shape[-1])
         yaw = flat[:, 6]
         return _TrackBoxes(flat[:, 0].copy(), flat[:, 1].copy(), flat[:, 3] / 2, flat[:, 4] / 2, np.cos(yaw),
-                           np.sin(yaw), obs.num_tracks)
+                           np.sin(yaw), obs.num_tracks, obs.num_times if _per_sample(obs) else 0)
+
+    def index(self, sample: np.ndarray, obs_time: np.ndarray, track: np.ndarray) -> np.ndarray:
+        if self.num_times:
+            return (sample * self.num_times + obs_time) * self.num_tracks + track
+        return obs_time * self.num_tracks + track
+
+
+def _per_sample(obs: AgentObservation | PerSampleObservation) -> bool:
+    return getattr(obs, "per_sample", False)
+
+
+def _track_xy(obs: AgentObservation | PerSampleObservation, sample: np.ndarray, time: np.ndarray,
+              track: np.ndarray) -> np.ndarray:
+    """(P, 2) box centres of (sample, time, track) triples (the sample is ignored under log replay)."""
+    if _per_sample(obs):
+        return obs.boxes[sample, time, track, :2]
+    return obs.boxes[time, track, :2]
+
+
+def _track_polygons(obs: AgentObservation | PerSampleObservation, sample: np.ndarray, time: np.ndarray,
+                    track: np.ndarray) -> np.ndarray:
+    """(P,) shapely box polygons of (sample, time, track) triples."""
+    if _per_sample(obs):
+        return shapely.polygons(box_corners_2d(obs.boxes[sample, time, track]))
+    return obs.polygons()[time, track]
 
 
 def _ego_hits(ego_x: np.ndarray, ego_y: np.ndarray, geometry: _EgoGeometry, state: np.ndarray, boxes: _TrackBoxes,
-              obs_time: np.ndarray, track: np.ndarray) -> np.ndarray:
+              obs_time: np.ndarray, track: np.ndarray, sample: np.ndarray | None = None) -> np.ndarray:
     """Exact ego-box vs track-box overlap for candidate pairs: ego centres (P,) x, y, the heading of the state with
     flat index `state` (sample * T + time) (P,), track boxes at (obs_time, track) (P,). 1-D gathers throughout
     (a (P, 2) fancy gather costs ~10x two 1-D ones)."""
-    box = obs_time * boxes.num_tracks + track
+    box = boxes.index(sample, obs_time, track)
     return _rectangles_intersect_trig(ego_x, ego_y, EGO_LENGTH / 2, EGO_WIDTH / 2, geometry.cos.ravel()[state],
                                       geometry.sin.ravel()[state], boxes.x[box], boxes.y[box], boxes.half_l[box],
                                       boxes.half_w[box], boxes.cos[box], boxes.sin[box])
@@ -567,7 +618,7 @@ def _overlaps_now(states: EgoStates, obs: AgentObservation, geometry: _EgoGeomet
     sample, time, track = _close_pairs(geometry.centers, obs.padded_centers(t), obs.radii)
     state = sample * t + time
     hit = _ego_hits(geometry.center_x.ravel()[state], geometry.center_y.ravel()[state], geometry, state, boxes, time,
-                    track)
+                    track, sample)
     return sample[hit], time[hit], track[hit]
 
 
@@ -597,12 +648,13 @@ def _no_at_fault_collisions(states: EgoStates, areas: EgoAreas, obs: AgentObserv
     pose = states.poses[sample, time]
     stopped_ego = geometry.speed[sample, time] <= config.collision_stopped_speed_threshold
     stopped_track = ~obs.is_agent[track] | (obs.first_speed[track] <= config.collision_stopped_speed_threshold)
-    behind = _bearing_deg(pose, obs.boxes[time, track, :2]) > config.behind_angle_deg
+    behind = _bearing_deg(pose, _track_xy(obs, sample, time, track)) > config.behind_angle_deg
     undecided = ~(stopped_ego | stopped_track | behind)
     front = np.zeros(len(sample), dtype=bool)
     if undecided.any():
         edges = shapely.linestrings(geometry.corners[sample[undecided], time[undecided]][:, [0, 3]])
-        front[undecided] = shapely.intersects(edges, obs.polygons()[time[undecided], track[undecided]])
+        front[undecided] = shapely.intersects(edges, _track_polygons(obs, sample[undecided], time[undecided],
+                                                                     track[undecided]))
     kind = np.select([stopped_ego, stopped_track, behind, front], [0, 1, 2, 3], default=4)
     lateral_at_fault = (kind == 4) & (areas.multiple_lanes[sample, time] | areas.non_drivable[sample, time])
     at_fault = (kind == 1) | (kind == 3) | lateral_at_fault
@@ -648,12 +700,12 @@ def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation
         projected_x = geometry.center_x + velocity_x * delta
         projected_y = geometry.center_y + velocity_y * delta
         sample, time, track = _close_pairs(np.stack([projected_x, projected_y], axis=-1),
-                                           agent_centers[future:future + t], obs.radii, moving)
+                                           agent_centers[..., future:future + t, :, :], obs.radii, moving)
         if len(sample) == 0:
             continue
         state = sample * t + time
         hit = _ego_hits(projected_x.ravel()[state], projected_y.ravel()[state], geometry, state, boxes, time + future,
-                        track)
+                        track, sample)
         ev_sample.append(sample[hit])
         ev_time.append(time[hit])
         ev_order.append(time[hit] * len(futures) + j)
@@ -669,7 +721,7 @@ def _time_to_collision(states: EgoStates, areas: EgoAreas, obs: AgentObservation
     sample, time, order, track = sample[first], time[first], order[first], track[first]
     future_time = time + futures[order % len(futures)]
     pose = states.poses[sample, time]
-    bearing = _bearing_deg(pose, obs.boxes[future_time, track, :2])
+    bearing = _bearing_deg(pose, _track_xy(obs, sample, future_time, track))
     ahead = bearing < config.ahead_angle_deg
     behind = bearing > config.behind_angle_deg
     exposed = (areas.multiple_lanes[sample, time] | areas.non_drivable[sample, time]
@@ -795,6 +847,43 @@ def _collisions_and_drivable_area(states: EgoStates, context: SceneContext, conf
     return geometry, areas, boxes, overlaps, nc, dac
 
 
+def _reference_masked_progress(reference: EgoStates, context: SceneContext, config: MetricsConfig) -> np.ndarray:
+    """(M,) PDM-Closed's raw progress x NC x DAC x DDC x TLC with its NC against each candidate's own (per-sample)
+    observation: pdm_score scores the pair (PDM-Closed, candidate) against the candidate's traffic rollout."""
+    obs = context.observation
+    m = obs.num_samples
+    dt = float(reference.times_s[1])
+    one = _EgoGeometry.of(reference)
+    areas_one = compute_ego_areas(reference, context, one)
+    dac = 0.0 if areas_one.non_drivable.any() else 1.0
+    inside = in_intersections(one.centers, context.intersection_polygons)
+    ddc = driving_direction_v2(one.centers, areas_one.oncoming, inside, config.ddc_horizon_s, dt,
+                               config.ddc_compliance_threshold, config.ddc_violation_threshold)[0]
+    tlc = _traffic_light_compliance(one, context.red_lights)[0]
+    raw = progress_along(context.centerline.line, one.centers[:, 0], one.centers[:, -1])
+    repeated = dataclasses.replace(
+        reference, poses=np.repeat(reference.poses, m, axis=0), velocity=np.repeat(reference.velocity, m, axis=0),
+        acceleration=np.repeat(reference.acceleration, m, axis=0),
+        steering_angle=np.repeat(reference.steering_angle, m, axis=0))
+    geometry = _EgoGeometry.of(repeated)
+    areas = EgoAreas(*(np.repeat(a, m, axis=0) for a in (areas_one.multiple_lanes, areas_one.non_drivable,
+                                                          areas_one.oncoming, areas_one.rear_axle_in_intersection)))
+    boxes = _TrackBoxes.of(obs)
+    overlaps = _overlaps_now(repeated, obs, geometry, boxes)
+    nc = _no_at_fault_collisions(repeated, areas, obs, config, overlaps, geometry)[0]
+    return float(raw[0]) * nc * dac * float(ddc[0]) * float(tlc[0])
+
+
+def reactive_reference_progress(states: EgoStates, context: SceneContext, config: MetricsConfig) -> np.ndarray | None:
+    """(M,) the EP reference of each candidate under reactive traffic (PDM-Closed's raw progress x NC x DAC x DDC x
+    TLC, its NC against the candidate's own rollout), None without reactive inputs or reference states."""
+    traffic = context.reactive
+    if traffic is None or traffic.reference_states is None:
+        return None
+    context = dataclasses.replace(context, observation=reactive_observation(traffic, states.poses, states.speed))
+    return _reference_masked_progress(traffic.reference_states, context, config)
+
+
 def _score_states_v22(states: EgoStates, context: SceneContext, config: MetricsConfig,
                       reference_progress_m: float | None, reference_name: str, human_rows: ScorerRows | None,
                       previous_plan: PreviousPlan | None) -> TrajectoryMetrics:
@@ -802,6 +891,15 @@ def _score_states_v22(states: EgoStates, context: SceneContext, config: MetricsC
     context carries v2.2's observation, red lights and history (metrics.scoring builds them)."""
     m, t = states.poses.shape[:2]
     dt = float(states.times_s[1])
+    reference_masked = None
+    if config.traffic == TRAFFIC_REACTIVE:
+        traffic = context.reactive
+        if traffic is None:
+            raise InvalidParameter("reactive traffic needs the scene's reactive inputs: build the context with "
+                                   "metrics.scoring.build_scoring_context(scene, config)")
+        context = dataclasses.replace(context, observation=reactive_observation(traffic, states.poses, states.speed))
+        if reference_progress_m is not None and traffic.reference_states is not None:
+            reference_masked = _reference_masked_progress(traffic.reference_states, context, config)
     geometry, areas, boxes, overlaps, (nc, nc_step, nc_track, nc_type), (dac, dac_step, dac_last) = \
         _collisions_and_drivable_area(states, context, config)
     centers = geometry.centers
@@ -817,7 +915,14 @@ def _score_states_v22(states: EgoStates, context: SceneContext, config: MetricsC
     ep_raw = progress_along(context.centerline.line, centers[:, 0], centers[:, -1])
     multiplier = nc * dac * ddc * tlc
     reference = 0.0 if reference_progress_m is None else float(reference_progress_m)
-    ep = pairwise_progress_v2(ep_raw, multiplier, reference, config.progress_distance_threshold)
+    if reference_masked is None:
+        ep = pairwise_progress_v2(ep_raw, multiplier, reference, config.progress_distance_threshold)
+    else:  # reactive: PDM-Closed's NC under each candidate's own traffic
+        ep = np.empty(m)
+        for value in np.unique(reference_masked):
+            rows = reference_masked == value
+            ep[rows] = pairwise_progress_v2(ep_raw[rows], multiplier[rows], float(value),
+                                            config.progress_distance_threshold)
     lk, lk_step = lane_keeping(centers, context.centerline.line, context.intersection_polygons, interval_s=dt)
 
     yaw_rate, yaw_acceleration = bicycle_yaw_rates(states.velocity[..., 0], states.steering_angle, dt)
@@ -855,6 +960,11 @@ def _score_states_v22(states: EgoStates, context: SceneContext, config: MetricsC
     threshold = config.progress_distance_threshold
     if reference_progress_m is None:
         ep_reference = (f"own raw progress / (raw x NC*DAC*DDC*TLC), clipped to 1 (no reference trajectory; "
+                        f"<= {threshold:g} m -> 1)")
+    elif reference_masked is not None:
+        ep_reference = (f"raw progress / max(own, {reference_name}'s) of raw progress x NC*DAC*DDC*TLC, clipped to "
+                        f"1, {reference_name}'s NC under each candidate's reactive traffic ({reference_name} "
+                        f"{float(reference_masked.min()):.2f} .. {float(reference_masked.max()):.2f} m; "
                         f"<= {threshold:g} m -> 1)")
     else:
         ep_reference = (f"raw progress / max(own, {reference_name} = {reference:.2f} m) of raw progress x "

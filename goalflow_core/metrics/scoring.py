@@ -37,6 +37,7 @@ from goalflow_core.errors import InvalidParameter, MapError
 from goalflow_core.geometry import EGO_REAR_AXLE_TO_CENTER
 from goalflow_core.metrics.observation import observation_from_scene
 from goalflow_core.metrics.pdm import (
+    TRAFFIC_REACTIVE,
     VERSION_V1_0,
     VERSION_V2_2,
     MetricsConfig,
@@ -55,7 +56,7 @@ from goalflow_core.metrics.states import (
     interpolated_states,
 )
 from goalflow_core.metrics.v2.epdms import HUMAN_FILTER_OFF, EPDMSWeights, ScorerRows, scorer_rows
-from goalflow_core.metrics.v2.inputs import history_from_scene, scene_red_lights, v22_observation
+from goalflow_core.metrics.v2.inputs import history_from_scene, reactive_traffic, scene_red_lights, v22_observation
 
 NAVSIM_MAP_RADIUS_M = 100.0  # MetricCacheProcessor._map_radius: drivable map around the ego centre
 PDM_CLOSED_MAP_RADIUS_M = 200.0  # route lanes for PDM-Closed's centerline (NAVSIM reads the whole map)
@@ -221,6 +222,8 @@ def _scoring_context_v22(scene: Scene, drivable_patch: MapPatch, route_patch: Ma
     plan_patch = drivable_patch if route_patch is None else route_patch
     extras = dict(red_lights=scene_red_lights(scene, plan_patch), history=history_from_scene(scene),
                   dropped_track_tokens=dropped)
+    if config.traffic == TRAFFIC_REACTIVE:  # IDM agents on the lanes of the PDM-Closed patch (the whole map in NAVSIM)
+        extras["reactive"] = reactive_traffic(scene, plan_patch)
     try:
         planner = PDMClosedConfig(metrics=MetricsConfig(version=VERSION_V2_2, state_mode=STATE_MODE_LQR,
                                                         human_filter=HUMAN_FILTER_OFF))
@@ -237,6 +240,9 @@ def _scoring_context_v22(scene: Scene, drivable_patch: MapPatch, route_patch: Ma
     scores = score_states(_reference_states(reference, context, config), context, config, reference_progress_m=None)
     multiplier = scores.nc * scores.dac * scores.ddc * scores.tlc
     progress = float(scores.ep_raw_m[0] * multiplier[0])
+    if context.reactive is not None:  # the EP reference's NC is taken under each candidate's own traffic
+        context = dataclasses.replace(
+            context, reactive=context.reactive.with_reference(_reference_states(reference, context, config)))
     return ScoringContext(scene.token, context, config, reference, scores, progress, "",
                           _human_rows(scene, context, config))
 

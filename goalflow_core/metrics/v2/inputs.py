@@ -10,12 +10,19 @@ Read from refs/tags/v2.2 (metric_cache_processor.py, pdm_observation.py, log_rep
   roadblocks (`planner_initialization.route_roadblock_ids`, not PDM-Closed's corrected route), and puts the
   connector's polygon in that step's occupancy map; `red_light_polygons`;
 - history: the ego states of the frames cur - 3 .. cur (rear-axle heading, logged acceleration) for HC;
-  `history_from_scene` (headings turned into the current ego frame, where the simulated states live).
+  `history_from_scene` (headings turned into the current ego frame, where the simulated states live);
+- reactive traffic (`MetricsConfig(traffic="reactive")`, navsim_IDM_traffic_agents.py +
+  abstract_traffic_agents_policy.simulate_environment): t = 0 is the logged frame with nothing dropped
+  (current_tracked_objects), the vehicles after it come from the IDM rollout of each candidate (metrics.v2.reactive)
+  and every other class from the interpolated log (future_tracked_objects, nothing dropped); `reactive_traffic`,
+  `reactive_observation`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import shapely
@@ -24,8 +31,9 @@ from shapely.geometry.base import BaseGeometry
 from goalflow_core.data.map_types import MapPatch
 from goalflow_core.data.types import Scene
 from goalflow_core.geometry import ego_corners
-from goalflow_core.metrics.observation import AgentObservation, observation_from_scene
+from goalflow_core.metrics.observation import AgentObservation, PerSampleObservation, observation_from_scene
 from goalflow_core.metrics.v2.history_comfort import HistoryStates, interpolate_history
+from goalflow_core.metrics.v2.reactive import IDMParams, ReactiveAgents, build_reactive_agents, simulate_reactive
 
 V22_OBSERVATION_HORIZON_S = 4.0  # proposal_sampling.time_horizon: 41 states at 0.1 s
 TRAFFIC_LIGHT_HOLD_STEPS = 5  # int(database_interval 0.5 s / interval 0.1 s)
@@ -123,3 +131,73 @@ def history_from_scene(scene: Scene, num_frames: int = HISTORY_FRAMES) -> Histor
     headings = (headings + np.pi) % (2 * np.pi) - np.pi
     accelerations = np.array([np.asarray(f.ego.acceleration_ego, dtype=np.float64)[:2] for f in frames])
     return interpolate_history(times, headings, accelerations)
+
+
+VEHICLE_CLASS = "vehicle"
+
+
+@dataclass(frozen=True)
+class ReactiveTraffic:
+    """What the reactive policy needs of a scene (candidate-independent), built once by `reactive_traffic`.
+
+    Attributes:
+        base: the logged observation of frames cur .. cur + 8 at 10 Hz, nothing dropped (K tracks).
+        vehicle_tracks: (V,) the columns of `base` that are vehicles at t = 0, in detection order.
+        current_tracks: the columns of `base` in the current frame (t = 0 shows those only).
+        agents: the IDM agents and parked vehicles among them (metrics.v2.reactive.ReactiveAgents).
+        reference_states: PDM-Closed's scored states (1 row), set by metrics.scoring: NAVSIM scores each candidate
+            beside PDM-Closed under the candidate's own traffic, so the EP reference's NC is per candidate.
+    """
+
+    base: AgentObservation
+    vehicle_tracks: np.ndarray
+    current_tracks: np.ndarray
+    agents: ReactiveAgents
+    reference_states: object | None = None
+
+    def with_reference(self, states: object) -> ReactiveTraffic:
+        return dataclasses.replace(self, reference_states=states)
+
+
+def reactive_traffic(scene: Scene, patch: MapPatch, params: IDMParams | None = None) -> ReactiveTraffic:
+    """The reactive policy's inputs: the undropped 4 s observation and the IDM agents on `patch` (ego frame)."""
+    base = observation_from_scene(scene, V22_OBSERVATION_HORIZON_S)
+    current = scene.boxes_in_current_frame(scene.current_index)
+    column = {token: i for i, token in enumerate(base.track_tokens)}
+    vehicle_rows = [j for j, name in enumerate(current.names) if str(name) == VEHICLE_CLASS]
+    tracks = np.array([column[current.track_tokens[j]] for j in vehicle_rows], dtype=np.int64)
+    boxes = np.asarray(current.boxes_ego, dtype=np.float64)[vehicle_rows, :7].reshape(-1, 7)
+    velocities = np.asarray(current.velocities_ego, dtype=np.float64)[vehicle_rows].reshape(-1, 3)
+    speeds = np.hypot(velocities[:, 0], velocities[:, 1])
+    ego = scene.current_frame.ego
+    ego_speed = float(np.hypot(*np.asarray(ego.velocity_ego, dtype=np.float64)[:2]))
+    agents = build_reactive_agents(boxes, speeds, patch, ego_speed, float(ego.pose_global[2]), ego_box_now(),
+                                   params)
+    now = np.array([column[token] for token in current.track_tokens], dtype=np.int64)
+    return ReactiveTraffic(base, tracks, now, agents)
+
+
+def reactive_observation(traffic: ReactiveTraffic, ego_poses: np.ndarray, ego_speed: np.ndarray
+                         ) -> PerSampleObservation:
+    """Each candidate's observation (simulate_environment): t = 0 the logged frame, then its own IDM vehicles and
+    the logged non-vehicles. ego_poses (M, T, 3) rear-axle states, ego_speed (M, T)."""
+    base = traffic.base
+    m, t = ego_poses.shape[:2]
+    if base.num_times < t:
+        raise ValueError(f"the reactive observation needs {t} logged times, the scene has {base.num_times}")
+    boxes = np.broadcast_to(base.boxes[None, :t], (m, t) + base.boxes.shape[1:]).copy()
+    valid = np.broadcast_to(base.valid[None, :t], (m, t, base.num_tracks)).copy()
+    is_vehicle = np.array([str(n) == VEHICLE_CLASS for n in base.names], dtype=bool)
+    now = np.zeros(base.num_tracks, dtype=bool)  # current_tracked_objects: the logged frame itself
+    now[traffic.current_tracks] = True
+    boxes[:, 0, ~now] = np.nan
+    valid[:, 0, ~now] = False
+    boxes[:, 1:, is_vehicle] = np.nan  # vehicles after t = 0 are the policy's only
+    valid[:, 1:, is_vehicle] = False
+    if len(traffic.vehicle_tracks):
+        sim_boxes, sim_valid = simulate_reactive(traffic.agents, ego_poses, ego_speed)
+        cols = traffic.vehicle_tracks
+        boxes[:, 1:, cols] = sim_boxes[:, 1:]
+        valid[:, 1:, cols] = sim_valid[:, 1:]
+    return PerSampleObservation(base.times_s[:t], boxes, valid, base.track_tokens, base.names, base.is_agent,
+                                base.first_speed)
