@@ -30,6 +30,8 @@ from goalflow_core.model.types import GoalScores, PlanResult, SceneEncoding
 from goalflow_viz import colourmaps, palette
 from goalflow_viz.camera_images import image_header
 from goalflow_viz.geometry import (
+    SERIES_CLIP,
+    SERIES_Y_PER_BOUND,
     bev_image,
     footprint,
     lift,
@@ -481,12 +483,12 @@ METRIC_AGENT_HEIGHT = 1.6  # TTC's agent box (the footprint test is 2D)
 
 def _footprint_boxes(corners: Sequence[np.ndarray], height: float, colour: tuple[int, ...],
                      labels: Sequence[str]) -> rr.Boxes3D:
-    """Wireframe boxes of 2D footprints (each (4, 2) FL, RL, RR, FR) standing on the ground."""
+    """Wireframe boxes of 2D footprints (each (4, 2) FL, RL, RR, FR) standing on the ground, labelled on hover."""
     shapes = [footprint(c) for c in corners]
     return rr.Boxes3D(centers=[[s[0][0], s[0][1], height / 2] for s in shapes],
                       half_sizes=[[s[1] / 2, s[2] / 2, height / 2] for s in shapes],
                       quaternions=yaw_quaternions([s[3] for s in shapes]), colors=[colour],
-                      radii=rr.Radius.ui_points(2.5), labels=list(labels))
+                      radii=rr.Radius.ui_points(2.5), labels=list(labels), show_labels=False)
 
 
 def _seconds(step: int, dt: float) -> str:
@@ -506,7 +508,7 @@ def _log_tlc(rec: rr.RecordingStream, tlc: TlcGeometry | None, dt: float) -> Non
     rec.log(paths.V22_TLC_CONNECTOR, _strips(outlines(polygons_of(tlc.polygon), METRIC_Z), palette.RED_LIGHT.colour,
                                              4.0, labels=[label]))
     rec.log(paths.V22_TLC_EGO, _footprint_boxes([tlc.ego_corners], EGO_HEIGHT, palette.METRIC_EGO.colour,
-                                                [f"ego at {_seconds(tlc.step, dt)}"]))
+                                                [f"TLC: ego at {_seconds(tlc.step, dt)}"]))
 
 
 def _log_lane_metrics(rec: rr.RecordingStream, explanation: Explanation) -> None:
@@ -515,10 +517,11 @@ def _log_lane_metrics(rec: rr.RecordingStream, explanation: Explanation) -> None
     if explanation.intersections:
         rec.log(paths.V22_INTERSECTIONS, _strips(
             outlines([p for g in explanation.intersections for p in polygons_of(g)], METRIC_Z),
-            palette.INTERSECTION.colour, 2.0, labels=["intersection: DDC and LK are off here"]))
+            palette.INTERSECTION.colour, 2.0, labels=["intersection: DDC and LK are off here"], show_labels=False))
     if lk is not None:
         rec.log(paths.V22_LK_CORRIDOR, _strips(outlines(polygons_of(lk.corridor), METRIC_Z),
-                                               palette.LK_CORRIDOR.colour, 1.5, labels=["LK: 0.5 m corridor"]))
+                                               palette.LK_CORRIDOR.colour, 1.5, labels=["LK: 0.5 m corridor"],
+                                               show_labels=False))
         run = lift(lk.run_centres, TRAJECTORY_Z + 0.05)
         first, last = (int(lk.run_steps[0]), int(lk.run_steps[-1])) if len(run) else (lk.step, lk.step)
         label = (f"LK: > 0.5 m off for 2 s, {first * dt:.1f}-{last * dt:.1f} s (failed at step {lk.step})"
@@ -566,24 +569,31 @@ def _log_ec(rec: rr.RecordingStream, ec: EcOverlap | None) -> None:
                                            labels=[f"EC: previous frame's plan (offset {ec.offset} steps)"]))
 
 
+HC_AXES_COLOUR = (90, 90, 100)  # the plots' zero and now lines, dimmer than the logged past
+
+
 def _log_hc_signal(rec: rr.RecordingStream, hc: HcSignals, name: str) -> None:
     """One comfort signal as a 2D plot (`geometry.series_plot`): the logged past grey, the plan in the output's
-    colour, the bounds red, the out-of-bounds samples marked."""
+    colour, the bounds red, the out-of-bounds samples marked, a caption at the top left."""
     low, high = hc.bounds[name]
     plot = series_plot(hc.times_s, hc.values[name], (low, high), hc.history_length)
     values = hc.values[name]
     peak = float(values[np.argmax(np.abs(values))])
-    state = f"out of bounds from {hc.times_s[hc.first_failure[name]]:+.1f} s" if hc.first_failure[name] >= 0 \
-        else "within bounds"
-    parts = [("zero", palette.MAP_LINE_COLOUR, "0"), ("now", palette.MAP_LINE_COLOUR, "now (t = 0)"),
-             ("low", palette.COMFORT_BOUND.colour, f"{low:g}"), ("high", palette.COMFORT_BOUND.colour, f"{high:g}"),
-             ("history", palette.HISTORY.colour, "logged past"),
-             ("plan", palette.OUTPUT.colour, f"{name}: peak {peak:+.2f}, {state}")]
+    first = hc.first_failure[name]
+    state = f"out of bounds from {hc.times_s[first]:+.1f} s" if first >= 0 else "within bounds"
+    caption = f"{name}: peak {peak:+.2f}, {state} (grey: logged past, t < 0)"
+    # the bounds first, the only labelled strips (a label sits at its strip's middle)
+    parts = [("low", palette.COMFORT_BOUND.colour), ("high", palette.COMFORT_BOUND.colour), ("zero", HC_AXES_COLOUR),
+             ("now", HC_AXES_COLOUR), ("history", palette.HISTORY.colour), ("plan", palette.OUTPUT.colour)]
     parts = [part for part in parts if len(plot[part[0]]) >= 2]
+    top = np.array([[plot["zero"][:, 0].mean(), -SERIES_CLIP * SERIES_Y_PER_BOUND]], dtype=np.float32)
+    points = np.concatenate([top, plot["violations"]])  # the caption (centred on its point), the violations
     rec.log(paths.hc_signal(name),
-            rr.LineStrips2D([plot[key] for key, _, _ in parts], colors=[c for _, c, _ in parts],
-                            labels=[text for _, _, text in parts], radii=rr.Radius.ui_points(1.5)),
-            rr.Points2D(plot["violations"], colors=[palette.COMFORT_BOUND.colour], radii=rr.Radius.ui_points(3.0)),
+            rr.LineStrips2D([plot[key] for key, _ in parts], colors=[c for _, c in parts],
+                            labels=[f"{low:g}", f"{high:g}"], radii=rr.Radius.ui_points(1.5)),
+            rr.Points2D(points, colors=[palette.OUTPUT.colour] + [palette.COMFORT_BOUND.colour] * (len(points) - 1),
+                        radii=[rr.Radius.ui_points(0.1)] + [rr.Radius.ui_points(3.0)] * (len(points) - 1),
+                        labels=[caption]),
             rr.AnyValues(times_s=hc.times_s.astype(np.float32), values=values.astype(np.float32)))
 
 
