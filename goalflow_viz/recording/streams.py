@@ -503,10 +503,13 @@ def _rescued(shown: float) -> str:
 def _log_tlc(rec: rr.RecordingStream, tlc: TlcGeometry | None, dt: float) -> None:
     if tlc is None:
         return
-    rescued = _rescued(tlc.shown)
-    label = f"TLC: red connector {tlc.connector_id} met at {_seconds(tlc.step, dt)}{rescued}"
-    rec.log(paths.V22_TLC_CONNECTOR, _strips(outlines(polygons_of(tlc.polygon), METRIC_Z), palette.RED_LIGHT.colour,
-                                             4.0, labels=[label]))
+    strips, labels = [], []
+    for step, connector, polygon in ((tlc.step, tlc.connector_id, tlc.polygon), *tlc.later):
+        rings = outlines(polygons_of(polygon), METRIC_Z)
+        strips += rings
+        labels += [f"TLC: red connector {connector} met at {_seconds(step, dt)}"] * len(rings)
+    labels[0] += _rescued(tlc.shown)
+    rec.log(paths.V22_TLC_CONNECTOR, _strips(strips, palette.RED_LIGHT.colour, 4.0, labels=labels))
     rec.log(paths.V22_TLC_EGO, _footprint_boxes([tlc.ego_corners], EGO_HEIGHT, palette.METRIC_EGO.colour,
                                                 [f"TLC: ego at {_seconds(tlc.step, dt)}"]))
 

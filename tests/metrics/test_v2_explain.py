@@ -47,6 +47,20 @@ def test_tlc_draws_the_red_connector_the_ego_meets(scenario_patch):
     assert explain(context.scene_context, plan.scores, plan.named["stop"]).tlc is None
 
 
+def test_tlc_also_draws_the_other_red_connectors_met(scenario_patch):
+    # Centred on the lane line y = -1.75 the ego box overlaps both connectors, 500 and 501, both red.
+    scene = with_traffic_lights(make_scene([], ego_speed=12.0), [("500", True), ("501", True)])
+    context, plan = scored(scenario_patch, scene, {"between": lateral(12.0, -1.75)})
+    found = explain(context.scene_context, plan.scores, 0)
+    assert found.tlc is not None
+    met = {found.tlc.connector_id: found.tlc.step, **{cid: step for step, cid, _ in found.tlc.later}}
+    assert set(met) == {"500", "501"} and min(met.values()) == found.tlc.step
+    bounds = {cid: poly.bounds for _, cid, poly in found.tlc.later}
+    other = next(iter(bounds))
+    expected = (40.0, -1.75, 60.0, 1.75) if other == "500" else (40.0, -5.25, 60.0, -1.75)
+    np.testing.assert_allclose(bounds[other], expected, atol=1e-6)
+
+
 def test_lk_run_is_the_twenty_counted_steps_that_failed(scenario_patch):
     context, plan = scored(scenario_patch, make_scene([], ego_speed=8.0), {"off": lateral(8.0, 1.2),
                                                                           "keep": straight(8.0)})

@@ -7,7 +7,7 @@ A sub-metric "fires" for a row when its own rule failed there, i.e. its first-fa
 human filter: a filtered column that was set back to 1 still fires, and `rescued` says so). What `explain` returns
 for each, and when (None / empty otherwise):
 - TLC: fires -> the red on-route lane connector (id, polygon) the ego box first touches, the step it does and the
-  ego box there;
+  ego box there, and every other red connector it meets later (first step each);
 - LK: fires -> the 0.5 m corridor around the PDM-Closed centerline (the part within 15 m of the trajectory's
   centres) and the 20 counted steps of the run that failed (in-intersection steps neither count nor reset);
 - DDC: fires -> every off-route travel segment (c_{t-1} -> c_t of a step whose centre is in no on-route lane and
@@ -58,13 +58,15 @@ CORRIDOR_MARGIN_M = 15.0  # how far around the trajectory's centres the LK corri
 
 @dataclass(frozen=True)
 class TlcGeometry:
-    """The red connector TLC failed on: its id, polygon, the step (0.1 s) and the ego corners (4, 2) there."""
+    """The red connector TLC failed on: its id, polygon, the step (0.1 s) and the ego corners (4, 2) there; `later`:
+    the other red connectors the ego box meets, (first step, id, polygon) each, in step order."""
 
     step: int
     connector_id: str
     polygon: BaseGeometry
     ego_corners: np.ndarray
     shown: float  # the shown TLC (1.0 where the human filter rescued it)
+    later: tuple[tuple[int, str, BaseGeometry], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -165,7 +167,25 @@ def tlc_geometry(scores: TrajectoryMetrics, row: int,
     polygon = next((p for cid, p in red_lights[step] if cid == connector), None)
     if polygon is None:
         return None
-    return TlcGeometry(step, connector, polygon, ego_corners(scores.states.poses[row, step]), float(scores.tlc[row]))
+    corners = ego_corners(scores.states.poses[row])
+    later = tuple(met for met in red_connectors_met(corners, red_lights) if met[1] != connector)
+    return TlcGeometry(step, connector, polygon, corners[step], float(scores.tlc[row]), later)
+
+
+def red_connectors_met(corners: np.ndarray, red_lights: tuple[tuple[tuple[str, BaseGeometry], ...], ...]
+                       ) -> list[tuple[int, str, BaseGeometry]]:
+    """(first step, id, polygon) of every red connector the ego box (T, 4, 2) touches while it is red, in step order
+    (TLC's own test, `intersects`, at every step rather than up to the first hit)."""
+    met: dict[str, tuple[int, str, BaseGeometry]] = {}
+    for step in range(min(len(corners), len(red_lights))):
+        box = None
+        for connector, polygon in red_lights[step]:
+            if connector in met:
+                continue
+            box = shapely.Polygon(corners[step]) if box is None else box
+            if shapely.intersects(box, polygon):
+                met[connector] = (step, connector, polygon)
+    return list(met.values())
 
 
 def lane_keeping_run(deviation: np.ndarray, in_intersection: np.ndarray, step: int, required: int,
@@ -339,4 +359,4 @@ def explain(context: SceneContext, scores: TrajectoryMetrics, row: int, previous
 __all__ = ["CORRIDOR_MARGIN_M", "DdcGeometry", "EcOverlap", "Explanation", "HcSignals", "LkGeometry",
            "TlcGeometry", "TtcGeometry", "box_corners", "corridor", "ddc_geometry", "ec_overlap",
            "exempting_intersections", "explain", "hc_signals", "lane_keeping_run", "lk_geometry", "off_route_steps",
-           "previous_output_poses", "tlc_geometry", "ttc_geometry"]
+           "previous_output_poses", "red_connectors_met", "tlc_geometry", "ttc_geometry"]
