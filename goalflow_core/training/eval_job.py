@@ -3,7 +3,8 @@ joins the per-scene reports into the report one process would have made.
 
 Every row of an EvalReport holds one value per scene (`MethodScores.values[column]` lists, the goal errors and the
 other per-scene lists), so joining the scene reports in token order gives the same lists, and so the same means,
-as one call over every token.
+as one call over every token. v2.2's EC plans each scene's predecessor with the worker's own planner (a worker keeps
+the trajectories of the scenes it evaluated last, so a contiguous chunk plans each frame once).
 """
 
 from __future__ import annotations
@@ -15,7 +16,13 @@ from pathlib import Path
 
 from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.data.scene_filter import SceneFilter
-from goalflow_core.training.evaluate import EvalReport, EvalSettings, MethodScores, evaluate_planner
+from goalflow_core.training.evaluate import (
+    EvalReport,
+    EvalSettings,
+    MethodScores,
+    SceneTrajectoryCache,
+    evaluate_planner,
+)
 
 
 @dataclass(frozen=True)
@@ -59,9 +66,10 @@ class EvalSceneFunction:
     dataset: NavsimDataset
     ego_mlp: object
     settings: EvalSettings
+    cache: SceneTrajectoryCache = field(default_factory=SceneTrajectoryCache)
 
     def __call__(self, token: str) -> EvalReport:
-        return evaluate_planner(self.planner, self.dataset, [token], self.ego_mlp, self.settings)
+        return evaluate_planner(self.planner, self.dataset, [token], self.ego_mlp, self.settings, cache=self.cache)
 
 
 def join_reports(reports: Sequence[EvalReport]) -> EvalReport:

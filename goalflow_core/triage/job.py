@@ -11,11 +11,11 @@ from pathlib import Path
 
 from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.data.scene_filter import SceneFilter
-from goalflow_core.metrics.pdm import MetricsConfig
+from goalflow_core.metrics.pdm import VERSION_V2_2, MetricsConfig
 from goalflow_core.triage.causes import PROGRESS_FAILURE_EP
 from goalflow_core.triage.planners import PlannerSpec, load_planner, plan_params, run_fingerprint
 from goalflow_core.triage.records import TriageRecord
-from goalflow_core.triage.scene import PlanVariant, plan_and_triage_scene
+from goalflow_core.triage.scene import PlanCache, PlanVariant, plan_and_triage_scene
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,12 @@ class TriageJob:
         data: the split.
         plan: plan A (the checkpoint triaged).
         compare: plan B for an A/B triage (another checkpoint or parameter set), else None.
-        metrics: the scoring options (NAVSIM v1.1 defaults).
+        metrics: the scoring options (NAVSIM v1.1 defaults): the version causes and ranking speak.
+        other_metrics: a both-versions triage: the second scoring (v1.1 beside a v2.2 `metrics`), every scene's
+            same plan scored under it too (records' `other_version`); None for one version.
+        extended_comfort: v2.2's EC from the previous frame's plan: each scene's predecessor (0.5 s earlier in
+            the same log) planned by the same planner and parameters, which roughly doubles the planning cost;
+            False (or a v1.x-only triage) leaves EC undefined (NaN, EPDMS / 14).
         progress_threshold: EP below which a scene with nothing else failing is a progress failure.
         torch_threads: intra-op threads set in each worker's setup (None leaves torch's default; with N local
             workers on C cores, C // N avoids oversubscription).
@@ -61,11 +66,23 @@ class TriageJob:
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
     progress_threshold: float = PROGRESS_FAILURE_EP
     torch_threads: int | None = None
+    other_metrics: MetricsConfig | None = None
+    extended_comfort: bool = True
+
+    @property
+    def versions(self) -> tuple[str, ...]:
+        """The scoring versions of the run: plan A's first."""
+        return (self.metrics.version,) + (() if self.other_metrics is None else (self.other_metrics.version,))
+
+    @property
+    def uses_previous_frame(self) -> bool:
+        """Whether each scene's predecessor is planned too (EC of a v2.2 scoring)."""
+        return self.extended_comfort and VERSION_V2_2 in self.versions
 
     def fingerprint(self) -> str:
         """The run's fingerprint (planners.run_fingerprint); reads the model files."""
         return run_fingerprint(self.plan, self.compare, self.metrics, self.data.scene_filter(),
-                               self.progress_threshold)
+                               self.progress_threshold, self.other_metrics, self.uses_previous_frame)
 
     def __call__(self) -> TriageSceneFunction:
         """The worker setup: open the split and load the planner(s) once."""
@@ -79,7 +96,8 @@ class TriageJob:
         if self.compare is not None:
             planner = plan.planner if self.compare.same_model(self.plan) else load_planner(self.compare)
             compare = _variant(self.compare, planner)
-        return TriageSceneFunction(dataset, plan, compare, self.metrics, self.progress_threshold)
+        return TriageSceneFunction(dataset, plan, compare, self.metrics, self.progress_threshold,
+                                   self.other_metrics, self.uses_previous_frame)
 
 
 def _variant(spec: PlannerSpec, planner) -> PlanVariant:
@@ -97,8 +115,12 @@ class TriageSceneFunction:
     compare: PlanVariant | None
     metrics: MetricsConfig
     progress_threshold: float
+    other_metrics: MetricsConfig | None = None
+    previous_frame: bool = False
+    cache: PlanCache = field(default_factory=PlanCache)
 
     def __call__(self, token: str) -> TriageRecord:
         scene = self.dataset.load_scene(token)
         return plan_and_triage_scene(scene, self.plan, self.compare, self.metrics,
-                                     progress_threshold=self.progress_threshold)
+                                     progress_threshold=self.progress_threshold, other_metrics=self.other_metrics,
+                                     scenes=self.dataset if self.previous_frame else None, cache=self.cache)

@@ -124,9 +124,23 @@ def spec_identity(spec: PlannerSpec) -> dict[str, Any]:
 
 
 def run_fingerprint(plan: PlannerSpec, compare: PlannerSpec | None, metrics: MetricsConfig,
-                    scene_filter: SceneFilter, progress_threshold: float) -> str:
-    """16 hex digits naming everything a triage record depends on (see the module docstring)."""
+                    scene_filter: SceneFilter, progress_threshold: float,
+                    other_metrics: MetricsConfig | None = None, previous_frame: bool = False) -> str:
+    """16 hex digits naming everything a triage record depends on (see the module docstring): the scoring
+    version among them, so a record scored under v1.1 is never reused by a v2.2 (or both-versions) run.
+
+    Args:
+        other_metrics: a both-versions triage's second scoring (its records hold both), else None.
+        previous_frame: whether v2.2's EC was scored against the previous frame's plan (records without it hold
+            EC = NaN, so they are not reused by a run with it, nor the other way round).
+    """
+    extra: dict[str, Any] = {}  # absent for a v1.x run: earlier triage folders keep their fingerprint
+    if other_metrics is not None:
+        extra["other_metrics"] = dataclasses.asdict(other_metrics)
+    if previous_frame:
+        extra["extended_comfort"] = "previous_frame"
     identity = {
+        **extra,
         "format": RECORD_FORMAT_VERSION,
         "plan": spec_identity(plan),
         "compare": None if compare is None else spec_identity(compare),

@@ -9,8 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from goalflow_core.data.types import DrivingCommand
-from goalflow_core.triage.causes import CAUSE_ORDER, FAILURE_CAUSES, FailureCause
-from goalflow_core.triage.records import SCORE_NAMES, TriageRecord
+from goalflow_core.triage.causes import FAILURE_CAUSES, FailureCause, cause_order
+from goalflow_core.triage.records import TriageRecord, score_names
 
 HISTOGRAM_BINS = 10
 COMMANDS: tuple[str, ...] = tuple(c.name for c in DrivingCommand)
@@ -37,22 +37,31 @@ def rank_records(records: Iterable[TriageRecord]) -> list[TriageRecord]:
     return sorted(records, key=severity_key)
 
 
-def cause_counts(records: Iterable[TriageRecord]) -> dict[FailureCause, int]:
-    """Scenes per cause, every cause present (zeros included), in report order."""
-    counts = dict.fromkeys(CAUSE_ORDER, 0)
+def records_version(records: Iterable[TriageRecord], default: str = "v1.1") -> str:
+    """The scoring version of a triage's records (plan A's; `default` when there are none)."""
+    return next((r.plan.version for r in records), default)
+
+
+def cause_counts(records: Iterable[TriageRecord], version: str | None = None) -> dict[FailureCause, int]:
+    """Scenes per cause, every cause of the version present (zeros included), in report order. `version`: the
+    records' own when None (v1.x causes, or v2.2's)."""
+    records = list(records)
+    counts = dict.fromkeys(cause_order(version or records_version(records)), 0)
     for record in records:
-        counts[record.cause] += 1
+        counts[record.cause] = counts.get(record.cause, 0) + 1
     return counts
 
 
-def command_cause_counts(records: Iterable[TriageRecord]) -> dict[str, dict[FailureCause, int]]:
+def command_cause_counts(records: Iterable[TriageRecord], version: str | None = None
+                         ) -> dict[str, dict[FailureCause, int]]:
     """Driving command -> scenes per cause, for the commands that occur (in LEFT, STRAIGHT, RIGHT, UNKNOWN order)."""
     records = list(records)
+    version = version or records_version(records)
     out: dict[str, dict[FailureCause, int]] = {}
     for command in COMMANDS:
         chosen = [r for r in records if r.command == command]
         if chosen:
-            out[command] = cause_counts(chosen)
+            out[command] = cause_counts(chosen, version)
     return out
 
 
@@ -80,7 +89,7 @@ class Regression:
 
     Attributes:
         record: the scene's record.
-        drops: sub-score name -> A - B (> 0: B is worse), for every name in SCORE_NAMES.
+        drops: sub-score name -> A - B (> 0: B is worse), for every name of the version (records.score_names).
     """
 
     record: TriageRecord
@@ -97,7 +106,7 @@ def regressions(records: Iterable[TriageRecord]) -> list[Regression]:
     for record in records:
         if record.compare is None:
             continue
-        drops = {name: record.plan.score(name) - record.compare.score(name) for name in SCORE_NAMES}
+        drops = {name: _drop(record, name) for name in record.plan.score_names}
         if drops["pdms"] > 0.0:
             found.append(Regression(record, drops))
     found.sort(key=lambda r: regression_key(r.record))
@@ -106,12 +115,58 @@ def regressions(records: Iterable[TriageRecord]) -> list[Regression]:
 
 def sub_metric_regressions(records: Iterable[TriageRecord]) -> dict[str, tuple[int, int]]:
     """Sub-score name -> (scenes where B is worse, scenes where B is better) over the A/B records."""
-    out = {name: (0, 0) for name in SCORE_NAMES}
+    records = list(records)
+    out = {name: (0, 0) for name in score_names(records_version(records))}
     for record in records:
         if record.compare is None:
             continue
-        for name in SCORE_NAMES:
-            drop = record.plan.score(name) - record.compare.score(name)
+        for name in out:
+            drop = _drop(record, name)
             worse, better = out[name]
             out[name] = (worse + (drop > 0), better + (drop < 0))
     return out
+
+
+def _drop(record: TriageRecord, name: str) -> float:
+    """A - B on one sub-score; 0 where either is NaN (v2.2's EC without a previous frame)."""
+    drop = record.plan.score(name) - record.compare.score(name)
+    return 0.0 if np.isnan(drop) else float(drop)
+
+
+@dataclass(frozen=True)
+class VerdictChange:
+    """One scene of a both-versions triage whose verdict differs between the versions.
+
+    Attributes:
+        record: the scene's record (`plan` under v2.2, `other_version` under v1.1).
+        kind: "pass -> fail" (passes v1.1, fails v2.2), "fail -> pass" or "cause changed".
+        metric: the v2.2 sub-metric responsible: the one behind v2.2's cause where v2.2 fails, else the v2.2
+            counterpart of v1.1's cause that now passes (v1.1's comfort: HC).
+    """
+
+    record: TriageRecord
+    kind: str
+    metric: str
+
+
+_V22_COUNTERPART = {"comfort": "hc"}  # v1.1's comfort has no v2.2 column; history comfort is the nearest
+
+
+def verdict_changes(records: Iterable[TriageRecord]) -> list[VerdictChange]:
+    """The scenes of a both-versions triage whose verdict changes between v1.1 and v2.2 (pass -> fail, fail ->
+    pass, or another cause), worst under v2.2 first. Records without `other_version` are skipped."""
+    found = []
+    for record in sorted(records, key=severity_key):
+        other = record.other_version
+        if other is None or other.cause is record.plan.cause:
+            continue
+        v1, v2 = (other, record.plan) if record.plan.version == "v2.2" else (record.plan, other)
+        if v1.passed:
+            kind = "pass -> fail"
+        elif v2.passed:
+            kind = "fail -> pass"
+        else:
+            kind = "cause changed"
+        metric = v2.cause.metric if not v2.passed else v1.cause.metric
+        found.append(VerdictChange(record, kind, _V22_COUNTERPART.get(metric, metric)))
+    return found

@@ -12,11 +12,25 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from goalflow_core.metrics.pdm import TrajectoryMetrics
+from goalflow_core.metrics.pdm import VERSION_V2_2, TrajectoryMetrics
 from goalflow_core.triage.causes import PROGRESS_FAILURE_EP, FailureCause, classify_failure
 
-SCORE_NAMES: tuple[str, ...] = ("nc", "dac", "ddc", "ttc", "ep", "comfort", "pdms")
+SCORE_NAMES: tuple[str, ...] = ("nc", "dac", "ddc", "ttc", "ep", "comfort", "pdms")  # v1.x's (pdms = the PDMS)
+V22_SCORE_NAMES: tuple[str, ...] = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec", "pdms")  # pdms = EPDMS
+V22_ONLY_NAMES: tuple[str, ...] = ("tlc", "lk", "hc", "ec")
 STEP_S = 0.1  # the scored states are 0.1 s apart (41 states over 4 s)
+
+
+def score_names(version: str) -> tuple[str, ...]:
+    """The sub-scores (and the final score, "pdms") a plan scored under `version` has."""
+    return V22_SCORE_NAMES if version == VERSION_V2_2 else SCORE_NAMES
+
+
+def score_label(name: str, version: str) -> str:
+    """How tables name a sub-score: "NC", ..., "C" (v1.x comfort), "PDMS", or "EPDMS" for v2.2's final score."""
+    if name == "pdms":
+        return "EPDMS" if version == VERSION_V2_2 else "PDMS"
+    return "C" if name == "comfort" else name.upper()
 
 
 @dataclass(frozen=True)
@@ -24,9 +38,13 @@ class PlanOutcome:
     """One plan's output trajectory of one scene, scored (NAVSIM v1.1 unless `version` says otherwise).
 
     Attributes:
-        nc, dac, ddc, ttc, ep, comfort, pdms: the sub-scores and the PDM score (DDC is computed in both versions;
-            only v1.0 multiplies it into the PDMS).
-        first_failure: the earliest failing sub-metric ("nc", "dac", "ddc", "ttc", "comfort"), None if none.
+        nc, dac, ddc, ttc, ep, comfort, pdms: the sub-scores and the PDM score (DDC is computed in every version;
+            v1.0 and v2.2 multiply it into the score). Under v2.2 they hold v2.2's values and `pdms` is the EPDMS
+            (comfort stays v1.1's, for reference: the EPDMS does not use it).
+        tlc, lk, hc, ec: v2.2's traffic-light compliance, lane keeping, history and extended comfort (NaN under
+            v1.x; EC is NaN without the previous frame's plan).
+        first_failure: the earliest failing sub-metric ("nc", "dac", "ddc", "ttc", "comfort"; v2.2: "nc", "dac",
+            "ddc", "tlc", "ttc", "lk", "hc", "ec"), None if none.
         first_failure_step: its step in the 41 scored states (0.1 s apart), -1 if none.
         failing: every failing sub-metric, earliest first.
         cause: the scene's failure cause (causes.classify_failure).
@@ -54,6 +72,18 @@ class PlanOutcome:
     output_reason: str
     version: str
     state_mode: str
+    tlc: float = math.nan
+    lk: float = math.nan
+    hc: float = math.nan
+    ec: float = math.nan
+
+    @property
+    def score_names(self) -> tuple[str, ...]:
+        return score_names(self.version)
+
+    @property
+    def passed(self) -> bool:
+        return self.cause is FailureCause.NONE
 
     @property
     def first_failure_s(self) -> float | None:
@@ -70,6 +100,7 @@ def plan_outcome(scores: TrajectoryMetrics, row: int, goal_source: str, used_sha
     failing = scores.failing_metrics(row)
     values = scores.row(row)
     metrics = tuple(metric for _, metric, _ in failing)
+    v22 = {name: float(values[name]) for name in V22_ONLY_NAMES} if scores.version == VERSION_V2_2 else {}
     return PlanOutcome(
         nc=float(values["nc"]), dac=float(values["dac"]), ddc=float(values["ddc"]), ttc=float(values["ttc"]),
         ep=float(values["ep"]), comfort=float(values["comfort"]), pdms=float(values["pdms"]),
@@ -79,7 +110,7 @@ def plan_outcome(scores: TrajectoryMetrics, row: int, goal_source: str, used_sha
         cause=classify_failure(metrics, float(values["ep"]), progress_threshold),
         why_failed=scores.why_failed(row),
         goal_source=str(goal_source), used_shadow=bool(used_shadow), output_reason=output_reason,
-        version=scores.version, state_mode=scores.state_mode,
+        version=scores.version, state_mode=scores.state_mode, **v22,
     )
 
 
@@ -94,8 +125,14 @@ class TriageRecord:
         fingerprint: the run it belongs to (triage.fingerprint): model files, plan parameters, scoring options.
         plan: the output of plan A (the checkpoint triaged).
         compare: the output of plan B (A/B: a second checkpoint or parameter set), else None.
-        human_pdms: the human trajectory's PDMS under the same scoring, None without 4 s of future.
+        human_pdms: the human trajectory's PDMS (EPDMS under v2.2) under the same scoring, None without 4 s of
+            future.
         seconds: wall time to plan and score the scene (not part of equality).
+        other_version: a both-versions triage: plan A's same output scored under the other version (v1.1 when
+            `plan` is v2.2's), else None.
+        previous_token: v2.2 with extended comfort: the scene 0.5 s earlier whose plan EC compared with ("" when
+            none was planned: no frame 0.5 s earlier in the log, or EC off).
+        previous_note: why the predecessor could not be planned ("" when it was, or when there is none).
     """
 
     token: str
@@ -106,10 +143,17 @@ class TriageRecord:
     compare: PlanOutcome | None = None
     human_pdms: float | None = None
     seconds: float = 0.0
+    other_version: PlanOutcome | None = None
+    previous_token: str = ""
+    previous_note: str = ""
 
     @property
     def cause(self) -> FailureCause:
         return self.plan.cause
+
+    @property
+    def version(self) -> str:
+        return self.plan.version
 
     def regression(self, name: str = "pdms") -> float | None:
         """How much worse B is than A on a sub-score (A - B; > 0 means B regressed), None without B."""
@@ -132,6 +176,9 @@ class TriageRecord:
             compare=None if data.get("compare") is None else _outcome_from_dict(data["compare"]),
             human_pdms=None if data.get("human_pdms") is None else float(data["human_pdms"]),
             seconds=float(data.get("seconds", 0.0)),
+            other_version=None if data.get("other_version") is None else _outcome_from_dict(data["other_version"]),
+            previous_token=str(data.get("previous_token", "")),
+            previous_note=str(data.get("previous_note", "")),
         )
 
 
@@ -145,8 +192,8 @@ def _outcome_from_dict(data: dict[str, Any]) -> PlanOutcome:
     values = dict(data)
     values["failing"] = tuple(values.get("failing", ()))
     values["cause"] = FailureCause(values["cause"])
-    for name in SCORE_NAMES:
-        values[name] = float("nan") if values[name] is None else float(values[name])
+    for name in (*SCORE_NAMES, *V22_ONLY_NAMES):  # JSON holds NaN as null; v1.x records have no v2.2 names
+        values[name] = float("nan") if values.get(name) is None else float(values[name])
     values["first_failure_step"] = int(values["first_failure_step"])
     return PlanOutcome(**values)
 

@@ -1,9 +1,11 @@
 """The readable triage report: triage.md and the PDMS histogram it links (pdms_histogram.png), both written
 atomically.
 
-triage.md holds the run, the counts per failure cause and per driving command, the histogram, the worst scenes
-per cause (linked to their recordings under worst/<cause>/<token>.rrd when those exist) and, for A/B, the
-regression ranking: the scenes where B scored below A, by how much, per sub-metric.
+triage.md holds the run and the scoring version it names, the counts per failure cause and per driving command
+(v1.x's causes, or v2.2's), the histogram, the worst scenes per cause (linked to their recordings under
+worst/<cause>/<token>.rrd when those exist), for A/B the regression ranking (the scenes where B scored below A, by
+how much, per sub-metric) and, for a both-versions triage, the scenes whose verdict changes between v1.1 and v2.2
+with the v2.2 sub-metric responsible.
 """
 
 from __future__ import annotations
@@ -16,16 +18,18 @@ import numpy as np
 
 from goalflow_core.data.fileio import atomic_write_bytes, describe_write_error
 from goalflow_core.errors import OutputError
-from goalflow_core.triage.causes import CAUSE_ORDER, PROGRESS_FAILURE_EP, FailureCause
+from goalflow_core.triage.causes import PROGRESS_FAILURE_EP, VERSION_V2_2, FailureCause, cause_order
 from goalflow_core.triage.ranking import (
     cause_counts,
     command_cause_counts,
     pdms_histogram,
+    records_version,
     regressions,
     sub_metric_regressions,
+    verdict_changes,
     worst_per_cause,
 )
-from goalflow_core.triage.records import SCORE_NAMES, TriageRecord
+from goalflow_core.triage.records import TriageRecord, score_label, score_names
 from goalflow_core.triage.store import TriageResults
 
 TRIAGE_MD = "triage.md"
@@ -33,7 +37,9 @@ HISTOGRAM_PNG = "pdms_histogram.png"
 WORST_FOLDER = "worst"
 DEFAULT_WORST = 5
 MAX_REGRESSIONS = 50
-SCORE_LABELS = {"nc": "NC", "dac": "DAC", "ddc": "DDC", "ttc": "TTC", "ep": "EP", "comfort": "C", "pdms": "PDMS"}
+MAX_VERDICT_CHANGES = 100
+SCORE_LABELS = {"nc": "NC", "dac": "DAC", "ddc": "DDC", "ttc": "TTC", "ep": "EP", "comfort": "C", "pdms": "PDMS",
+                "tlc": "TLC", "lk": "LK", "hc": "HC", "ec": "EC"}  # records.score_label names v2.2's pdms EPDMS
 
 _SIZE = (720, 400)  # (width, height) of the histogram picture
 _MARGIN = (60, 30, 40, 50)  # left, right, top, bottom
@@ -46,8 +52,9 @@ def worst_recording_path(out_dir: str | Path, cause: FailureCause | str, token: 
     return Path(out_dir) / WORST_FOLDER / FailureCause(cause).value / f"{token}.rrd"
 
 
-def draw_histogram(counts: np.ndarray, compare_counts: np.ndarray | None = None, title: str = "PDMS") -> np.ndarray:
-    """(H, W, 3) uint8 BGR bar chart of PDMS bin counts over [0, 1]; B's bars beside A's when given."""
+def draw_histogram(counts: np.ndarray, compare_counts: np.ndarray | None = None, title: str = "PDMS",
+                   score: str = "PDMS") -> np.ndarray:
+    """(H, W, 3) uint8 BGR bar chart of `score` (PDMS, EPDMS) bin counts over [0, 1]; B's bars beside A's."""
     width, height = _SIZE
     left, right, top, bottom = _MARGIN
     image = np.full((height, width, 3), 255, np.uint8)
@@ -75,7 +82,7 @@ def draw_histogram(counts: np.ndarray, compare_counts: np.ndarray | None = None,
     cv2.putText(image, str(peak), (8, top + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _AXIS_BGR, 1, cv2.LINE_AA)
     cv2.putText(image, "scenes", (8, top + plot_h // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _AXIS_BGR, 1, cv2.LINE_AA)
     cv2.putText(image, title, (left, 24), cv2.FONT_HERSHEY_SIMPLEX, 0.55, _AXIS_BGR, 1, cv2.LINE_AA)
-    cv2.putText(image, "PDMS", (left + plot_w // 2 - 20, height - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45, _AXIS_BGR, 1,
+    cv2.putText(image, score, (left + plot_w // 2 - 20, height - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45, _AXIS_BGR, 1,
                 cv2.LINE_AA)
     if compare_counts is not None:
         for k, name in enumerate(("A", "B")):
@@ -92,7 +99,8 @@ def write_report(out_dir: str | Path, results: TriageResults, worst: int = DEFAU
     records = results.records
     counts = pdms_histogram([r.plan.pdms for r in records])
     compare = pdms_histogram([r.compare.pdms for r in records]) if results.has_compare else None
-    ok, png = cv2.imencode(".png", draw_histogram(counts, compare, f"PDMS of {len(records)} scenes"))
+    score = _score_name(results)
+    ok, png = cv2.imencode(".png", draw_histogram(counts, compare, f"{score} of {len(records)} scenes", score))
     if not ok:
         raise OutputError("the PDMS histogram could not be encoded as PNG")
     png_path, md_path = out_dir / HISTOGRAM_PNG, out_dir / TRIAGE_MD
@@ -114,26 +122,27 @@ def render_markdown(results: TriageResults, worst: int = DEFAULT_WORST, recordin
     """The report's Markdown. `recording_link(cause, token)` gives a relative link to a recording, or None."""
     records = results.records
     run = results.run
+    version = results.version
+    score = _score_name(results)
     lines = ["# Triage", ""]
     described = ", ".join(f"{k}: {v}" for k, v in run.items() if not isinstance(v, (dict, list)))
     lines += [f"Scenes triaged: **{len(records)}**, failed to load or score: **{len(results.failed)}**. "
               f"Fingerprint `{results.fingerprint}`."]
+    lines += ["", f"Scored with NAVSIM {version} ({score})" + _also_scored(results) + "."]
     if described:
         lines += ["", described + "."]
     if records:
         pdms = np.array([r.plan.pdms for r in records])
-        lines += ["", f"Mean PDMS {100 * pdms.mean():.1f} (x 100); {int((pdms >= 1.0).sum())} scenes at 1.0, "
+        lines += ["", f"Mean {score} {100 * pdms.mean():.1f} (x 100); {int((pdms >= 1.0).sum())} scenes at 1.0, "
                       f"{int((pdms <= 0.0).sum())} at 0."]
-    lines += ["", "Cause = what cost the most score: a failing multiplier (NC collision, DAC off-road), else TTC, "
-                  f"else comfort, else progress (EP < {_threshold(run):g}); the first failing sub-metric and its "
-                  "step are listed separately.", ""]
-    lines += _cause_table(records)
-    lines += ["", "## By driving command", ""] + _command_table(records)
-    lines += ["", "## PDMS", "", f"![PDMS histogram]({HISTOGRAM_PNG})"]
+    lines += ["", _cause_rule(version, _threshold(run)), ""]
+    lines += _cause_table(records, version)
+    lines += ["", "## By driving command", ""] + _command_table(records, version)
+    lines += ["", f"## {score}", "", f"![{score} histogram]({HISTOGRAM_PNG})"]
     lines += ["", f"## Worst scenes per cause (up to {worst})"]
     for cause, chosen in worst_per_cause(records, worst).items():
         lines += ["", f"### {cause.label} ({cause.value})", "",
-                  "| rank | token | log | command | PDMS | first failure | why | recording |", "|" + "---|" * 8]
+                  f"| rank | token | log | command | {score} | first failure | why | recording |", "|" + "---|" * 8]
         for rank, record in enumerate(chosen, 1):
             link = recording_link(cause, record.token) if recording_link is not None else None
             lines.append(f"| {rank} | `{record.token}` | {record.log_name} | {record.command} | "
@@ -141,10 +150,37 @@ def render_markdown(results: TriageResults, worst: int = DEFAULT_WORST, recordin
                          f"{f'[rrd]({link})' if link else ''} |")
     if results.has_compare:
         lines += ["", *_regression_section(records, str(run.get("label_a", "A")), str(run.get("label_b", "B")))]
+    if any(r.other_version is not None for r in records):
+        lines += ["", *_verdict_section(records)]
     if results.failed:
         lines += ["", "## Failed scenes", "", "| token | error |", "|---|---|"]
         lines += [f"| `{f.token}` | {_cell(f.error)} |" for f in results.failed]
     return "\n".join(lines) + "\n"
+
+
+def _score_name(results: TriageResults) -> str:
+    return score_label("pdms", results.version)
+
+
+def _also_scored(results: TriageResults) -> str:
+    other = results.other_version
+    text = "" if other is None else f", and each scene's same plan under {other} too (both versions, one pass)"
+    if results.version == VERSION_V2_2:
+        paired = sum(bool(r.previous_token) for r in results.records)
+        text += f"; EC against the previous frame's plan in {paired} of {len(results.records)} scenes"
+    return text
+
+
+def _cause_rule(version: str, threshold: float) -> str:
+    if version == VERSION_V2_2:
+        return ("Cause (v2.2) = what cost the most EPDMS: a failing multiplier (NC collision, DAC off-road, DDC "
+                "against traffic, TLC red light), else TTC, else the earliest of LK (lane departure), HC (history "
+                f"comfort) and EC (extended comfort), else progress (EP < {threshold:g}); the first failing "
+                "sub-metric and its step are listed separately. EC needs the previous frame's plan: where the "
+                "log has no frame 0.5 s earlier (or EC is off) it is undefined and the EPDMS divides by 14.")
+    return ("Cause = what cost the most score: a failing multiplier (NC collision, DAC off-road), else TTC, "
+            f"else comfort, else progress (EP < {threshold:g}); the first failing sub-metric and its "
+            "step are listed separately.")
 
 
 def _threshold(run: dict) -> float:
@@ -152,20 +188,21 @@ def _threshold(run: dict) -> float:
     return float(value) if isinstance(value, (int, float)) else PROGRESS_FAILURE_EP
 
 
-def _cause_table(records: Sequence[TriageRecord]) -> list[str]:
-    counts = cause_counts(records)
+def _cause_table(records: Sequence[TriageRecord], version: str) -> list[str]:
+    counts = cause_counts(records, version)
     total = max(1, len(records))
     lines = ["| cause | scenes | share |", "|---|---|---|"]
-    lines += [f"| {cause.label} | {counts[cause]} | {100 * counts[cause] / total:.0f}% |" for cause in CAUSE_ORDER]
+    lines += [f"| {cause.label} | {n} | {100 * n / total:.0f}% |" for cause, n in counts.items()]
     return lines
 
 
-def _command_table(records: Sequence[TriageRecord]) -> list[str]:
-    table = command_cause_counts(records)
-    lines = ["| command | scenes | " + " | ".join(c.label for c in CAUSE_ORDER) + " |",
-             "|---|---|" + "---|" * len(CAUSE_ORDER)]
+def _command_table(records: Sequence[TriageRecord], version: str) -> list[str]:
+    table = command_cause_counts(records, version)
+    order = cause_order(version)
+    lines = ["| command | scenes | " + " | ".join(c.label for c in order) + " |",
+             "|---|---|" + "---|" * len(order)]
     for command, counts in table.items():
-        lines.append(f"| {command} | {sum(counts.values())} | " + " | ".join(str(counts[c]) for c in CAUSE_ORDER)
+        lines.append(f"| {command} | {sum(counts.values())} | " + " | ".join(str(counts[c]) for c in order)
                      + " |")
     return lines
 
@@ -173,23 +210,55 @@ def _command_table(records: Sequence[TriageRecord]) -> list[str]:
 def _regression_section(records: Sequence[TriageRecord], label_a: str, label_b: str) -> list[str]:
     found = regressions(records)
     per_metric = sub_metric_regressions(records)
+    version = records_version(records)
+    names, score = score_names(version), score_label("pdms", version)
     lines = [f"## A/B: where B ({label_b}) is worse than A ({label_a})", "",
              f"B scored below A on **{len(found)}** of {len(records)} scenes. Per sub-metric (scenes B worse / "
-             "B better):", "", "| " + " | ".join(SCORE_LABELS[n] for n in SCORE_NAMES) + " |",
-             "|" + "---|" * len(SCORE_NAMES),
-             "| " + " | ".join(f"{w} / {b}" for w, b in (per_metric[n] for n in SCORE_NAMES)) + " |", ""]
+             "B better):", "", "| " + " | ".join(score_label(n, version) for n in names) + " |",
+             "|" + "---|" * len(names),
+             "| " + " | ".join(f"{w} / {b}" for w, b in (per_metric[n] for n in names)) + " |", ""]
     if not found:
         return lines + ["No scene regressed."]
-    header = " | ".join(f"Δ{SCORE_LABELS[n]}" for n in SCORE_NAMES)
+    header = " | ".join(f"Δ{score_label(n, version)}" for n in names)
     lines += [f"Largest regressions first (Δ = A − B; up to {MAX_REGRESSIONS}):", "",
-              f"| rank | token | command | A PDMS | B PDMS | {header} | B's cause |",
-              "|" + "---|" * (6 + len(SCORE_NAMES))]
+              f"| rank | token | command | A {score} | B {score} | {header} | B's cause |",
+              "|" + "---|" * (6 + len(names))]
     for rank, item in enumerate(found[:MAX_REGRESSIONS], 1):
         record = item.record
-        cells = " | ".join(f"{item.drops[n]:+.3f}" if item.drops[n] else "0" for n in SCORE_NAMES)
+        cells = " | ".join(f"{item.drops[n]:+.3f}" if item.drops[n] else "0" for n in names)
         lines.append(f"| {rank} | `{record.token}` | {record.command} | {record.plan.pdms:.3f} | "
                      f"{record.compare.pdms:.3f} | {cells} | {record.compare.cause.label} |")
     return lines
+
+
+def _verdict_section(records: Sequence[TriageRecord]) -> list[str]:
+    """The scenes whose verdict (pass / fail, cause) differs between v1.1 and v2.2, and the v2.2 sub-metric."""
+    changes = verdict_changes(records)
+    kinds = {kind: sum(c.kind == kind for c in changes) for kind in ("pass -> fail", "fail -> pass", "cause changed")}
+    lines = ["## v1.1 vs v2.2: scenes whose verdict changes", "",
+             f"**{len(changes)}** of {len(records)} scenes: " + ", ".join(f"{k} {n}" for k, n in kinds.items())
+             + ". The v2.2 sub-metric is the one behind v2.2's cause, or (fail -> pass) the v2.2 counterpart of "
+             "v1.1's cause, which passes there (v1.1's comfort: HC).", ""]
+    if not changes:
+        return lines + ["No scene changes verdict."]
+    lines += [f"Worst under v2.2 first (up to {MAX_VERDICT_CHANGES}):", "",
+              "| rank | token | command | change | v1.1 cause | v2.2 cause | v2.2 sub-metric | PDMS v1.1 | "
+              "EPDMS v2.2 | why (v2.2) |", "|" + "---|" * 10]
+    for rank, change in enumerate(changes[:MAX_VERDICT_CHANGES], 1):
+        record = change.record
+        v1, v2 = (record.other_version, record.plan) if record.plan.version == VERSION_V2_2 else \
+            (record.plan, record.other_version)
+        lines.append(f"| {rank} | `{record.token}` | {record.command} | {change.kind} | {v1.cause.label} | "
+                     f"{v2.cause.label} | {_metric_cell(v2, change.metric)} | {v1.pdms:.3f} | {v2.pdms:.3f} | "
+                     f"{_cell(v2.why_failed)} |")
+    return lines
+
+
+def _metric_cell(outcome, metric: str | None) -> str:
+    if metric is None:
+        return ""
+    value = outcome.score(metric)
+    return f"{score_label(metric, outcome.version)} {'n/a' if np.isnan(value) else f'{value:.3g}'}"
 
 
 def _first_failure(record: TriageRecord) -> str:

@@ -68,6 +68,19 @@ class TriageResults:
     failed: tuple[FailedScene, ...] = ()
 
     @property
+    def version(self) -> str:
+        """The version plan A was scored under, which its causes speak (the records', else the run's "metrics"
+        description, else v1.1)."""
+        described = str(self.run.get("metrics", "v1.1")).split(",")[0].strip()
+        fallback = "v2.2" if described in ("v2.2", "both") else "v1.1"
+        return next((r.plan.version for r in self.records), fallback)
+
+    @property
+    def other_version(self) -> str | None:
+        """A both-versions triage's second version (v1.1), else None."""
+        return next((r.other_version.version for r in self.records if r.other_version is not None), None)
+
+    @property
     def has_compare(self) -> bool:
         return bool(self.records) and all(r.compare is not None for r in self.records)
 

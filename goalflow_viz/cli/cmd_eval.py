@@ -1,4 +1,6 @@
-"""`goalflow-viz eval`: score held-out scenes and print the paper-shaped tables (Markdown)."""
+"""`goalflow-viz eval`: score held-out scenes and print the paper-shaped tables (Markdown): NAVSIM v1.1's PDMS
+columns by default, v2.2's EPDMS columns with `--metrics-version v2.2` (EC against the previous frame's plans unless
+`--no-extended-comfort`)."""
 
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from goalflow_core.errors import InvalidParameter, OutputError
 from goalflow_viz.cli.options import (
     CacheDirOption,
     DataOptions,
+    ExtendedComfortOption,
     ModelOptions,
     NoCacheOption,
     ScoringOptions,
@@ -38,7 +41,8 @@ class EvalOptions:
         data / max_scenes: the held-out split and how many of its scenes.
         model: the checkpoint ('demo' or one of our files) and its vocabulary-decoder cache.
         ego_mlp: the ego-status MLP file (None: ego_mlp.pt next to the checkpoint).
-        samples / seed / scoring: how plans are sampled and scored.
+        samples / seed / scoring: how plans are sampled and scored; extended_comfort: v2.2's EC against each
+            scene's previous frame (planned too).
         output: also write the tables there; threads: torch CPU threads.
         workers: where scenes run; write_goal_scores: also write each scene's navi logits there.
     """
@@ -54,6 +58,7 @@ class EvalOptions:
     threads: int | None = None
     workers: WorkerOptions = WorkerOptions()
     write_goal_scores: Path | None = None
+    extended_comfort: bool = True
 
 
 def eval_backend(options: EvalOptions) -> Backend | None:
@@ -112,7 +117,8 @@ def eval_inputs(options: EvalOptions) -> EvalInputs:
     tokens = dataset.tokens()
     if not tokens:
         raise InvalidParameter(f"split {dataset.split!r} has no scenes with 10 future frames to evaluate")
-    settings = EvalSettings(samples=options.samples, seed=options.seed, metrics=options.scoring.config())
+    settings = EvalSettings(samples=options.samples, seed=options.seed, metrics=options.scoring.config(),
+                            extended_comfort=options.extended_comfort)
     return EvalInputs(loaded, mlp, mlp_path if mlp else None, dataset, tokens, settings)
 
 
@@ -193,6 +199,7 @@ def eval_command(
                                          callback=plan_flag_check("samples", "--samples"))] = 128,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
     scoring: ScoringOptions,
+    extended_comfort: ExtendedComfortOption = True,
     output: Annotated[Path | None, typer.Option(help="Also write the Markdown tables to this file.")] = None,
     threads: Annotated[int | None, typer.Option(min=1, help="torch CPU threads.")] = None,
     workers: WorkerOptions,
@@ -203,7 +210,7 @@ def eval_command(
     """Evaluate constant velocity, the ego-status MLP, GoalFlow (+ GT goal) and the human; ablations T and sigma."""
     model = ModelOptions(checkpoint, cache_dir=cache_dir, no_cache=no_cache)  # eval takes our checkpoint files only
     run_eval(EvalOptions(data, model, ego_mlp, max_scenes, samples, seed, scoring, output, threads, workers,
-                         write_goal_scores))
+                         write_goal_scores, extended_comfort))
 
 
 def register(app: typer.Typer) -> None:

@@ -6,6 +6,9 @@ pdms_histogram.png, the worst scenes per cause linked to their recordings) and w
 over the same OUT resumes: scenes already scored by the same checkpoint, parameters and scoring are skipped
 (`goalflow_core.triage.store`). A bad scene is reported and skipped; the exit code is 1 when any scene failed.
 `--compare-checkpoint` / `--compare-set` score a plan B beside A and rank the scenes by how much B regressed.
+`--metrics-version v2.2` names the causes in NAVSIM v2.2's terms (EC against the previous frame's plan unless
+`--no-extended-comfort`); `--metrics-version both` scores each scene's plan under v2.2 and v1.1 in one pass and
+lists the scenes whose verdict changes between them.
 """
 
 from __future__ import annotations
@@ -22,9 +25,10 @@ from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.types import GoalSource
 from goalflow_viz.cli.options import (
     DataOptions,
+    ExtendedComfortOption,
     ModelOptions,
     PlanOptions,
-    ScoringOptions,
+    TriageScoringOptions,
     WorkerOptions,
     WriteGoalScoresOption,
     absolute,
@@ -54,6 +58,7 @@ class TriageOptions:
         compare_checkpoint / compare_changes: plan B's checkpoint and its plan changes from A's (JSON values).
         worst / record_worst: the worst scenes per cause listed, and whether they are recorded as .rrd.
         scoring / progress_threshold: how plans are scored and when a low EP is a progress failure.
+        extended_comfort: v2.2: EC against each scene's previous frame, planned too.
         workers / chunk_size: where scenes run and how many a worker gets at a time.
     """
 
@@ -69,10 +74,11 @@ class TriageOptions:
     compare_changes: dict[str, object]
     worst: int
     record_worst: bool
-    scoring: ScoringOptions
+    scoring: TriageScoringOptions
     progress_threshold: float
     workers: WorkerOptions
     chunk_size: int | None
+    extended_comfort: bool = True
 
     @property
     def plain_changes(self) -> dict[str, object]:
@@ -126,7 +132,8 @@ def triage_job(options: TriageOptions, opened: OpenedDataset) -> TriageJob:
                               {**plain, **options.compare_changes}, "B", options.goal_scores)
     return TriageJob(TriageData(dataset.data_root, dataset.split, dataset.maps_root, options.filter_yaml), plan_a,
                      plan_b, options.scoring.config(), options.progress_threshold,
-                     torch_threads=options.workers.torch_threads)
+                     torch_threads=options.workers.torch_threads, other_metrics=options.scoring.other_config(),
+                     extended_comfort=options.extended_comfort)
 
 
 def _label(checkpoint: str, changes: dict[str, object]) -> str:
@@ -142,7 +149,10 @@ def run_info(options: TriageOptions, opened: OpenedDataset, job: TriageJob) -> d
         "maps_root": None if dataset.maps_root is None else str(dataset.maps_root),
         "checkpoint": checkpoint, "plan_changes": plain, "metrics": options.scoring.description,
         "progress_threshold": options.progress_threshold, "label_a": _label(checkpoint, plain),
+        "versions": " + ".join(job.versions),
     }
+    if "v2.2" in job.versions:
+        info["extended_comfort"] = "previous frame planned" if job.uses_previous_frame else "off (EC undefined)"
     if job.compare is not None:
         info |= {"compare_checkpoint": job.compare.checkpoint, "compare_changes": dict(job.compare.plan_changes),
                  "label_b": _label(job.compare.checkpoint, options.compare_changes)}
@@ -188,7 +198,7 @@ def record_worst(options: TriageOptions, results: TriageResults, backend: Backen
     out = options.out
     job = RecordJob(options.data.spec(options.filter_yaml, absolute_paths=True), options.model.spec(),
                     tuple(options.plan_changes.items()), out, torch_threads=options.workers.torch_threads,
-                    command_line=COMMAND_LINE)
+                    command_line=COMMAND_LINE, metrics_config=options.scoring.config())
     with ExitStack() as bars:
         rec_bar = None
 
@@ -213,8 +223,20 @@ def record_worst(options: TriageOptions, results: TriageResults, backend: Backen
 def _cause_line(results: TriageResults) -> str:
     from goalflow_core.triage.ranking import cause_counts
 
-    counts = cause_counts(results.records)
-    return "causes: " + ", ".join(f"{cause.label} {n}" for cause, n in counts.items())
+    counts = cause_counts(results.records, results.version)
+    return f"causes ({results.version}): " + ", ".join(f"{cause.label} {n}" for cause, n in counts.items())
+
+
+def _verdict_line(results: TriageResults) -> str | None:
+    """A both-versions triage's count of verdict changes, else None."""
+    from goalflow_core.triage.ranking import verdict_changes
+
+    if results.other_version is None:
+        return None
+    changes = verdict_changes(results.records)
+    kinds = ", ".join(f"{kind} {sum(c.kind == kind for c in changes)}"
+                      for kind in ("pass -> fail", "fail -> pass", "cause changed"))
+    return f"verdict changes {results.other_version} -> {results.version}: {len(changes)} scenes ({kinds})"
 
 
 def print_summary(options: TriageOptions, summary: TriageSummary, backend: Backend, recorded_text: str) -> None:
@@ -224,6 +246,8 @@ def print_summary(options: TriageOptions, summary: TriageSummary, backend: Backe
     typer.echo(f"triaged {len(results.records)} scenes in {summary.seconds:.1f} s ({summary.scored} scored now, "
                f"{summary.reused} reused, {len(summary.failed)} failed) on {backend.name}")
     typer.echo(_cause_line(results))
+    if (verdicts := _verdict_line(results)) is not None:
+        typer.echo(verdicts)
     typer.echo(f"report: {md_path}, histogram: {png_path}{recorded_text}")
     if summary.stopped_by is not None:
         typer.echo(f"stopped early: {summary.stopped_by.error}", err=True)
@@ -247,8 +271,10 @@ def run_triage(options: TriageOptions) -> None:
     tokens = selected_tokens(options, opened)
     job = triage_job(options, opened)
     info = run_info(options, opened, job)
-    typer.echo(f"triage of {len(tokens)} scenes from {opened.description} on {backend.name}, into {options.out}",
-               err=True)
+    typer.echo(f"triage of {len(tokens)} scenes from {opened.description} on {backend.name}, scored with "
+               f"{' + '.join(job.versions)}"
+               + (" (EC: each scene's previous frame planned too)" if job.uses_previous_frame else "")
+               + f", into {options.out}", err=True)
     summary = score_with_progress(options, job, tokens, backend, info)
     print_summary(options, summary, backend, record_worst(options, summary.results, backend))
 
@@ -274,7 +300,8 @@ def triage_command(
              "commas, as scene --compare takes them), e.g. seed=1 or goal_source=ground_truth,sigma=0.2.")] = None,
     worst: Annotated[int, typer.Option(min=0, help="Worst scenes per cause listed and recorded as .rrd.")] = 5,
     record_worst: Annotated[bool, typer.Option(help="Record the worst scenes per cause as .rrd.")] = True,
-    scoring: ScoringOptions,
+    scoring: TriageScoringOptions,
+    extended_comfort: ExtendedComfortOption = True,
     progress_threshold: Annotated[float, typer.Option(
         min=0.0, max=1.0, help="EP below this is a progress failure when nothing else failed.")] = 0.5,
     workers: WorkerOptions,
@@ -285,7 +312,8 @@ def triage_command(
                        for k, v in parse_plan_settings(compare_set or [], "--compare-set").items()}
     run_triage(TriageOptions(
         out, data, filter_yaml, limit, model, goal_scores, write_goal_scores, plan.changes(goal_source=goal_source),
-        compare_checkpoint, compare_changes, worst, record_worst, scoring, progress_threshold, workers, chunk_size))
+        compare_checkpoint, compare_changes, worst, record_worst, scoring, progress_threshold, workers, chunk_size,
+        extended_comfort))
 
 
 def register(app: typer.Typer) -> None:

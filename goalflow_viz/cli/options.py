@@ -220,7 +220,9 @@ def vocabulary_cache_dir(cache_dir: Path | None, no_cache: bool) -> Path | None:
 WorkersOption = Annotated[int | None, typer.Option(
     help="Worker processes (default 1, in this process); with --ray, actors (default one per CPU of the cluster).")]
 METRICS_VERSIONS = ("v1.1", "v1.0", "v2.2")  # every version a command may take (ScoringOptions.ACCEPTED says which)
-V1_METRICS_VERSIONS = ("v1.1", "v1.0")  # the v1.x-shaped commands (eval, triage: their tables and causes)
+V1_METRICS_VERSIONS = ("v1.1", "v1.0")  # the v1.x versions
+BOTH_VERSIONS = "both"  # triage only: every scene scored under v2.2 and v1.1 in one pass
+TRIAGE_METRICS_VERSIONS = (*METRICS_VERSIONS, BOTH_VERSIONS)
 
 
 def metrics_version_check(accepted: tuple[str, ...]) -> Callable[[str], str]:
@@ -233,9 +235,22 @@ def metrics_version_check(accepted: tuple[str, ...]) -> Callable[[str], str]:
     return check
 
 
-_check_metrics_version = metrics_version_check(V1_METRICS_VERSIONS)
-MetricsVersionOption = Annotated[str, typer.Option(help="PDMS version: v1.1 or v1.0.",
-                                                   callback=_check_metrics_version)]
+MetricsVersionOption = Annotated[str, typer.Option(
+    help="Scores: PDMS v1.1 or v1.0, or NAVSIM v2.2's EPDMS (columns NC DAC DDC TLC EP TTC LK HC EC EPDMS; EC "
+         "against the previous frame's plan, see --extended-comfort).",
+    callback=metrics_version_check(METRICS_VERSIONS))]
+TriageMetricsVersionOption = Annotated[str, typer.Option(
+    help="Scores and causes: PDMS v1.1 or v1.0, NAVSIM v2.2's EPDMS (causes in v2.2 terms: red light TLC, wrong "
+         "way DDC, lane departure LK, history comfort HC, extended comfort EC, besides collision, off-road, TTC and "
+         "progress), or 'both': each scene's one plan scored under v2.2 and under v1.1 (two scoring contexts, "
+         "one pass); causes, ranking and worst scenes are then v2.2's and triage.md lists the scenes whose "
+         "verdict changes between the two (pass -> fail, fail -> pass, another cause) with the v2.2 sub-metric "
+         "responsible.",
+    callback=metrics_version_check(TRIAGE_METRICS_VERSIONS))]
+ExtendedComfortOption = Annotated[bool, typer.Option(
+    help="v2.2 only: score EC (extended comfort) against the previous frame's plan: the scene 0.5 s earlier in "
+         "the same log, planned by the same planner and parameters, which roughly doubles the planning cost. "
+         "--no-extended-comfort leaves EC undefined (EPDMS / 14, as NAVSIM scores a scene without predecessor).")]
 AnyMetricsVersionOption = Annotated[str, typer.Option(
     help="Scores: PDMS v1.1 or v1.0, or NAVSIM v2.2's EPDMS.",
     callback=metrics_version_check(METRICS_VERSIONS))]
@@ -396,10 +411,10 @@ class WorkerOptions(OptionBundle):
 
 @dataclasses.dataclass(frozen=True)
 class ScoringOptions(OptionBundle):
-    """`--metrics-version`, `--interpolated-states`: how trajectories are scored. `ACCEPTED`: the versions the
-    command taking this bundle scores (eval and triage: v1.x; `AnyScoringOptions`: v2.2 too)."""
+    """`--metrics-version`, `--interpolated-states`: how trajectories are scored (eval's: v1.1, v1.0 or v2.2).
+    `ACCEPTED`: the versions the command taking this bundle scores (`TriageScoringOptions`: "both" too)."""
 
-    ACCEPTED: ClassVar[tuple[str, ...]] = V1_METRICS_VERSIONS
+    ACCEPTED: ClassVar[tuple[str, ...]] = METRICS_VERSIONS
     metrics_version: MetricsVersionOption = "v1.1"
     interpolated_states: InterpolatedStatesOption = False
 
@@ -417,6 +432,32 @@ class ScoringOptions(OptionBundle):
 
         version = metrics_version_check(self.ACCEPTED)(self.metrics_version)
         return MetricsConfig(version=version, state_mode=self.state_mode)
+
+
+@dataclasses.dataclass(frozen=True)
+class TriageScoringOptions(ScoringOptions):
+    """`ScoringOptions` of `triage`: v1.1, v1.0, v2.2, or "both" (v2.2 for the causes, v1.1 beside it)."""
+
+    ACCEPTED: ClassVar[tuple[str, ...]] = TRIAGE_METRICS_VERSIONS
+    metrics_version: TriageMetricsVersionOption = "v1.1"
+    interpolated_states: InterpolatedStatesOption = False
+
+    @property
+    def both(self) -> bool:
+        return self.metrics_version == BOTH_VERSIONS
+
+    def config(self) -> MetricsConfig:
+        """The scoring the causes and the ranking speak (v2.2 for "both")."""
+        from goalflow_core.metrics import MetricsConfig
+
+        version = metrics_version_check(self.ACCEPTED)(self.metrics_version)
+        return MetricsConfig(version="v2.2" if version == BOTH_VERSIONS else version, state_mode=self.state_mode)
+
+    def other_config(self) -> MetricsConfig | None:
+        """A both-versions triage's second scoring (v1.1), else None."""
+        from goalflow_core.metrics import MetricsConfig
+
+        return MetricsConfig(version="v1.1", state_mode=self.state_mode) if self.both else None
 
 
 @dataclasses.dataclass(frozen=True)

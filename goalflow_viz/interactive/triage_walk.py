@@ -3,8 +3,10 @@
 `TriageWalk` is the scene list the session walks (`TriageSource`: the ranked tokens of triage.json that the split
 holds) and a page panel (`TriagePanel`): the triage's cause, first failure and scores of the scene on show (plan B's
 beside A's for an A/B triage), and two dropdowns that filter the walk by cause and by driving command. Choosing a
-filter moves to the worst scene it keeps. The scores shown are the triage's own (what the report lists); the page's
-live metrics are those of the plan on show.
+filter moves to the worst scene it keeps. The causes and scores are those of the triage's version: a v2.2 triage
+(or a both-versions one) offers v2.2's causes (red light, lane departure, history and extended comfort, ...) and
+shows its EPDMS sub-metrics, a both-versions one v1.1's cause and PDMS beside them. The scores shown are the
+triage's own (what the report lists); the page's live metrics are those of the plan on show.
 
 For an A/B triage, `PlanB` makes B's plan of each scene as it loads (B's parameter set, on B's own checkpoint when
 the triage compared checkpoints) and the session installs it as the pinned reference, labelled "B (...)": drawn in
@@ -23,8 +25,10 @@ from goalflow_core.data.types import Scene
 from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.types import GoalSource, PlanResult
 from goalflow_core.triage import FailureCause, TriageRecord, TriageResults
+from goalflow_core.triage.causes import cause_order
 from goalflow_core.triage.planners import PlannerSpec, plan_params
 from goalflow_core.triage.ranking import COMMANDS
+from goalflow_core.triage.records import PlanOutcome, score_label
 from goalflow_core.triage.report import SCORE_LABELS
 from goalflow_viz.interactive.session import InteractiveSession, SceneReferenceFn, SceneSource
 from goalflow_viz.interactive.threads import single_threaded_torch
@@ -33,6 +37,7 @@ from goalflow_viz.planned_scene import LoadedScene
 
 ALL = "all"
 SHOWN_SCORES = ("nc", "dac", "ttc", "ep", "comfort", "pdms")
+SHOWN_SCORES_V22 = ("nc", "dac", "ddc", "tlc", "ep", "ttc", "lk", "hc", "ec", "pdms")
 
 
 @dataclass(frozen=True)
@@ -60,6 +65,13 @@ def triage_source(dataset: SceneSource, results: TriageResults) -> TriageSource:
     return source
 
 
+def cause_options(results: TriageResults) -> list[str]:
+    """The cause filter's choices (besides "all"): the causes of the triage's version that its scenes have, in
+    report order (v2.2's for a v2.2 or both-versions triage)."""
+    present = {r.cause for r in results.records}
+    return [c.value for c in cause_order(results.version) if c in present]
+
+
 def filtered_tokens(results: TriageResults, cause: str, command: str, known: set[str]) -> list[str]:
     """The ranked tokens of `cause` and `command` ("all" = any) that the split holds (pure)."""
     causes = None if cause == ALL else [FailureCause(cause)]
@@ -73,20 +85,30 @@ def scene_line(record: TriageRecord, rank: int, total: int) -> str:
     first = "nothing failed" if plan.first_failure is None else \
         f"first failure {SCORE_LABELS[plan.first_failure]} at step {plan.first_failure_step} " \
         f"({plan.first_failure_s:.1f} s)"
-    lines = [f"triage rank **{rank} of {total}** · cause **{record.cause.label}** · {first} · "
+    lines = [f"triage rank **{rank} of {total}** · cause **{record.cause.label}** ({plan.version}) · {first} · "
              f"command {record.command}"]
     if record.compare is None:
         lines.append("scores: " + _scores(plan))
     else:
         drop = record.regression("pdms") or 0.0
         lines += [f"A: {_scores(plan)}", f"B: {_scores(record.compare)} (cause {record.compare.cause.label}; "
-                  f"B − A PDMS {-drop:+.3f})"]
+                  f"B − A {score_label('pdms', plan.version)} {-drop:+.3f})"]
+    other = record.other_version
+    if other is not None:
+        changed = "same verdict" if other.cause is plan.cause else "verdict changes"
+        lines.append(f"{other.version}: cause {other.cause.label}, {score_label('pdms', other.version)} "
+                     f"{other.pdms:.3f} ({changed})")
     lines.append(f"why: {plan.why_failed}")
     return "  \n".join(lines)
 
 
-def _scores(outcome) -> str:
-    return ", ".join(f"{SCORE_LABELS[name]} {outcome.score(name):.3f}" for name in SHOWN_SCORES)
+def _scores(outcome: PlanOutcome) -> str:
+    names = SHOWN_SCORES_V22 if outcome.version == "v2.2" else SHOWN_SCORES
+    return ", ".join(f"{score_label(name, outcome.version)} {_value(outcome.score(name))}" for name in names)
+
+
+def _value(value: float) -> str:
+    return "n/a" if value != value else f"{value:.3f}"  # NaN: EC without a previous frame
 
 
 class TriagePanel:
@@ -97,7 +119,7 @@ class TriagePanel:
         self._known = set(known)
         self._records = {r.token: r for r in results.records}
         self._rank = {r.token: i for i, r in enumerate(results.records, 1)}
-        causes = [c.value for c in FailureCause if any(r.cause is c for r in results.records)]
+        causes = cause_options(results)
         commands = [c for c in COMMANDS if any(r.command == c for r in results.records)]
         gui = session.server.gui
         with gui.add_folder("Triage"):

@@ -19,6 +19,7 @@ from goalflow_viz.cli.options import (
     OptionBundle,
     PlanOptions,
     ScoringOptions,
+    TriageScoringOptions,
     WorkerOptions,
     with_option_bundles,
 )
@@ -28,7 +29,7 @@ BUNDLES_OF = {  # command -> the bundles it takes whole
     "list": (DataOptions,),
     "scene": (DataOptions, ModelOptions, PlanOptions),
     "record": (WorkerOptions, DataOptions, ModelOptions, PlanOptions),
-    "triage": (DataOptions, ModelOptions, PlanOptions, ScoringOptions, WorkerOptions),
+    "triage": (DataOptions, ModelOptions, PlanOptions, TriageScoringOptions, WorkerOptions),
     "serve": (DataOptions, ModelOptions),
     "eval": (DataOptions, ScoringOptions, WorkerOptions),
     "train": (DataOptions,),
@@ -117,11 +118,11 @@ def test_workers_and_scoring_options() -> None:
 
 
 def test_a_bad_metrics_version_is_one_line_before_anything_loads(monkeypatch, capsys, tmp_path: Path) -> None:
-    for command in ("triage", "eval"):
+    for command, accepted in (("triage", "v1.1 or v1.0 or v2.2 or both"), ("eval", "v1.1 or v1.0 or v2.2")):
         code, _, err = run_cli(monkeypatch, capsys, command, "--data-root", str(tmp_path / "no-such-root"),
                                "--metrics-version", "v2")
         assert code != 0
-        assert err.strip() == "error: --metrics-version must be v1.1 or v1.0, got 'v2'"
+        assert err.strip() == f"error: --metrics-version must be {accepted}, got 'v2'"
 
 
 def test_eval_output_onto_a_folder_is_refused_up_front(monkeypatch, capsys, tmp_path: Path) -> None:

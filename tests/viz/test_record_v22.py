@@ -1,5 +1,5 @@
 """`record --metrics-version v2.2`: recordings carry NAVSIM v2.2's EPDMS rows, the same numbers `score_plan` gives
-under MetricsConfig(version="v2.2"); eval (v1.x-shaped tables) refuses v2.2 with one line."""
+under MetricsConfig(version="v2.2") (eval's v2.2 tables: tests/training/test_evaluate_v22.py)."""
 
 from __future__ import annotations
 
@@ -57,14 +57,6 @@ def test_recorded_v22_rows_are_score_plans(monkeypatch, capsys, small_split, tmp
             assert any(c.endswith(metric) for c in columns), metric
     summary = "".join(str(v) for v in rec.column(paths.SUMMARY, "TextDocument:text"))
     assert "EPDMS v2.2" in summary and "| TLC |" in summary
-
-
-def test_eval_refuses_v22_with_one_line(monkeypatch, capsys, small_split, tmp_path):
-    data_root, split, maps_root = small_split
-    code, _, err = run_cli(monkeypatch, capsys, "eval", "--data-root", str(data_root), "--maps-root",
-                           str(maps_root), "--split", split, "--metrics-version", "v2.2")
-    assert code != 0
-    assert err.strip() == "error: --metrics-version must be v1.1 or v1.0, got 'v2.2'"
 
 
 def test_scene_save_v22(monkeypatch, capsys, small_split, tmp_path):
