@@ -93,6 +93,7 @@ class LoadedScene:
     metrics_config: MetricsConfig | None = None
     split: ScenesByToken | None = None
     _contexts: dict[MetricsConfig, ScoringContext | None] = field(default_factory=dict, repr=False)
+    _last_previous: tuple[PlanParams, PreviousFrame | None] | None = field(default=None, repr=False)
 
     @property
     def scoring_config(self) -> MetricsConfig:
@@ -182,14 +183,18 @@ class LoadedScene:
         return LoadedScene(before, self.model, self.data_description, goal_scores_dir=self.goal_scores_dir)
 
     def previous_frame(self, params: PlanParams) -> PreviousFrame | None:
-        """v2.2's EC input: the previous scene planned with `params` (None under v1.x or without one)."""
+        """v2.2's EC input: the previous scene planned with `params` (None under v1.x or without one); the last
+        one is kept, so scoring and drawing one plan plan its previous frame once."""
         if self.scoring_config.version != VERSION_V2_2 or self.previous_scene is None:
             return None
+        if self._last_previous is not None and self._last_previous[0] == params:
+            return self._last_previous[1]
         start = time.perf_counter()
         before = self.previous_scene
         result = before.model.planner.plan(before.encoding, params)
         frame = previous_frame_from(self.scene, before.scene, plan_trajectories(result, before.scene))
         self.timings_ms["previous_frame"] = _ms(start)
+        self._last_previous = (params, frame)
         return frame
 
     def score(self, result: PlanResult, with_samples: bool = True) -> PlanScores | None:
