@@ -168,10 +168,11 @@ class LoadedScene:
             self.timings_ms["scoring_context"] = _ms(start)
         return self._contexts[config]
 
-    def use_scoring_context(self, context: ScoringContext) -> None:
-        """Score with `context` (and its config) from now on: a context built from a map patch the scene's own map
-        would not give (`metrics.scoring.scoring_context_from_patches`)."""
-        self.metrics_config = context.config
+    def use_scoring_context(self, context: ScoringContext, select: bool = True) -> None:
+        """Score with `context` whenever its config is the scoring config (from now on when `select`): a context
+        built from a map patch the scene's own map would not give (`metrics.scoring.scoring_context_from_patches`)."""
+        if select:
+            self.metrics_config = context.config
         self._contexts[context.config] = context
 
     @cached_property

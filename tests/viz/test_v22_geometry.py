@@ -59,7 +59,7 @@ def _session(tmp_path, config: MetricsConfig) -> LoadedScene:
     patch = sf.make_map_patch()  # the fixture scene has no GPKG: its patch, to draw and to score on
     session.__dict__["map_patch"] = patch
     context = scoring_context_from_patches(scene, patch, config=config)
-    session._contexts[config] = context  # the context of the given patch, under this config
+    session.use_scoring_context(context)
     return session
 
 
@@ -197,7 +197,8 @@ def test_ec_draws_both_plans_over_their_overlap(tmp_path) -> None:
 
 def test_an_interactive_recording_clears_the_geometry_once_scores_are_not_v22(tmp_path) -> None:
     session = _session(tmp_path, V22)
-    session._contexts[V11] = scoring_context_from_patches(session.scene, session.map_patch, config=V11)
+    session.use_scoring_context(scoring_context_from_patches(session.scene, session.map_patch, config=V11),
+                                select=False)
     rec = rr.RecordingStream(paths.APPLICATION_ID, recording_id="v22-interactive", send_properties=False)
     stream = rec.binary_stream()
     log_replan(rec, Replan(plan_scene(session, LEFT_OFF), RecordingKind.INTERACTIVE, index=1, reason="start"))
