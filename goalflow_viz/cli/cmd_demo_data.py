@@ -18,7 +18,7 @@ def demo_data_command(
     out: Annotated[Path | None, typer.Option(
         help="Data root to write (navsim_logs/<split>, sensor_blobs/<split>, maps/); "
              "default: the per-user demo folder used when no data root is given.")] = None,
-    logs: Annotated[int, typer.Option(min=1, max=500, help="Number of logs (scenarios cycle).")] = 10,
+    logs: Annotated[int, typer.Option(min=1, max=500, help="Number of logs (scenarios cycle).")] = 15,
     frames: Annotated[int, typer.Option(min=16, max=400, help="2 Hz frames per log (>= 16 for 4+12).")] = 28,
     seed: Annotated[int, typer.Option(help="Master seed; the same seed gives byte-identical logs.")] = 0,
     split: Annotated[str, typer.Option(help="Split folder name.")] = "demo",
