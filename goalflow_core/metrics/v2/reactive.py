@@ -274,38 +274,36 @@ def build_reactive_agents(boxes: np.ndarray, speeds: np.ndarray, patch: MapPatch
     return ReactiveAgents(boxes, tuple(agents), np.array(parked, dtype=np.int64), params)
 
 
-class _Geometries:
-    """Per-agent cache of shapely geometries keyed by exact (progress, velocity) floats."""
+class _Store:
+    """Every occupancy geometry of a rollout in one growing object array (ids are global), with per-agent caches
+    keyed by exact (progress, velocity) floats."""
 
-    def __init__(self) -> None:
-        self.items: list[shapely.Geometry] = []
-        self.keys: dict[tuple[float, float], int] = {}
-        self._array: np.ndarray | None = None
+    def __init__(self, num_agents: int) -> None:
+        self.array = np.empty(64, dtype=object)
+        self.size = 0
+        self.keys: list[dict[tuple[float, float], int]] = [{} for _ in range(num_agents)]
 
-    def indices(self, progress: np.ndarray, velocity: np.ndarray, make) -> np.ndarray:
-        """Indices of the geometries of (progress, velocity) pairs; `make(p, v)` builds the missing ones at once."""
+    def add(self, geometries: list[shapely.Geometry] | np.ndarray) -> np.ndarray:
+        n = len(geometries)
+        if self.size + n > len(self.array):
+            grown = np.empty(max(2 * len(self.array), self.size + n), dtype=object)
+            grown[:self.size] = self.array[:self.size]
+            self.array = grown
+        ids = np.arange(self.size, self.size + n)
+        self.array[ids] = list(geometries)
+        self.size += n
+        return ids
+
+    def indices(self, agent: int, progress: np.ndarray, velocity: np.ndarray, make) -> np.ndarray:
+        """Ids of the agent's geometries of (progress, velocity) pairs; `make(p, v)` builds the missing ones."""
+        cache = self.keys[agent]
         keys = list(zip(progress.tolist(), velocity.tolist(), strict=True))
-        missing = list(dict.fromkeys(k for k in keys if k not in self.keys))
+        missing = list(dict.fromkeys(k for k in keys if k not in cache))
         if missing:
             made = make(np.array([k[0] for k in missing]), np.array([k[1] for k in missing]))
-            for k, geometry in zip(missing, made, strict=True):
-                self.keys[k] = len(self.items)
-                self.items.append(geometry)
-            self._array = None
-        return np.array([self.keys[k] for k in keys], dtype=np.int64)
-
-    def add(self, key: tuple[float, float], geometry: shapely.Geometry) -> int:
-        self.keys[key] = len(self.items)
-        self.items.append(geometry)
-        self._array = None
-        return self.keys[key]
-
-    @property
-    def array(self) -> np.ndarray:
-        if self._array is None:
-            self._array = np.empty(len(self.items), dtype=object)
-            self._array[:] = self.items
-        return self._array
+            for k, i in zip(missing, self.add(made), strict=True):
+                cache[k] = int(i)
+        return np.array([cache[k] for k in keys], dtype=np.int64)
 
 
 def _lines(parts: list[np.ndarray]) -> np.ndarray:
@@ -320,13 +318,6 @@ def _boxes(poses: np.ndarray, length: float, width: float) -> np.ndarray:
     return shapely.polygons(box_corners_2d(np.column_stack([poses[:, 0], poses[:, 1], np.zeros(n),
                                                             np.full(n, length), np.full(n, width), np.zeros(n),
                                                             poses[:, 2]])))
-
-
-def _unique_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(unique a, unique b, inverse) of the pairs (a[i], b[i]) (float64 pairs compared exactly)."""
-    pairs = np.stack([a, b], axis=1)
-    uniq, inverse = np.unique(pairs, axis=0, return_inverse=True)
-    return uniq[:, 0], uniq[:, 1], inverse.reshape(-1)
 
 
 def simulate_reactive(setup: ReactiveAgents, ego_poses: np.ndarray, ego_speed: np.ndarray
@@ -355,11 +346,9 @@ def simulate_reactive(setup: ReactiveAgents, ego_poses: np.ndarray, ego_speed: n
     progress = np.array([[a.progress for a in agents]] * m, dtype=np.float64)  # (M, N)
     velocity = np.array([[a.velocity for a in agents]] * m, dtype=np.float64)
     active = np.ones((m, n), dtype=bool)
-    caches = [_Geometries() for _ in agents]
-    initial_key = (np.nan, np.nan)  # the snapped box, before the agent's first step
-    geom_id = np.zeros((m, n), dtype=np.int64)
-    for j, a in enumerate(agents):
-        caches[j].add(initial_key, a.initial_polygon)
+    store = _Store(n)
+    # each agent's occupancy geometry: its snapped box before its first step
+    geom_id = np.repeat(store.add([a.initial_polygon for a in agents])[None], m, axis=0)
     rear_half = np.array([a.length / 2 for a in agents])
     buffer_cache: list[dict[float, shapely.Geometry]] = [{} for _ in agents]
     rows_all = np.arange(m)
@@ -390,77 +379,74 @@ def simulate_reactive(setup: ReactiveAgents, ego_poses: np.ndarray, ego_speed: n
         a = agents[j]
         return a.path.state_at(a.path.clamp(p))
 
+    pose = np.stack([np.repeat(pose_of(j, np.array([a.progress]))[None], m, axis=0)[:, 0]
+                     for j, a in enumerate(agents)], axis=1)  # (M, N, 3) each agent's pose at its progress
+
     for step in range(1, t):
         ego = ego_poses[:, step - 1]  # the previous state (the policy's ego_future_trajectory[step - 1])
         ego_v = ego_speed[:, step - 1]
         ego_polygons = _boxes(ego, EGO_LENGTH, EGO_WIDTH)  # centred at the rear axle: CarFootprint(center=rear axle)
         # _filter_agents_out_of_range: agent centres (at their current progress) vs the ego "centre"
-        for j in range(n):
-            rows = np.flatnonzero(active[:, j])
-            if len(rows):
-                pose = pose_of(j, progress[rows, j])
-                far = np.hypot(pose[:, 0] - ego[rows, 0], pose[:, 1] - ego[rows, 1]) > params.radius_m
-                active[rows[far], j] = False
+        far = np.hypot(pose[..., 0] - ego[:, None, 0], pose[..., 1] - ego[:, None, 1]) > params.radius_m
+        active &= ~far
         for j in range(n):
             rows = np.flatnonzero(active[:, j])
             if len(rows) == 0:
                 continue
             p_rows, v_rows = progress[rows, j], velocity[rows, j]
-            own_heading = pose_of(j, p_rows)[:, 2]
             uniq_p, inv_p = np.unique(p_rows, return_inverse=True)
             buffers = path_buffers(j, uniq_p)
-            best_dist = np.full(len(rows), np.inf)
-            best_speed = np.zeros(len(rows))
-            best_heading = np.zeros(len(rows))
-            own = caches[j].array[geom_id[rows, j]]
-            for k in range(n):  # other agents, in order (the first of equally near ones wins)
-                if k == j:
-                    continue
-                both = active[rows, k]
-                if not both.any():
-                    continue
-                sub = np.flatnonzero(both)
-                ua, ub, inv = _unique_pairs(inv_p[sub].astype(np.float64), geom_id[rows[sub], k].astype(np.float64))
-                other_items = caches[k].array[ub.astype(np.int64)]
-                hit_u = shapely.intersects(buffers[ua.astype(np.int64)], other_items)
-                hit = hit_u[inv]
-                if not hit.any():
-                    continue
-                hs = sub[hit]
-                dist = shapely.distance(own[hs], caches[k].array[geom_id[rows[hs], k]])
-                better = dist < best_dist[hs]
-                if better.any():
-                    bs = hs[better]
-                    best_dist[bs] = dist[better]
-                    best_speed[bs] = velocity[rows[bs], k]
-                    best_heading[bs] = pose_of(k, progress[rows[bs], k])[:, 2]
+            own = geom_id[rows, j]
+            # other agents meeting the path to go (pairs deduplicated by (buffer, geometry id))
+            others = np.delete(np.arange(n), j)
+            r_idx, c_idx = np.nonzero(active[rows][:, others])
+            dist = np.full((len(rows), n - 1), np.inf)
+            if len(r_idx):
+                gid = geom_id[rows[r_idx], others[c_idx]]
+                _, first, inverse = np.unique(inv_p[r_idx] * store.size + gid, return_index=True,
+                                              return_inverse=True)
+                hit = shapely.intersects(buffers[inv_p[r_idx[first]]], store.array[gid[first]])[inverse]
+                if hit.any():
+                    hr, hc, hg = r_idx[hit], c_idx[hit], gid[hit]
+                    _, first2, inverse2 = np.unique(own[hr] * store.size + hg, return_index=True,
+                                                    return_inverse=True)
+                    dist[hr, hc] = shapely.distance(store.array[own[hr[first2]]], store.array[hg[first2]])[inverse2]
+            if n > 1:
+                nearest = np.argmin(dist, axis=1)  # the first of equally near ones, in agent order
+                lead = others[nearest]
+                best_dist = dist[np.arange(len(rows)), nearest]
+            else:
+                lead = np.zeros(len(rows), dtype=np.int64)
+                best_dist = np.full(len(rows), np.inf)
+            best_speed = velocity[rows, lead]
+            best_heading = pose[rows, lead, 2]
             ego_hit = shapely.intersects(buffers[inv_p], ego_polygons[rows])
             if ego_hit.any():
                 hs = np.flatnonzero(ego_hit)
-                dist = shapely.distance(own[hs], ego_polygons[rows[hs]])
-                better = dist < best_dist[hs]
+                d = shapely.distance(store.array[own[hs]], ego_polygons[rows[hs]])
+                better = d < best_dist[hs]
                 bs = hs[better]
-                best_dist[bs] = dist[better]
+                best_dist[bs] = d[better]
                 best_speed[bs] = ego_v[rows[bs]]
                 best_heading[bs] = ego[rows[bs], 2]
             led = np.isfinite(best_dist)
             gap = np.where(led, best_dist, agents[j].path.end - p_rows)
-            lead_speed = np.where(led, best_speed * np.cos(wrap_angle(best_heading - own_heading)), 0.0)
+            lead_speed = np.where(led, best_speed * np.cos(wrap_angle(best_heading - pose[rows, j, 2])), 0.0)
             lead_half = np.where(led, 0.0, rear_half[j])
             new_p, new_v = idm_step(p_rows, v_rows, gap, lead_speed, lead_half, agents[j].target_velocity, params)
             progress[rows, j] = new_p
             velocity[rows, j] = new_v
-            geom_id[rows, j] = caches[j].indices(new_p, new_v, lambda p, v, j=j: footprints(j, p, v))
+            pose[rows, j] = pose_of(j, new_p)
+            geom_id[rows, j] = store.indices(j, new_p, new_v, lambda p, v, j=j: footprints(j, p, v))
         # the observation of this step
         agent_boxes = []
         for j, a in enumerate(agents):
             rows = np.flatnonzero(active[:, j])
             if len(rows) == 0:
                 continue
-            pose = pose_of(j, progress[rows, j])
             box = boxes[rows, step, a.column]
             box[:] = setup.boxes[a.column]
-            box[:, 0], box[:, 1], box[:, 6] = pose[:, 0], pose[:, 1], pose[:, 2]
+            box[:, 0], box[:, 1], box[:, 6] = pose[rows, j, 0], pose[rows, j, 1], pose[rows, j, 2]
             boxes[rows, step, a.column] = box
             valid[rows, step, a.column] = True
             agent_boxes.append(a.column)
