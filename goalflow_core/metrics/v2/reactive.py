@@ -150,6 +150,25 @@ class LanePath:
         return np.concatenate([ends[:1], self.xy[front[0]:tail[-1] + 1], ends[1:]], axis=0)
 
 
+def _ragged_lines(first: np.ndarray, last: np.ndarray, head: np.ndarray | None, tail: np.ndarray | None,
+                  xy: np.ndarray) -> np.ndarray:
+    """Linestrings [head_i] + xy[first_i .. last_i] + [tail_i] in one shapely call (head / tail optional)."""
+    inner = np.maximum(last - first + 1, 0)
+    extra = (head is not None) + (tail is not None)
+    lengths = inner + extra
+    line = np.repeat(np.arange(len(first)), lengths)
+    pos = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    k = pos - (1 if head is not None else 0)  # index among the inner points
+    coords = xy[np.clip(first[line] + k, 0, len(xy) - 1)]
+    if head is not None:
+        at = pos == 0
+        coords[at] = head[line[at]]
+    if tail is not None:
+        at = pos == lengths[line] - 1
+        coords[at] = tail[line[at]]
+    return shapely.linestrings(coords, indices=line)
+
+
 def nearest_pose(baseline: shapely.LineString, x: float, y: float) -> tuple[float, np.ndarray]:
     """(arc length, (x, y, heading)) of the point of `baseline` nearest to (x, y), heading toward 0.5 m further on
     (or from 0.5 m back at the end): NuPlanPolylineMapObject.get_nearest_pose_from_position."""
@@ -354,12 +373,27 @@ def simulate_reactive(setup: ReactiveAgents, ego_poses: np.ndarray, ego_speed: n
     rows_all = np.arange(m)
 
     def footprints(j: int, p: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """IDMAgent.projected_footprint of (progress, velocity) pairs."""
+        """IDMAgent.projected_footprint of (progress, velocity) pairs (trim_path's cases, vectorised)."""
         a = agents[j]
-        box = _boxes(a.path.state_at(a.path.clamp(p)), a.length, a.width)
-        start = a.path.clamp(p - a.length / 2)
-        end = a.path.clamp(p + a.length / 2 + v * params.headway_s)
-        lines = _lines([a.path.between(float(s0), float(s1)) for s0, s1 in zip(start, end, strict=True)])
+        path = a.path
+        box = _boxes(path.state_at(path.clamp(p)), a.length, a.width)
+        start = path.clamp(p - a.length / 2)
+        end = path.clamp(p + a.length / 2 + v * params.headway_s)
+        last_index = len(path.progress) - 1
+        front = np.searchsorted(path.progress, start, side="right")  # first point beyond start
+        back = np.searchsorted(path.progress, end, side="left") - 1  # last point before end
+        states = path.state_at(np.concatenate([start, end]))[:, :2]
+        at_end = front > last_index  # nothing beyond start: the last two points
+        at_start = ~at_end & (back < 0)  # nothing before end: the first two points
+        normal = ~(at_end | at_start)
+        lines = np.empty(len(p), dtype=object)
+        if normal.any():
+            lines[normal] = _ragged_lines(front[normal], back[normal], states[:len(p)][normal],
+                                          states[len(p):][normal], path.xy)
+        if at_end.any():
+            lines[at_end] = shapely.linestrings(path.xy[-2:])
+        if at_start.any():
+            lines[at_start] = shapely.linestrings(path.xy[:2])
         return shapely.union(shapely.buffer(lines, a.width / 2, cap_style="flat"), box)
 
     def path_buffers(j: int, p: np.ndarray) -> np.ndarray:
@@ -368,7 +402,16 @@ def simulate_reactive(setup: ReactiveAgents, ego_poses: np.ndarray, ego_speed: n
         missing = [float(x) for x in p if float(x) not in cache]
         if missing:
             a = agents[j]
-            lines = _lines([a.path.to_go(float(a.path.clamp(x))) for x in missing])
+            path = a.path
+            q = path.clamp(np.array(missing))
+            front = np.searchsorted(path.progress, q, side="right")
+            beyond = front > len(path.progress) - 1  # nothing beyond: the last two points
+            lines = np.empty(len(q), dtype=object)
+            if (~beyond).any():
+                lines[~beyond] = _ragged_lines(front[~beyond], np.full(int((~beyond).sum()), len(path.progress) - 1),
+                                               path.state_at(q[~beyond])[:, :2], None, path.xy)
+            if beyond.any():
+                lines[beyond] = shapely.linestrings(path.xy[-2:])
             for x, geometry in zip(missing, shapely.buffer(lines, a.width / 2, cap_style="flat"), strict=True):
                 cache[x] = geometry
         out = np.empty(len(p), dtype=object)
