@@ -25,11 +25,12 @@ COMPLETE_MARKER = "demo_complete.json"
 
 
 def default_demo_config() -> GenerationConfig:
-    """The default demo split: 15 logs, one per SCENARIO_CYCLE entry: 10 over every layout (the 4-way junction
-    approached with each command) and 5 whose logged drive breaks a NAVSIM v2.2 rule (TLC, LK, DDC, HC); 28 frames
+    """The default demo split: 15 logs: one per SCENARIO_CYCLE entry, 10 over every layout (the 4-way junction
+    approached with each command), then one per RULE_SCENARIO_CYCLE entry, 5 whose logged drive breaks a NAVSIM
+    v2.2 rule (TLC, LK, DDC, HC); 28 frames
     each (two non-overlapping 4+10 scenes per log, 30 scenes), 640x360 cameras; about 45 s of CPU per core on 2
     cores."""
-    return GenerationConfig(split=DEMO_SPLIT, n_logs=15, frames_per_log=28, image_width=640, seed=0)
+    return GenerationConfig(split=DEMO_SPLIT, n_logs=10, rule_logs=5, frames_per_log=28, image_width=640, seed=0)
 
 
 def demo_base_dir() -> Path:

@@ -81,7 +81,10 @@ SCENARIO_CYCLE: tuple[tuple[str, str, str | None], ...] = (
     ("curve_right", "nudge", None),
     ("cross", "junction", "right"),
     ("tee", "junction", "left"),
-    # The logged drive breaks a NAVSIM v2.2 rule (appended: logs 0-9 stay as they were).
+)
+# (layout slot, scenario, turn) of the `rule_logs` appended after the cycled ones: the logged drive breaks a NAVSIM
+# v2.2 rule. Appended, never cycled in, so a config without them writes exactly the logs it wrote before they existed.
+RULE_SCENARIO_CYCLE: tuple[tuple[str, str, str | None], ...] = (
     ("cross", "red_light_run", "straight"),
     ("straight", "wrong_way", None),
     ("straight", "slow_lane_change", None),
@@ -129,13 +132,16 @@ class GenerationConfig:
 
     Attributes:
         split: the split folder (navsim_logs/<split>, sensor_blobs/<split>).
-        n_logs: number of logs (scenarios cycle, see SCENARIO_CYCLE). frames_per_log: 2 Hz frames per log.
+        n_logs: number of logs cycling SCENARIO_CYCLE. frames_per_log: 2 Hz frames per log.
+        rule_logs: logs appended after them, cycling RULE_SCENARIO_CYCLE (drives that break a v2.2 rule) over the
+            first layouts; 0: none (what every config wrote before they existed).
         image_width: camera width in pixels (16:9). seed: master seed. location: NAVSIM map location.
         lidar: the LiDAR. jpeg_quality: 0..100. workers: processes (0 = min(2, cpu count)).
     """
 
     split: str = "demo"
     n_logs: int = 10
+    rule_logs: int = 0
     frames_per_log: int = 20
     image_width: int = 800
     seed: int = 0
@@ -170,8 +176,11 @@ def plan_dataset(config: GenerationConfig) -> tuple[list[LayoutSpec], list[LogSp
     slot_of: dict[tuple[int, str], LayoutSpec] = {}
     logs: list[LogSpec] = []
     next_id = 1000
-    for i in range(config.n_logs):
-        cycle, (slot, scenario, turn) = divmod(i, len(SCENARIO_CYCLE))[0], SCENARIO_CYCLE[i % len(SCENARIO_CYCLE)]
+    for i in range(config.n_logs + config.rule_logs):
+        if i < config.n_logs:
+            cycle, (slot, scenario, turn) = i // len(SCENARIO_CYCLE), SCENARIO_CYCLE[i % len(SCENARIO_CYCLE)]
+        else:  # over the first cycle's layouts, built here if the cycled logs did not reach that slot
+            cycle, (slot, scenario, turn) = 0, RULE_SCENARIO_CYCLE[(i - config.n_logs) % len(RULE_SCENARIO_CYCLE)]
         key = (cycle, slot)
         if key not in slot_of:
             k = len(layouts)
@@ -577,7 +586,8 @@ def _worker(args: tuple[Path, LogSpec, GenerationConfig]) -> str:
 
 def generate_dataset(data_root: Path, config: GenerationConfig,
                      progress: Callable[[int, int], None] | None = None) -> list[Path]:
-    """Write the maps (<data_root>/maps) and `config.n_logs` logs into <data_root>. Returns the pickle paths.
+    """Write the maps (<data_root>/maps) and `config.n_logs + config.rule_logs` logs into <data_root>. Returns the
+    pickle paths.
 
     `progress(done, total)` is called after the map and after each log.
     """

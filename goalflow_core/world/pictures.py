@@ -53,7 +53,7 @@ def doc_pictures(data_root: Path, split: str) -> tuple[np.ndarray, np.ndarray]:
 def main(out_dir: Path) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
-        config = replace(default_demo_config(), n_logs=2, workers=1)
+        config = replace(default_demo_config(), n_logs=2, rule_logs=0, workers=1)
         generate_dataset(Path(tmp), config)
         bev, cam = doc_pictures(Path(tmp), config.split)
     cv2.imwrite(str(out_dir / "demo_bev.png"), cv2.cvtColor(bev, cv2.COLOR_RGB2BGR),

@@ -35,7 +35,13 @@ from goalflow_core.metrics.pdm import MetricsConfig
 from goalflow_core.metrics.scoring import build_scoring_context, score_plan
 from goalflow_core.world import generate
 from goalflow_core.world.demo import default_demo_config
-from goalflow_core.world.generate import SCENARIO_CYCLE, GenerationConfig, generate_dataset, plan_dataset
+from goalflow_core.world.generate import (
+    RULE_SCENARIO_CYCLE,
+    SCENARIO_CYCLE,
+    GenerationConfig,
+    generate_dataset,
+    plan_dataset,
+)
 from goalflow_core.world.rig import LidarConfig, image_size_for_width
 
 HUMAN_POSES = 8  # 4 s at 2 Hz, what the metrics score
@@ -69,8 +75,10 @@ def test_every_demo_scenario_is_covered(demo_split):
     _, logs = plan_dataset(default_demo_config())
     scene_logs = {dataset.load_scene(token).metadata.log_name for token in dataset.tokens()}
     assert scene_logs == {log.log_name for log in logs}  # every log (layout x scenario x turn) yields scenes
-    assert {(log.scenario, log.turn) for log in logs} == {(scenario, turn) for _, scenario, turn in SCENARIO_CYCLE}
-    assert len(dataset.tokens()) == config.n_logs * (config.frames_per_log // 14)  # non-overlapping 4 + 10 windows
+    every = {(scenario, turn) for _, scenario, turn in (*SCENARIO_CYCLE, *RULE_SCENARIO_CYCLE)}
+    assert {(log.scenario, log.turn) for log in logs} == every
+    # non-overlapping 4 + 10 windows
+    assert len(dataset.tokens()) == (config.n_logs + config.rule_logs) * (config.frames_per_log // 14)
 
 
 def test_human_trajectory_of_every_demo_scene_has_no_collision_and_stays_on_the_road(demo_split):

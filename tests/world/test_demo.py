@@ -60,8 +60,8 @@ def test_demo_data_command_writes_a_readable_split(tmp_path: Path) -> None:
     from goalflow_viz.cli import app
 
     out = tmp_path / "root"
-    result = CliRunner().invoke(app, ["demo-data", "--out", str(out), "--logs", "1", "--frames", "16",
-                                      "--width", "64", "--split", "mysplit", "--workers", "1"])
+    result = CliRunner().invoke(app, ["demo-data", "--out", str(out), "--logs", "1", "--rule-logs", "0",
+                                      "--frames", "16", "--width", "64", "--split", "mysplit", "--workers", "1"])
     assert result.exit_code == 0, result.output
     assert "wrote 1 logs x 16 frames" in result.output
     dataset = NavsimDataset(out, "mysplit", use_index_cache=False)
@@ -79,5 +79,6 @@ def test_cli_defaults_are_the_default_demo_config() -> None:
     params = inspect.signature(command.callback).parameters
     config = demo.default_demo_config()
     assert params["logs"].default == config.n_logs and params["frames"].default == config.frames_per_log
+    assert params["rule_logs"].default == config.rule_logs
     assert params["width"].default == config.image_width and params["seed"].default == config.seed
     assert params["split"].default == config.split == demo.DEMO_SPLIT

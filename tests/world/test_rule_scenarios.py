@@ -9,7 +9,6 @@ scored with our v2.2 scorer with the human filter off (the filter would rescue t
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,7 +19,7 @@ from goalflow_core.metrics.pdm import MetricsConfig
 from goalflow_core.metrics.scoring import build_scoring_context, score_plan
 from goalflow_core.world import generate
 from goalflow_core.world.demo import default_demo_config
-from goalflow_core.world.generate import RULE_SCENARIOS, SCENARIO_CYCLE, plan_dataset
+from goalflow_core.world.generate import RULE_SCENARIO_CYCLE, RULE_SCENARIOS, SCENARIO_CYCLE, plan_dataset
 from goalflow_core.world.rig import LidarConfig, image_size_for_width
 
 V22_FILTER_OFF = MetricsConfig(version="v2.2", human_filter="off")
@@ -40,15 +39,18 @@ def _blank_sensors(scenery, snapshot, width, lidar, rng) -> tuple[dict[str, np.n
     return {name: black for name in CAMERA_NAMES}, np.zeros((1, 6), dtype=np.float32)
 
 
-def test_rule_scenarios_are_appended_and_leave_the_first_ten_logs_alone() -> None:
-    assert SCENARIO_CYCLE[:10] == ORIGINAL_CYCLE
-    assert {scenario for _, scenario, _ in SCENARIO_CYCLE[10:]} == set(RULE_SCENARIOS)
+def test_rule_scenarios_are_appended_and_leave_the_cycled_logs_alone() -> None:
+    assert SCENARIO_CYCLE == ORIGINAL_CYCLE  # a config without rule logs writes what it wrote before them
+    assert {scenario for _, scenario, _ in RULE_SCENARIO_CYCLE} == set(RULE_SCENARIOS)
     config = default_demo_config()
-    assert config.n_logs == len(SCENARIO_CYCLE)  # the default split holds every scenario once
-    layouts10, logs10 = plan_dataset(dataclasses.replace(config, n_logs=10))
+    assert (config.n_logs, config.rule_logs) == (len(SCENARIO_CYCLE), len(RULE_SCENARIO_CYCLE))
+    layouts10, logs10 = plan_dataset(dataclasses.replace(config, rule_logs=0))
     layouts, logs = plan_dataset(config)
-    assert layouts == layouts10  # the rule logs reuse the layouts: the map is unchanged
-    assert logs[:10] == logs10
+    assert layouts == layouts10  # the rule logs reuse the first layouts: the map is unchanged
+    assert logs[:10] == logs10 and [log.scenario for log in logs[10:]] == [s for _, s, _ in RULE_SCENARIO_CYCLE]
+    # a training set of 40 cycled logs is the 40 it was, with the rule logs only after them
+    _, many = plan_dataset(dataclasses.replace(config, n_logs=40, rule_logs=0))
+    assert [log.scenario for log in many] == [s for _, s, _ in ORIGINAL_CYCLE] * 4
 
 
 @pytest.fixture(scope="module")
