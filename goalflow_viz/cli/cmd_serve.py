@@ -58,8 +58,8 @@ class TriageStart:
 
 
 def triage_start(options: ServeOptions, given: Callable[[str], bool]) -> TriageStart:
-    """Read the triage folder (a missing or foreign one: one line, before anything loads); the data and checkpoint
-    flags not given on the command line (`given(name)` false) default to the triage's."""
+    """Read the triage folder (a missing or foreign one: one line, before anything loads); the data, checkpoint and
+    metrics-version flags not given on the command line (`given(name)` false) default to the triage's."""
     from goalflow_core.triage import load_triage
     from goalflow_viz.interactive.triage_walk import TriageRun, TriageWalk, plan_b_of
 
@@ -72,7 +72,11 @@ def triage_start(options: ServeOptions, given: Callable[[str], bool]) -> TriageS
     plan_b = plan_b_of(run, model.spec())
     beside = "" if plan_b is None else f", {plan_b.label} pinned beside each"
     typer.echo(f"walking {len(results.records)} triaged scenes of {options.triage}, worst first{beside}", err=True)
-    return TriageStart(replace(options, data=data, model=model), TriageWalk(results, plan_b),
+    scoring = options.scoring
+    versions = {record.plan.version for record in results.records}
+    if len(versions) == 1 and not given("metrics_version"):  # the page scores as the triage did
+        scoring = replace(scoring, metrics_version=versions.pop())
+    return TriageStart(replace(options, data=data, model=model, scoring=scoring), TriageWalk(results, plan_b),
                        run.plan_changes or None)
 
 

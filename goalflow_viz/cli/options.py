@@ -220,7 +220,6 @@ def vocabulary_cache_dir(cache_dir: Path | None, no_cache: bool) -> Path | None:
 WorkersOption = Annotated[int | None, typer.Option(
     help="Worker processes (default 1, in this process); with --ray, actors (default one per CPU of the cluster).")]
 METRICS_VERSIONS = ("v1.1", "v1.0", "v2.2")  # every version a command may take (ScoringOptions.ACCEPTED says which)
-V1_METRICS_VERSIONS = ("v1.1", "v1.0")  # the v1.x versions
 BOTH_VERSIONS = "both"  # triage only: every scene scored under v2.2 and v1.1 in one pass
 TRIAGE_METRICS_VERSIONS = (*METRICS_VERSIONS, BOTH_VERSIONS)
 

@@ -21,8 +21,8 @@ from goalflow_core.data.fileio import atomic_write_bytes, describe_write_error
 from goalflow_core.errors import OutputError
 from goalflow_core.triage import TriageResults, worst_per_cause, worst_recording_path
 from goalflow_core.triage.causes import FailureCause
-from goalflow_core.triage.records import TriageRecord
-from goalflow_core.triage.report import SCORE_LABELS, WORST_FOLDER
+from goalflow_core.triage.records import TriageRecord, score_label
+from goalflow_core.triage.report import WORST_FOLDER
 from goalflow_viz.recording.batch import (
     BatchSummary,
     RecordingNote,
@@ -54,19 +54,19 @@ def worst_scenes(results: TriageResults, limit: int) -> list[WorstScene]:
 def failure_note(scene: WorstScene, results: TriageResults) -> RecordingNote:
     """The failure named for the recording: a summary heading and the `triage` property."""
     plan = scene.record.plan
-    first = "none" if plan.first_failure is None else \
-        f"{SCORE_LABELS[plan.first_failure]} at step {plan.first_failure_step} ({plan.first_failure_s:.1f} s)"
+    first = "none" if plan.first_failure is None else (f"{score_label(plan.first_failure, plan.version)} at step "
+                                                        f"{plan.first_failure_step} ({plan.first_failure_s:.1f} s)")
     overall = next(i for i, r in enumerate(results.records, 1) if r.token == scene.record.token)
-    scores = ", ".join(f"{SCORE_LABELS[name]} {plan.score(name):.3f}" for name in ("nc", "dac", "ttc", "ep",
-                                                                                      "comfort", "pdms"))
-    lines = [f"## Triage: {scene.cause.label}", "",
+    scores = ", ".join(f"{score_label(name, plan.version)} {plan.score(name):.3f}" for name in plan.score_names)
+    lines = [f"## Triage: {scene.cause.label} (metrics {plan.version})", "",
              f"- worst {scene.rank} of the **{scene.cause.label}** scenes, {overall} of {len(results.records)} "
              "overall",
              f"- first failure: {first}; {plan.why_failed}",
              f"- output scores: {scores}; command {scene.record.command}",
              f"- triage run `{results.fingerprint}`"]
     if scene.record.compare is not None:
-        lines.append(f"- B: PDMS {scene.record.compare.pdms:.3f} ({scene.record.compare.cause.label})")
+        compare = scene.record.compare
+        lines.append(f"- B: {score_label('pdms', compare.version)} {compare.pdms:.3f} ({compare.cause.label})")
     properties = (("cause", scene.cause.value), ("cause_label", scene.cause.label), ("rank", scene.rank),
                   ("rank_overall", overall), ("output_pdms", plan.pdms),
                   ("first_failure", plan.first_failure or "none"),

@@ -80,3 +80,17 @@ def test_serve_triage_offers_the_v22_causes_and_shows_the_v22_sub_metrics():
     v1 = TriageResults("f" * 16, {}, (record("t", outcome(0.0, C.COMFORT, "comfort", 2)),))
     assert cause_options(v1) == ["comfort"]
     assert "C 1.000" in scene_line(v1.records[0], 1, 1) and "EPDMS" not in scene_line(v1.records[0], 1, 1)
+
+
+def test_serve_triage_scores_the_page_as_the_triage_did_unless_told(monkeypatch, tmp_path):
+    import goalflow_core.triage
+    from goalflow_viz.cli.cmd_serve import ServeOptions, triage_start
+    from goalflow_viz.cli.options import AnyScoringOptions, DataOptions, ModelOptions
+    from goalflow_viz.interactive.servers import ServeConfig
+
+    results = TriageResults("f" * 16, {"metrics": "both, lqr_bicycle"}, RECORDS)  # plan A scored under v2.2
+    monkeypatch.setattr(goalflow_core.triage, "load_triage", lambda _folder: results)
+    options = ServeOptions(None, DataOptions(), ModelOptions(), ServeConfig(), triage=tmp_path)
+    assert triage_start(options, lambda _name: False).options.scoring.metrics_version == "v2.2"
+    told = dataclasses.replace(options, scoring=AnyScoringOptions(metrics_version="v1.0"))
+    assert triage_start(told, lambda name: name == "metrics_version").options.scoring.metrics_version == "v1.0"
