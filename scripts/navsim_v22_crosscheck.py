@@ -100,6 +100,10 @@ NAVSIM behaviour worth knowing when reading the numbers:
 Runtime on the 2-core machine (150 default demo scenes, 9 trajectories, both filters, --workers 2, cores shared):
 about 13 min non-reactive (about 5 s per scene and process unloaded); --reactive costs about 3 s per IDM rollout
 (a filter-on call does two): 40 min for human, constant_velocity and stop (--offsets with no value) on 150 scenes.
+A --reactive run records traffic_agents "reactive" in every JSON; scripts/crosscheck_v22_compare.py then scores
+with MetricsConfig(traffic="reactive") (our IDM, metrics.v2.reactive). On the demo world the reactive rows of human,
+constant_velocity and stop equal the log-replay ones; speed-scaled humans (--trajectories with TOKEN/NAME keys)
+make IDM agents and PDM-Closed's reference react.
 """
 
 from __future__ import annotations
