@@ -88,6 +88,8 @@ SLIDER_NOTES = {
     "sigma": "new start noise: both flows run",
     "goal": "goal override: the conditioned flow runs, the shadow flow is reused",
     "lambda": "scorer lambda: both flows reused",
+    "version": "the metrics version dropdown, v1.1 <-> v2.2: the shown plan re-scored, no plan (v2.2: its previous "
+               "frame planned too)",
 }
 
 
@@ -152,6 +154,25 @@ def measure(app: InteractiveSession, client: object | None, slider: str, warmup:
     return records
 
 
+def measure_version_switch(app: InteractiveSession, warmup: int, runs: int) -> list[dict]:
+    """The "metrics version" dropdown flipped v1.1 <-> v2.2: each switch re-scores the shown plan without planning
+    (the first switch to v2.2 also encodes the previous frame: a warm-up run)."""
+    records: list[dict[str, float]] = []
+    for run in range(warmup + runs):
+        version = "v2.2" if run % 2 == 0 else "v1.1"
+        before = len(app.history)
+        cpu_start = time.process_time()
+        app.scoring.version.value = version
+        assert app.wait_idle(120) and len(app.history) == before + 1
+        record = app.history[-1]
+        assert record.reason == "metrics version" and record.output_row is not None
+        assert ("epdms" in record.output_row) == (version == "v2.2")
+        if run >= warmup:
+            records.append({**record.latency_ms, "cpu": (time.process_time() - cpu_start) * 1e3})
+        time.sleep(0.02)
+    return records
+
+
 def cpu_steal_ticks() -> tuple[int, int]:
     """(steal, total) jiffies of all CPUs from /proc/stat; (0, 0) where there is none."""
     try:
@@ -178,7 +199,7 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=None, help="override the demo config's 128 samples")
     parser.add_argument("--steps", type=int, default=None, help="override the demo config's T = 5")
     parser.add_argument("--sliders", type=lambda v: v.split(","), default=["sigma", "goal", "lambda"],
-                        help="comma-separated, from sigma, goal, lambda")
+                        help="comma-separated, from sigma, goal, lambda, version (the metrics version dropdown)")
     parser.add_argument("--main-thread-team", action="store_true",
                         help="load the planner with torch's threads on the main thread, as the CLI does not")
     parser.add_argument("--provisional-samples", type=int, default=None,
@@ -204,7 +225,7 @@ def main() -> None:
     defaults = model.planner.with_defaults(**changes) if changes else defaults
     app = InteractiveSession(server, dataset, model, lambda _token: rec, defaults=defaults,
                              scores_fn=(lambda _s, _r: None) if args.no_metrics else None,
-                             provisional_samples=args.provisional_samples).start()
+                             provisional_samples=args.provisional_samples, split=dataset).start()
     assert app.wait_idle(300), "the first plan did not finish"
     client = None
     if args.via_websocket:
@@ -218,7 +239,10 @@ def main() -> None:
             app.plan_controls.goal_source.value = GoalSource.OVERRIDE.value
             assert app.wait_idle(120)
         steal_start = cpu_steal_ticks()
-        records = measure(app, client, slider, args.warmup, args.runs, with_baseline=slider == "sigma")
+        if slider == "version":
+            records = measure_version_switch(app, args.warmup, args.runs)
+        else:
+            records = measure(app, client, slider, args.warmup, args.runs, with_baseline=slider == "sigma")
         tables[slider] = percentile_table(records)
         if slider == "sigma":
             ratios = np.array([r["total"] / r["baseline"] for r in records])
