@@ -123,6 +123,15 @@ def spec_identity(spec: PlannerSpec) -> dict[str, Any]:
     }
 
 
+def _metrics_identity(metrics: MetricsConfig) -> dict[str, Any]:
+    """The config's fields, without `traffic` when it is log replay (the field came later: earlier folders keep
+    their fingerprint)."""
+    identity = dataclasses.asdict(metrics)
+    if identity.get("traffic") == "log_replay":
+        del identity["traffic"]
+    return identity
+
+
 def run_fingerprint(plan: PlannerSpec, compare: PlannerSpec | None, metrics: MetricsConfig,
                     scene_filter: SceneFilter, progress_threshold: float,
                     other_metrics: MetricsConfig | None = None, previous_frame: bool = False) -> str:
@@ -144,7 +153,7 @@ def run_fingerprint(plan: PlannerSpec, compare: PlannerSpec | None, metrics: Met
         "format": RECORD_FORMAT_VERSION,
         "plan": spec_identity(plan),
         "compare": None if compare is None else spec_identity(compare),
-        "metrics": dataclasses.asdict(metrics),
+        "metrics": _metrics_identity(metrics),
         "window": [scene_filter.num_history_frames, scene_filter.num_future_frames],
         "progress_threshold": progress_threshold,
     }

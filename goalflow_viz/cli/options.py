@@ -258,6 +258,24 @@ InterpolatedStatesOption = Annotated[bool, typer.Option(
     "of simulating them with NAVSIM's LQR tracker + kinematic bicycle (the default).")]
 
 
+HUMAN_FILTERS = ("recompute", "columns_only", "off")
+
+
+def _check_human_filter(value: str) -> str:
+    if value not in HUMAN_FILTERS:
+        raise InvalidParameter(f"--human-filter must be {', '.join(HUMAN_FILTERS)}, got {value!r}")
+    return value
+
+
+HumanFilterOption = Annotated[str, typer.Option(
+    help="v2.2 only: NAVSIM's human filter. recompute: the v2.2 tag (after NAVSIM #151, the filtered columns change "
+         "the EPDMS); columns_only: before #151, as 2025 papers scored (only the shown columns change); off.",
+    callback=_check_human_filter)]
+ReactiveTrafficOption = Annotated[bool, typer.Option(
+    "--reactive-traffic", help="v2.2 only: NAVSIM's reactive traffic (navsim_IDM: every candidate gets its own IDM "
+    "rollout of the vehicles) instead of log replay, the one-stage default. Slow: about 0.1-0.2 s per trajectory.")]
+
+
 # ---------------------------------------------------------------------------------------------------- option bundles
 
 
@@ -416,6 +434,8 @@ class ScoringOptions(OptionBundle):
     ACCEPTED: ClassVar[tuple[str, ...]] = METRICS_VERSIONS
     metrics_version: MetricsVersionOption = "v1.1"
     interpolated_states: InterpolatedStatesOption = False
+    human_filter: HumanFilterOption = "recompute"
+    reactive_traffic: ReactiveTrafficOption = False
 
     @property
     def state_mode(self) -> str:
@@ -423,14 +443,25 @@ class ScoringOptions(OptionBundle):
 
     @property
     def description(self) -> str:
-        """e.g. `v1.1, lqr_bicycle`."""
-        return f"{self.metrics_version}, {self.state_mode}"
+        """e.g. `v1.1, lqr_bicycle` or `v2.2, lqr_bicycle, human filter columns_only, reactive traffic`."""
+        extras = [] if self.human_filter == "recompute" else [f"human filter {self.human_filter}"]
+        return ", ".join([self.metrics_version, self.state_mode, *extras,
+                          *(["reactive traffic"] if self.reactive_traffic else [])])
+
+    def v22_settings(self, version: str) -> dict[str, str]:
+        """The v2.2-only MetricsConfig fields of the flags; one line where a v2.2-only flag meets a v1.x version."""
+        if version != "v2.2":
+            if self.reactive_traffic or self.human_filter != "recompute":
+                raise InvalidParameter("--reactive-traffic and --human-filter are NAVSIM v2.2's; add "
+                                       "--metrics-version v2.2 (v1.x replays the log and has no human filter)")
+            return {}
+        return {"human_filter": self.human_filter, "traffic": "reactive" if self.reactive_traffic else "log_replay"}
 
     def config(self) -> MetricsConfig:
         from goalflow_core.metrics import MetricsConfig
 
         version = metrics_version_check(self.ACCEPTED)(self.metrics_version)
-        return MetricsConfig(version=version, state_mode=self.state_mode)
+        return MetricsConfig(version=version, state_mode=self.state_mode, **self.v22_settings(version))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -450,7 +481,8 @@ class TriageScoringOptions(ScoringOptions):
         from goalflow_core.metrics import MetricsConfig
 
         version = metrics_version_check(self.ACCEPTED)(self.metrics_version)
-        return MetricsConfig(version="v2.2" if version == BOTH_VERSIONS else version, state_mode=self.state_mode)
+        version = "v2.2" if version == BOTH_VERSIONS else version
+        return MetricsConfig(version=version, state_mode=self.state_mode, **self.v22_settings(version))
 
     def other_config(self) -> MetricsConfig | None:
         """A both-versions triage's second scoring (v1.1), else None."""

@@ -117,6 +117,26 @@ def test_workers_and_scoring_options() -> None:
     assert scoring.config().state_mode == "interpolated" and scoring.config().version == "v1.0"
 
 
+def test_the_v22_only_flags_reach_the_config_and_refuse_v1() -> None:
+    from goalflow_core.metrics import MetricsConfig
+
+    v22 = ScoringOptions("v2.2", human_filter="columns_only", reactive_traffic=True)
+    assert v22.config() == MetricsConfig(version="v2.2", human_filter="columns_only", traffic="reactive")
+    assert v22.description == "v2.2, lqr_bicycle, human filter columns_only, reactive traffic"
+    both = TriageScoringOptions("both", human_filter="off")
+    assert both.config() == MetricsConfig(version="v2.2", human_filter="off")
+    for flags in ({"reactive_traffic": True}, {"human_filter": "off"}):
+        with pytest.raises(InvalidParameter, match="NAVSIM v2.2's"):
+            ScoringOptions("v1.1", **flags).config()
+
+
+def test_reactive_traffic_without_v22_is_one_line(monkeypatch, capsys, small_split) -> None:
+    data_root, split, maps_root = small_split
+    code, _, err = run_cli(monkeypatch, capsys, "eval", "--data-root", str(data_root), "--maps-root",
+                           str(maps_root), "--split", split, "--reactive-traffic")
+    assert code != 0 and len(err.strip().splitlines()) == 1 and "--metrics-version v2.2" in err
+
+
 def test_a_bad_metrics_version_is_one_line_before_anything_loads(monkeypatch, capsys, tmp_path: Path) -> None:
     for command, accepted in (("triage", "v1.1 or v1.0 or v2.2 or both"), ("eval", "v1.1 or v1.0 or v2.2")):
         code, _, err = run_cli(monkeypatch, capsys, command, "--data-root", str(tmp_path / "no-such-root"),
