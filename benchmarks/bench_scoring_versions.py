@@ -1,6 +1,7 @@
 """Scoring time under NAVSIM v2.2 (EPDMS) against v1.1 (PDMS), the same scenes and trajectories in one run.
 
-Usage: .venv/bin/python benchmarks/bench_scoring_versions.py [--scenes 10] [--runs 5] [--data-root DIR --split S]
+Usage: .venv/bin/python benchmarks/bench_scoring_versions.py [--scenes 10] [--runs 5] [--no-reactive]
+       [--data-root DIR --split S]
 Default data: the embedded demo world (generated on first use), every frame a scene (frame_interval 1), so that
 v2.2's extended comfort has its previous frame. Per scene: 128 smooth candidate trajectories around the logged
 human's speed plus the human itself (129 rows), scored by `score_plan`:
@@ -66,16 +67,17 @@ def open_split(args: argparse.Namespace) -> NavsimDataset:
     return NavsimDataset(Path(args.data_root), args.split, scene_filter=SceneFilter(frame_interval=1))
 
 
-def configs() -> dict[str, MetricsConfig]:
+def configs(reactive: bool = True) -> dict[str, MetricsConfig]:
     out = {"v1.1": MetricsConfig(), "v2.2": MetricsConfig(version="v2.2")}
-    if "traffic" in {f.name for f in dataclasses.fields(MetricsConfig)}:
+    if reactive and "traffic" in {f.name for f in dataclasses.fields(MetricsConfig)}:
         out["v2.2 reactive"] = MetricsConfig(version="v2.2", traffic="reactive")
     return out
 
 
-def bench_scene(dataset: NavsimDataset, token: str, runs: int, rng: np.random.Generator
+def bench_scene(dataset: NavsimDataset, token: str, runs: int, rng: np.random.Generator, reactive: bool = True
                 ) -> dict[str, tuple[float, float]]:
-    """version -> (context ms, score ms) of one scene."""
+    """version -> (context ms, score ms) of one scene; the versions' score calls interleaved run by run, so a
+    host whose speed drifts slows them alike."""
     scene = dataset.load_scene(token)
     speed = float(np.hypot(*scene.current_frame.ego.velocity_ego))
     samples = candidates(rng, speed)
@@ -85,15 +87,23 @@ def bench_scene(dataset: NavsimDataset, token: str, runs: int, rng: np.random.Ge
         return {"output": before.future_trajectory(8), "human": before.future_trajectory(8).astype(np.float32)}
 
     previous = previous_frame_of(dataset, scene, plan)
-    out = {}
-    for name, config in configs().items():
-        context_ms = median_ms(lambda config=config: build_scoring_context(scene, config), max(1, runs // 2))
+    chosen = configs(reactive)
+    context_ms = {name: median_ms(lambda config=config: build_scoring_context(scene, config), max(1, runs // 2))
+                  for name, config in chosen.items()}
+    calls = {}
+    for name, config in chosen.items():
         context = build_scoring_context(scene, config)
         frame = previous if config.version == "v2.2" else None
-        score_ms = median_ms(lambda context=context, frame=frame: score_plan(
-            context, {"human": human}, samples, previous_frame=frame), runs)
-        out[name] = (context_ms, score_ms)
-    return out
+        calls[name] = lambda context=context, frame=frame: score_plan(context, {"human": human}, samples,
+                                                                      previous_frame=frame)
+        calls[name]()  # warm-up
+    times: dict[str, list[float]] = {name: [] for name in chosen}
+    for _ in range(runs):
+        for name, call in calls.items():
+            start = time.perf_counter()
+            call()
+            times[name].append((time.perf_counter() - start) * 1e3)
+    return {name: (context_ms[name], statistics.median(times[name])) for name in chosen}
 
 
 def main() -> None:
@@ -102,13 +112,14 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--data-root", default=None)
     parser.add_argument("--split", default="mini")
+    parser.add_argument("--no-reactive", action="store_true", help="leave out the (slow) reactive traffic row")
     args = parser.parse_args()
     dataset = open_split(args)
     tokens = [t for t in dataset.tokens() if dataset.previous_token(t) is not None]
     step = max(1, len(tokens) // args.scenes)
     tokens = tokens[::step][: args.scenes]
     rng = np.random.default_rng(0)
-    per_scene = [bench_scene(dataset, token, args.runs, rng) for token in tokens]
+    per_scene = [bench_scene(dataset, token, args.runs, rng, not args.no_reactive) for token in tokens]
     names = list(per_scene[0])
     print(f"{len(tokens)} scenes, {SAMPLES} samples + human per scene, {args.runs} runs each (median of medians)")
     print(f"{'version':<16}{'context ms':>12}{'score ms':>12}{'score / v1.1':>14}{'ms per row':>12}")

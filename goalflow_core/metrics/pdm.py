@@ -263,7 +263,8 @@ class TrajectoryMetrics:
         ttc_track: the track of that failure ("" if none).
         ep: normalised ego progress [0, 1].  ep_raw_m: raw progress along the centerline, metres.
         comfort: {0, 1}.  comfort_checks: (M, 6) bool per check (COMFORT_CHECK_NAMES).
-        comfort_step: first step any comfort bound is violated, -1 if none.
+        comfort_step: first step any comfort bound is violated, -1 if none. (v2.2: NaN, all True, -1: HC
+        replaces it; hc_checks hold its checks.)
         pdms: the PDM score of `version`.
         multiple_lanes / non_drivable / oncoming: (M, 41) bool ego area flags.
         outcome: (M,) str, "safe" | "collision" | "off_road" | "other_failure".
@@ -923,7 +924,8 @@ def _score_states_v22(states: EgoStates, context: SceneContext, config: MetricsC
             rows = reference_masked == value
             ep[rows] = pairwise_progress_v2(ep_raw[rows], multiplier[rows], float(value),
                                             config.progress_distance_threshold)
-    lk, lk_step = lane_keeping(centers, context.centerline.line, context.intersection_polygons, interval_s=dt)
+    lk, lk_step = lane_keeping(centers, context.centerline.line, context.intersection_polygons, interval_s=dt,
+                               in_intersection=centre_in_intersection)
 
     yaw_rate, yaw_acceleration = bicycle_yaw_rates(states.velocity[..., 0], states.steering_angle, dt)
     hc_checks, hc_first = history_comfort_checks(context.history, states.poses[..., 2], states.acceleration,
@@ -949,9 +951,9 @@ def _score_states_v22(states: EgoStates, context: SceneContext, config: MetricsC
                            if getattr(rows, name)[i] != getattr(raw_rows, name)[i])
     shown = {_V2_COLUMNS[name]: np.asarray(getattr(rows, name), dtype=np.float64) for name in SUB_METRIC_COLUMNS}
 
-    checks, check_steps = comfort_checks(states.acceleration, states.poses[..., 2], dt)  # v1.1's, for reference
-    comfort = checks.all(axis=1).astype(np.float64)
-    comfort_step = np.where(comfort < 1.0, np.where(check_steps < 0, t, check_steps).min(axis=1), -1)
+    # v1.1's comfort is not a v2.2 metric (HC replaces it): not computed, NaN, no check failed
+    comfort, comfort_step = np.full(m, np.nan), np.full(m, -1, dtype=np.int64)
+    checks = np.ones((m, len(COMFORT_CHECK_NAMES)), dtype=bool)
 
     other = ((shown["ttc"] < 1.0) | (shown["ddc"] < 1.0) | (shown["tlc"] < 1.0) | (shown["lk"] < 1.0)
              | (shown["hc"] < 1.0) | (ec < 1.0))

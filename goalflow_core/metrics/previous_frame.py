@@ -23,7 +23,7 @@ import numpy as np
 
 from goalflow_core.data.types import Scene
 from goalflow_core.metrics.pdm import MetricsConfig, PreviousPlan
-from goalflow_core.metrics.states import compute_states
+from goalflow_core.metrics.states import EgoStates, compute_states
 from goalflow_core.metrics.v2.extended_comfort import observation_interval_s
 
 OUTPUT = "output"  # the previous trajectory samples and unknown names are compared with
@@ -61,16 +61,24 @@ class PreviousFrame:
     interval_s: float
 
 
-def previous_plan_rows(previous: PreviousFrame, config: MetricsConfig, named: Mapping[str, int],
-                       num_rows: int) -> PreviousPlan:
-    """The previous plan of each of `num_rows` scored rows (samples first, then `named` name -> row), as one
-    PreviousPlan with (num_rows, 41) headings and (num_rows, 41, 2) accelerations (pairing: module docstring)."""
-    names = list(previous.trajectories)
+def previous_poses(previous: PreviousFrame) -> np.ndarray:
+    """(K, 8, 3) the previous frame's trajectories in `previous.trajectories` order (they include "output")."""
     if OUTPUT not in previous.trajectories:
+        names = list(previous.trajectories)
         raise ValueError(f"the previous frame's trajectories must include {OUTPUT!r}, got {names}")
-    poses = np.stack([np.asarray(previous.trajectories[name], dtype=np.float64) for name in names])
-    states = compute_states(poses, np.asarray(previous.ego_velocity, dtype=np.float64),
-                            np.asarray(previous.ego_acceleration, dtype=np.float64), config.state_mode)
+    return np.stack([np.asarray(poses, dtype=np.float64) for poses in previous.trajectories.values()])
+
+
+def previous_plan_rows(previous: PreviousFrame, config: MetricsConfig, named: Mapping[str, int],
+                       num_rows: int, states: EgoStates | None = None) -> PreviousPlan:
+    """The previous plan of each of `num_rows` scored rows (samples first, then `named` name -> row), as one
+    PreviousPlan with (num_rows, 41) headings and (num_rows, 41, 2) accelerations (pairing: module docstring).
+    `states`: the previous trajectories' states (K rows, `previous_poses` order) when already simulated (in the
+    scored rows' batch, `metrics.scoring`); else they are simulated here."""
+    names = list(previous.trajectories)
+    if states is None:
+        states = compute_states(previous_poses(previous), np.asarray(previous.ego_velocity, dtype=np.float64),
+                                np.asarray(previous.ego_acceleration, dtype=np.float64), config.state_mode)
     source = np.full(num_rows, names.index(OUTPUT), dtype=np.int64)
     for name, row in named.items():
         if name in previous.trajectories:

@@ -48,7 +48,7 @@ from goalflow_core.metrics.pdm import (
     score_states,
 )
 from goalflow_core.metrics.pdm_closed import PDMClosedConfig, PDMClosedReference, pdm_closed_reference_from_scene
-from goalflow_core.metrics.previous_frame import PreviousFrame, previous_plan_rows
+from goalflow_core.metrics.previous_frame import PreviousFrame, previous_plan_rows, previous_poses
 from goalflow_core.metrics.states import (
     STATE_MODE_LQR,
     EgoStates,
@@ -256,6 +256,25 @@ def _reference_states(reference: PDMClosedReference, context: SceneContext, conf
     return interpolated_states(poses, context.ego_velocity, context.ego_acceleration, interval_s=REFERENCE_STEP_S)
 
 
+def _states_with_previous(batch: np.ndarray, scene: SceneContext, previous: PreviousFrame,
+                          config: MetricsConfig) -> tuple[EgoStates, EgoStates]:
+    """The states of `batch` (this frame) and of the previous frame's trajectories, simulated in one batch, each
+    row from its own frame's logged ego state (rows are simulated alone, so the bits are those of two calls)."""
+    before = previous_poses(previous)
+    count = len(batch)
+    velocity = np.concatenate([np.broadcast_to(scene.ego_velocity[:2], (count, 2)),
+                               np.broadcast_to(np.asarray(previous.ego_velocity)[:2], (len(before), 2))])
+    acceleration = np.concatenate([np.broadcast_to(scene.ego_acceleration[:2], (count, 2)),
+                                   np.broadcast_to(np.asarray(previous.ego_acceleration)[:2], (len(before), 2))])
+    both = compute_states(np.concatenate([batch, before]), velocity, acceleration, config.state_mode)
+
+    def rows(part: slice) -> EgoStates:
+        return dataclasses.replace(both, poses=both.poses[part], velocity=both.velocity[part],
+                                   acceleration=both.acceleration[part], steering_angle=both.steering_angle[part])
+
+    return rows(slice(0, count)), rows(slice(count, None))
+
+
 def score_plan(context: ScoringContext, trajectories: Mapping[str, np.ndarray],
                samples: np.ndarray | None = None, previous_plan: PreviousPlan | None = None,
                previous_frame: PreviousFrame | None = None) -> PlanScores:
@@ -279,10 +298,13 @@ def score_plan(context: ScoringContext, trajectories: Mapping[str, np.ndarray],
         raise InvalidParameter("score_plan needs at least one trajectory")
     batch = np.concatenate(rows, axis=0)
     scene = context.scene_context
-    states = compute_states(batch, scene.ego_velocity, scene.ego_acceleration, context.config.state_mode)
-    if context.config.version == VERSION_V2_2:
-        if previous_frame is not None:
-            previous_plan = previous_plan_rows(previous_frame, context.config, named, len(batch))
+    v22 = context.config.version == VERSION_V2_2
+    if v22 and previous_frame is not None:  # one simulation for this frame's rows and the previous frame's
+        states, previous_states = _states_with_previous(batch, scene, previous_frame, context.config)
+        previous_plan = previous_plan_rows(previous_frame, context.config, named, len(batch), previous_states)
+    else:
+        states = compute_states(batch, scene.ego_velocity, scene.ego_acceleration, context.config.state_mode)
+    if v22:
         scores = score_states(states, scene, context.config, context.reference_progress_m,
                               human_rows=context.human_rows, previous_plan=previous_plan)
     else:

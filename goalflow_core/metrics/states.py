@@ -105,14 +105,14 @@ def interpolated_states(trajectories: np.ndarray, ego_velocity: np.ndarray, ego_
     velocity_xy = np.gradient(poses[..., :2], dt, axis=1)  # (M, T, 2) in the current frame
     heading = poses[..., 2]
     lon_speed = velocity_xy[..., 0] * np.cos(heading) + velocity_xy[..., 1] * np.sin(heading)
-    lon_speed[:, 0] = float(ego_velocity[0])
+    lon_speed[:, 0] = np.asarray(ego_velocity, dtype=np.float64)[..., 0]
     lon_acc = np.gradient(lon_speed, dt, axis=1)
     velocity = np.zeros(poses.shape[:2] + (2,))
     acceleration = np.zeros_like(velocity)
     velocity[..., 0] = lon_speed
     acceleration[..., 0] = lon_acc
-    velocity[:, 0] = np.asarray(ego_velocity, dtype=np.float64)[:2]
-    acceleration[:, 0] = np.asarray(ego_acceleration, dtype=np.float64)[:2]
+    velocity[:, 0] = np.asarray(ego_velocity, dtype=np.float64)[..., :2]
+    acceleration[:, 0] = np.asarray(ego_acceleration, dtype=np.float64)[..., :2]
     return EgoStates(poses, velocity, acceleration, np.zeros(poses.shape[:2]), sample_times(horizon_s, dt),
                      STATE_MODE_INTERPOLATED)
 
@@ -316,10 +316,11 @@ def simulate_lqr_reference(reference: np.ndarray, ego_velocity: np.ndarray, ego_
     accel_lag = dt / (dt + params.accel_time_constant)
     steering_lag = dt / (dt + params.steering_angle_time_constant)
 
-    ego_velocity = np.asarray(ego_velocity, dtype=np.float64)
-    ego_acceleration = np.asarray(ego_acceleration, dtype=np.float64)
+    # (2,) for every row, or (B, 2): rows simulated from different frames' logged states in one batch
+    ego_velocity = np.broadcast_to(np.asarray(ego_velocity, dtype=np.float64)[..., :2], (batch, 2))
+    ego_acceleration = np.broadcast_to(np.asarray(ego_acceleration, dtype=np.float64)[..., :2], (batch, 2))
     x, y, heading = np.zeros(batch), np.zeros(batch), np.zeros(batch)
-    vx, ax, steering = np.full(batch, ego_velocity[0]), np.full(batch, ego_acceleration[0]), np.zeros(batch)
+    vx, ax, steering = ego_velocity[:, 0].copy(), ego_acceleration[:, 0].copy(), np.zeros(batch)
     history = np.empty((6, steps, batch))
     history[:, 0] = x, y, heading, vx, ax, steering
     for i in range(steps - 1):
@@ -361,7 +362,7 @@ def simulate_lqr_reference(reference: np.ndarray, ego_velocity: np.ndarray, ego_
     history = history.transpose(0, 2, 1)  # (6, B, T)
     lateral = np.zeros((batch, steps))  # the bicycle model has no lateral velocity or acceleration after t = 0
     lateral_velocity, lateral_acceleration = lateral.copy(), lateral.copy()
-    lateral_velocity[:, 0], lateral_acceleration[:, 0] = ego_velocity[1], ego_acceleration[1]
+    lateral_velocity[:, 0], lateral_acceleration[:, 0] = ego_velocity[:, 1], ego_acceleration[:, 1]
     return EgoStates(np.stack(history[:3], axis=-1), np.stack([history[3], lateral_velocity], axis=-1),
                      np.stack([history[4], lateral_acceleration], axis=-1), np.ascontiguousarray(history[5]),
                      sample_times((steps - 1) * dt, dt), STATE_MODE_LQR)
@@ -379,7 +380,9 @@ def simulate_lqr_bicycle(trajectories: np.ndarray, ego_velocity: np.ndarray, ego
 
 def compute_states(trajectories: np.ndarray, ego_velocity: np.ndarray, ego_acceleration: np.ndarray,
                    state_mode: str = STATE_MODE_INTERPOLATED) -> EgoStates:
-    """The 41 scoring states of trajectories (M, 8, 3) in the chosen state mode."""
+    """The 41 scoring states of trajectories (M, 8, 3) in the chosen state mode, each row from the logged ego
+    velocity and acceleration (2,) (ego frame), or from its own row of (M, 2) ones (every row is simulated alone:
+    batching changes no bit)."""
     if state_mode == STATE_MODE_INTERPOLATED:
         return interpolated_states(trajectories, ego_velocity, ego_acceleration)
     if state_mode == STATE_MODE_LQR:

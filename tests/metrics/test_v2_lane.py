@@ -15,6 +15,7 @@ from goalflow_core.metrics.v2.lane import (
     lane_keeping,
     lane_keeping_from_deviation,
     lane_keeping_steps_required,
+    off_centerline,
 )
 
 T = 41
@@ -134,3 +135,16 @@ def test_short_row_sums_are_bitwise_numpys() -> None:
         np.testing.assert_array_equal(_short_row_sums(window), window.sum(axis=-1))
     with pytest.raises(ValueError):
         _short_row_sums(np.zeros((1, 16)))
+
+
+def test_the_within_distance_test_is_the_deviation_over_the_limit_to_the_bit():
+    rng = np.random.default_rng(7)
+    line = shapely.LineString(np.cumsum(rng.normal(size=(60, 2)) + [2.0, 0.0], axis=0))
+    on_line = shapely.get_coordinates(line.interpolate(rng.uniform(0, line.length, 4000)))
+    centres = (on_line + rng.normal(scale=0.4, size=on_line.shape)).reshape(40, 100, 2)
+    deviation = centerline_deviation(centres, line)
+    assert 0.1 < (deviation > 0.5).mean() < 0.9
+    np.testing.assert_array_equal(off_centerline(centres, line, 0.5), deviation > 0.5)
+    straight = shapely.LineString([(0.0, 0.0), (10.0, 0.0)])
+    on_the_limit = np.array([[[3.0, 0.5], [3.0, -0.5], [3.0, 0.5000001], [10.5, 0.0]]])
+    assert off_centerline(on_the_limit, straight, 0.5).tolist() == [[False, False, True, False]]

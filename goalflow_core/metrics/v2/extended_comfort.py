@@ -73,9 +73,18 @@ def overlap_offset(observation_interval_s: float, interval_s: float = 0.1,
 
 
 def _rms_rows(values: np.ndarray) -> np.ndarray:
-    """sqrt(mean(values**2)) per row of (M, n), each row reduced alone (as NAVSIM's one-row batches are)."""
-    squared = values**2
-    return np.array([np.sqrt(np.mean(np.ascontiguousarray(row))) for row in squared], dtype=np.float64)
+    """sqrt(mean(values**2)) per row of (M, n). Along the last axis of a C-contiguous array numpy reduces each row
+    alone with the pairwise sum of a one-row batch (NAVSIM's), so the rows' bits are those of row-by-row means."""
+    return np.sqrt(np.mean(np.ascontiguousarray(values**2), axis=-1))
+
+
+def _unique_rows(headings: np.ndarray, acceleration: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The distinct previous plans among (M, n) headings and (M, n, 2) accelerations (most candidates share one),
+    and each row's index into them: features are computed once per distinct plan."""
+    m, n = headings.shape
+    rows = np.concatenate([headings, acceleration.reshape(m, 2 * n)], axis=1)
+    _, first, inverse = np.unique(rows, axis=0, return_index=True, return_inverse=True)
+    return headings[first], acceleration[first], inverse.reshape(m)
 
 
 def extended_comfort_rms(current_headings: np.ndarray, current_acceleration: np.ndarray,
@@ -96,8 +105,9 @@ def extended_comfort_rms(current_headings: np.ndarray, current_acceleration: np.
     if offset >= t:
         raise ValueError(f"offset {offset} leaves no overlap of {t} states")
     now = extended_comfort_features(current_headings[:, :-offset], current_acceleration[:, :-offset], interval_s)
-    before = extended_comfort_features(previous_headings[:, offset:], previous_acceleration[:, offset:], interval_s)
-    return np.stack([_rms_rows(now[name] - before[name]) for name in EC_FEATURES], axis=-1)
+    headings, acceleration, which = _unique_rows(previous_headings[:, offset:], previous_acceleration[:, offset:])
+    before = extended_comfort_features(headings, acceleration, interval_s)
+    return np.stack([_rms_rows(now[name] - before[name][which]) for name in EC_FEATURES], axis=-1)
 
 
 def extended_comfort_from_rms(rms: np.ndarray, thresholds: dict[str, float] = EC_THRESHOLDS) -> np.ndarray:

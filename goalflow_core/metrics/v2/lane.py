@@ -52,6 +52,15 @@ def centerline_deviation(centres: np.ndarray, centerline: BaseGeometry) -> np.nd
     return shapely.distance(shapely.points(centres.reshape(-1, 2)), centerline).reshape(centres.shape[:-1])
 
 
+def off_centerline(centres: np.ndarray, centerline: BaseGeometry, limit_m: float) -> np.ndarray:
+    """(M, T) bool: the ego centre (M, T, 2) is farther than `limit_m` from the centerline, i.e.
+    `centerline_deviation(...) > limit_m`, by GEOS's within-distance test (it stops at the first segment within
+    reach: about 6x faster than every distance)."""
+    centres = np.asarray(centres, dtype=np.float64)
+    near = shapely.dwithin(shapely.points(centres.reshape(-1, 2)), centerline, limit_m)
+    return ~near.reshape(centres.shape[:-1])
+
+
 def lane_keeping_steps_required(horizon_s: float = LANE_KEEPING_HORIZON_S, interval_s: float = 0.1) -> int:
     """Consecutive deviating steps that fail LK: int(ceil(horizon / interval)) (20 at NAVSIM's values)."""
     return int(np.ceil(horizon_s / interval_s))
@@ -64,14 +73,22 @@ def lane_keeping_from_deviation(deviation: np.ndarray, in_intersection: np.ndarr
     """LK (M,) float64 and the failing step (M,) int64 (the step at which the run reached the required length;
     -1 when LK = 1), from the centre deviations (M, T) m and the in-intersection flags (M, T)."""
     deviation = np.atleast_2d(np.asarray(deviation, dtype=np.float64))
-    skip = np.broadcast_to(np.asarray(in_intersection, dtype=bool), deviation.shape)
+    return lane_keeping_from_exceeding(deviation > deviation_limit_m, in_intersection, horizon_s, interval_s)
+
+
+def lane_keeping_from_exceeding(exceeding: np.ndarray, in_intersection: np.ndarray,
+                                horizon_s: float = LANE_KEEPING_HORIZON_S, interval_s: float = 0.1
+                                ) -> tuple[np.ndarray, np.ndarray]:
+    """`lane_keeping_from_deviation` from the (M, T) flags "deviation over the limit"."""
+    exceeding = np.atleast_2d(np.asarray(exceeding, dtype=bool))
+    skip = np.broadcast_to(np.asarray(in_intersection, dtype=bool), exceeding.shape)
     required = lane_keeping_steps_required(horizon_s, interval_s)
-    m, t = deviation.shape
+    m, t = exceeding.shape
     run = np.zeros(m, dtype=np.int64)
     failed_at = np.full(m, -1, dtype=np.int64)
     for step in range(t):
         counted = ~skip[:, step]
-        exceeds = deviation[:, step] > deviation_limit_m
+        exceeds = exceeding[:, step]
         run = np.where(counted, np.where(exceeds, run + 1, 0), run)
         newly = (failed_at < 0) & counted & (run >= required)
         failed_at[newly] = step
@@ -80,13 +97,15 @@ def lane_keeping_from_deviation(deviation: np.ndarray, in_intersection: np.ndarr
 
 def lane_keeping(centres: np.ndarray, centerline: BaseGeometry, intersections: Sequence[BaseGeometry],
                  deviation_limit_m: float = LANE_KEEPING_DEVIATION_LIMIT_M,
-                 horizon_s: float = LANE_KEEPING_HORIZON_S, interval_s: float = 0.1
-                 ) -> tuple[np.ndarray, np.ndarray]:
+                 horizon_s: float = LANE_KEEPING_HORIZON_S, interval_s: float = 0.1,
+                 in_intersection: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """LK (M,) and failing step (M,) of ego centres (M, T, 2) against the PDM-Closed centerline, intersection
-    polygons from the scoring map (see the module docstring)."""
-    return lane_keeping_from_deviation(centerline_deviation(centres, centerline),
-                                       in_intersections(centres, intersections), deviation_limit_m, horizon_s,
-                                       interval_s)
+    polygons from the scoring map (see the module docstring); `in_intersection`: `in_intersections(centres,
+    intersections)` when the caller has it already."""
+    if in_intersection is None:
+        in_intersection = in_intersections(centres, intersections)
+    return lane_keeping_from_exceeding(off_centerline(centres, centerline, deviation_limit_m), in_intersection,
+                                       horizon_s, interval_s)
 
 
 def _short_row_sums(values: np.ndarray) -> np.ndarray:
