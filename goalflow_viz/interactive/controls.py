@@ -480,8 +480,8 @@ class ActionButtons:
 
 
 METRICS_VERSION_LABELS: dict[str, str] = {
-    "v1.1": "NAVSIM v1.1 PDMS (the paper's)",
-    "v1.0": "NAVSIM v1.0 PDMS (GoalFlow's scorer)",
+    "v1.1": "NAVSIM v1.1 PDMS, the paper's",
+    "v1.0": "NAVSIM v1.0 PDMS, GoalFlow's scorer",
     "v2.2": "NAVSIM v2.2 EPDMS",
 }
 RESCORE_REASON = "metrics version"  # the reason of a re-score: the same plan, scored under another version
