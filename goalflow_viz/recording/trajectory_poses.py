@@ -43,6 +43,7 @@ ARCHETYPE = "goalflow.TrajectoryPoses"
 X, Y, HEADING, TIME_S, SAMPLE_INDEX = "x", "y", "heading", "time_s", "sample_index"
 POSE_FIELDS: tuple[str, str, str] = (X, Y, HEADING)
 CLEAR_COLUMN = "Clear:is_recursive"
+ROW_ID_COLUMN = "rerun.controls.RowId"  # 16 bytes, big-endian (time ns, counter): byte order is log order
 # NAVSIM's TrajectorySampling(time_horizon=4, interval_length=0.5): pose k (k = 1..8) is at 0.5 k s.
 PLAN_POSE_TIMES_S = (0.5 * np.arange(1, 9)).astype(np.float32)
 
@@ -107,6 +108,8 @@ class PoseRecord:
         sample_index: (N,) int32 rows of the planner's sample batch, or None on single trajectories.
         time: timeline name -> value at which it was logged (`frame`, `replan`, `denoise_step` sequences; the
             `timestamp` timeline as int nanoseconds since the epoch); empty for static data. `log_time` is left out.
+        row_id: Rerun's RowId of the row (16 big-endian bytes, increasing in log order: the viewer's tie-break
+            between rows at the same time); b"" when unknown.
     """
 
     entity: str
@@ -114,6 +117,7 @@ class PoseRecord:
     times_s: np.ndarray
     sample_index: np.ndarray | None
     time: Mapping[str, int]
+    row_id: bytes = b""
 
     @property
     def cleared(self) -> bool:
@@ -135,6 +139,7 @@ def _records_of(entity: str, batch: pa.RecordBatch) -> list[PoseRecord]:
     ]
     times = {name: batch.column(name).cast(pa.int64()).to_pylist() for name in index_columns}
     has_poses, has_clear = column_name(X) in names, CLEAR_COLUMN in names
+    row_ids = batch.column(ROW_ID_COLUMN).to_pylist() if ROW_ID_COLUMN in names else [b""] * batch.num_rows
     out = []
     for row in range(batch.num_rows):
         time = {name: int(values[row]) for name, values in times.items() if values[row] is not None}
@@ -144,9 +149,10 @@ def _records_of(entity: str, batch: pa.RecordBatch) -> list[PoseRecord]:
             if column_name(SAMPLE_INDEX) in names and batch.column(column_name(SAMPLE_INDEX))[row].is_valid:
                 index = np.asarray(batch.column(column_name(SAMPLE_INDEX))[row].values.to_numpy(), dtype=np.int32)
             out.append(PoseRecord(entity, np.stack(fields, axis=-1), _fixed_lists(batch.column(column_name(TIME_S)),
-                                                                                  row), index, time))
+                                                                                  row), index, time, row_ids[row]))
         elif has_clear and batch.column(CLEAR_COLUMN)[row].is_valid:
-            out.append(PoseRecord(entity, np.zeros((0, 0, 3), np.float32), np.zeros((0, 0), np.float32), None, time))
+            out.append(PoseRecord(entity, np.zeros((0, 0, 3), np.float32), np.zeros((0, 0), np.float32), None, time,
+                                  row_ids[row]))
     return out
 
 
@@ -166,17 +172,18 @@ def latest_poses(records: Sequence[PoseRecord], entity: str, **time: int) -> Pos
     """What the viewer shows on `entity` with its time cursor at `time` (e.g. `replan=3`): Rerun's latest-at.
 
     Static data wins over temporal data (as in Rerun). Otherwise the record with the greatest time at or before
-    `time` on the given timelines, the later one in the stream on a tie; records without one of those timelines
-    are not shown on it. None when nothing is logged there, or when the entity was cleared last (shadow off).
+    `time` on the given timelines, on a tie the one logged later (its RowId, as the viewer decides; the chunks of
+    a stream need not come in log order), then the later one in the stream; records without one of those
+    timelines are not shown on it. None when nothing is logged there, or when the entity was cleared last.
     """
     candidates = [r for r in records if r.entity == entity]
     static = [r for r in candidates if not r.time]
     if static:
-        chosen = static[-1]
+        chosen = max(enumerate(static), key=lambda item: (item[1].row_id, item[0]))[1]
     else:
-        visible = [(tuple(r.time[k] for k in time), order, r) for order, r in enumerate(candidates)
+        visible = [(tuple(r.time[k] for k in time), r.row_id, order, r) for order, r in enumerate(candidates)
                    if all(k in r.time and r.time[k] <= v for k, v in time.items())]
         if not visible:
             return None
-        chosen = max(visible, key=lambda item: item[:2])[2]
+        chosen = max(visible, key=lambda item: item[:3])[3]
     return None if chosen.cleared else chosen

@@ -9,7 +9,6 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
-import torch
 import viser
 
 from goalflow_core.data.openscene import NavsimDataset
@@ -17,25 +16,15 @@ from goalflow_core.data.scene_filter import SceneFilter
 from goalflow_core.metrics.pdm import MetricsConfig
 from goalflow_core.metrics.previous_frame import previous_frame_of
 from goalflow_core.metrics.scoring import build_scoring_context, score_plan
-from goalflow_core.model.config import GoalFlowConfig
-from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
-from goalflow_core.model.planner import GoalFlowPlanner
 from goalflow_core.model.types import PlanParams
-from goalflow_core.model.vocabulary import synthetic_vocabulary
 from goalflow_viz.planned_scene import plan_trajectories
 from goalflow_viz.recording import paths
+from tests.viz import test_interactive
 from tests.viz.test_interactive import MemoryRecordings
 from tests.viz.viser_probe import probe
 
 DEFAULTS = PlanParams(samples=8, steps=2)
-
-
-@pytest.fixture(scope="module")
-def planner() -> GoalFlowPlanner:
-    torch.manual_seed(0)
-    config = GoalFlowConfig.demo()
-    vocabulary = synthetic_vocabulary(config.goal.vocabulary_size)
-    return GoalFlowPlanner(config, GoalFlowTrajModel(config), vocabulary, GoalFlowNaviModel(config, vocabulary))
+planner = test_interactive.planner  # the demo planner fixture (random init, seed 0)
 
 
 @pytest.fixture
