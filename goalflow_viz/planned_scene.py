@@ -162,10 +162,9 @@ class LoadedScene:
             return self._contexts[config]
         if self.scene.map is None:
             return None
-        if config not in self._contexts:
-            start = time.perf_counter()
-            self._contexts[config] = build_scoring_context(self.scene, config)
-            self.timings_ms["scoring_context"] = _ms(start)
+        start = time.perf_counter()
+        self._contexts[config] = build_scoring_context(self.scene, config)
+        self.timings_ms["scoring_context"] = _ms(start)
         return self._contexts[config]
 
     def use_scoring_context(self, context: ScoringContext, select: bool = True) -> None:

@@ -34,8 +34,6 @@ PlanFunction = Callable[[Scene], Mapping[str, np.ndarray]]  # scene -> named (8,
 class ScenesByToken(Protocol):
     """What `previous_frame_of` needs of a dataset (OpenSceneDataset has it)."""
 
-    def previous_token(self, token: str) -> str | None: ...
-
     def load_previous_scene(self, token: str, with_map: bool = True) -> Scene | None: ...
 
 

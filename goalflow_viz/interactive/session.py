@@ -375,15 +375,18 @@ class InteractiveSession:
             if view.latency_stage is not None:
                 replan.latency.add(view.latency_stage, (time.perf_counter() - start) * 1e3)
 
-    def _reshow(self, reference: Reference | None, reason: str) -> None:
-        """The loaded scene's last plan again, with another reference (Pin / Unpin / a reference of its own)."""
+    def _reshow(self, reference: Reference | None, reason: str, planned: PlannedScene | None = None,
+                latency: ReplanLatency | None = None) -> Replan | None:
+        """The loaded scene's last plan again, with another reference (Pin / Unpin / a reference of its own) or
+        other scores (`planned`, a re-score); None when nothing is shown yet."""
         shown = self._shown
         if shown is None or shown.last is None:
-            return
-        replan = dataclasses.replace(shown.last, reference=reference, reason=reason,
-                                     latency=ReplanLatency(time.perf_counter()))
+            return None
+        replan = dataclasses.replace(shown.last, planned=planned or shown.last.planned, reference=reference,
+                                     reason=reason, latency=latency or ReplanLatency(time.perf_counter()))
         self._present(shown, replan)
         shown.last = replan
+        return replan
 
     def rescore(self, version: str) -> None:
         """Score everything from now on under `version`, and the shown plan (and its reference) again at once,
@@ -397,18 +400,15 @@ class InteractiveSession:
         if last is None:
             return
         latency = ReplanLatency(time.perf_counter())
-        started = time.perf_counter()
         planned = dataclasses.replace(last.planned, scores=self._scores_fn(shown.loaded, last.result))
         reference = last.reference
         if reference is not None:
             reference = dataclasses.replace(reference, scores=self._scores_fn(shown.loaded, reference.result))
             self.pinned = reference
-        latency.add("metrics", (time.perf_counter() - started) * 1e3)
-        replan = dataclasses.replace(last, planned=planned, reference=reference, reason=RESCORE_REASON,
-                                     latency=latency)
-        self._present(shown, replan)
-        shown.last = replan
-        self._history.add(replan)
+        latency.add("metrics", latency.since_submitted_ms())
+        replan = self._reshow(reference, RESCORE_REASON, planned, latency)
+        if replan is not None:
+            self._history.add(replan)
 
     def set_reference(self, reference: Reference) -> None:
         """Make `reference` the loaded scene's reference plan: drawn in magenta in both viewers and compared with
