@@ -73,7 +73,7 @@ def read_display_images(cameras: Mapping[str, Camera], required: Collection[str]
     images: dict[str, bytes] = {}
     warnings: list[str] = []
     for name, camera in cameras.items():
-        if camera.image_path is None:
+        if not camera.has_image:
             continue
         try:
             data = camera.load_jpeg_bytes()

@@ -20,6 +20,10 @@ import numpy as np
 
 from goalflow_core.data.map_types import MapPatch
 from goalflow_core.data.types import Scene
+from goalflow_core.edits.apply import EditedScene, SensorEditor, apply_edits
+from goalflow_core.edits.demo_world import sensor_editor_for
+from goalflow_core.edits.lidar import LoggedSensorEditor
+from goalflow_core.edits.types import SceneEdits
 from goalflow_core.errors import GoalflowError, SceneNotFound
 from goalflow_core.metrics.pdm import VERSION_V2_2, MetricsConfig, TrajectoryMetrics
 from goalflow_core.metrics.previous_frame import PreviousFrame, ScenesByToken, previous_frame_from
@@ -82,6 +86,9 @@ class LoadedScene:
             config's scoring context is built once.
         split: the scene's split (`load_previous_scene`), for v2.2's extended comfort: the scene 0.5 s
             earlier is encoded once and planned with each plan's parameters (`previous_frame`); None: EC is NaN.
+        edited: on a what-if copy (`with_edits`): the edits and how its sensors were made; None: the scene as
+            logged.
+        base: on a what-if copy, the scene as logged (its plan is the what-if's reference).
     """
 
     scene: Scene
@@ -92,8 +99,50 @@ class LoadedScene:
     encode_progress: EncodeProgressCallback | None = None
     metrics_config: MetricsConfig | None = None
     split: ScenesByToken | None = None
+    edited: EditedScene | None = None
+    base: LoadedScene | None = None
     _contexts: dict[MetricsConfig, ScoringContext | None] = field(default_factory=dict, repr=False)
     _last_previous: tuple[PlanParams, PreviousFrame | None] | None = field(default=None, repr=False)
+    _sensor_editor: tuple[SensorEditor, str] | None = field(default=None, repr=False)
+
+    @property
+    def edits(self) -> SceneEdits:
+        """The what-if edits of this copy (empty for the scene as logged)."""
+        return SceneEdits() if self.edited is None else self.edited.edits
+
+    def sensor_editor(self) -> tuple[SensorEditor, str]:
+        """Who re-makes an edited frame's sensors (the demo world's renderer for a demo log it can recover, else
+        LiDAR edits of the logged cloud), and one line saying which; found once per scene."""
+        if self.base is not None:
+            return self.base.sensor_editor()
+        if self._sensor_editor is None:
+            start = time.perf_counter()
+            data_root, split = getattr(self.split, "data_root", None), getattr(self.split, "split", None)
+            if data_root is None or split is None:
+                self._sensor_editor = (LoggedSensorEditor(), "cameras not edited, LiDAR edited (no data root)")
+            else:
+                self._sensor_editor = sensor_editor_for(Path(data_root), str(split), self.scene)
+            self.timings_ms["recover_world"] = _ms(start)
+        return self._sensor_editor
+
+    def with_edits(self, edits: SceneEdits) -> LoadedScene:
+        """A what-if copy: this scene with `edits` applied (EditError, exit 9, when one does not fit), its sensors
+        re-made (`sensor_editor`), encoded, planned and scored on its own. The logged scene stays as it is; the
+        copy shares its planner and its previous frame (v2.2's EC compares with the logged previous frame's plan).
+        No edits: this scene itself."""
+        base = self.base if self.base is not None else self
+        if not edits:
+            return base
+        editor, _ = base.sensor_editor()
+        start = time.perf_counter()
+        edited = apply_edits(base.scene, edits, editor)
+        copy = LoadedScene(edited.scene, base.model, base.data_description, metrics_config=base.metrics_config,
+                           split=base.split, edited=edited, base=base)
+        copy.timings_ms["edit"] = _ms(start)
+        copy.__dict__["previous_scene"] = base.previous_scene
+        if not edited.change.ego_moved:
+            copy.__dict__["map_patch"] = base.map_patch
+        return copy
 
     @property
     def scoring_config(self) -> MetricsConfig:
@@ -107,7 +156,7 @@ class LoadedScene:
         jpegs, warnings = read_display_images(frame.cameras, required=STRIP_CAMERAS)
         for line in warnings:
             warn(line)
-        lidar = frame.lidar.load() if frame.lidar is not None and frame.lidar.path is not None else None
+        lidar = frame.lidar.load() if frame.lidar is not None and frame.lidar.has_points else None
         self.timings_ms["sensors"] = _ms(start)
         return SceneSensors(jpegs, lidar, tuple(warnings))
 

@@ -127,6 +127,8 @@ class Camera:
             the merged LiDAR frame is the ego frame). Camera axes are OpenCV's: x right, y down, z forward.
         ego_from_camera_translation: (3,) float64 metres.
         distortion: (5,) float64 (k1, k2, p1, p2, k3), OpenCV order. NAVSIM ignores it when projecting.
+        image_bytes: the encoded image held in memory instead of a file (a what-if edit's re-rendered frame,
+            `goalflow_core.edits`); None: read `image_path`.
     """
 
     name: str
@@ -135,17 +137,26 @@ class Camera:
     ego_from_camera_rotation: np.ndarray
     ego_from_camera_translation: np.ndarray
     distortion: np.ndarray
+    image_bytes: bytes | None = None
+
+    @property
+    def has_image(self) -> bool:
+        return self.image_bytes is not None or self.image_path is not None
 
     def load_jpeg_bytes(self) -> bytes:
         """The encoded file as stored (log this, never re-encode)."""
         from goalflow_core.data.sensors import read_jpeg_bytes
 
+        if self.image_bytes is not None:
+            return self.image_bytes
         return read_jpeg_bytes(self.image_path, self.name)
 
     def load_image(self) -> np.ndarray:
         """(H, W, 3) uint8 RGB."""
-        from goalflow_core.data.sensors import read_image_rgb
+        from goalflow_core.data.sensors import decode_jpeg_rgb, read_image_rgb
 
+        if self.image_bytes is not None:
+            return decode_jpeg_rgb(self.image_bytes, f"{self.name} (edited, in memory)")
         return read_image_rgb(self.image_path, self.name)
 
 
@@ -156,15 +167,24 @@ class Lidar:
     Attributes:
         path: absolute path of the binary PCD, or None.
         ego_from_lidar: (4, 4) float64 (identity for MergedPointCloud).
+        points: (N, 6) float32 ego-frame points held in memory instead of a file (a what-if edit's cloud,
+            `goalflow_core.edits`); None: read `path`.
     """
 
     path: Path | None
     ego_from_lidar: np.ndarray
+    points: np.ndarray | None = None
+
+    @property
+    def has_points(self) -> bool:
+        return self.points is not None or self.path is not None
 
     def load(self) -> np.ndarray:
         """(N, 6) float32 [x, y, z, intensity, ring, lidar_id] in the ego frame."""
         from goalflow_core.data.sensors import read_lidar_points
 
+        if self.points is not None:
+            return np.array(self.points, dtype=np.float32, copy=True)
         return read_lidar_points(self.path, self.ego_from_lidar)
 
 

@@ -196,7 +196,7 @@ def load_strip_images(scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     images = []
     for name in STRIP_CAMERAS:
         camera = frame.cameras.get(name)
-        if camera is None or camera.image_path is None:
+        if camera is None or not camera.has_image:
             raise MissingFileError(
                 f"scene {scene.token}: current frame {frame.token} has no {name} image; GoalFlow needs "
                 f"{', '.join(STRIP_CAMERAS)} (check the sensor_blobs folder of this split)"
@@ -214,7 +214,7 @@ def build_model_inputs(scene: Scene, cfg: FeatureConfig | None = None) -> ModelI
         camera = stitch_camera_strip(l0, f0, r0, cfg)
     except ValueError as exc:
         raise CorruptLogError(f"scene {scene.token}: camera images of frame {frame.token} are unusable: {exc}") from exc
-    if frame.lidar is None or frame.lidar.path is None:
+    if frame.lidar is None or not frame.lidar.has_points:
         raise MissingFileError(
             f"scene {scene.token}: current frame {frame.token} has no LiDAR sweep; GoalFlow needs MergedPointCloud "
             "(check the sensor_blobs folder of this split)"

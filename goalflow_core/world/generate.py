@@ -579,6 +579,22 @@ def write_map(maps_root: Path, layouts: list[Layout], location: str) -> Path:
     return path
 
 
+WORLD_CONFIG_FILE = "world_generation.json"
+
+
+def write_world_config(data_root: Path, config: GenerationConfig) -> Path:
+    """`<data_root>/world_generation.json`: the config the logs were generated with, so that a what-if edit can
+    simulate a log again and re-render an edited frame (`goalflow_core.edits.demo_world`)."""
+    import json
+    from dataclasses import asdict
+
+    path = Path(data_root) / WORLD_CONFIG_FILE
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text(json.dumps(asdict(config), indent=2))
+    tmp.replace(path)
+    return path
+
+
 def _worker(args: tuple[Path, LogSpec, GenerationConfig]) -> str:
     data_root, spec, config = args
     return str(generate_log(data_root, spec, config))
@@ -597,6 +613,7 @@ def generate_dataset(data_root: Path, config: GenerationConfig,
     layout_specs, logs = plan_dataset(config)
     total = len(logs) + 1
     write_map(data_root / "maps", [s.build() for s in layout_specs], config.location)
+    write_world_config(data_root, config)
     if progress:
         progress(1, total)
     workers = config.workers or min(2, os.cpu_count() or 1)

@@ -72,8 +72,10 @@ def clip_rays_2d(vertices: np.ndarray, origin_xy: np.ndarray, directions: np.nda
     return t_in, t_out
 
 
-def cast_lidar(geometry: FrameGeometry, config: LidarConfig, rng: np.random.Generator) -> np.ndarray:
-    """(N, 6) float32 [x, y, z, intensity, ring, lidar_id] in the ego frame for one sweep of `config`."""
+def cast_lidar(geometry: FrameGeometry, config: LidarConfig, rng: np.random.Generator, ground: bool = True
+               ) -> np.ndarray:
+    """(N, 6) float32 [x, y, z, intensity, ring, lidar_id] in the ego frame for one sweep of `config`; with
+    `ground` False only the rays that hit a prism return (what a box added to a logged cloud adds to it)."""
     origin = np.asarray(config.origin, dtype=np.float64)
     az = config.azimuths()
     el = config.elevations()
@@ -83,7 +85,7 @@ def cast_lidar(geometry: FrameGeometry, config: LidarConfig, rng: np.random.Gene
 
     # Ground plane z = 0.
     with np.errstate(divide="ignore"):
-        t_ground = np.where(slope < -1e-6, origin[2] / -slope, np.inf)
+        t_ground = np.where((slope < -1e-6) & ground, origin[2] / -slope, np.inf)
     best_t = np.repeat(t_ground[:, None], n_a, axis=1)  # (B, A) horizontal distance
     best_kind = np.full((n_b, n_a), -1, dtype=np.int64)  # -1 = ground
 
