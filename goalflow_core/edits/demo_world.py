@@ -26,6 +26,7 @@ from goalflow_core.data.types import CAMERA_NAMES, Scene
 from goalflow_core.data.writer import deterministic_token, encode_jpeg
 from goalflow_core.edits.apply import CurrentFrameChange, SensorEdit, SensorEditor
 from goalflow_core.edits.lidar import LoggedSensorEditor
+from goalflow_core.geometry import wrap_angle
 from goalflow_core.world.generate import (
     WORLD_CONFIG_FILE,
     FrameSnapshot,
@@ -37,8 +38,10 @@ from goalflow_core.world.generate import (
     setup_scenario,
     simulate,
 )
-from goalflow_core.world.rig import LidarConfig
-from goalflow_core.world.scene import StaticScenery
+from goalflow_core.world.lidar import cast_lidar
+from goalflow_core.world.render import render_camera
+from goalflow_core.world.rig import LidarConfig, camera_rig, image_size_for_width
+from goalflow_core.world.scene import StaticScenery, frame_geometry
 from goalflow_core.world.traffic import VEHICLE_COLOURS, Agent
 
 DEMO_MARKER_FILE = "demo_complete.json"
@@ -137,8 +140,10 @@ def _planned_logs(config: GenerationConfig) -> dict[str, LogSpec]:
 def _matches(snapshot: FrameSnapshot, scene: Scene) -> bool:
     boxes, _, _, tracks = frame_annotations(snapshot)
     ann = scene.current_frame.annotations
-    return (list(ann.track_tokens) == tracks and boxes.shape == ann.boxes_ego.shape
-            and bool(np.allclose(boxes, ann.boxes_ego, atol=1e-6))
+    if list(ann.track_tokens) != tracks or boxes.shape != ann.boxes_ego.shape:
+        return False
+    yaw_gap = wrap_angle(boxes[:, 6] - ann.boxes_ego[:, 6])  # the log wraps yaw, the world need not
+    return (bool(np.allclose(boxes[:, :6], ann.boxes_ego[:, :6], atol=1e-6)) and bool(np.all(np.abs(yaw_gap) < 1e-6))
             and bool(np.allclose(snapshot.ego_pose, scene.current_frame.ego.pose_global, atol=1e-6)))
 
 
@@ -160,11 +165,17 @@ def _is_hex(text: str) -> bool:
 
 @dataclass
 class DemoWorldSensors:
-    """The sensor editor of a recovered demo log: every camera and the LiDAR of the current frame re-rendered."""
+    """The sensor editor of a recovered demo log: every camera and the LiDAR of the current frame re-rendered.
+
+    Attributes:
+        cameras: render only these cameras (e.g. `model.features.STRIP_CAMERAS`, the ones the model reads, for a
+            sensitivity pass whose copies are never shown); the edited frame then holds only them. None: all eight.
+    """
 
     log: RecoveredLog
     frame_index: int
     timings_ms: dict[str, float] = field(default_factory=dict)
+    cameras: tuple[str, ...] | None = None
 
     def edit_sensors(self, scene: Scene, change: CurrentFrameChange) -> SensorEdit:
         import time
@@ -176,14 +187,28 @@ class DemoWorldSensors:
         agents += [_placed_agent(t, box, change.names.get(t, "vehicle"), known) for t, box in change.placed.items()]
         edited = replace(snapshot, agents=agents, ego_pose=np.array(change.ego_pose_global, dtype=np.float64))
         config = self.log.config
-        images, points = render_frame(self.log.scenery, edited, config.image_width, config.lidar,
-                                      self.log.lidar_rng(self.frame_index))
+        if self.cameras is None:
+            images, points = render_frame(self.log.scenery, edited, config.image_width, config.lidar,
+                                          self.log.lidar_rng(self.frame_index))
+        else:
+            images, points = _render_some(self.log.scenery, edited, config, self.cameras,
+                                          self.log.lidar_rng(self.frame_index))
         frame = scene.current_frame
         cameras = {name: replace(camera, image_bytes=encode_jpeg(images[name], config.jpeg_quality))
                    for name, camera in frame.cameras.items() if name in images and name in CAMERA_NAMES}
         lidar = None if frame.lidar is None else replace(frame.lidar, points=points, ego_from_lidar=np.eye(4))
         self.timings_ms["render"] = (time.perf_counter() - start) * 1e3
         return SensorEdit(cameras, lidar, RE_RENDERED)
+
+
+def _render_some(scenery: StaticScenery, snapshot: FrameSnapshot, config: GenerationConfig, names: tuple[str, ...],
+                 rng: np.random.Generator) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """`render_frame` for the named cameras only (the same renderer, rig and LiDAR cast)."""
+    geometry = frame_geometry(scenery, snapshot.agents, snapshot.ego_pose)
+    w, h = image_size_for_width(config.image_width)
+    rig = camera_rig(config.image_width)
+    images = {name: render_camera(geometry, rig[name], w, h) for name in names if name in rig}
+    return images, cast_lidar(geometry, config.lidar, rng)
 
 
 def sensor_editor_for(data_root: Path, split: str, scene: Scene) -> tuple[SensorEditor, str]:
