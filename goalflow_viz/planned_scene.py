@@ -24,7 +24,7 @@ from goalflow_core.edits.apply import EditedScene, SensorEditor, apply_edits
 from goalflow_core.edits.demo_world import sensor_editor_for
 from goalflow_core.edits.lidar import LoggedSensorEditor
 from goalflow_core.edits.types import SceneEdits
-from goalflow_core.errors import GoalflowError, SceneNotFound
+from goalflow_core.errors import GoalflowError, InvalidParameter, SceneNotFound
 from goalflow_core.metrics.pdm import VERSION_V2_2, MetricsConfig, TrajectoryMetrics
 from goalflow_core.metrics.previous_frame import PreviousFrame, ScenesByToken, previous_frame_from
 from goalflow_core.metrics.scoring import PlanScores, ScoringContext, build_scoring_context, score_plan
@@ -133,6 +133,9 @@ class LoadedScene:
         base = self.base if self.base is not None else self
         if not edits:
             return base
+        if base.goal_scores_dir is not None:
+            raise InvalidParameter("what-if edits need the goal model: the release's goal_point_scores files score "
+                                   "the logged scene only; drop --goal-scores and pass --navi-checkpoint")
         editor, _ = base.sensor_editor()
         start = time.perf_counter()
         edited = apply_edits(base.scene, edits, editor)
