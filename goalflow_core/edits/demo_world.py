@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import json
+import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -22,11 +23,11 @@ import numpy as np
 
 from goalflow_core.data.index import load_log_pickle
 from goalflow_core.data.pcd import read_pcd_points
-from goalflow_core.data.types import CAMERA_NAMES, Scene
+from goalflow_core.data.types import Scene
 from goalflow_core.data.writer import deterministic_token, encode_jpeg
 from goalflow_core.edits.apply import CurrentFrameChange, SensorEdit, SensorEditor
 from goalflow_core.edits.lidar import LoggedSensorEditor
-from goalflow_core.geometry import wrap_angle
+from goalflow_core.geometry import global_to_local, wrap_angle
 from goalflow_core.world.generate import (
     WORLD_CONFIG_FILE,
     FrameSnapshot,
@@ -34,12 +35,11 @@ from goalflow_core.world.generate import (
     LogSpec,
     frame_annotations,
     plan_dataset,
-    render_frame,
     setup_scenario,
     simulate,
 )
 from goalflow_core.world.lidar import cast_lidar
-from goalflow_core.world.render import render_camera
+from goalflow_core.world.render import in_frustum, render_camera
 from goalflow_core.world.rig import LidarConfig, camera_rig, image_size_for_width
 from goalflow_core.world.scene import StaticScenery, frame_geometry
 from goalflow_core.world.traffic import VEHICLE_COLOURS, Agent
@@ -165,11 +165,14 @@ def _is_hex(text: str) -> bool:
 
 @dataclass
 class DemoWorldSensors:
-    """The sensor editor of a recovered demo log: every camera and the LiDAR of the current frame re-rendered.
+    """The sensor editor of a recovered demo log: the LiDAR of the current frame cast again, and every camera that
+    sees a changed box (or all of them when the ego moved) rendered again; the other cameras cannot differ from
+    their logged images, which they keep.
 
     Attributes:
         cameras: render only these cameras (e.g. `model.features.STRIP_CAMERAS`, the ones the model reads, for a
-            sensitivity pass whose copies are never shown); the edited frame then holds only them. None: all eight.
+            sensitivity pass whose copies are never shown); the others keep their logged images. None: all eight.
+        timings_ms: the last edit's "cameras" and "lidar" milliseconds.
     """
 
     log: RecoveredLog
@@ -178,37 +181,46 @@ class DemoWorldSensors:
     cameras: tuple[str, ...] | None = None
 
     def edit_sensors(self, scene: Scene, change: CurrentFrameChange) -> SensorEdit:
-        import time
-
         start = time.perf_counter()
         snapshot = self.log.snapshots[self.frame_index]
         known = {a.token: a for a in snapshot.agents}
         agents = [a for a in snapshot.agents if a.token not in change.removed_tracks and a.token not in change.placed]
         agents += [_placed_agent(t, box, change.names.get(t, "vehicle"), known) for t, box in change.placed.items()]
-        edited = replace(snapshot, agents=agents, ego_pose=np.array(change.ego_pose_global, dtype=np.float64))
+        pose = np.array(change.ego_pose_global, dtype=np.float64)
         config = self.log.config
-        if self.cameras is None:
-            images, points = render_frame(self.log.scenery, edited, config.image_width, config.lidar,
-                                          self.log.lidar_rng(self.frame_index))
-        else:
-            images, points = _render_some(self.log.scenery, edited, config, self.cameras,
-                                          self.log.lidar_rng(self.frame_index))
+        geometry = frame_geometry(self.log.scenery, agents, pose)
         frame = scene.current_frame
-        cameras = {name: replace(camera, image_bytes=encode_jpeg(images[name], config.jpeg_quality))
-                   for name, camera in frame.cameras.items() if name in images and name in CAMERA_NAMES}
+        width, height = image_size_for_width(config.image_width)
+        rig = camera_rig(config.image_width)
+        changed = changed_spheres(change, known)
+        cameras = dict(frame.cameras)
+        for name, camera in frame.cameras.items():
+            if name not in rig or (self.cameras is not None and name not in self.cameras):
+                continue
+            # A camera that sees none of the changed boxes draws exactly the logged image (everything it draws is
+            # in its frustum), so its logged file stands; a moved ego changes every view.
+            if change.ego_moved or in_frustum(changed, rig[name], width, height).any():
+                image = render_camera(geometry, rig[name], width, height)
+                cameras[name] = replace(camera, image_bytes=encode_jpeg(image, config.jpeg_quality))
+        self.timings_ms["cameras"] = (time.perf_counter() - start) * 1e3
+        start = time.perf_counter()
+        points = cast_lidar(geometry, config.lidar, self.log.lidar_rng(self.frame_index))
         lidar = None if frame.lidar is None else replace(frame.lidar, points=points, ego_from_lidar=np.eye(4))
-        self.timings_ms["render"] = (time.perf_counter() - start) * 1e3
+        self.timings_ms["lidar"] = (time.perf_counter() - start) * 1e3
         return SensorEdit(cameras, lidar, RE_RENDERED)
 
 
-def _render_some(scenery: StaticScenery, snapshot: FrameSnapshot, config: GenerationConfig, names: tuple[str, ...],
-                 rng: np.random.Generator) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """`render_frame` for the named cameras only (the same renderer, rig and LiDAR cast)."""
-    geometry = frame_geometry(scenery, snapshot.agents, snapshot.ego_pose)
-    w, h = image_size_for_width(config.image_width)
-    rig = camera_rig(config.image_width)
-    images = {name: render_camera(geometry, rig[name], w, h) for name in names if name in rig}
-    return images, cast_lidar(geometry, config.lidar, rng)
+def changed_spheres(change: CurrentFrameChange, known: dict[str, Agent]) -> np.ndarray:
+    """(K, 4) bounding spheres (ego-frame centre, radius) of every box an edit takes away or puts in the frame:
+    removed agents (as the world has them, in or out of annotation range), placed ones and where they were."""
+    boxes = [*change.removed.values(), *change.placed.values(), *change.moved_from.values()]
+    boxes += [known[t].box() for t in change.removed_tracks if t in known and t not in change.removed]
+    if not boxes:
+        return np.zeros((0, 4))
+    rows = np.array(boxes, dtype=np.float64).reshape(-1, 7)
+    local = global_to_local(np.stack([rows[:, 0], rows[:, 1], rows[:, 6]], axis=1), change.ego_pose_global)
+    radius = 0.5 * np.linalg.norm(rows[:, 3:6], axis=1) + 0.3
+    return np.stack([local[:, 0], local[:, 1], rows[:, 2], radius], axis=1)
 
 
 def sensor_editor_for(data_root: Path, split: str, scene: Scene) -> tuple[SensorEditor, str]:

@@ -85,8 +85,9 @@ def test_remove_then_add_back_in_its_own_box_gives_the_logged_lidar_and_cameras(
     logged, redrawn = scene.current_frame, edited.scene.current_frame
     assert redrawn.lidar.points is not None  # re-rendered in memory, not read from the file
     assert np.array_equal(redrawn.lidar.load(), logged.lidar.load())
+    rendered = [name for name, camera in redrawn.cameras.items() if camera.image_bytes is not None]
+    assert rendered  # the cameras that see the box are drawn again (the others cannot differ: nothing in view moved)
     for name, camera in logged.cameras.items():
-        assert redrawn.cameras[name].image_bytes is not None
         assert redrawn.cameras[name].load_jpeg_bytes() == camera.load_jpeg_bytes(), name
 
 
