@@ -43,6 +43,7 @@ class CurrentFrameChange:
         moved_from: track -> (7,) logged global box of each placed agent the log had in the frame.
         names: track -> class name of each placed agent.
         removed_tracks: every track removed from the scene (some may be absent from the current frame).
+        lights_changed: a light edit changes what a camera of a real road would see (the lamp's colour).
     """
 
     ego_pose_global: np.ndarray
@@ -53,6 +54,7 @@ class CurrentFrameChange:
     moved_from: dict[str, np.ndarray] = field(default_factory=dict)
     names: dict[str, str] = field(default_factory=dict)
     removed_tracks: frozenset[str] = frozenset()
+    lights_changed: bool = False
 
     @property
     def changes_sensors(self) -> bool:
@@ -104,7 +106,9 @@ class EditedScene:
 
     @property
     def cameras_edited(self) -> bool:
-        """False where the model sees logged images of an edited world (a real log): say "cameras not edited"."""
+        """Whether the camera images show the edited scene: False where an edit changes what they would see but
+        they could not be drawn again (a real log): say "cameras not edited" there. True when no edit changes
+        what a camera sees (a light, the command, the ego's speed), as the logged images then stand."""
         return self.sensors is None or self.sensors.cameras_edited
 
     @property
@@ -391,9 +395,10 @@ def apply_edits(scene: Scene, edits: SceneEdits, sensors: SensorEditor | None = 
 
     change = _current_change(edits, frames[cur] if frames else None, logged_current, edited_pose, logged_pose,
                              ego_moved)
+    change = replace(change, lights_changed=any(isinstance(e, SetLight) for e in edits))
     edited = replace(scene, frames=new_frames)
     sensor_edit = None
-    if change.changes_sensors and sensors is not None:
+    if (change.changes_sensors or change.lights_changed) and sensors is not None:
         sensor_edit = sensors.edit_sensors(edited, change)
         current = replace(new_frames[cur], cameras=sensor_edit.cameras or new_frames[cur].cameras,
                           lidar=sensor_edit.lidar or new_frames[cur].lidar)

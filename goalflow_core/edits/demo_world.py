@@ -181,6 +181,9 @@ class DemoWorldSensors:
     cameras: tuple[str, ...] | None = None
 
     def edit_sensors(self, scene: Scene, change: CurrentFrameChange) -> SensorEdit:
+        if not change.changes_sensors:  # a light edit: the demo world draws no traffic lights
+            return SensorEdit(dict(scene.current_frame.cameras), None, "sensors as logged: the demo world draws no "
+                                                                       "traffic lights")
         start = time.perf_counter()
         snapshot = self.log.snapshots[self.frame_index]
         known = {a.token: a for a in snapshot.agents}

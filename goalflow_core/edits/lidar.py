@@ -117,6 +117,8 @@ class LoggedSensorEditor:
 
     def edit_sensors(self, scene: Scene, change: CurrentFrameChange) -> SensorEdit:
         frame = scene.current_frame
+        if not change.changes_sensors:  # a light edit: the LiDAR does not see a lamp's colour, a camera does
+            return SensorEdit(None, None, f"{CAMERAS_NOT_EDITED} (they show each traffic light as logged)")
         if frame.lidar is None or not frame.lidar.has_points:
             return SensorEdit(None, None, f"{CAMERAS_NOT_EDITED}; no LiDAR in the log to edit")
         points = edit_logged_cloud(frame.lidar.load(), change.logged_ego_pose_global, change, self.lidar)

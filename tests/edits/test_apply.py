@@ -159,17 +159,17 @@ def test_add_puts_a_car_into_every_frame_driving_at_its_speed(scene: Scene, edit
     assert on_car.sum() > 10
 
 
-def test_a_light_is_set_in_every_frame(scene: Scene) -> None:
+def test_a_light_is_set_in_every_frame(scene: Scene, editor: DemoWorldSensors) -> None:
     connector = light_connectors(scene)[0]
     state = dict(scene.current_frame.traffic_lights)[connector]
-    edited = apply_edits(scene, SceneEdits((SetLight(connector, not state),)))
+    edited = apply_edits(scene, SceneEdits((SetLight(connector, not state),)), editor)
     for frame, logged in zip(edited.scene.frames, scene.frames, strict=True):
         lights, before = dict(frame.traffic_lights), dict(logged.traffic_lights)
         if connector in before:
             assert lights[connector] is (not state)
             assert {k: v for k, v in lights.items() if k != connector} == \
                 {k: v for k, v in before.items() if k != connector}
-    assert edited.sensors is None  # nothing a sensor sees
+    assert edited.cameras_edited and "draws no traffic lights" in edited.sensor_note  # the demo world has no lamps
 
 
 def test_command_and_ego_speed_change_exactly_the_model_status(scene: Scene) -> None:
