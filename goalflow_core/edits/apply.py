@@ -202,7 +202,7 @@ def _to_frame(agents: _FrameAgents, frame: Frame, pose: np.ndarray, pose_changed
             if not touched and track in logged:
                 boxes[row] = ann.boxes_ego[logged[track]]
                 velocities[row] = ann.velocities_ego[logged[track]]
-    names = np.array(agents.names, dtype=ann.names.dtype if len(ann.names) else object)
+    names = np.array(agents.names, dtype=object) if ann.names.dtype == object else np.array(agents.names, dtype=str)
     return Annotations(boxes, names, velocities, list(agents.tracks), list(agents.instances))
 
 
