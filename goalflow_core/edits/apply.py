@@ -116,8 +116,9 @@ class EditedScene:
         return "sensors as logged (no edit changes what they see)" if self.sensors is None else self.sensors.note
 
     def boxes_in_current_frame(self, boxes_global: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """track -> (7,) box in the logged current ego frame (the frame the viewer draws in)."""
-        origin = self.original.current_frame.ego.pose_global
+        """track -> (7,) box in the edited scene's current ego frame (the frame its plan, LiDAR and map are drawn
+        in; the logged one unless the ego start moved)."""
+        origin = self.change.ego_pose_global
         out = {}
         for track, box in boxes_global.items():
             local = global_to_local(np.array([box[0], box[1], box[6]]), origin)
