@@ -129,7 +129,8 @@ class LoadedScene:
         """A what-if copy: this scene with `edits` applied (EditError, exit 9, when one does not fit), its sensors
         re-made (`sensor_editor`), encoded, planned and scored on its own. The logged scene stays as it is; the
         copy shares its planner and its previous frame (v2.2's EC compares with the logged previous frame's plan).
-        No edits: this scene itself."""
+        The edits always apply to the logged scene: on a copy they replace its own (add to them with
+        `copy.edits.plus(edit)`). No edits: the logged scene itself."""
         base = self.base if self.base is not None else self
         if not edits:
             return base

@@ -16,7 +16,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+import numpy as np
+
 from goalflow_core.data.types import Scene
+from goalflow_core.edits.apply import EditedScene
+from goalflow_core.edits.sensitivity import SensitivityReport
+from goalflow_core.edits.types import SceneEdits
+from goalflow_core.geometry import global_to_local, local_to_global
 from goalflow_core.metrics.scoring import PlanScores
 from goalflow_core.model.types import GoalSource, PlanParams, PlanResult
 from goalflow_viz.planned_scene import PlannedScene, metric_rows, output_metrics, why_failed_line
@@ -41,6 +47,10 @@ class Reference:
         token: the scene it is a plan of.
         baseline: True (a pinned plan): the comparison is this plan minus the reference; False (plan B of an A/B
             recording, the variant): the reference minus this plan, B − A.
+        edits: the what-if edits of the scene it was planned on (empty: the scene as logged); the comparison lists
+            how they differ from the re-plan's.
+        ego_pose_global: (x, y, heading), global, of the current ego frame its trajectories are in (an edit that
+            moves the ego's start moves that frame); None: the re-plan's frame.
     """
 
     result: PlanResult
@@ -49,6 +59,8 @@ class Reference:
     index: int = 0
     token: str = ""
     baseline: bool = True
+    edits: SceneEdits = SceneEdits()
+    ego_pose_global: tuple[float, float, float] | None = None
 
     @property
     def params(self) -> PlanParams:
@@ -103,6 +115,8 @@ class Replan:
         lidar_colour: how the LiDAR cloud is coloured, "height" or "intensity".
         heading: markdown put above the scene summary (why the recording was made, e.g. a triaged failure).
         properties: extra recording properties: property name -> (field, value) pairs (e.g. "triage").
+        sensitivity: `scene --sensitivity`'s pass (goalflow_core.edits.sensitivity): the ranked what-if edits the
+            summary lists and the agents' colours in the 3D view (`recording.sensitivity`); None: no pass.
     """
 
     planned: PlannedScene
@@ -116,6 +130,7 @@ class Replan:
     lidar_colour: str = "height"
     heading: str = ""
     properties: tuple[tuple[str, tuple[tuple[str, str | int | float | bool], ...]], ...] = ()
+    sensitivity: SensitivityReport | None = None
 
     @property
     def scene(self) -> Scene:
@@ -143,6 +158,16 @@ class Replan:
     @property
     def interactive(self) -> bool:
         return self.kind is RecordingKind.INTERACTIVE
+
+    @property
+    def edited(self) -> EditedScene | None:
+        """The what-if edits of the scene this plan was made on and what they changed; None: the logged scene."""
+        return self.planned.loaded.edited
+
+    @property
+    def edits(self) -> SceneEdits:
+        """The what-if edits of this plan's scene (empty: the scene as logged)."""
+        return self.planned.loaded.edits
 
     @property
     def provisional(self) -> bool:
@@ -180,14 +205,34 @@ class Replan:
         if reference is None:
             return ""
         if reference.baseline:
+            changes = edit_differences(reference.edits, self.edits) + param_differences(reference.params, self.params)
             return comparison_markdown(reference.label, reference.output_row, self.own_label, self.output_row,
-                                       param_differences(reference.params, self.params))
-        return comparison_markdown(self.own_label, self.output_row, reference.label, reference.output_row,
-                                   param_differences(self.params, reference.params))
+                                       changes)
+        changes = edit_differences(self.edits, reference.edits) + param_differences(self.params, reference.params)
+        return comparison_markdown(self.own_label, self.output_row, reference.label, reference.output_row, changes)
+
+    def reference_in_view(self) -> PlanResult | None:
+        """The reference's plan with its output and chosen trajectories in this plan's current ego frame (an edit
+        that moved the ego's start moved that frame); None without a reference."""
+        reference = self.reference
+        if reference is None:
+            return None
+        view = np.asarray(self.scene.current_frame.ego.pose_global, dtype=np.float64)
+        if reference.ego_pose_global is None or np.allclose(reference.ego_pose_global, view, rtol=0.0, atol=1e-9):
+            return reference.result
+        origin = np.asarray(reference.ego_pose_global, dtype=np.float64)
+
+        def moved(poses: np.ndarray) -> np.ndarray:
+            return global_to_local(local_to_global(poses, origin), view).astype(np.asarray(poses).dtype)
+
+        result = reference.result
+        return dataclasses.replace(result, output=moved(result.output), chosen=moved(result.chosen))
 
     def as_reference(self, label: str) -> Reference:
-        """This plan, kept as the reference of later ones."""
-        return Reference(self.result, label, self.scores, self.index, self.token)
+        """This plan, kept as the reference of later ones (with the edits of its scene and its ego frame)."""
+        x, y, heading = (float(v) for v in self.scene.current_frame.ego.pose_global)
+        return Reference(self.result, label, self.scores, self.index, self.token, edits=self.edits,
+                         ego_pose_global=(x, y, heading))
 
 
 @dataclass(frozen=True)
@@ -218,6 +263,14 @@ class ReplanRecord:
 COMPARED_METRICS: tuple[tuple[str, str], ...] = (
     ("pdms", "PDMS"), ("nc", "NC"), ("dac", "DAC"), ("ttc", "TTC"), ("ep", "EP"), ("comfort", "C"),
 )
+
+
+def edit_differences(base: SceneEdits, other: SceneEdits) -> list[str]:
+    """What-if edits `other` has and `base` lacks (each `describe()`d), then those `base` has and `other` lacks
+    ("no longer: ..."); empty when both scenes carry the same edits."""
+    added = [edit.describe() for edit in other if edit not in base.edits]
+    dropped = [f"no longer: {edit.describe()}" for edit in base if edit not in other.edits]
+    return added + dropped
 
 
 def param_differences(base: PlanParams, other: PlanParams) -> list[str]:

@@ -5,18 +5,20 @@ triage.md holds the run and the scoring version it names, the counts per failure
 (v1.x's causes, or v2.2's), the histogram, the worst scenes per cause (linked to their recordings under
 worst/<cause>/<token>.rrd when those exist), for A/B the regression ranking (the scenes where B scored below A, by
 how much, per sub-metric) and, for a both-versions triage, the scenes whose verdict changes between v1.1 and v2.2
-with the v2.2 sub-metric responsible.
+with the v2.2 sub-metric responsible. With `triage --sensitivity`, the top what-if edits of each worst scene
+(`goalflow_core.edits.sensitivity`: which agent, light or command the failing plan depends on).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from goalflow_core.data.fileio import atomic_write_bytes, describe_write_error
+from goalflow_core.edits.sensitivity import SensitivityReport
 from goalflow_core.errors import OutputError
 from goalflow_core.triage.causes import PROGRESS_FAILURE_EP, VERSION_V2_2, FailureCause, cause_order
 from goalflow_core.triage.ranking import (
@@ -38,6 +40,7 @@ WORST_FOLDER = "worst"
 DEFAULT_WORST = 5
 MAX_REGRESSIONS = 50
 MAX_VERDICT_CHANGES = 100
+SENSITIVITY_TOP = 3  # what-if edits listed per worst scene
 SCORE_LABELS = {"nc": "NC", "dac": "DAC", "ddc": "DDC", "ttc": "TTC", "ep": "EP", "comfort": "C", "pdms": "PDMS",
                 "tlc": "TLC", "lk": "LK", "hc": "HC", "ec": "EC"}  # records.score_label names v2.2's pdms EPDMS
 
@@ -92,9 +95,11 @@ def draw_histogram(counts: np.ndarray, compare_counts: np.ndarray | None = None,
     return image
 
 
-def write_report(out_dir: str | Path, results: TriageResults, worst: int = DEFAULT_WORST) -> tuple[Path, Path]:
+def write_report(out_dir: str | Path, results: TriageResults, worst: int = DEFAULT_WORST,
+                 sensitivity: Mapping[str, SensitivityReport] | None = None) -> tuple[Path, Path]:
     """Write triage.md and pdms_histogram.png into `out_dir` (atomically); returns both paths. Safe to call again
-    after the worst scenes are recorded: the report then links their recordings."""
+    after the worst scenes are recorded: the report then links their recordings. `sensitivity`: token -> the
+    sensitivity pass of a worst scene, whose top edits the report lists."""
     out_dir = Path(out_dir)
     records = results.records
     counts = pdms_histogram([r.plan.pdms for r in records])
@@ -104,7 +109,8 @@ def write_report(out_dir: str | Path, results: TriageResults, worst: int = DEFAU
     if not ok:
         raise OutputError("the PDMS histogram could not be encoded as PNG")
     png_path, md_path = out_dir / HISTOGRAM_PNG, out_dir / TRIAGE_MD
-    markdown = render_markdown(results, worst, lambda cause, token: _existing_link(out_dir, cause, token))
+    markdown = render_markdown(results, worst, lambda cause, token: _existing_link(out_dir, cause, token),
+                               sensitivity)
     for path, data in ((png_path, png.tobytes()), (md_path, markdown.encode())):
         try:
             atomic_write_bytes(path, data, sync=True)
@@ -118,8 +124,10 @@ def _existing_link(out_dir: Path, cause: FailureCause, token: str) -> str | None
     return path.relative_to(out_dir).as_posix() if path.is_file() else None
 
 
-def render_markdown(results: TriageResults, worst: int = DEFAULT_WORST, recording_link=None) -> str:
-    """The report's Markdown. `recording_link(cause, token)` gives a relative link to a recording, or None."""
+def render_markdown(results: TriageResults, worst: int = DEFAULT_WORST, recording_link=None,
+                    sensitivity: Mapping[str, SensitivityReport] | None = None) -> str:
+    """The report's Markdown. `recording_link(cause, token)` gives a relative link to a recording, or None;
+    `sensitivity`: token -> a worst scene's sensitivity pass (its top edits get a section)."""
     records = results.records
     run = results.run
     version = results.version
@@ -148,6 +156,8 @@ def render_markdown(results: TriageResults, worst: int = DEFAULT_WORST, recordin
             lines.append(f"| {rank} | `{record.token}` | {record.log_name} | {record.command} | "
                          f"{record.plan.pdms:.3f} | {_first_failure(record)} | {_cell(record.plan.why_failed)} | "
                          f"{f'[rrd]({link})' if link else ''} |")
+    if sensitivity:
+        lines += ["", *_sensitivity_section(records, worst, sensitivity)]
     if results.has_compare:
         lines += ["", *_regression_section(records, str(run.get("label_a", "A")), str(run.get("label_b", "B")))]
     if any(r.other_version is not None for r in records):
@@ -156,6 +166,26 @@ def render_markdown(results: TriageResults, worst: int = DEFAULT_WORST, recordin
         lines += ["", "## Failed scenes", "", "| token | error |", "|---|---|"]
         lines += [f"| `{f.token}` | {_cell(f.error)} |" for f in results.failed]
     return "\n".join(lines) + "\n"
+
+
+def _sensitivity_section(records: Sequence[TriageRecord], worst: int,
+                         sensitivity: Mapping[str, SensitivityReport]) -> list[str]:
+    """The top what-if edits of each worst scene that has a sensitivity pass, in the worst-scenes order."""
+    lines = [f"## What the worst scenes' plans depend on (top {SENSITIVITY_TOP} what-if edits each)", "",
+             "Each worst scene planned and scored again with each agent within the planning range removed, each "
+             "on-route light flipped and each other command; ranked by whether the scene's first failure then "
+             "passes, then any verdict change, then the ADE against the logged plan (`scene TOKEN --sensitivity` "
+             "records the full table)."]
+    seen: set[str] = set()
+    for cause, chosen in worst_per_cause(records, worst).items():
+        for record in chosen:
+            report = sensitivity.get(record.token)
+            if report is None or record.token in seen:
+                continue
+            seen.add(record.token)
+            heading = f"### `{record.token}` ({cause.label}): {_cell(report.headline())}"
+            lines += ["", report.markdown(top=SENSITIVITY_TOP, heading=heading).rstrip()]
+    return lines
 
 
 def _score_name(results: TriageResults) -> str:

@@ -5,6 +5,9 @@ exits; `--serve` hosts the web viewer and a gRPC stream on localhost and prints 
 a running viewer; `--spawn` starts the native viewer. With no viewer flag the native viewer is spawned only where a
 display exists; otherwise the command serves (never hangs trying to spawn a viewer that cannot start).
 
+`--edit KEY=VALUE` (repeatable) records a what-if: the scene with the edits applied (sensors re-made where the data
+allows) is planned as plan A, and the logged scene with the same parameters is its reference, in one recording.
+
 `--interactive` opens the Viser control page next to the served Rerun viewer instead (the `goalflow-viz serve`
 session started on TOKEN, with the plan flags as the widgets' starting values); both URLs are printed and Ctrl-C
 stops both servers.
@@ -17,6 +20,7 @@ import shlex
 import socket
 import sys
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass, replace
 from enum import StrEnum
 from pathlib import Path
@@ -44,6 +48,7 @@ from goalflow_viz.ports import DEFAULT_GRPC_PORT, DEFAULT_VISER_PORT, DEFAULT_WE
 from goalflow_viz.rerun_server import RerunServer, exposure_warning, rerun_executable, ssh_hint, start_rerun_server
 
 if TYPE_CHECKING:  # the heavy modules load when a command runs, not when the CLI parses
+    from goalflow_core.edits.types import SceneEdits
     from goalflow_core.model.types import PlanParams
     from goalflow_viz.data_source import DataSpec
     from goalflow_viz.model_source import LoadedPlanner, ModelSpec
@@ -142,6 +147,9 @@ class SceneOptions:
             (`--compare`); None each when not given.
         scoring: how both plans are scored (`--metrics-version` v1.1, v1.0 or v2.2, `--interpolated-states`);
             the interactive page starts with it (its dropdown switches the version).
+        edits: the `--edit` texts, in order (checked when parsed); empty: the scene as logged.
+        sensitivity: run the what-if sensitivity pass (`--sensitivity`): its table goes into the summary and
+            stdout, the agents are coloured by it; sensitivity_range: the planning range agents are tried within (m).
     """
 
     token: str | None
@@ -162,6 +170,15 @@ class SceneOptions:
     model_b: ModelSpec | None = None
     compare_changes: tuple[tuple[str, object], ...] | None = None
     scoring: AnyScoringOptions = AnyScoringOptions()
+    edits: tuple[str, ...] = ()
+    sensitivity: bool = False
+    sensitivity_range: float = 32.0
+
+    @property
+    def scene_edits(self) -> SceneEdits:
+        from goalflow_core.edits.types import SceneEdits
+
+        return SceneEdits.parse(self.edits)
 
 
 # ---------------------------------------------------------------------------------------------------- compare (A/B)
@@ -196,10 +213,113 @@ def plan_b(options: SceneOptions, loaded_a: LoadedScene, planned_a: PlannedScene
                      token=loaded_a.scene.token, baseline=False)
 
 
+# ---------------------------------------------------------------------------------------------------- what-if
+
+
+WHATIF_LABEL, LOGGED_LABEL = "what-if", "logged scene"
+
+
+def edit_flag_check(values: list[str] | None) -> list[str] | None:
+    """The Typer callback of `--edit`: refuse an edit that does not parse while the command line is parsed
+    (EditError, exit 9); whether it fits the scene is checked once the scene is loaded."""
+    if values:
+        from goalflow_core.edits.types import SceneEdits
+
+        SceneEdits.parse(values)
+    return values
+
+
+def check_edit_flags(edits: list[str] | None, interactive: bool, comparing: bool, goal_scores: Path | None) -> None:
+    """InvalidParameter for flags `--edit` cannot be recorded with."""
+    if not edits:
+        return
+    if interactive:
+        raise InvalidParameter("--edit records a what-if into a file or viewer; with --interactive make the edits "
+                               "on the page instead (drop --edit)")
+    if comparing:
+        raise InvalidParameter("--edit already records two plans (the edited scene and the logged one); drop "
+                               "--compare/--compare-checkpoint, or compare parameter sets without --edit")
+    if goal_scores is not None:
+        raise InvalidParameter("--goal-scores are the logged scene's goal scores, not the edited scene's; drop "
+                               "--goal-scores or --edit")
+
+
+def check_scene_edits(options: SceneOptions, loaded: LoadedScene) -> None:
+    """EditError (exit 9) for an edit that does not fit the loaded scene (an unknown track, a connector without a
+    light), before anything is encoded."""
+    if options.edits:
+        from goalflow_core.edits.apply import check_edits
+
+        check_edits(loaded.scene, options.scene_edits)
+
+
+def load_whatif(options: SceneOptions, loaded: LoadedScene) -> LoadedScene:
+    """The what-if copy of `loaded`: the edits applied, its sensors re-made and encoded (with the progress bar)."""
+    from goalflow_viz.encode_progress import TerminalEncodeProgress
+
+    edited = loaded.with_edits(options.scene_edits)
+    edited.timings_ms = {**loaded.timings_ms, **edited.timings_ms}
+    with TerminalEncodeProgress(sys.stderr) as progress:
+        edited.encode_progress = progress.callback
+        edited.sensors  # noqa: B018 - read first: a camera fault is reported before the encoder runs
+        edited.encoding  # noqa: B018
+    return edited
+
+
+def whatif_replan(options: SceneOptions, loaded: LoadedScene, params: PlanParams, command_line: str) -> Replan:
+    """The edited scene planned as plan A, the logged scene planned with the same parameters as its reference (the
+    comparison is what-if − logged, and lists the edits)."""
+    from goalflow_viz.planned_scene import plan_scene
+    from goalflow_viz.replan import Reference, Replan
+
+    edited = load_whatif(options, loaded)
+    planned = plan_scene(edited, params, with_metrics=options.metrics)
+    logged = plan_scene(loaded, replace(params, keep_denoise_steps=False), with_metrics=options.metrics)
+    x, y, heading = (float(v) for v in loaded.scene.current_frame.ego.pose_global)
+    reference = Reference(logged.result, LOGGED_LABEL, logged.scores, token=loaded.scene.token, baseline=True,
+                          ego_pose_global=(x, y, heading))
+    return Replan(planned, reason="scene", reference=reference, label=WHATIF_LABEL, command_line=command_line,
+                  lidar_colour=options.lidar_colour)
+
+
+# ---------------------------------------------------------------------------------------------------- sensitivity
+
+
+SENSITIVITY_ROWS_SHOWN = 5  # the table's top rows printed on stdout
+
+
+def with_sensitivity(options: SceneOptions, replan: Replan, echo=typer.echo) -> Replan:
+    """`--sensitivity`: every candidate what-if edit of the plan's scene planned and scored (with a progress
+    bar), the ranked table's top rows printed, and the pass put on the re-plan (its summary and agent colours)."""
+    if not options.sensitivity:
+        return replan
+    from goalflow_viz.whatif_sensitivity import run_sensitivity
+
+    with ExitStack() as bars:
+        bar = None
+
+        def progress(done: int, total: int) -> None:
+            nonlocal bar
+            if bar is None:
+                bar = bars.enter_context(typer.progressbar(length=total, label=f"sensitivity: {total} what-if "
+                                                                              "edits", file=sys.stderr))
+            elif done:
+                bar.update(1)
+
+        report = run_sensitivity(replan.planned.loaded, replan.params, progress, baseline=replan.planned,
+                                 range_m=options.sensitivity_range)
+    echo(report.markdown(top=SENSITIVITY_ROWS_SHOWN), nl=False)
+    return replace(replan, sensitivity=report)
+
+
 def scene_replan(options: SceneOptions, loaded: LoadedScene, params: PlanParams, command_line: str) -> Replan:
-    """Plan A (and plan B beside it, as its reference) as the one value every sink logs."""
+    """Plan A (and plan B beside it, as its reference) as the one value every sink logs; with `--edit`, the
+    what-if plan and the logged scene's plan (`whatif_replan`)."""
     from goalflow_viz.planned_scene import plan_scene
     from goalflow_viz.replan import Replan
+
+    if options.edits:
+        return whatif_replan(options, loaded, params, command_line)
 
     planned = plan_scene(loaded, params, with_metrics=options.metrics)
     reference = plan_b(options, loaded, planned)
@@ -260,6 +380,7 @@ def load_scene(options: SceneOptions, echo=typer.echo) -> LoadedScene:
     loaded = open_loaded_scene(opened, options.token, model, metrics_config)
     loaded.timings_ms = {"model_load": model.load_ms, "index": index_ms, **loaded.timings_ms}
     loaded.goal_scores_dir = options.goal_scores
+    check_scene_edits(options, loaded)
     with TerminalEncodeProgress(sys.stderr) as progress:  # the official model takes tens of seconds on a CPU
         loaded.encode_progress = progress.callback
         loaded.sensors  # noqa: B018 - read first: a camera fault is reported before the encoder runs
@@ -349,7 +470,8 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
     check_viewer_ready(options)
     start = time.perf_counter()
     loaded = load_scene(options, echo)
-    replan = scene_replan(options, loaded, recording_params(options, loaded), command_line)
+    replan = with_sensitivity(options, scene_replan(options, loaded, recording_params(options, loaded),
+                                                    command_line), echo)
     if options.mode is ViewerMode.SAVE:
         return save_scene(options, replan, start, echo)
     return stream_scene(options, replan, start, echo)
@@ -423,11 +545,27 @@ def scene_command(
         help="Plan B's parameter changes from plan A's, FIELD=VALUE,... (e.g. sigma=0.2,steps=1; shadow=off, "
              "goal_source=none, goal=X;Y): record both plans side by side.", callback=compare_flag_check)]
     = None,
+    edit: Annotated[list[str] | None, typer.Option(
+        "--edit", help="A what-if edit of the scene the model sees (repeatable, applied in order): remove=TRACK, "
+                       "move=TRACK:DX,DY[,DYAW_DEG], shift=TRACK:SECONDS, add=X,Y,YAW_DEG,SPEED, "
+                       "light=CONNECTOR:red|green, command=left|straight|right, ego_speed=M_S, "
+                       "ego_start=DX,DY[,DYAW_DEG] (metres and degrees, current ego frame). Records the edited "
+                       "plan beside the logged scene's plan.", callback=edit_flag_check)] = None,
+    sensitivity: Annotated[bool, typer.Option(
+        help="What the plan depends on: plan and score the scene with each agent within the planning range "
+             "removed, each on-route light flipped and each other command; rank the edits by how much they change "
+             "the plan, print the top rows, put the table in the summary and colour the agents by it.")] = False,
+    sensitivity_range: Annotated[float, typer.Option(
+        min=0.0, help="--sensitivity: try the agents within this many metres of the ego (a square, ego frame; "
+                      "the model's BEV / LiDAR reach 32 m), and those within 8 m of the plan.")] = 32.0,
 ) -> None:
     """Stream everything GoalFlow saw and decided for one scene to Rerun (and/or save an .rrd)."""
     goal_xy = check_goal_flags(goal, goal_source)
     check_output_flags(save, interactive, connect, spawn, goal_scores,
                        comparing=compare_checkpoint is not None or compare is not None)
+    check_edit_flags(edit, interactive, compare_checkpoint is not None or compare is not None, goal_scores)
+    if sensitivity and interactive:
+        raise InvalidParameter("--sensitivity records its table into a file or viewer; drop --interactive")
     options = SceneOptions(
         token=token, data=data.spec(), model=model.spec(),
         plan_changes=tuple(plan.changes(goal_xy=goal_xy, goal_source=goal_source,
@@ -437,6 +575,7 @@ def scene_command(
         lidar_colour=lidar_colour.value, goal_scores=goal_scores, interactive=interactive, viser_port=viser_port,
         host=host, model_b=None if compare_checkpoint is None else model.with_checkpoint(compare_checkpoint).spec(),
         compare_changes=None if compare is None else tuple(parse_compare_params(compare).items()), scoring=scoring,
+        edits=tuple(edit or ()), sensitivity=sensitivity, sensitivity_range=sensitivity_range,
     )
     run_scene(options, "goalflow-viz " + shlex.join(sys.argv[1:]))
 

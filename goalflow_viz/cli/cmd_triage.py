@@ -8,11 +8,13 @@ over the same OUT resumes: scenes already scored by the same checkpoint, paramet
 `--compare-checkpoint` / `--compare-set` score a plan B beside A and rank the scenes by how much B regressed.
 `--metrics-version v2.2` names the causes in NAVSIM v2.2's terms (EC against the previous frame's plan unless
 `--no-extended-comfort`); `--metrics-version both` scores each scene's plan under v2.2 and v1.1 in one pass and
-lists the scenes whose verdict changes between them.
+lists the scenes whose verdict changes between them. `--sensitivity` runs the what-if sensitivity pass
+(`goalflow_viz.whatif_sensitivity`) over the worst scenes only and lists each one's top edits in triage.md.
 """
 
 from __future__ import annotations
 
+import sys
 from contextlib import ExitStack
 from dataclasses import dataclass, replace
 from enum import Enum
@@ -39,6 +41,7 @@ from goalflow_viz.cli.options import (
 
 if TYPE_CHECKING:  # the triage and recording layers load when the command runs
     from goalflow_core.batch import Backend
+    from goalflow_core.edits.sensitivity import SensitivityReport
     from goalflow_core.triage import PlannerSpec, TriageJob, TriageResults, TriageSummary
     from goalflow_viz.data_source import OpenedDataset
     from goalflow_viz.model_source import ModelSpec
@@ -60,6 +63,8 @@ class TriageOptions:
         scoring / progress_threshold: how plans are scored and when a low EP is a progress failure.
         extended_comfort: v2.2: EC against each scene's previous frame, planned too.
         workers / chunk_size: where scenes run and how many a worker gets at a time.
+        sensitivity: run the what-if sensitivity pass over the worst scenes (in this process) and list their top
+            edits in the report.
     """
 
     out: Path
@@ -79,6 +84,7 @@ class TriageOptions:
     workers: WorkerOptions
     chunk_size: int | None
     extended_comfort: bool = True
+    sensitivity: bool = False
 
     @property
     def plain_changes(self) -> dict[str, object]:
@@ -186,7 +192,35 @@ def score_with_progress(options: TriageOptions, job: TriageJob, tokens: list[str
     return summary
 
 
-def record_worst(options: TriageOptions, results: TriageResults, backend: Backend) -> str:
+def worst_sensitivity(options: TriageOptions, results: TriageResults) -> dict[str, SensitivityReport]:
+    """`--sensitivity`: the what-if sensitivity pass of each worst scene (the ones the report lists), planned with
+    plan A's model, parameters and scoring, with a progress bar; a scene that cannot be planned is a line."""
+    from goalflow_core.errors import GoalflowError
+    from goalflow_core.triage import worst_per_cause
+    from goalflow_viz.data_source import open_dataset
+    from goalflow_viz.model_source import load_planner
+    from goalflow_viz.planned_scene import open_loaded_scene
+    from goalflow_viz.whatif_sensitivity import run_sensitivity
+
+    tokens = list(dict.fromkeys(r.token for chosen in worst_per_cause(results.records, options.worst).values()
+                                for r in chosen))
+    if not (options.sensitivity and tokens):
+        return {}
+    opened = open_dataset(options.data.spec(options.filter_yaml, absolute_paths=True))
+    model = load_planner(options.model.spec())
+    reports: dict[str, SensitivityReport] = {}
+    with typer.progressbar(tokens, label=f"sensitivity of the {len(tokens)} worst scenes", file=sys.stderr) as bar:
+        for token in bar:
+            try:
+                loaded = open_loaded_scene(opened, token, model, options.scoring.config())
+                reports[token] = run_sensitivity(loaded, loaded.default_params(**options.plan_changes))
+            except GoalflowError as exc:
+                typer.echo(f"\nno sensitivity for {token}: {exc}", err=True)
+    return reports
+
+
+def record_worst(options: TriageOptions, results: TriageResults, backend: Backend,
+                 sensitivity: dict[str, SensitivityReport] | None = None) -> str:
     """Record the worst scenes per cause as .rrd (with a progress bar), link them from the report, and say so in
     a line's tail ("" when nothing is recorded)."""
     from goalflow_core.triage import write_report
@@ -194,6 +228,8 @@ def record_worst(options: TriageOptions, results: TriageResults, backend: Backen
     from goalflow_viz.recording.worst_scenes import record_worst_scenes
 
     if not (options.record_worst and options.worst > 0 and results.records):
+        if sensitivity:
+            write_report(options.out, results, options.worst, sensitivity)
         return ""
     out = options.out
     job = RecordJob(options.data.spec(options.filter_yaml, absolute_paths=True), options.model.spec(),
@@ -215,7 +251,7 @@ def record_worst(options: TriageOptions, results: TriageResults, backend: Backen
                 rec_bar.update(1)
 
         batch_summary, kept = record_worst_scenes(results, out, options.worst, job, backend, started, recorded)
-    write_report(out, results, options.worst)  # again, now linking the recordings
+    write_report(out, results, options.worst, sensitivity)  # again, now linking the recordings
     return f"; {len(batch_summary.written) + kept} worst-scene recordings under {out / 'worst'}" \
            + (f" ({kept} kept from an earlier run)" if kept else "")
 
@@ -276,7 +312,10 @@ def run_triage(options: TriageOptions) -> None:
                + (" (EC: each scene's previous frame planned too)" if job.uses_previous_frame else "")
                + f", into {options.out}", err=True)
     summary = score_with_progress(options, job, tokens, backend, info)
-    print_summary(options, summary, backend, record_worst(options, summary.results, backend))
+    sensitivity = worst_sensitivity(options, summary.results)
+    recorded = record_worst(options, summary.results, backend, sensitivity)
+    print_summary(options, summary, backend, recorded + (f"; what-if sensitivity of {len(sensitivity)} worst "
+                                                         "scenes in the report" if sensitivity else ""))
 
 
 @with_option_bundles
@@ -306,14 +345,20 @@ def triage_command(
         min=0.0, max=1.0, help="EP below this is a progress failure when nothing else failed.")] = 0.5,
     workers: WorkerOptions,
     chunk_size: Annotated[int | None, typer.Option(min=1, help="Scenes per chunk handed to a worker.")] = None,
+    sensitivity: Annotated[bool, typer.Option(
+        help="Run the what-if sensitivity pass (each agent in range removed, each on-route light flipped, each "
+             "other command) over the worst scenes only and list each one's top edits in triage.md.")] = False,
 ) -> None:
     """Plan and score every scene, name each failure's cause, report, and record the worst scenes per cause."""
+    if sensitivity and goal_scores is not None:
+        raise InvalidParameter("--sensitivity plans edited scenes, which the release's goal-score files do not "
+                               "cover; drop --goal-scores or --sensitivity")
     compare_changes = {k: v.value if isinstance(v, Enum) else v  # as the run's JSON description holds them
                        for k, v in parse_plan_settings(compare_set or [], "--compare-set").items()}
     run_triage(TriageOptions(
         out, data, filter_yaml, limit, model, goal_scores, write_goal_scores, plan.changes(goal_source=goal_source),
         compare_checkpoint, compare_changes, worst, record_worst, scoring, progress_threshold, workers, chunk_size,
-        extended_comfort))
+        extended_comfort, sensitivity))
 
 
 def register(app: typer.Typer) -> None:

@@ -257,6 +257,8 @@ class PlanControls:
             position=(float(initial_xy[0]), float(initial_xy[1]), 0.0),
         )
         self.goal_handle.on_update(self._on_goal_handle_moved)
+        # Who else may take a ground click first (the what-if folder picks an agent under it): (x, y) -> taken.
+        self.click_claims: list[Callable[[tuple[float, float]], bool]] = []
         server.scene.on_click()(self._on_scene_click)
         self._last_numeric = {spec.field: getattr(defaults, spec.field) for spec in NUMERIC_SPECS}
 
@@ -382,6 +384,8 @@ class PlanControls:
         if hit is None:
             self._messages.show("click: the ray does not reach the ground; click below the horizon")
             return
+        if any(claim(hit) for claim in self.click_claims):
+            return  # a click on an agent's outline selects it; it does not move the goal
         self.set_goal_override(hit, snap=not self.keep_raw_click.value, reason="ground_click")
 
     def _on_goal_handle_moved(self, event: Any) -> None:
@@ -523,6 +527,7 @@ class ScoringControls:
 
 
 PIN_LABEL = "Pin as reference"
+ORIGINAL_LABEL = "original"  # the reference the first what-if edit pins: "original #3", the logged scene's plan
 UNPIN_LABEL = "Unpin"
 NO_PIN_TEXT = ("reference: none. **Pin as reference** keeps the current plan (magenta) and compares every later "
                "re-plan with it; a scene change unpins.")
@@ -557,6 +562,8 @@ class PinControls:
         if replan.provisional:
             return
         what = f"re-plan **#{reference.index}**" if reference.index else f"**{reference.label}**"
+        if reference.label.startswith(ORIGINAL_LABEL):  # pinned by the first what-if edit
+            what = f"**{reference.label}**, the logged scene's plan"
         self.table.content = f"reference: {what} (magenta in both viewers)\n\n" + replan.comparison()
         self.unpin_button.disabled = False
         self._comparing = True

@@ -20,12 +20,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import viser
 
+from goalflow_core.edits.types import SceneEdits
 from goalflow_core.geometry import box_corners_2d, ego_corners
 from goalflow_core.model.types import GoalScores, PlanParams, PlanResult
 from goalflow_viz import colourmaps, palette
 from goalflow_viz.geometry import drivable_triangles, outline_segments, trajectory_segments
 from goalflow_viz.planned_scene import LoadedScene
 from goalflow_viz.recording import paths
+from goalflow_viz.recording.whatif import GHOST_COLOUR, whatif_overlay
 from goalflow_viz.replan import Replan
 
 # The preview's legend, in drawing order: (role, how it is drawn). Its colours are the palette's, as in Rerun.
@@ -161,29 +163,53 @@ class DrivableAreaElement(PreviewElement):
 
 
 class AgentsElement(PreviewElement):
-    """Agent footprints in their class colours (one batched line-segment node) and the ego footprint."""
+    """Agent footprints in their class colours (one batched line-segment node) and the ego footprint; on a
+    what-if plan, the edited scene's agents, with removed agents as grey ghosts and moved ones' logged footprints
+    dimmed (`show_edited`)."""
 
     name = "agents"
 
     def __init__(self) -> None:
         self.ego: viser.LineSegmentsHandle | None = None
         self.agents: viser.LineSegmentsHandle | None = None
+        self.ghosts: viser.LineSegmentsHandle | None = None
+        self._server: viser.ViserServer | None = None
 
     def create(self, server: viser.ViserServer, context: PreviewContext) -> None:
+        self._server = server
         ego = ego_corners(np.zeros((1, 3)))  # (1, 4, 2)
         self.ego = server.scene.add_line_segments(paths.preview_node("ego"), outline_segments(ego, 0.05),
                                                   colors=palette.EGO.colour, thickness=3.0, thickness_units="screen")
-        if len(context.agent_boxes):
-            corners = box_corners_2d(context.agent_boxes)  # (A, 4, 2)
-            names = context.agent_names or ("vehicle",) * len(corners)
-            self.agents = server.scene.add_line_segments(
+        self._draw(context.agent_boxes, context.agent_names, np.zeros((0, 7)))
+
+    def _draw(self, boxes: np.ndarray, names: Sequence[str], ghosts: np.ndarray) -> None:
+        assert self._server is not None
+        _remove(self.agents, self.ghosts)
+        self.agents = self.ghosts = None
+        if len(boxes):
+            corners = box_corners_2d(boxes)  # (A, 4, 2)
+            names = tuple(names) or ("vehicle",) * len(corners)
+            self.agents = self._server.scene.add_line_segments(
                 paths.preview_node(self.name), outline_segments(corners, 0.05), colors=agent_segment_colours(names),
                 thickness=2.0, thickness_units="screen",
             )
+        if len(ghosts):
+            self.ghosts = self._server.scene.add_line_segments(
+                paths.preview_node("whatif_ghosts"), outline_segments(box_corners_2d(ghosts), 0.04),
+                colors=GHOST_COLOUR, thickness=1.5, thickness_units="screen")
+
+    def show_edited(self, replan: Replan) -> None:
+        """The agents of the scene `replan` was planned on (the edited one on a what-if plan), and the ghosts of
+        what its edits took out or moved away."""
+        ann = replan.scene.current_frame.annotations
+        overlay = whatif_overlay(replan.planned.loaded.edited)
+        ghosts = [*overlay.removed.values(), *overlay.moved_from.values()]
+        self._draw(np.asarray(ann.boxes_ego, dtype=np.float64).reshape(-1, 7), [str(n) for n in ann.names],
+                   np.array(ghosts, dtype=np.float64).reshape(-1, 7))
 
     def remove(self) -> None:
-        _remove(self.ego, self.agents)
-        self.ego = self.agents = None
+        _remove(self.ego, self.agents, self.ghosts)
+        self.ego = self.agents = self.ghosts = None
 
 
 class VocabularyElement(PreviewElement):
@@ -339,6 +365,7 @@ class PreviewManager:
         self.active: list[PreviewElement] = []
         self.errors: list[str] = []
         self.reference = ReferenceLine(server)
+        self._edits_drawn = SceneEdits()  # the what-if edits of the scene whose agents are drawn
 
     latency_stage = "viser"
 
@@ -347,12 +374,20 @@ class PreviewManager:
         scene has."""
         self.clear()
         self.reference.show(None)
+        self._edits_drawn = SceneEdits()
         with self._server.atomic():
             for element in self._candidates:
                 if element.applies(context) and self._guard(element, "create", element.create, self._server, context):
                     self.active.append(element)
 
     def on_replan(self, replan: Replan) -> None:
+        edits = replan.planned.loaded.edits
+        if edits != self._edits_drawn:  # a what-if plan (or back to the logged scene): its scene's agents
+            self._edits_drawn = edits
+            with self._server.atomic():
+                for element in self.active:
+                    if isinstance(element, AgentsElement):
+                        self._guard(element, "show_edited", element.show_edited, replan)
         self.update(replan.result, None if replan.reference is None else replan.reference.result)
 
     def update(self, result: PlanResult, reference: PlanResult | None = None) -> None:

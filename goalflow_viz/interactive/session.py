@@ -40,6 +40,7 @@ import viser
 
 from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.data.types import Scene
+from goalflow_core.edits.types import EditError, SceneEdits
 from goalflow_core.errors import GoalflowError, SceneNotFound
 from goalflow_core.metrics.pdm import MetricsConfig
 from goalflow_core.metrics.previous_frame import ScenesByToken
@@ -49,6 +50,7 @@ from goalflow_core.model.types import PlanParams, PlanResult, SceneEncoding
 from goalflow_viz.data_source import describe_dataset
 from goalflow_viz.encode_progress import EncodeProgressDisplay
 from goalflow_viz.interactive.controls import (
+    ORIGINAL_LABEL,
     RESCORE_REASON,
     ActionButtons,
     MessageBoard,
@@ -60,11 +62,13 @@ from goalflow_viz.interactive.controls import (
     StatusPanel,
 )
 from goalflow_viz.interactive.preview import PreviewContext, PreviewLegend, PreviewManager
+from goalflow_viz.interactive.whatif import WhatIfControls
 from goalflow_viz.interactive.worker import ReplanWorker
 from goalflow_viz.model_source import LoadedPlanner, ScenePlanner
 from goalflow_viz.planned_scene import LoadedScene, PlannedScene, named_scores
 from goalflow_viz.recording.sinks import Recording, RecordingFactory, RerunSink, snapshot_rrd
 from goalflow_viz.replan import RecordingKind, Reference, Replan, ReplanLatency, ReplanRecord
+from goalflow_viz.whatif_sensitivity import run_sensitivity
 
 
 class SceneSource(Protocol):
@@ -91,6 +95,7 @@ COMMAND_LINE = "goalflow-viz (interactive)"  # what the scene summary names as t
 HISTORY_LIMIT = 500
 BEV_CAMERA_POSITION = (-22.0, 0.0, 38.0)
 BEV_CAMERA_LOOK_AT = (18.0, 0.0, 0.0)
+SENSITIVITY_REASON = "sensitivity"  # the shown plan again, with its sensitivity report
 
 
 @dataclass(frozen=True)
@@ -102,12 +107,14 @@ class ReplanRequest:
         params: the parameters to plan with.
         reason: which widget asked (for the summary).
         submitted_s: `time.perf_counter()` when the widget fired.
+        edits: the what-if edits of the logged scene to plan on (empty: the scene as logged).
     """
 
     token: str
     params: PlanParams
     reason: str
     submitted_s: float
+    edits: SceneEdits = SceneEdits()
 
 
 def check_initial_token(tokens: Sequence[str], initial_token: str | None) -> str:
@@ -128,16 +135,30 @@ def selection_ms(result: PlanResult) -> float | None:
 
 @dataclass
 class _SceneOnPage:
-    """The scene the page shows: its loaded state, its recording, its last full re-plan and its flow cache."""
+    """The scene the page shows: its loaded state, its recording, its last full re-plan and its flow cache, and
+    the what-if copy of it the page plans on while it has edits (with a flow cache of its own: a cache is tied to
+    one encoding, and going back to the logged scene must still find the logged scene's flows)."""
 
     loaded: LoadedScene
     sink: RerunSink
     last: Replan | None = None
     flows: FlowCache = field(default_factory=FlowCache)  # slider moves that leave a flow's inputs reuse it
+    variant: LoadedScene | None = None
+    variant_flows: FlowCache = field(default_factory=FlowCache)
 
     @property
     def token(self) -> str:
         return self.loaded.scene.token
+
+    def planned_on(self, edits: SceneEdits) -> tuple[LoadedScene, FlowCache]:
+        """The scene to plan on for `edits` (EditError when they do not fit) and its flow cache: the logged scene
+        without edits; the what-if copy, made once per distinct edit list (re-encoded, sensors re-made)."""
+        if not edits:
+            return self.loaded, self.flows
+        if self.variant is None or self.variant.edits != edits:
+            self.variant = self.loaded.with_edits(edits)
+            self.variant_flows = FlowCache()
+        return self.variant, self.variant_flows
 
 
 class History:
@@ -226,13 +247,16 @@ class InteractiveSession:
         self.actions = ActionButtons(server, self.gate, self.plan_controls, self.defaults, self._request_save)
         self.pin = PinControls(server, on_pin=lambda: self.worker.run_task(self._pin_current),
                                on_unpin=lambda: self.worker.run_task(self._unpin))
+        self.whatif = WhatIfControls(server, self.gate, self.messages,
+                                     on_sensitivity=lambda: self.worker.run_task(self.run_sensitivity))
+        self.plan_controls.click_claims.append(self.whatif.pick_at)  # a click on an agent picks it
         self.scoring = ScoringControls(server, self.metrics_config.version,
                                        on_change=lambda version: self.worker.run_task(lambda: self.rescore(version)))
         self.preview = PreviewManager(server)
         self.legend = PreviewLegend(server)
         # the order a re-plan reaches them; the status panel last of the page, so its total covers the page
-        self.page_views: tuple[ReplanView, ...] = (self.preview, self.plan_controls, self.pin, self.scoring,
-                                                   self.status)
+        self.page_views: tuple[ReplanView, ...] = (self.preview, self.plan_controls, self.pin, self.whatif,
+                                                   self.scoring, self.status)
 
     # -- lifecycle ---------------------------------------------------------------------------------------------
 
@@ -278,7 +302,8 @@ class InteractiveSession:
     def _submit(self, reason: str) -> None:
         # Read the widgets and submit under one lock: whichever callback submits last read the newest values.
         with self._submit_lock:
-            request = ReplanRequest(self.navigator.token, self.plan_controls.params(), reason, time.perf_counter())
+            request = ReplanRequest(self.navigator.token, self.plan_controls.params(), reason, time.perf_counter(),
+                                    self.whatif.edits)
             self.worker.submit(request)
 
     def _on_switch(self, token: str) -> None:
@@ -288,7 +313,9 @@ class InteractiveSession:
         pin = "; the pinned reference is cleared (it belongs to the previous scene)" if self.pinned else ""
         if self._reference_for_scene is not None:
             pin = "; the reference plan is made again for this scene"
-        self.messages.show(f"scene changed to {token}: {what}{pin}")
+        dropped = self.whatif.forget()  # edits name the old scene's agents and lights
+        edits = f"; {dropped} (they belong to the previous scene)" if dropped else ""
+        self.messages.show(f"scene changed to {token}: {what}{pin}{edits}")
 
     def _request_save(self, client: viser.ClientHandle | None) -> None:
         self.worker.run_task(lambda: self._save_current(client))
@@ -311,19 +338,19 @@ class InteractiveSession:
             self.pinned = None
             self.pin.show_unpinned("the last pin was cleared by the scene change")
         self.preview.set_scene(PreviewContext.of_scene(loaded))
+        self.whatif.set_scene(scene)
         scores = loaded.encoding.goal_scores
         self.plan_controls.set_vocabulary(None if scores is None else scores.vocabulary)
         shown = _SceneOnPage(loaded, self._sinks[token])
         self._install_scene_reference(shown)
         return shown
 
-    def _plan_stages(self, shown: _SceneOnPage, params: PlanParams) -> Iterator[PlanResult]:
+    def _plan_stages(self, loaded: LoadedScene, flows: FlowCache, params: PlanParams) -> Iterator[PlanResult]:
         """The plan of `params`: a provisional result first when the planner splits it, then the full one."""
         progressive = getattr(self.planner, "plan_progressive", None)
         if progressive is None:  # a planner without stages: one full plan
-            return iter([self.planner.plan(shown.loaded.encoding, params, cache=shown.flows)])
-        return progressive(shown.loaded.encoding, params, cache=shown.flows,
-                           provisional_samples=self._provisional_samples)
+            return iter([self.planner.plan(loaded.encoding, params, cache=flows)])
+        return progressive(loaded.encoding, params, cache=flows, provisional_samples=self._provisional_samples)
 
     def _handle(self, request: ReplanRequest) -> None:
         """One request: (load,) plan each stage, make its `Replan` and show it; a full plan becomes the last."""
@@ -331,16 +358,17 @@ class InteractiveSession:
         if self._shown is None or self._shown.token != request.token:
             self._shown = self._load(request.token)
         shown = self._shown
+        loaded, flows = self._planned_on(shown, request.edits)
         latency = ReplanLatency(request.submitted_s, {"queue": (started - request.submitted_s) * 1e3,
                                                       "load": (time.perf_counter() - started) * 1e3})
-        stages = self._plan_stages(shown, request.params)
+        stages = self._plan_stages(loaded, flows, request.params)
         index = self._replan_counts.get(request.token, 0) + 1  # a scene seen before continues its timeline
         try:
             t_plan = time.perf_counter()
             for result in stages:
                 self._replan_counts[request.token] = index
                 latency.add("plan", (time.perf_counter() - t_plan) * 1e3)
-                replan = self._replan_of(shown, request, index, result, latency)
+                replan = self._replan_of(loaded, request, index, result, latency)
                 self._present(shown, replan)
                 if not result.provisional:
                     shown.last = replan
@@ -356,11 +384,25 @@ class InteractiveSession:
             if close is not None:
                 close()
 
-    def _replan_of(self, shown: _SceneOnPage, request: ReplanRequest, index: int, result: PlanResult,
+    def _planned_on(self, shown: _SceneOnPage, edits: SceneEdits) -> tuple[LoadedScene, FlowCache]:
+        """The scene a request plans on (its what-if copy while it has edits). The first edit pins the logged
+        scene's last plan as the reference, so the comparison reads "original vs what-if" from then on."""
+        was_edited = shown.last is not None and bool(shown.last.planned.loaded.edits)
+        if edits and not was_edited:
+            self.status.show_loading(shown.token, "applying the what-if edits and encoding the edited scene")
+        loaded, flows = shown.planned_on(edits)
+        last = shown.last
+        if edits and last is not None and not last.planned.loaded.edits:
+            # no note: the Compare folder names it ("original #N, the logged scene's plan"), and a note would
+            # hide the warning a clamped widget value may just have shown
+            self.pinned = last.as_reference(f"{ORIGINAL_LABEL} #{last.index}")
+        return loaded, flows
+
+    def _replan_of(self, loaded: LoadedScene, request: ReplanRequest, index: int, result: PlanResult,
                    latency: ReplanLatency) -> Replan:
         """Score one plan stage and make the value every view gets."""
         t_scored = time.perf_counter()
-        planned = PlannedScene(shown.loaded, result, self._scores_fn(shown.loaded, result))
+        planned = PlannedScene(loaded, result, self._scores_fn(loaded, result))
         latency.add("metrics", (time.perf_counter() - t_scored) * 1e3)
         if (sel := selection_ms(result)) is not None:
             latency.add("selection", sel)
@@ -395,15 +437,21 @@ class InteractiveSession:
         shown = self._shown
         if shown is None:
             return
-        shown.loaded.metrics_config = self.metrics_config
+        for loaded in (shown.loaded, shown.variant):
+            if loaded is not None:
+                loaded.metrics_config = self.metrics_config
         last = shown.last
         if last is None:
             return
         latency = ReplanLatency(time.perf_counter())
-        planned = dataclasses.replace(last.planned, scores=self._scores_fn(shown.loaded, last.result))
+        planned = dataclasses.replace(last.planned, scores=self._scores_fn(last.planned.loaded, last.result))
         reference = last.reference
         if reference is not None:
-            reference = dataclasses.replace(reference, scores=self._scores_fn(shown.loaded, reference.result))
+            # a reference is scored on the scene it was planned on: the logged one, or the what-if copy it names
+            scene_of = {SceneEdits(): shown.loaded, last.planned.loaded.edits: last.planned.loaded}
+            on = scene_of.get(getattr(reference, "edits", SceneEdits()))
+            if on is not None:
+                reference = dataclasses.replace(reference, scores=self._scores_fn(on, reference.result))
             self.pinned = reference
         latency.add("metrics", latency.since_submitted_ms())
         replan = self._reshow(reference, RESCORE_REASON, planned, latency)
@@ -432,6 +480,26 @@ class InteractiveSession:
         if made is not None:
             result, label = made
             self.set_reference(Reference(result, label, self._scores_fn(shown.loaded, result), 0, shown.token))
+
+    def run_sensitivity(self) -> None:
+        """"What does the plan depend on?": the sensitivity pass of the shown plan (its scene, edits and
+        parameters), its progress in the status panel, its ranked table in the What-if folder; the plan is then
+        shown again with the report, so the recording's summary and a saved snapshot carry the table (worker
+        thread: the pass plans, so it is serialised with re-plans)."""
+        shown = self._shown
+        last = None if shown is None else shown.last
+        if shown is None or last is None:
+            self.messages.show("nothing to analyse yet: wait for the first plan")
+            return
+        token = shown.token
+
+        def progress(done: int, total: int) -> None:
+            self.status.show_loading(token, f"what does the plan depend on? {done} of {total} what-if edits planned")
+            self.whatif.show_sensitivity(f"*running: {done} of {total} what-if edits planned ...*")
+
+        report = run_sensitivity(last.planned.loaded, last.params, progress, baseline=last.planned)
+        shown.last = dataclasses.replace(last, sensitivity=report)
+        self._reshow(last.reference, SENSITIVITY_REASON)
 
     def _pin_current(self) -> None:
         """Keep the loaded scene's last plan as the reference (worker thread: serialised with re-plans)."""
@@ -467,5 +535,8 @@ class InteractiveSession:
         what = "re-plan" if request is not None else "task"
         detail = str(exc) if isinstance(exc, GoalflowError) else f"{type(exc).__name__}: {exc}"
         self.messages.show(f"{what} failed: {detail}")
+        if isinstance(exc, EditError) and self._shown is not None:  # the page shows the edits still planned on
+            last = self._shown.last
+            self.whatif.revert_to(SceneEdits() if last is None else last.planned.loaded.edits)
         if request is not None and self._shown is not None and self._shown.token != request.token:
             self.navigator.revert_to(self._shown.token)  # a failed scene switch: stay on the loaded scene

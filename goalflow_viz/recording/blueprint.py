@@ -45,7 +45,11 @@ CAMERA_OVERLAYS: tuple[str, ...] = (
     paths.EGO_HUMAN_FUTURE, paths.AGENT_BOXES, paths.GOAL_SELECTED,
     # v2.2's failing geometry where the camera helps: the red connectors, TTC's boxes and LK's corridor
     paths.V22_TLC_CONNECTOR, paths.V22_TTC_EGO, paths.V22_TTC_AGENT, paths.V22_LK_CORRIDOR, paths.V22_LK_RUN,
+    # a what-if scene's removed agents (ghosts) and moved agents' logged boxes: on a logged image they mark the
+    # agents the image still shows
+    paths.WHATIF_REMOVED, paths.WHATIF_MOVED_FROM, paths.WHATIF_ADDED,
 )
+CAMERAS_NOT_EDITED_VIEW = "cameras not edited"  # the camera views' name suffix in a what-if recording of a real log
 CAMERA_HIDDEN_OVERLAYS: tuple[str, ...] = (paths.PLAN_SAMPLES,)
 SCENE_TAB_TITLE = "Scene"
 _SCENE_CONTEXT: tuple[str, ...] = (
@@ -79,27 +83,29 @@ def _bev_cell() -> rrb.Spatial3DView:
         origin=paths.WORLD,
         contents=[f"+ {paths.MAP}/**", f"+ {paths.AGENTS}/**", paths.EGO_BOX, paths.LIDAR, paths.score_map("final"),
                   paths.PLAN_SAMPLES, paths.PLAN_OUTPUT, f"{paths.PLAN_REFERENCE}/**", paths.EGO_HUMAN_FUTURE,
-                  paths.GOAL_SELECTED, f"{paths.METRICS_V22}/**"],
+                  paths.GOAL_SELECTED, f"{paths.METRICS_V22}/**", f"{paths.WHATIF}/**"],
         eye_controls=rrb.EyeControls3D(position=(12.0, 0.0, 55.0), look_target=(12.0, 0.0, 0.0), eye_up=(1, 0, 0)),
         background=(20, 20, 25),
         line_grid=rrb.LineGrid3D(visible=False),
     )
 
 
-def _camera_view(name: str) -> rrb.Spatial2DView:
-    return rrb.Spatial2DView(name=name, origin=paths.camera(name), contents=["$origin/**", *CAMERA_OVERLAYS],
+def _camera_view(name: str, cameras_edited: bool = True) -> rrb.Spatial2DView:
+    title = name if cameras_edited else f"{name} · {CAMERAS_NOT_EDITED_VIEW}"
+    return rrb.Spatial2DView(name=title, origin=paths.camera(name), contents=["$origin/**", *CAMERA_OVERLAYS],
                              overrides={path: _HIDDEN for path in CAMERA_HIDDEN_OVERLAYS})
 
 
-def camera_grid(camera_names: Sequence[str] = CAMERA_NAMES) -> rrb.Grid:
-    """NAVSIM's 3x3 grid [[L0, F0, R0], [L1, BEV, R1], [L2, B0, R2]]; absent cameras leave an empty text cell."""
+def camera_grid(camera_names: Sequence[str] = CAMERA_NAMES, cameras_edited: bool = True) -> rrb.Grid:
+    """NAVSIM's 3x3 grid [[L0, F0, R0], [L1, BEV, R1], [L2, B0, R2]]; absent cameras leave an empty text cell.
+    `cameras_edited` False (a what-if scene of a real log): each camera view's name says "cameras not edited"."""
     cells: list[rrb.View] = []
     for row in CAMERA_GRID:
         for name in row:
             if name is None:
                 cells.append(_bev_cell())
             elif name in camera_names:
-                cells.append(_camera_view(name))
+                cells.append(_camera_view(name, cameras_edited))
             else:
                 cells.append(rrb.TextDocumentView(name=f"{name} (absent)", origin=paths.camera(name)))
     return rrb.Grid(*cells, grid_columns=3, name="Cameras")
@@ -151,7 +157,7 @@ def hc_signals_tab() -> rrb.Grid:
 
 def build_blueprint(
     camera_names: Sequence[str] = CAMERA_NAMES, active_tab: int = 0, samples_by_outcome: bool = False,
-    metrics_v22: bool = False,
+    metrics_v22: bool = False, cameras_edited: bool = True,
 ) -> rrb.Blueprint:
     """The default layout: large 3D/BEV + score/BEV tabs on the left; camera grid and summary on the right.
 
@@ -160,6 +166,7 @@ def build_blueprint(
     batch, and the "why did it fail" line as a tab next to the summary.
     `metrics_v22`: the recording scores NAVSIM v2.2: a last left tab plots HC's comfort signals (the v2.2
     geometry under `/world/metrics_v22` shows in the scene view, the BEV cell and the cameras either way).
+    `cameras_edited` False: a what-if scene whose cameras are the logged ones (a real log): the camera views say so.
     """
     left = rrb.Tabs(
         _main_view(samples_by_outcome),
@@ -169,7 +176,7 @@ def build_blueprint(
         active_tab=active_tab,
     )
     right = rrb.Vertical(
-        camera_grid(camera_names),
+        camera_grid(camera_names, cameras_edited),
         rrb.Tabs(
             rrb.TextDocumentView(name="Summary", origin=paths.SUMMARY),
             rrb.TextDocumentView(name="Decision", origin=paths.PLAN_DECISION),
@@ -216,13 +223,14 @@ def parameter_plots() -> rrb.Grid:
     return rrb.Grid(*views, grid_columns=2, name="Parameters")
 
 
-def interactive_blueprint(camera_names: Sequence[str] = CAMERA_NAMES, metrics_v22: bool = False) -> rrb.Blueprint:
+def interactive_blueprint(camera_names: Sequence[str] = CAMERA_NAMES, metrics_v22: bool = False,
+                          cameras_edited: bool = True) -> rrb.Blueprint:
     """The batch layout as a "Scene" tab plus a "Re-plans" tab (parameter plots by unit and scale, latency, output
     metrics, the re-plan summary). The time panel is on the `replan` timeline and follows the newest re-plan, so
     every view shows the plan just made; clicking or dragging the time cursor stops following and scrubs back
     through what was tried. The scene's streams are stamped at replan 0 (`recording.log_replan`); the per-frame
     agent and ego boxes show on `frame`. `metrics_v22`: the scene opens scored under v2.2 (its HC plots' tab)."""
-    base = build_blueprint(camera_names, metrics_v22=metrics_v22)
+    base = build_blueprint(camera_names, metrics_v22=metrics_v22, cameras_edited=cameras_edited)
     replans = rrb.Horizontal(
         rrb.Vertical(
             parameter_plots(),

@@ -7,6 +7,11 @@ scene's streams (sensors, BEV, goal maps, warnings) at replan 0 so they stay vis
 through the re-plans. Per-frame animations (agent and ego boxes) stay on `frame` alone. Logging a later re-plan
 of a scene whose streams the recording holds already passes `with_scene=False`.
 
+A what-if plan (`Replan.edited`: a scene with `--edit`s or the page's edits applied) is logged from its edited scene
+(the sensors, agents and map the model saw), with `log_whatif`'s marks beside it: the removed agents' ghosts, the
+moved agents' logged boxes dashed, "cameras not edited" on logged images of an edited scene, one Log line per edit;
+`_log_header` saves the edits as the `whatif` recording property.
+
 Must run on the thread that logs: Rerun's time context is thread-local.
 
 Adding a stream: write its `log_*` function in `recording/streams.py` (its entity path in `recording/paths.py`),
@@ -26,7 +31,7 @@ from goalflow_core.metrics.v2.explain import explain, previous_output_poses
 from goalflow_core.model.plan_limits import param_scalars
 from goalflow_viz.model_source import RANDOM_WEIGHTS_WARNING
 from goalflow_viz.planned_scene import sample_metrics
-from goalflow_viz.recording import blueprint, paths, streams
+from goalflow_viz.recording import blueprint, paths, sensitivity, streams, whatif
 from goalflow_viz.recording.streams import Recording
 from goalflow_viz.recording.summary import (
     decision_line,
@@ -41,20 +46,28 @@ from goalflow_viz.replan import Replan
 SCENE_STREAMS_REPLAN = 0  # the `replan` index an interactive recording stamps the scene's streams at
 
 
-def log_replan(rec: Recording, replan: Replan, *, with_scene: bool = True, live: bool = False) -> None:
+def log_replan(rec: Recording, replan: Replan, *, with_scene: bool = True, live: bool = False,
+               scene_replan: int | None = None) -> None:
     """Stream what GoalFlow saw (`with_scene`: the recording does not hold this scene yet) and decided.
+
+    `scene_replan` (interactive, with `with_scene`): the recording holds the scene already, but this re-plan was
+    made on another version of it (a what-if edit, or the logged scene again after one): its streams are logged
+    again at this `replan` index, without the layout, properties and start-up notes, so scrubbing the re-plans
+    shows each one's own scene.
 
     `live`: this is the page's own recording, the last view of the re-plan: its latency gains `rerun` (this call)
     and `total` (widget event -> everything shown) before it is logged. A snapshot logs the figures as they are.
     """
     start = time.perf_counter()
     if with_scene:
-        _log_header(rec, replan)
-        _log_scene_streams(rec, replan)
+        if scene_replan is None:
+            _log_header(rec, replan)
+        _log_scene_streams(rec, replan, scene_replan)
     _log_plan_streams(rec, replan)
     if not replan.interactive and with_scene:  # a batch recording is logged once; its summary says how long it took
         replan.planned.loaded.timings_ms["logging"] = (time.perf_counter() - start) * 1e3
     streams.log_summary(rec, summary_markdown(replan))  # static: replaced, so it states the newest plan
+    sensitivity.log_sensitivity(rec, replan)  # `scene --sensitivity`: its table in the summary, agents coloured
     if replan.interactive:
         _log_replan_streams(rec, replan)
         if live:
@@ -68,13 +81,42 @@ def _log_header(rec: Recording, replan: Replan) -> None:
     cameras = tuple(replan.planned.loaded.sensors.jpegs)
     scores = replan.scores
     metrics_v22 = scores is not None and scores.scores.version == VERSION_V2_2
+    cameras_edited = not cameras_not_edited(replan)
     if replan.interactive:
-        layout = blueprint.interactive_blueprint(cameras, metrics_v22=metrics_v22)
+        layout = blueprint.interactive_blueprint(cameras, metrics_v22=metrics_v22, cameras_edited=cameras_edited)
     else:
-        layout = blueprint.build_blueprint(cameras, samples_by_outcome=scores is not None, metrics_v22=metrics_v22)
+        layout = blueprint.build_blueprint(cameras, samples_by_outcome=scores is not None, metrics_v22=metrics_v22,
+                                           cameras_edited=cameras_edited)
     blueprint.send_blueprint(rec, layout)
     streams.log_properties(rec, recording_name(replan), recording_properties(replan), replan.properties)
+    edited = replan.edited
+    if edited is not None and edited.edits:
+        streams.log_whatif_properties(rec, edited.edits.texts(), edited.edits.describe(), edited.sensor_note,
+                                      edited.cameras_edited)
     streams.log_setup(rec)
+
+
+def cameras_not_edited(replan: Replan) -> bool:
+    """The plan's scene is edited but its cameras are the logged images (a real log): every camera says so."""
+    edited = replan.edited
+    return edited is not None and bool(edited.edits) and not edited.cameras_edited
+
+
+def log_whatif(rec: Recording, replan: Replan, at: streams.StreamTime) -> None:
+    """A what-if plan's marks: the removed agents' ghosts, the moved agents' logged boxes dashed, the ego's logged
+    start, "cameras not edited" on logged images, and one Log line per edit. An interactive plan of the logged
+    scene clears what an edited one drew; a batch recording of the logged scene logs nothing here."""
+    edited = replan.edited
+    if (edited is None or not edited.edits) and not replan.interactive:
+        return
+    streams.log_whatif(rec, whatif.whatif_overlay(edited), at, clear=replan.interactive)
+    note = whatif.CAMERAS_NOT_EDITED_NOTE if cameras_not_edited(replan) else None
+    streams.log_camera_notes(rec, replan.planned.loaded.sensors.jpegs, note, at, clear=replan.interactive)
+    if edited is not None and edited.edits:
+        for line in whatif.edit_lines(edited):
+            streams.log_text(rec, line, at)
+        streams.log_text(rec, f"what-if sensors: {edited.sensor_note}", at,
+                         level="INFO" if edited.cameras_edited else "WARN")
 
 
 def _notes(replan: Replan) -> list[str]:
@@ -88,12 +130,14 @@ def _notes(replan: Replan) -> list[str]:
     return notes + list(loaded.sensors.warnings)  # batch and interactive alike: every camera left out
 
 
-def _log_scene_streams(rec: Recording, replan: Replan) -> None:
-    """What the model saw and encoded: warnings, ego, cameras, LiDAR, map, agents, BEV and the goal-score maps."""
+def _log_scene_streams(rec: Recording, replan: Replan, scene_replan: int | None = None) -> None:
+    """What the model saw and encoded: warnings, ego, cameras, LiDAR, map, agents, BEV and the goal-score maps
+    (at `scene_replan` when the scene is logged again, see `log_replan`)."""
     loaded, scene = replan.planned.loaded, replan.scene
-    at = streams.scene_time(scene, SCENE_STREAMS_REPLAN if replan.interactive else None)
+    index = SCENE_STREAMS_REPLAN if scene_replan is None else scene_replan
+    at = streams.scene_time(scene, index if replan.interactive else None)
     sensors, encoding = loaded.sensors, loaded.encoding
-    for line in _notes(replan):
+    for line in _notes(replan) if scene_replan is None else ():
         streams.log_text(rec, line, at, level="WARN")
     streams.log_ego(rec, scene)
     streams.log_cameras(rec, scene.current_frame.cameras, sensors.jpegs, at)
@@ -102,6 +146,7 @@ def _log_scene_streams(rec: Recording, replan: Replan) -> None:
         streams.log_lidar_histogram(rec, loaded.lidar_histogram, at)
     streams.log_map(rec, loaded.map_patch)
     streams.log_agents(rec, scene)
+    log_whatif(rec, replan, at)
     streams.log_bev(rec, encoding, at)
     if encoding.goal_scores is not None:
         streams.log_goal_scores(rec, encoding.goal_scores, at)
@@ -117,8 +162,8 @@ def _log_plan_streams(rec: Recording, replan: Replan) -> None:
     streams.log_plan(rec, result, decision_markdown(result), at)
     if replan.reference is not None or replan.interactive:  # an unpinned page clears what it drew
         reference = replan.reference
-        streams.log_reference_plan(rec, None if reference is None else reference.result,
-                                   "" if reference is None else reference.label, at)
+        streams.log_reference_plan(rec, replan.reference_in_view(), "" if reference is None else reference.label,
+                                   at)
     if scores is not None:
         if scores.num_samples:
             count, table = scores.num_samples, scores.scores

@@ -19,6 +19,8 @@ z up, metres; `ViewCoordinates.RIGHT_HAND_Z_UP`). Nothing else in the package sp
 /world/agents                           AnnotationContext of the agent classes (static)
 /world/agents/boxes                     ground-truth agents, every frame (`frame` timeline)
 /world/agents/future_tracks             each current agent's future centre track
+/world/agents/sensitivity               `scene --sensitivity`: each current agent within the planning range,
+                                        coloured by how much removing it changes the plan (legend in /summary)
 /world/perception/agents                predicted agent boxes (existence > 0.5)
 /world/goals/{distance,dac,final}       the whole vocabulary coloured by one score (one entity per map)
 /world/goals/selected                   the goal that conditioned the samples
@@ -35,6 +37,13 @@ z up, metres; `ViewCoordinates.RIGHT_HAND_Z_UP`). Nothing else in the package sp
 /world/plan/reference/output            the plan compared against (a pinned plan, or plan B of a compare
                                         recording): its output trajectory, magenta
 /world/plan/reference/chosen            ... its chosen trajectory, when that differs from its output
+/world/whatif/removed                   what-if recordings: each agent an edit took out, a grey ghost outline
+                                        labelled with its track token (the view frame: the edited current frame)
+/world/whatif/moved_from                ... each moved or shifted agent's logged box, dashed (one strip per dash)
+/world/whatif/moves                     ... an arrow from each moved agent's logged centre to its edited one
+/world/whatif/added                     ... each vehicle an edit added, outlined and labelled with its track token
+/world/whatif/ego_logged                ... the ego's logged box, dashed, when an edit moved its start
+/world/ego/cameras/<CAM_X0>/whatif_note ... "cameras not edited" written on a logged image of an edited scene
 /world/metrics_v22/...                  v2.2 recordings only: the geometry behind the output's failing sub-metrics
                                         (metrics.v2.explain): tlc/{connector,ego}, intersections,
                                         lk/{corridor,failing_run}, ddc/{off_route,window}, ttc/{ego,agent},
@@ -60,7 +69,8 @@ z up, metres; `ViewCoordinates.RIGHT_HAND_Z_UP`). Nothing else in the package sp
 ```
 
 The Viser control page has its own scene tree (not Rerun entities), also spelled here: `/controls/goal_handle`
-(the draggable goal-override handle) and `/preview/<layer>` (the light 3D preview's layers).
+(the draggable goal-override handle), `/controls/agent_handle` (the what-if panel's handle of the selected
+agent) and `/preview/<layer>` (the light 3D preview's layers).
 
 Timelines: `frame` (sequence, index into the scene's frames), `timestamp` (NAVSIM microseconds as a timestamp),
 `denoise_step` (sequence, 0 = noise x_0 .. S = plan) and `replan` (sequence, one per interactive re-plan).
@@ -101,6 +111,7 @@ MAP_ROUTE = f"{MAP}/route"
 AGENTS = f"{WORLD}/agents"
 AGENT_BOXES = f"{AGENTS}/boxes"
 AGENT_FUTURE_TRACKS = f"{AGENTS}/future_tracks"
+AGENT_SENSITIVITY = f"{AGENTS}/sensitivity"  # recording.sensitivity: one colour per agent
 
 PERCEPTION = f"{WORLD}/perception"
 PREDICTED_AGENTS = f"{PERCEPTION}/agents"
@@ -123,6 +134,15 @@ OUTCOMES: tuple[str, ...] = ("safe", "collision", "off_road", "other_failure")  
 PLAN_REFERENCE = f"{PLAN}/reference"
 PLAN_REFERENCE_OUTPUT = f"{PLAN_REFERENCE}/output"
 PLAN_REFERENCE_CHOSEN = f"{PLAN_REFERENCE}/chosen"
+
+# What-if edits (recording.whatif): what the edits took out or moved, drawn beside the edited scene.
+WHATIF = f"{WORLD}/whatif"
+WHATIF_REMOVED = f"{WHATIF}/removed"
+WHATIF_MOVED_FROM = f"{WHATIF}/moved_from"
+WHATIF_MOVES = f"{WHATIF}/moves"
+WHATIF_ADDED = f"{WHATIF}/added"
+WHATIF_EGO_LOGGED = f"{WHATIF}/ego_logged"
+WHATIF_ENTITIES: tuple[str, ...] = (WHATIF_REMOVED, WHATIF_MOVED_FROM, WHATIF_MOVES, WHATIF_ADDED, WHATIF_EGO_LOGGED)
 
 # v2.2's sub-metric geometry of the output trajectory (recording.streams.log_metric_explanation).
 METRICS_V22 = f"{WORLD}/metrics_v22"
@@ -164,6 +184,7 @@ REPLAN_SUMMARY = f"{REPLAN_ROOT}/summary"
 
 # Viser scene nodes of the control page (a separate tree from Rerun's).
 VISER_GOAL_HANDLE = "/controls/goal_handle"
+VISER_AGENT_HANDLE = "/controls/agent_handle"  # the what-if panel's drag handle of the selected agent
 VISER_PREVIEW = "/preview"
 
 
@@ -172,6 +193,11 @@ def camera(name: str) -> str:
     if name not in CAMERA_NAMES:
         raise ValueError(f"unknown camera {name!r}; expected one of {', '.join(CAMERA_NAMES)}")
     return f"{CAMERAS}/{name}"
+
+
+def camera_note(name: str) -> str:
+    """The note drawn on one camera's image (its 2D space), e.g. `/world/ego/cameras/CAM_F0/whatif_note`."""
+    return f"{camera(name)}/whatif_note"
 
 
 def plan_outcome(outcome: str) -> str:

@@ -19,6 +19,7 @@ from pathlib import Path
 import rerun as rr
 
 from goalflow_core.data.fileio import atomic_write_bytes, describe_write_error, remove_stale_temps
+from goalflow_core.edits.types import SceneEdits
 from goalflow_core.errors import OutputError
 from goalflow_viz.recording import paths
 from goalflow_viz.recording.log_replan import log_replan
@@ -39,11 +40,16 @@ class RerunSink:
     def __init__(self, rec: Recording) -> None:
         self.rec = rec
         self._scene_logged = False
+        self._logged_edits: SceneEdits | None = None  # the what-if edits of the scene version logged last
 
     def on_replan(self, replan: Replan) -> None:
-        """The first re-plan brings the scene's streams; each later one only its plan, at its own index."""
-        log_replan(self.rec, replan, with_scene=not self._scene_logged, live=True)
-        self._scene_logged = True
+        """The first re-plan brings the scene's streams; each later one only its plan, at its own index, and the
+        scene's streams again at that index when it was planned on another version of the scene (a what-if edit,
+        or the logged scene after one)."""
+        again = self._scene_logged and replan.edits != self._logged_edits
+        log_replan(self.rec, replan, with_scene=not self._scene_logged or again, live=True,
+                   scene_replan=replan.index if again else None)
+        self._scene_logged, self._logged_edits = True, replan.edits
 
     def flush(self, timeout_s: float = 5.0) -> None:
         self.rec.flush(timeout_sec=timeout_s)

@@ -42,7 +42,7 @@ from goalflow_viz.geometry import (
     triangulate,
     yaw_quaternions,
 )
-from goalflow_viz.recording import paths, trajectory_poses
+from goalflow_viz.recording import paths, trajectory_poses, whatif
 from goalflow_viz.recording.trajectory_poses import PLAN_POSE_TIMES_S, frame_times_s
 
 Recording = rr.RecordingStream  # what every module but this one, `blueprint` and `sinks` calls a recording
@@ -280,6 +280,87 @@ def log_agents(rec: rr.RecordingStream, scene: Scene) -> None:
                 tracks.setdefault(token, []).append(np.array([box[0], box[1], TRAJECTORY_Z], np.float32))
     strips = [np.stack(t) for t in tracks.values() if len(t) >= 2]
     rec.log(paths.AGENT_FUTURE_TRACKS, _strips(strips, palette.AGENTS.colour, 1.0), static=True)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# What-if edits (recording.whatif): what the edits took out or moved, beside the edited scene
+
+
+def _boxes(boxes: Sequence[np.ndarray], colour: tuple[int, ...], width: float, labels: Sequence[str],
+           show_labels: bool) -> rr.Boxes3D:
+    rows = np.array(boxes, dtype=np.float32).reshape(-1, 7)
+    return rr.Boxes3D(centers=rows[:, 0:3], half_sizes=rows[:, 3:6] / 2, quaternions=yaw_quaternions(rows[:, 6]),
+                      colors=[colour], radii=rr.Radius.ui_points(width), labels=list(labels),
+                      show_labels=show_labels)
+
+
+def _dashed(boxes: Sequence[np.ndarray], colour: tuple[int, ...], labels: Sequence[str]) -> rr.LineStrips3D:
+    """Dashed outlines of (7,) boxes, each dash one strip, hovering a dash names its box."""
+    dashes, owners = whatif.dashed_boxes(list(boxes))
+    return _strips(dashes, colour, 1.5, labels=[labels[i] for i in owners], show_labels=False)
+
+
+def _clear(rec: rr.RecordingStream, entities: Sequence[str], clear: bool) -> None:
+    for entity in entities if clear else ():
+        rec.log(entity, rr.Clear(recursive=False))
+
+
+def log_whatif(rec: rr.RecordingStream, overlay: whatif.WhatIfOverlay, at: StreamTime, clear: bool = False) -> None:
+    """The edits' marks (`whatif.whatif_overlay`, view frame): removed agents as grey ghost outlines labelled
+    with their track token, moved or shifted agents' logged boxes dashed with an arrow to where they are now, added
+    vehicles outlined and labelled, and the ego's logged box dashed when its start moved. `clear`: clear the marks
+    this overlay lacks (what an earlier re-plan of a page drew)."""
+    set_time(rec, at)
+    if overlay.removed:
+        rec.log(paths.WHATIF_REMOVED, _boxes(list(overlay.removed.values()), whatif.GHOST_COLOUR, 0.75,
+                                             [f"removed {t}" for t in overlay.removed], show_labels=True))
+    else:
+        _clear(rec, [paths.WHATIF_REMOVED], clear)
+    if overlay.moved_from:
+        tracks = list(overlay.moved_from)
+        rec.log(paths.WHATIF_MOVED_FROM, _dashed([overlay.moved_from[t] for t in tracks], whatif.MOVED_FROM_COLOUR,
+                                                 [f"{t}: where the log has it" for t in tracks]))
+        moved = [t for t in tracks if t in overlay.moved_to]
+        origins = np.array([[*overlay.moved_from[t][:2], TRAJECTORY_Z] for t in moved], np.float32).reshape(-1, 3)
+        ends = np.array([[*overlay.moved_to[t][:2], TRAJECTORY_Z] for t in moved], np.float32).reshape(-1, 3)
+        rec.log(paths.WHATIF_MOVES, rr.Arrows3D(origins=origins, vectors=ends - origins,
+                                                colors=[whatif.MOVED_FROM_COLOUR], radii=rr.Radius.ui_points(1.5),
+                                                labels=[f"moved {t}" for t in moved]))
+    else:
+        _clear(rec, [paths.WHATIF_MOVED_FROM, paths.WHATIF_MOVES], clear)
+    if overlay.added:
+        rec.log(paths.WHATIF_ADDED, _boxes(list(overlay.added.values()), whatif.ADDED_COLOUR, 1.5,
+                                           [f"added {t}" for t in overlay.added], show_labels=True))
+    else:
+        _clear(rec, [paths.WHATIF_ADDED], clear)
+    if overlay.ego_logged is not None:
+        rec.log(paths.WHATIF_EGO_LOGGED, _dashed([overlay.ego_logged], whatif.EGO_LOGGED_COLOUR,
+                                                 ["ego: its logged start"]))
+    else:
+        _clear(rec, [paths.WHATIF_EGO_LOGGED], clear)
+
+
+def log_camera_notes(rec: rr.RecordingStream, jpegs: Mapping[str, bytes], note: str | None, at: StreamTime,
+                     clear: bool = False) -> None:
+    """`note` written at the top left of each camera image (its 2D space, `paths.camera_note`); None: nothing
+    (`clear`: clear an earlier note)."""
+    set_time(rec, at)
+    for name, data in jpegs.items():
+        if note is None:
+            _clear(rec, [paths.camera_note(name)], clear)
+            continue
+        _, width, height = image_header(data)
+        rec.log(paths.camera_note(name), rr.Points2D([[0.03 * width, 0.08 * height]], colors=[(255, 80, 80)],
+                                                     radii=rr.Radius.ui_points(4.0), labels=[note],
+                                                     show_labels=True))
+
+
+def log_whatif_properties(rec: rr.RecordingStream, texts: Sequence[str], descriptions: Sequence[str],
+                          sensor_note: str, cameras_edited: bool) -> None:
+    """The `whatif` recording property: the `--edit` texts (what `SceneEdits.parse` reads back), their
+    descriptions and how the sensors were made, so a saved file says what was edited."""
+    rec.send_property("whatif", rr.AnyValues(edits=list(texts), descriptions=list(descriptions),
+                                             sensor_note=sensor_note, cameras_edited=cameras_edited))
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -683,3 +764,19 @@ def log_text(
     """
     set_time(rec, at)
     rec.log(paths.LOG, rr.TextLog(text, level=level))
+
+
+def log_agent_sensitivity(
+    rec: rr.RecordingStream, boxes: np.ndarray, colours: Sequence[tuple[int, int, int]], labels: Sequence[str],
+    at: StreamTime,
+) -> None:
+    """`scene --sensitivity`: the current frame's agents (N, 7) [x, y, z, l, w, h, yaw], ego frame, one colour
+    each (how much removing it changes the plan, `recording.sensitivity`), a little larger than their class boxes
+    so both show; labelled on hover."""
+    set_time(rec, at)
+    boxes = np.asarray(boxes, dtype=np.float32).reshape(-1, 7)
+    rec.log(paths.AGENT_SENSITIVITY, rr.Boxes3D(
+        centers=boxes[:, 0:3], half_sizes=boxes[:, 3:6] / 2 + 0.15, quaternions=yaw_quaternions(boxes[:, 6]),
+        colors=np.asarray(colours, dtype=np.uint8).reshape(-1, 3), labels=list(labels), show_labels=False,
+        radii=rr.Radius.ui_points(3.0),
+    ))

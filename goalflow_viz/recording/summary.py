@@ -54,12 +54,32 @@ def _provisional_note(result: PlanResult) -> list[str]:
     return [f"> **PROVISIONAL ({result.stage_label}): the full plan and its metrics follow**", ""]
 
 
+def whatif_section(replan: Replan) -> list[str]:
+    """A what-if plan's edits (description and `--edit` text), how its sensors were made, and where the edits'
+    marks are drawn; nothing for a plan of the logged scene."""
+    edited = replan.edited
+    if edited is None or not edited.edits:
+        return []
+    lines = ["## What-if edits", "",
+             "> **An edited scene, not the logged one**: the model saw the scene with these edits.", ""]
+    lines += [f"{i}. {edit.describe()} (`--edit {edit.text}`)" for i, edit in enumerate(edited.edits, 1)]
+    lines += ["", f"- sensors: {edited.sensor_note}"]
+    if not edited.cameras_edited:
+        lines.append("- **cameras not edited**: the images are the logged ones and still show what the edits removed "
+                     "or moved; the model's cameras were not edited either (only its LiDAR and annotations were)")
+    lines += [f"- removed agents: grey ghost outlines at `{paths.WHATIF_REMOVED}`; moved or shifted agents: their "
+              f"logged boxes dashed at `{paths.WHATIF_MOVED_FROM}`; added vehicles: outlined at "
+              f"`{paths.WHATIF_ADDED}`", ""]
+    return lines
+
+
 def _comparison_section(replan: Replan) -> list[str]:
     reference = replan.reference
     if reference is None:
         return []
     which = "shadow" if reference.result.used_shadow else "chosen"
-    return ["## Comparison (A/B)", "", f"- **{replan.own_label}**: drawn as usual (`{paths.PLAN_OUTPUT}`)",
+    title = "## Comparison (what-if vs the logged scene)" if replan.edits != reference.edits else "## Comparison (A/B)"
+    return [title, "", f"- **{replan.own_label}**: drawn as usual (`{paths.PLAN_OUTPUT}`)",
             f"- **{reference.label}**: drawn in magenta at `{paths.PLAN_REFERENCE_OUTPUT}`; output = {which}, "
             f"{reference.result.output_reason}", "", replan.comparison()]
 
@@ -72,6 +92,7 @@ def summary_markdown(replan: Replan) -> str:
     params = result.params
     goal = "none" if result.goal_xy is None else f"({result.goal_xy[0]:.2f}, {result.goal_xy[1]:.2f}) m"
     lines = [replan.heading.rstrip(), ""] if replan.heading else []
+    lines += whatif_section(replan)
     lines += _comparison_section(replan)
     if loaded.model.random_weights:
         lines += [f"> **WARNING — {RANDOM_WEIGHTS_WARNING}**", ""]
@@ -175,6 +196,8 @@ def recording_properties(replan: Replan) -> dict[str, str | int | float | bool]:
 def recording_name(replan: Replan) -> str:
     loaded, params = replan.planned.loaded, replan.params
     interactive = " · interactive" if replan.interactive else ""
+    if replan.edits:
+        interactive = f" · what-if ({len(replan.edits)} edit{'s' if len(replan.edits) > 1 else ''}){interactive}"
     return (f"{loaded.scene.token} · {loaded.model.config_name}"
             f"{' (random weights)' if loaded.model.random_weights else ''} · sigma={params.sigma:g} "
             f"steps={params.steps} M={params.samples} seed={params.seed} goal={params.goal_source.value}"
