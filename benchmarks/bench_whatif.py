@@ -16,7 +16,9 @@
     .venv/bin/python benchmarks/bench_whatif.py --skip-edit --pass-edits 20
     .venv/bin/python benchmarks/bench_whatif.py --token TOKEN        # (a) on this scene (default: (b)'s scene)
 
-Wall times on a shared machine grow with the other jobs: compare ratios measured in the same run.
+Wall times on a shared machine grow with the other jobs: compare ratios measured in the same run. `cpu` is the
+process CPU time over all threads (torch's included), which a loaded machine inflates much less; on an idle 2-core
+machine the wall time is at least cpu / 2.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ from goalflow_viz.recording.sinks import memory_recording  # noqa: E402
 from goalflow_viz.replan import Replan  # noqa: E402
 from goalflow_viz.whatif_sensitivity import route_connectors, run_sensitivity  # noqa: E402
 
-EDIT_STAGES = ("apply_render", "encode", "plan", "score", "rerun_log", "total")
+EDIT_STAGES = ("apply_render", "encode", "plan", "score", "rerun_log", "total", "cpu")
 BASELINE_STAGES = ("plan", "score", "rerun_log", "total")
 
 
@@ -67,6 +69,7 @@ def one_edit(loaded: LoadedScene, track: str) -> tuple[dict[str, float], Planned
     """One RemoveAgent edit, stage by stage, the edited plan logged."""
     params = loaded.default_params(keep_denoise_steps=False)
     row: dict[str, float] = {}
+    cpu = time.process_time()
     start = time.perf_counter()
     copy = loaded.with_edits(SceneEdits((RemoveAgent(track),)))
     row["apply_render"] = _ms(start)
@@ -86,6 +89,7 @@ def one_edit(loaded: LoadedScene, track: str) -> tuple[dict[str, float], Planned
         log_replan(rec, Replan(planned))
     row["rerun_log"] = _ms(t)
     row["total"] = _ms(start)
+    row["cpu"] = (time.process_time() - cpu) * 1e3
     return row, planned
 
 
@@ -133,12 +137,15 @@ def bench_edit(loaded: LoadedScene, runs: int, warmup: int) -> dict:
 
 def bench_pass(loaded: LoadedScene) -> dict:
     params = loaded.default_params()
+    cpu = time.process_time()
     report = run_sensitivity(loaded, params)
+    cpu_s = time.process_time() - cpu
     seconds = [o.seconds for o in report.outcomes]
     kinds = {k: sum(o.candidate.kind == k for o in report.outcomes) for k in ("agent", "light", "command")}
     return {"token": loaded.scene.token, "edits": len(report.outcomes), "by_kind": kinds,
             "total_s": report.seconds, "baseline_s": report.baseline_seconds,
             "per_edit_median_s": float(np.median(seconds)), "per_edit_mean_s": report.per_edit_seconds,
+            "cpu_s": cpu_s, "recover_world_s": loaded.timings_ms.get("recover_world", float("nan")) / 1e3,
             "top": report.headline()}
 
 
@@ -174,8 +181,10 @@ def main() -> None:
         out["pass"] = bench_pass(loaded)
         p = out["pass"]
         print(f"(b) sensitivity pass on {p['token']}: {p['edits']} edits {p['by_kind']}, total {p['total_s']:.1f} s "
-              f"(logged plan {p['baseline_s']:.1f} s), per edit median {p['per_edit_median_s']:.2f} s, mean "
-              f"{p['per_edit_mean_s']:.2f} s; target <= 30 s: {'met' if p['total_s'] <= 30 else 'NOT met'}")
+              f"(logged plan {p['baseline_s']:.1f} s, the world recovered once {p['recover_world_s']:.1f} s), "
+              f"per edit median {p['per_edit_median_s']:.2f} s, mean "
+              f"{p['per_edit_mean_s']:.2f} s, CPU {p['cpu_s']:.1f} s (all threads); target <= 30 s: "
+              f"{'met' if p['total_s'] <= 30 else 'NOT met'}")
         print(f"    {p['top']}")
     if args.json is not None:
         args.json.write_text(json.dumps(out, indent=1, default=float))

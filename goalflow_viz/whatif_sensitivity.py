@@ -6,7 +6,9 @@ with the logged plan's parameters and scored on the one scoring path (`LoadedSce
 only: a row's numbers do not depend on what is scored with it, so the output's are those `plan_scene` gives. A
 scene that is already a what-if copy keeps its edits: each candidate is added after them. The demo world's renderer
 draws only the cameras the model reads during the pass (`STRIP_CAMERAS`; the copies are never shown), so an edit
-costs less.
+costs less. A light edit changes no input of the model (it reads the cameras, the LiDAR and the ego status; the demo
+world draws no lights and a real log's cameras are not edited), so its plan is the logged one, scored again in the
+edited scene (its lights reach PDM-Closed and TLC): the same numbers as planning it again, without the encode and plan.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from goalflow_core.edits.sensitivity import (
     rank_outcomes,
     score_name,
 )
+from goalflow_core.edits.types import SetLight
 from goalflow_core.errors import GoalflowError
 from goalflow_core.metrics.v2.inputs import route_lane_polygons
 from goalflow_core.model.features import STRIP_CAMERAS
@@ -71,17 +74,23 @@ def strip_cameras_only(loaded: LoadedScene) -> Iterator[str]:
         base._sensor_editor = (editor, note)
 
 
-def plan_edit(loaded: LoadedScene, params: PlanParams, candidate: Candidate, baseline: PlanSummary) -> EditOutcome:
-    """One candidate applied after the scene's own edits, planned and scored; an edit that does not fit or cannot
-    be planned is an outcome with its error."""
+def plan_edit(loaded: LoadedScene, params: PlanParams, candidate: Candidate, baseline: PlannedScene
+              ) -> EditOutcome:
+    """One candidate applied after the scene's own edits, planned (a light edit: the logged plan, see the module
+    docstring) and scored; an edit that does not fit or cannot be planned is an outcome with its error."""
     start = time.perf_counter()
     try:
         copy = loaded.with_edits(loaded.edits.plus(candidate.edit))
-        result = copy.plan(params)
+        if isinstance(candidate.edit, SetLight) and dataclasses.replace(baseline.params,
+                                                                        keep_denoise_steps=False) == params:
+            copy.__dict__["encoding"] = baseline.encoding  # the model's inputs are the logged ones
+            result = baseline.result
+        else:
+            result = copy.plan(params)
         planned = PlannedScene(copy, result, copy.score(result, with_samples=False))
     except GoalflowError as exc:
         return failed_outcome(candidate, f"{type(exc).__name__}: {exc}", time.perf_counter() - start)
-    return edit_outcome(candidate, baseline, summary_of(planned), time.perf_counter() - start)
+    return edit_outcome(candidate, summary_of(baseline), summary_of(planned), time.perf_counter() - start)
 
 
 def run_sensitivity(loaded: LoadedScene, params: PlanParams, progress: SensitivityProgress | None = None, *,
@@ -107,7 +116,7 @@ def run_sensitivity(loaded: LoadedScene, params: PlanParams, progress: Sensitivi
         if progress is not None:
             progress(0, len(candidates))
         for i, candidate in enumerate(candidates, 1):
-            outcomes.append(plan_edit(loaded, params, candidate, reference))
+            outcomes.append(plan_edit(loaded, params, candidate, baseline))
             if progress is not None:
                 progress(i, len(candidates))
     version = loaded.scoring_config.version

@@ -19,10 +19,13 @@ selected goal's shift (m), the change of the final score (PDMS, or EPDMS under v
 version) and each sub-metric's verdict before and after ("NC fails at 2.3 s -> passes").
 
 Ranking (`rank_outcomes`), most telling first:
-1. tier 0: the logged plan's first failing sub-metric passes after the edit (the edit names the failure's cause);
-   tier 1: any other verdict change (a sub-metric starts or stops failing); tier 2: no verdict change;
+1. the verdict of the failing sub-metric: tier 0: the logged plan's first failing sub-metric passes after the edit
+   and no other sub-metric starts failing (the edit names the failure's cause); tier 1: it passes, but another
+   sub-metric starts failing (the edit trades one failure for another); tier 2: any other verdict change (a
+   sub-metric starts or stops failing); tier 3: no verdict changes but the logged first failure happens at another
+   time (e.g. the ego now meets another agent); tier 4: none of these;
 2. within a tier: larger ADE first; then larger |delta score|; then the candidate order (agents nearest first,
-   lights, commands). Edits that could not be planned (an error) come last.
+   lights, commands). Edits that could not be planned (an error, tier 5) come last.
 """
 
 from __future__ import annotations
@@ -118,7 +121,9 @@ class EditOutcome:
         delta_score: edited - logged PDMS (EPDMS); None without scores.
         verdict: the sub-metric verdicts before -> after ("NC fails at 2.3 s -> passes"; "all pass" when nothing
             fails either side).
-        tier: the ranking tier (0: the logged first failure passes; 1: another verdict change; 2: none; 3: error).
+        tier: the ranking tier (0: the logged first failure passes, nothing starts failing; 1: it passes, another
+            sub-metric starts failing; 2: another verdict change; 3: the first failure moves in time; 4: none;
+            5: error).
         seconds: wall time of this edit (apply + re-render, encode, plan, score).
         error: why the edit could not be planned, or None.
     """
@@ -135,7 +140,7 @@ class EditOutcome:
 
     @property
     def verdict_changed(self) -> bool:
-        return self.tier in (0, 1)
+        return self.tier in (0, 1, 2)
 
     @property
     def changes_plan(self) -> bool:
@@ -227,12 +232,12 @@ def _fails(step: int) -> str:
 
 
 def verdict_text(before: PlanSummary, after: PlanSummary) -> tuple[str, int]:
-    """(the verdicts before -> after, the ranking tier 0..2) of two plans' failing sub-metrics."""
+    """(the verdicts before -> after, the ranking tier 0..4) of two plans' failing sub-metrics."""
     if before.score is None or after.score is None:
-        return "no scores", 2
+        return "no scores", 4
     was, now = dict(before.failing), dict(after.failing)
     if not was and not now:
-        return "all pass", 2
+        return "all pass", 4
     parts = []
     for metric, step in before.failing:  # what failed before, in its order
         after_text = "passes" if metric not in now else ("still " + _fails(now[metric])) if now[metric] == step \
@@ -241,11 +246,13 @@ def verdict_text(before: PlanSummary, after: PlanSummary) -> tuple[str, int]:
     parts += [f"{_label(metric)} passes → {_fails(step)}" for metric, step in after.failing if metric not in was]
     first = before.first_failure
     if first is not None and first[0] not in now:
-        tier = 0
+        tier = 0 if set(now) <= set(was) else 1
     elif set(was) != set(now):
-        tier = 1
-    else:
         tier = 2
+    elif first is not None and now[first[0]] != first[1]:
+        tier = 3
+    else:
+        tier = 4
     return "; ".join(parts), tier
 
 
@@ -261,7 +268,7 @@ def edit_outcome(candidate: Candidate, before: PlanSummary, after: PlanSummary, 
 
 def failed_outcome(candidate: Candidate, error: str, seconds: float) -> EditOutcome:
     """An edit that could not be applied or planned: ranked last, with its error."""
-    return EditOutcome(candidate, None, math.nan, None, None, f"not planned: {error}", 3, seconds, error)
+    return EditOutcome(candidate, None, math.nan, None, None, f"not planned: {error}", 5, seconds, error)
 
 
 def rank_key(outcome: EditOutcome, order: int) -> tuple[int, float, float, int]:
@@ -343,7 +350,8 @@ class SensitivityReport:
                  "of the plan; " + ("on-route lights" if self.route_known else
                                     "every light (the route's lanes are unknown)") + "; other commands."
                  + (f" Sensors: {self.sensors_note}." if self.sensors_note else ""),
-                 "Ranked: the logged first failure passes, then any verdict change, then ADE.", ""]
+                 "Ranked: the logged first failure passes (with nothing newly failing, then with), then any other "
+                 "verdict change, then the first failure moving in time, then ADE.", ""]
         if self.edits_before:
             lines[2:2] = [f"The scene is already edited: {', '.join(self.edits_before)}.", ""]
         lines += [f"| rank | edit | names | what | ADE m | goal shift m | Δ {self.score_name} | "

@@ -174,8 +174,9 @@ def _sensitivity_section(records: Sequence[TriageRecord], worst: int,
     lines = [f"## What the worst scenes' plans depend on (top {SENSITIVITY_TOP} what-if edits each)", "",
              "Each worst scene planned and scored again with each agent within the planning range removed, each "
              "on-route light flipped and each other command; ranked by whether the scene's first failure then "
-             "passes, then any verdict change, then the ADE against the logged plan (`scene TOKEN --sensitivity` "
-             "records the full table)."]
+             "passes (first where nothing else starts failing), then any other verdict change, then the first "
+             "failure moving in time, then the ADE against the logged plan (`scene TOKEN --sensitivity` records "
+             "the full table)."]
     seen: set[str] = set()
     for cause, chosen in worst_per_cause(records, worst).items():
         for record in chosen:

@@ -27,7 +27,7 @@ from goalflow_viz import colourmaps, palette
 from goalflow_viz.geometry import drivable_triangles, outline_segments, trajectory_segments
 from goalflow_viz.planned_scene import LoadedScene
 from goalflow_viz.recording import paths
-from goalflow_viz.recording.whatif import GHOST_COLOUR, whatif_overlay
+from goalflow_viz.recording.whatif import GHOST_COLOUR, MOVED_FROM_COLOUR, whatif_overlay
 from goalflow_viz.replan import Replan
 
 # The preview's legend, in drawing order: (role, how it is drawn). Its colours are the palette's, as in Rerun.
@@ -165,7 +165,7 @@ class DrivableAreaElement(PreviewElement):
 class AgentsElement(PreviewElement):
     """Agent footprints in their class colours (one batched line-segment node) and the ego footprint; on a
     what-if plan, the edited scene's agents, with removed agents as grey ghosts and moved ones' logged footprints
-    dimmed (`show_edited`)."""
+    in amber, as the recording draws them (`show_edited`)."""
 
     name = "agents"
 
@@ -182,7 +182,8 @@ class AgentsElement(PreviewElement):
                                                   colors=palette.EGO.colour, thickness=3.0, thickness_units="screen")
         self._draw(context.agent_boxes, context.agent_names, np.zeros((0, 7)))
 
-    def _draw(self, boxes: np.ndarray, names: Sequence[str], ghosts: np.ndarray) -> None:
+    def _draw(self, boxes: np.ndarray, names: Sequence[str], ghosts: np.ndarray,
+              ghost_colours: np.ndarray | None = None) -> None:
         assert self._server is not None
         _remove(self.agents, self.ghosts)
         self.agents = self.ghosts = None
@@ -194,9 +195,10 @@ class AgentsElement(PreviewElement):
                 thickness=2.0, thickness_units="screen",
             )
         if len(ghosts):
+            colours = np.repeat(np.asarray(ghost_colours, dtype=np.uint8).reshape(-1, 3), 4, axis=0)  # 4 edges
             self.ghosts = self._server.scene.add_line_segments(
                 paths.preview_node("whatif_ghosts"), outline_segments(box_corners_2d(ghosts), 0.04),
-                colors=GHOST_COLOUR, thickness=1.5, thickness_units="screen")
+                colors=colours[:, None, :].repeat(2, axis=1), thickness=1.5, thickness_units="screen")
 
     def show_edited(self, replan: Replan) -> None:
         """The agents of the scene `replan` was planned on (the edited one on a what-if plan), and the ghosts of
@@ -204,8 +206,9 @@ class AgentsElement(PreviewElement):
         ann = replan.scene.current_frame.annotations
         overlay = whatif_overlay(replan.planned.loaded.edited)
         ghosts = [*overlay.removed.values(), *overlay.moved_from.values()]
+        colours = [GHOST_COLOUR] * len(overlay.removed) + [MOVED_FROM_COLOUR] * len(overlay.moved_from)
         self._draw(np.asarray(ann.boxes_ego, dtype=np.float64).reshape(-1, 7), [str(n) for n in ann.names],
-                   np.array(ghosts, dtype=np.float64).reshape(-1, 7))
+                   np.array(ghosts, dtype=np.float64).reshape(-1, 7), np.array(colours, dtype=np.uint8))
 
     def remove(self) -> None:
         _remove(self.ego, self.agents, self.ghosts)

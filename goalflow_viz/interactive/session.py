@@ -21,6 +21,16 @@ re-planning (`rescore`, reason "metrics version"); later re-plans score under it
 Pin and Unpin change the reference of the last plan: the same plan is shown again to every view with its new
 reference (reason "pin" / "unpin"), so the page, the recording and a saved snapshot agree.
 
+What-if edits (issue 26, `interactive.whatif`): the "What if" folder keeps the desired `SceneEdits` of the logged
+scene (remove or drag an agent picked by a click on its outline, flip a light, set the command or the ego speed, any
+`--edit` text); they travel in the request like the parameters, and the worker plans on the scene's what-if copy
+(`LoadedScene.with_edits`: re-encoded, its sensors re-made, one copy per distinct edit list) with the page's
+parameters. The first edit pins the logged scene's last plan as the reference ("original #N"), so the comparison
+reads original against what-if; Reset edits plans the logged scene again (its encoding and flow cache kept, so the
+plan is the logged one bit for bit). The recording logs an edited re-plan's scene again at its own index
+(`RerunSink`). "What does the plan depend on?" runs the sensitivity pass of the shown plan
+(`whatif_sensitivity.run_sensitivity`) as a task and shows the plan again with its ranked table.
+
 Each scene gets its own Rerun recording (one per token, one shared application id and blueprint), made by
 `recording_for(token)`, so a scene switch never mixes static map data of two scenes and every scene keeps its own
 `replan` history. `interactive.servers.serve_interactive` adds the servers (Viser and Rerun's gRPC + web viewer on
@@ -449,7 +459,7 @@ class InteractiveSession:
         if reference is not None:
             # a reference is scored on the scene it was planned on: the logged one, or the what-if copy it names
             scene_of = {SceneEdits(): shown.loaded, last.planned.loaded.edits: last.planned.loaded}
-            on = scene_of.get(getattr(reference, "edits", SceneEdits()))
+            on = scene_of.get(reference.edits)
             if on is not None:
                 reference = dataclasses.replace(reference, scores=self._scores_fn(on, reference.result))
             self.pinned = reference
@@ -535,8 +545,9 @@ class InteractiveSession:
         what = "re-plan" if request is not None else "task"
         detail = str(exc) if isinstance(exc, GoalflowError) else f"{type(exc).__name__}: {exc}"
         self.messages.show(f"{what} failed: {detail}")
-        if isinstance(exc, EditError) and self._shown is not None:  # the page shows the edits still planned on
-            last = self._shown.last
+        switched = request is not None and self._shown is not None and self._shown.token != request.token
+        if (isinstance(exc, EditError) or switched) and self._shown is not None:
+            last = self._shown.last  # the page shows the edits still planned on (a failed switch forgot them)
             self.whatif.revert_to(SceneEdits() if last is None else last.planned.loaded.edits)
-        if request is not None and self._shown is not None and self._shown.token != request.token:
+        if switched and self._shown is not None:
             self.navigator.revert_to(self._shown.token)  # a failed scene switch: stay on the loaded scene

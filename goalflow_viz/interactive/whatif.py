@@ -46,9 +46,10 @@ from goalflow_core.edits.types import (
 )
 from goalflow_core.geometry import global_to_local, local_to_global
 from goalflow_viz.interactive.controls import MessageBoard, RequestGate
+from goalflow_viz.recording import paths
 from goalflow_viz.replan import Replan
 
-AGENT_HANDLE = "/controls/agent_handle"  # the selected agent's drag handle (a Viser transform control)
+AGENT_HANDLE = paths.VISER_AGENT_HANDLE  # the selected agent's drag handle (a Viser transform control)
 NO_AGENT = "none"
 SPEED_RANGE_MPS = (0.0, 30.0)  # the slider's range; `SetEgoSpeed` itself allows 0..60 m/s (the `--edit` limit)
 PICK_MARGIN_M = 0.5  # a click this close to an agent's footprint picks it (outlines are thin on screen)
@@ -282,6 +283,8 @@ class WhatIfControls:
             self.speed.value = float(scene.current_frame.ego.speed)
             self._rebuild_lights(scene)
             self.reset_button.disabled = True
+            self._sensitivity = None  # a pass is of its own scene
+            self.sensitivity.content = ""
 
     def forget(self) -> str:
         """Drop every edit without a request (a scene change: edits belong to the scene they were made on);

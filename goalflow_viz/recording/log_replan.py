@@ -145,7 +145,7 @@ def _log_scene_streams(rec: Recording, replan: Replan, scene_replan: int | None 
         streams.log_lidar(rec, sensors.lidar, replan.lidar_colour, at)
         streams.log_lidar_histogram(rec, loaded.lidar_histogram, at)
     streams.log_map(rec, loaded.map_patch)
-    streams.log_agents(rec, scene)
+    streams.log_agents(rec, scene, at.replan)
     log_whatif(rec, replan, at)
     streams.log_bev(rec, encoding, at)
     if encoding.goal_scores is not None:

@@ -259,13 +259,19 @@ def log_map(rec: rr.RecordingStream, patch: MapPatch | None) -> None:
                 _strips(outlines(route, MAP_LINE_Z + 0.01), palette.ROUTE_LINE_COLOUR, 2.0), static=True)
 
 
-def log_agents(rec: rr.RecordingStream, scene: Scene) -> None:
-    """Ground-truth agents of every frame (in the current ego frame) on `frame`, and their future tracks (static)."""
+def log_agents(rec: rr.RecordingStream, scene: Scene, replan: int | None = None) -> None:
+    """Ground-truth agents of every frame (in the current ego frame) on `frame`, and their future tracks (static).
+
+    `replan` (an interactive recording): every row is stamped at that re-plan too, and the current frame's boxes
+    are logged once more last, so the `replan` timeline shows the agents of the scene that re-plan planned (a
+    what-if edit changes them) at the current frame."""
     class_index = {name: i for i, name in enumerate(AGENT_CLASSES)}
-    for index, frame in enumerate(scene.frames):
+    order = list(range(len(scene.frames))) + ([scene.current_index] if replan is not None else [])
+    for index in order:
+        frame = scene.frames[index]
         ann = scene.boxes_in_current_frame(index)
         boxes = np.asarray(ann.boxes_ego, dtype=np.float32).reshape(-1, 7)
-        _frame_time(rec, index, frame.timestamp_us)
+        set_time(rec, StreamTime(index, frame.timestamp_us, replan))
         rec.log(paths.AGENT_BOXES, rr.Boxes3D(
             centers=boxes[:, 0:3], half_sizes=boxes[:, 3:6] / 2, quaternions=yaw_quaternions(boxes[:, 6]),
             class_ids=np.array([class_index.get(str(n), len(AGENT_CLASSES) - 1) for n in ann.names], np.uint16),

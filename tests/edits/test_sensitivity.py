@@ -109,9 +109,13 @@ def test_an_outcome_records_ade_goal_shift_score_change_and_verdicts() -> None:
     assert outcome.verdict == "NC fails at 2.3 s → passes; TTC fails at 3.0 s → fails at 1.2 s"
     assert outcome.tier == 0 and outcome.verdict_changed
     assert verdict_text(_summary(16.0), _summary(16.0, (("dac", 5),)))[0] == "DAC passes → fails at 0.5 s"
-    assert verdict_text(_summary(16.0), _summary(16.0)) == ("all pass", 2)
+    assert verdict_text(_summary(16.0), _summary(16.0)) == ("all pass", 4)
     assert verdict_text(before, _summary(16.0, (("nc", 23), ("ttc", 30)))) == (
-        "NC fails at 2.3 s → still fails at 2.3 s; TTC fails at 3.0 s → still fails at 3.0 s", 2)
+        "NC fails at 2.3 s → still fails at 2.3 s; TTC fails at 3.0 s → still fails at 3.0 s", 4)
+    assert verdict_text(before, _summary(16.0, (("nc", 14), ("ttc", 30)))) == (  # the collision comes earlier
+        "NC fails at 2.3 s → fails at 1.4 s; TTC fails at 3.0 s → still fails at 3.0 s", 3)
+    assert verdict_text(before, _summary(16.0, (("dac", 31),))) == (  # the collision traded for leaving the road
+        "NC fails at 2.3 s → passes; TTC fails at 3.0 s → passes; DAC passes → fails at 3.1 s", 1)
 
 
 def test_ranking_puts_the_logged_failure_passing_first_then_verdict_changes_then_ade() -> None:
@@ -125,10 +129,12 @@ def test_ranking_puts_the_logged_failure_passing_first_then_verdict_changes_then
         edit_outcome(_candidate("cause_small_ade"), before, _summary(15.5, (("ttc", 30),), score=0.5), 0.1),
         edit_outcome(_candidate("cause_larger_ade"), before, _summary(14.0, (), score=1.0), 0.1),
         edit_outcome(_candidate("small_ade"), before, _summary(15.0, (("nc", 23), ("ttc", 30)), score=0.0), 0.1),
+        edit_outcome(_candidate("failure_moves"), before, _summary(16.0, (("nc", 9), ("ttc", 30)), score=0.0), 0.1),
+        edit_outcome(_candidate("cause_traded"), before, _summary(2.0, (("dac", 20),), score=0.0), 0.1),
     ]
     ranked = [o.candidate.target for o in rank_outcomes(outcomes)]
-    assert ranked == ["cause_larger_ade", "cause_small_ade", "other_verdict", "big_ade", "small_ade", "no_change",
-                      "error"]
+    assert ranked == ["cause_larger_ade", "cause_small_ade", "cause_traded", "other_verdict", "failure_moves",
+                      "big_ade", "small_ade", "no_change", "error"]
     # equal tier and ADE: the larger score change first, then the candidate order
     a = edit_outcome(_candidate("a"), before, _summary(15.0, (("nc", 23), ("ttc", 30)), score=0.0), 0.1)
     b = edit_outcome(_candidate("b"), before, _summary(15.0, (("nc", 23), ("ttc", 30)), score=0.3), 0.1)

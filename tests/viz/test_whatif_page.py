@@ -287,6 +287,10 @@ def test_the_recording_shows_each_replans_own_scene(app: InteractiveSession, pag
         assert bytes(images[edited.index][0]) == jpeg and images[reset.index] == images[0], name
         changed += [name] if images[edited.index] != images[0] else []
     assert changed, "no camera shows the edited frame"  # the removed pedestrian is in some camera's view
+    # the agent boxes on the `replan` timeline: each version's current frame, last of its rows
+    boxes = _rows_by_replan(rec, paths.AGENT_BOXES, "Boxes3D:centers")
+    logged = len(reset.scene.current_frame.annotations.track_tokens)
+    assert len(boxes[0]) == len(boxes[reset.index]) == logged and len(boxes[edited.index]) == logged - 1
     ghosts = _rows_by_replan(rec, paths.WHATIF_REMOVED, "Boxes3D:labels")
     assert ghosts[edited.index] == [f"removed {track}"]
     lines = _rows_by_replan(rec, paths.LOG, "TextLog:text")
@@ -299,8 +303,8 @@ def test_the_recording_shows_each_replans_own_scene(app: InteractiveSession, pag
     assert not any("what-if edit" in line for line in log_at.get(reset.index, []))
 
 
-def test_what_does_the_plan_depend_on_ranks_edits_of_the_shown_plan(app: InteractiveSession, page) -> None:
-    recordings = page[1]
+def test_what_does_the_plan_depend_on_ranks_edits_of_the_shown_plan(app: InteractiveSession,
+                                                                    tmp_path: Path) -> None:
     shown = app.last_replan
     before = len(app.history)
     with probe(_url(app)) as client:
@@ -318,5 +322,35 @@ def test_what_does_the_plan_depend_on_ranks_edits_of_the_shown_plan(app: Interac
         table = next(m for m in client.state.markdown() if m.startswith(heading))
     assert table == report.markdown()
     assert report.outcomes[0].candidate.target in table  # the ranked rows name what each edit changes
-    summary = recordings.read(app.loaded_token).last(paths.SUMMARY, "TextDocument:text")[0]
-    assert heading in summary  # the recording's summary carries the table too
+    app.actions.save_button.value = True  # (the live recording is read once per module: see test_interactive)
+    assert app.wait_idle(WAIT_S)
+    summary = Recording(app.last_saved[1], tmp_path).last(paths.SUMMARY, "TextDocument:text")[0]
+    assert heading in summary  # the saved state's summary carries the table too
+
+
+def test_on_a_logged_split_the_page_says_cameras_not_edited_and_a_scene_change_drops_the_edits(
+        small_split: tuple[Path, str, Path], planner, tmp_path: Path) -> None:
+    """A real-format split the demo world did not write: LiDAR edited, the cameras the logged ones (the page says
+    so); the edits belong to their scene, so the next scene starts without them."""
+    data_root, split, maps_root = small_split
+    dataset = NavsimDataset(data_root, split, maps_root)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    app = InteractiveSession(server, dataset, planner, MemoryRecordings(tmp_path), defaults=DEFAULTS,
+                             split=dataset).start()
+    try:
+        assert app.wait_idle(WAIT_S)
+        track, _ = _front_agent(app)
+        assert app.whatif.apply(RemoveAgent(track))
+        last = _wait_for_replans(app, 2)
+        assert not last.planned.loaded.edited.cameras_edited
+        assert "**cameras not edited**" in app.whatif.summary.content
+        assert f"sensors: {last.planned.loaded.edited.sensor_note}" in app.whatif.summary.content
+        app.navigator.next_button.value = True
+        last = _wait_for_replans(app, 3)
+        assert last.token == dataset.tokens()[1] and not last.planned.loaded.edits
+        assert app.whatif.edits == SceneEdits() and app.whatif.summary.content == "scene: **as logged** (no edits)"
+        assert "1 what-if edit dropped (they belong to the previous scene)" in app.messages.last_message
+        assert app.pinned is None  # the original pinned by the edit went with its scene
+    finally:
+        app.close()
+        server.stop()

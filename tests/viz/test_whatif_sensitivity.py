@@ -8,10 +8,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from goalflow_core.data.types import DrivingCommand
-from goalflow_core.edits.sensitivity import KIND_AGENT, NO_CHANGE_ADE_M, ade, agents_in_range, command_candidates
+from goalflow_core.edits.sensitivity import (
+    KIND_AGENT,
+    NO_CHANGE_ADE_M,
+    ade,
+    agents_in_range,
+    command_candidates,
+    light_candidates,
+)
 from goalflow_core.edits.types import AddVehicle, RemoveAgent, SceneEdits, SetCommand
 from goalflow_core.world.generate import GenerationConfig, generate_dataset
 from goalflow_core.world.rig import LidarConfig
@@ -20,7 +28,7 @@ from goalflow_viz.model_source import LoadedPlanner, ModelSpec, load_planner
 from goalflow_viz.planned_scene import LoadedScene, open_loaded_scene, plan_scene
 from goalflow_viz.recording import paths
 from goalflow_viz.recording.sensitivity import NOT_TRIED_COLOUR, VERDICT_COLOUR
-from goalflow_viz.whatif_sensitivity import run_sensitivity, summary_of
+from goalflow_viz.whatif_sensitivity import route_connectors, run_sensitivity, summary_of
 from tests.viz.scene_fixture import Recording, run_cli
 
 FAST = ("--samples", "8", "--steps", "2")
@@ -55,6 +63,9 @@ def test_the_agent_the_failure_depends_on_ranks_first_and_an_unseen_one_changes_
     candidates = [c for c in agents_in_range(with_car.scene, range_m=1e3) if c.target in (car, unseen.target)]
     candidates.append(next(c for c in agents_in_range(with_car.scene) if c.target != car))
     candidates += command_candidates(with_car.scene)[:1]  # straight -> left
+    route = route_connectors(with_car)
+    light = light_candidates(with_car.scene, route)[0]  # the junction's on-route light
+    candidates.append(light)
     report = run_sensitivity(with_car, params, candidates=candidates)
 
     first = report.outcomes[0]
@@ -72,12 +83,18 @@ def test_the_agent_the_failure_depends_on_ranks_first_and_an_unseen_one_changes_
     # LiDAR's noise stream shifts with the cloud's point count, so a few millimetres, which the table shows as 0)
     quiet = report.agent_outcomes()[unseen.target]
     assert quiet.ade_m < NO_CHANGE_ADE_M and quiet.goal_shift_m < NO_CHANGE_ADE_M and quiet.delta_score == 0.0
-    assert quiet.tier == 2 and not quiet.changes_plan
+    assert quiet.tier == 4 and not quiet.changes_plan
     assert f"| remove | `{unseen.target}` | {unseen.detail} | 0 |" in report.markdown()
     assert report.edits_before == (CAR_AHEAD.text,) and report.seconds > 0 and report.per_edit_seconds > 0
     assert all(o.error is None for o in report.outcomes)
     assert all(o.tier != 0 for o in report.outcomes[1:])  # nothing else makes the collision go away
     assert SetCommand(DrivingCommand.LEFT) in [o.candidate.edit for o in report.outcomes]
+    # a light is no input of the model: the logged plan, scored in the edited scene, as planning it again gives
+    flipped = next(o for o in report.outcomes if o.candidate is light)
+    direct = plan_scene(logged.with_edits(SceneEdits((CAR_AHEAD, light.edit))), params)
+    np.testing.assert_array_equal(flipped.plan.output, direct.result.output)
+    assert flipped.ade_m == 0.0 and flipped.plan.score == direct.scores.scores.pdms[direct.scores.named["output"]]
+    assert flipped.plan.failing == summary_of(direct).failing
 
 
 def test_scene_sensitivity_writes_the_table_into_the_summary_and_colours_the_agents(world: World, monkeypatch,
