@@ -140,3 +140,8 @@ def test_triage_sensitivity_lists_the_worst_scenes_top_edits(world: World, monke
     rows = [line for line in section.splitlines() if line.startswith("| ") and line[2].isdigit()]
     assert [row.split(" | ")[0] for row in rows] == ["| 1", "| 2", "| 3"]  # the top three edits
     assert all(" fails at " in row for row in rows)  # each names the failing sub-metric before -> after
+
+
+def test_sensitivity_with_interactive_is_one_line_exit_9(monkeypatch, capsys) -> None:
+    code, _, err = run_cli(monkeypatch, capsys, "scene", "--sensitivity", "--interactive")
+    assert code == 9 and "--sensitivity records its table" in err and len(err.strip().splitlines()) == 1
