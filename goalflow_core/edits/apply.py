@@ -276,8 +276,8 @@ def check_edits(scene: Scene, edits: SceneEdits) -> None:
                 raise EditError(f"--edit {edit.text}: agent {edit.track} was removed by an earlier edit")
             if edit.track not in tracks:
                 raise EditError(f"--edit {edit.text}: scene {scene.token} has no agent with track token "
-                                f"{edit.track} ({_examples(known_tracks(scene))}); `goalflow-viz scene` lists them "
-                                "in the recording's agents")
+                                f"{edit.track} ({_examples(known_tracks(scene))}); hover an agent in a recording of "
+                                "the scene to read its track token")
             if isinstance(edit, RemoveAgent):
                 removed.add(edit.track)
                 tracks.discard(edit.track)

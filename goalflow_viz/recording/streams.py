@@ -275,6 +275,7 @@ def log_agents(rec: rr.RecordingStream, scene: Scene, replan: int | None = None)
         rec.log(paths.AGENT_BOXES, rr.Boxes3D(
             centers=boxes[:, 0:3], half_sizes=boxes[:, 3:6] / 2, quaternions=yaw_quaternions(boxes[:, 6]),
             class_ids=np.array([class_index.get(str(n), len(AGENT_CLASSES) - 1) for n in ann.names], np.uint16),
+            labels=[f"{n} {t}" for n, t in zip(ann.names, ann.track_tokens, strict=True)],  # hover: what --edit names
             show_labels=False,
         ))
     tracks: dict[str, list[np.ndarray]] = {}

@@ -215,6 +215,9 @@ def test_the_recorded_agent_boxes_are_the_edited_ones(demo_whatif: WhatIf) -> No
     assert distance(moved[:2] + [3.0, 0.0]) < 1e-3
     plain = np.array(_at_frame(Recording(demo_whatif.plain), paths.AGENT_BOXES, "Boxes3D:centers", current))
     assert len(centres) == len(plain) - 1
+    labels = _at_frame(demo_whatif.rec, paths.AGENT_BOXES, "Boxes3D:labels", current)
+    tracks = [label.split()[-1] for label in labels]  # hovering a box shows the track token an --edit names
+    assert demo_whatif.moved in tracks and demo_whatif.removed not in tracks and len(tracks) == len(centres)
 
 
 # ---------------------------------------------------------------------------------------------------- the marks
