@@ -16,7 +16,15 @@ import viser
 
 from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.data.types import DrivingCommand
-from goalflow_core.edits.types import MoveAgent, RemoveAgent, SceneEdits, SetCommand, SetEgoSpeed, SetLight
+from goalflow_core.edits.types import (
+    MoveAgent,
+    RemoveAgent,
+    SceneEdits,
+    SetCommand,
+    SetEgoSpeed,
+    SetLight,
+    parse_edit,
+)
 from goalflow_core.model.types import GoalSource, PlanParams
 from goalflow_core.world.generate import generate_dataset
 from goalflow_viz.interactive.session import InteractiveSession
@@ -184,6 +192,31 @@ def test_each_setting_makes_its_edit_and_undoing_them_by_hand_is_the_logged_plan
     last = app.last_replan
     assert not last.planned.loaded.edits and last.planned.loaded is app._shown.loaded
     np.testing.assert_array_equal(last.result.output, original.result.output)
+
+
+def test_the_edit_box_takes_the_edits_no_widget_makes(app: InteractiveSession) -> None:
+    """shift, add and ego_start: typed as their `--edit` text, each re-plans the scene with that edit added."""
+    if app.whatif.edits:  # start from the logged scene
+        before = len(app.history)
+        app.whatif.reset()
+        _wait_for_replans(app, before + 1)
+    track, _ = _front_agent(app)
+    typed = (f"shift={track}:1", "add=9,-3.5,0,2", "ego_start=0.5,0.2,3")
+    wanted = SceneEdits()
+    for text in typed:
+        before = len(app.history)
+        app.whatif.edit_text.value = text
+        last = _wait_for_replans(app, before + 1)
+        wanted = wanted.plus(parse_edit(text))
+        assert last.planned.loaded.edits == wanted
+        assert parse_edit(text).describe() in app.pin.table.content
+        assert app.whatif.edit_text.value == ""  # taken
+    np.testing.assert_array_equal(last.result.output, _replan_on(app, wanted, last.params))
+    frame = last.scene.current_frame
+    assert parse_edit(typed[1]).track in frame.annotations.track_tokens
+    before = len(app.history)
+    app.whatif.reset()
+    assert not _wait_for_replans(app, before + 1).planned.loaded.edits
 
 
 def test_reset_edits_plans_the_logged_scene_again_bit_for_bit(app: InteractiveSession, page) -> None:

@@ -99,7 +99,7 @@ def _record(data_args: list[str], scene: Scene, edits: list[str], removed: str, 
 @pytest.fixture(scope="module")
 def demo_whatif(tmp_path_factory: pytest.TempPathFactory) -> WhatIf:
     """A 1-log, 14-frame demo-world split: the vehicle with the most LiDAR returns removed, the next one moved 3 m
-    ahead, a light turned green and the command turned left."""
+    ahead, a light turned green, the command turned left and the ego's speed set to 4 m/s."""
     root = tmp_path_factory.mktemp("whatif_world")
     config = small_config(frames_per_log=14)
     generate_dataset(root, config)
@@ -111,7 +111,7 @@ def demo_whatif(tmp_path_factory: pytest.TempPathFactory) -> WhatIf:
     removed, moved = sorted(vehicles, key=returns.__getitem__, reverse=True)[:2]
     assert returns[removed] >= 10 and returns[moved] >= 1  # the removal is visible in the cloud
     connector = str(scene.current_frame.traffic_lights[0][0])
-    edits = [f"remove={removed}", f"move={moved}:3,0", f"light={connector}:green", "command=left"]
+    edits = [f"remove={removed}", f"move={moved}:3,0", f"light={connector}:green", "command=left", "ego_speed=4"]
     folder = tmp_path_factory.mktemp("whatif_demo_out")
     return _record(["--data-root", str(root), "--split", config.split], scene, edits, removed, moved, folder)
 
@@ -162,11 +162,11 @@ def test_the_summary_lists_the_edits_and_compares_what_if_with_logged(demo_whati
     changed = next(line for line in summary.splitlines() if line.startswith("changed: "))
     assert changed == "changed: " + "; ".join(demo_whatif.edits.describe())  # the edits, no parameter changed
     assert "**Δ PDMS (what-if − logged scene): " in summary and "| metric | logged scene | what-if | Δ |" in summary
-    assert "driving command: **left**" in summary  # the scene section describes the edited scene
+    assert "driving command: **left**, speed 4.00 m/s" in summary  # the scene section describes the edited scene
     log = [line[0] for line in demo_whatif.rec.column(paths.LOG, "TextLog:text")]
     for i, edit in enumerate(demo_whatif.edits, 1):
         assert f"what-if edit {i}: {edit.describe()} (--edit {edit.text})" in log
-    assert "what-if (4 edits)" in (demo_whatif.rec.recording_name() or "")
+    assert f"what-if ({len(demo_whatif.edits)} edits)" in (demo_whatif.rec.recording_name() or "")
 
 
 def test_the_saved_file_says_what_was_edited(demo_whatif: WhatIf, real_whatif: WhatIf) -> None:
