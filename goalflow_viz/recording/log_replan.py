@@ -62,6 +62,8 @@ def log_replan(rec: Recording, replan: Replan, *, with_scene: bool = True, live:
     if with_scene:
         if scene_replan is None:
             _log_header(rec, replan)
+        else:  # the property is static: it states the newest version of the scene (no edits: empty)
+            _log_whatif_property(rec, replan, always=True)
         _log_scene_streams(rec, replan, scene_replan)
     _log_plan_streams(rec, replan)
     if not replan.interactive and with_scene:  # a batch recording is logged once; its summary says how long it took
@@ -89,11 +91,18 @@ def _log_header(rec: Recording, replan: Replan) -> None:
                                            cameras_edited=cameras_edited)
     blueprint.send_blueprint(rec, layout)
     streams.log_properties(rec, recording_name(replan), recording_properties(replan), replan.properties)
+    _log_whatif_property(rec, replan)
+    streams.log_setup(rec)
+
+
+def _log_whatif_property(rec: Recording, replan: Replan, always: bool = False) -> None:
+    """The `whatif` property of an edited scene (`always`: also of the logged one, with no edits)."""
     edited = replan.edited
     if edited is not None and edited.edits:
         streams.log_whatif_properties(rec, edited.edits.texts(), edited.edits.describe(), edited.sensor_note,
                                       edited.cameras_edited)
-    streams.log_setup(rec)
+    elif always:
+        streams.log_whatif_properties(rec, [], [], "sensors as logged", True)
 
 
 def cameras_not_edited(replan: Replan) -> bool:

@@ -299,6 +299,17 @@ def _rows_by_replan(rec: Recording, entity: str, column: str) -> dict[int, objec
     return out
 
 
+def _whatif_edits(rec: Recording) -> list[list[str]]:
+    """The `--edit` texts of every `whatif` recording property row, in the order they were sent."""
+    out = []
+    for batch in rec.batches.get("/__properties/whatif", []):
+        for row in batch.to_pylist():
+            edits = next((v for k, v in row.items() if k.endswith("edits")), None)
+            if edits is not None:
+                out.append(list(edits))
+    return out
+
+
 def test_the_recording_shows_each_replans_own_scene(app: InteractiveSession, page) -> None:
     recordings = page[1]
     track, _ = _front_agent(app)
@@ -308,6 +319,8 @@ def test_the_recording_shows_each_replans_own_scene(app: InteractiveSession, pag
     app.whatif.reset()
     reset = _wait_for_replans(app, before + 2)
     rec = recordings.read(app.loaded_token)
+    # the live recording's `whatif` property states each version in turn: the edit, then the logged scene
+    assert _whatif_edits(rec)[-2:] == [[f"remove={track}"], []]
     clouds = _rows_by_replan(rec, paths.LIDAR, "Points3D:positions")
     # the edited re-plan brings its own (re-rendered) sensors at its index; the reset one the logged ones again
     assert {0, edited.index, reset.index} <= set(clouds)
