@@ -74,6 +74,24 @@ def local_to_global(poses_local: np.ndarray, origin_global: np.ndarray) -> np.nd
     return out
 
 
+def boxes_global_to_local(boxes: np.ndarray, origin_global: np.ndarray) -> np.ndarray:
+    """(N, 7) boxes [x, y, z, l, w, h, yaw] with global centre and yaw -> the frame of `origin_global` (3,)."""
+    out = np.array(boxes, dtype=np.float64, copy=True).reshape(-1, 7)
+    if len(out):
+        pose = global_to_local(out[:, [0, 1, 6]], origin_global)
+        out[:, 0], out[:, 1], out[:, 6] = pose[:, 0], pose[:, 1], pose[:, 2]
+    return out
+
+
+def boxes_local_to_global(boxes: np.ndarray, origin_global: np.ndarray) -> np.ndarray:
+    """Inverse of `boxes_global_to_local`: (N, 7) boxes in the frame of `origin_global` (3,) -> global."""
+    out = np.array(boxes, dtype=np.float64, copy=True).reshape(-1, 7)
+    if len(out):
+        pose = local_to_global(out[:, [0, 1, 6]], origin_global)
+        out[:, 0], out[:, 1], out[:, 6] = pose[:, 0], pose[:, 1], pose[:, 2]
+    return out
+
+
 def points_global_to_local(points_xy: np.ndarray, origin_global: np.ndarray) -> np.ndarray:
     """(..., 2) global points -> the frame of `origin_global` (3,)."""
     pts = np.asarray(points_xy, dtype=np.float64)

@@ -125,12 +125,13 @@ class LoadedScene:
             self.timings_ms["recover_world"] = _ms(start)
         return self._sensor_editor
 
-    def with_edits(self, edits: SceneEdits) -> LoadedScene:
+    def with_edits(self, edits: SceneEdits, cameras: tuple[str, ...] | None = None) -> LoadedScene:
         """A what-if copy: this scene with `edits` applied (EditError, exit 9, when one does not fit), its sensors
         re-made (`sensor_editor`), encoded, planned and scored on its own. The logged scene stays as it is; the
         copy shares its planner and its previous frame (v2.2's EC compares with the logged previous frame's plan).
         The edits always apply to the logged scene: on a copy they replace its own (add to them with
-        `copy.edits.plus(edit)`). No edits: the logged scene itself."""
+        `copy.edits.plus(edit)`). `cameras`: draw only these cameras again (a copy that is never shown needs only
+        the model's); None: every camera that sees a change. No edits: the logged scene itself."""
         base = self.base if self.base is not None else self
         if not edits:
             return base
@@ -138,6 +139,8 @@ class LoadedScene:
             raise InvalidParameter("what-if edits need the goal model: the release's goal_point_scores files score "
                                    "the logged scene only; drop --goal-scores and pass --navi-checkpoint")
         editor, _ = base.sensor_editor()
+        if cameras is not None:
+            editor = editor.only_cameras(cameras)
         start = time.perf_counter()
         edited = apply_edits(base.scene, edits, editor)
         copy = LoadedScene(edited.scene, base.model, base.data_description, metrics_config=base.metrics_config,

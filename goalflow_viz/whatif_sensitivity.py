@@ -15,8 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 
 from goalflow_core.edits.demo_world import DemoWorldSensors
 from goalflow_core.edits.sensitivity import (
@@ -59,19 +58,12 @@ def route_connectors(loaded: LoadedScene) -> frozenset[str] | None:
     return frozenset(route_lane_polygons(patch, loaded.scene.current_frame.roadblock_ids))
 
 
-@contextmanager
-def strip_cameras_only(loaded: LoadedScene) -> Iterator[str]:
-    """While the pass runs, the demo world's renderer draws the model's cameras only; yields the sensors' note."""
-    base = loaded.base if loaded.base is not None else loaded
-    editor, note = base.sensor_editor()
+def pass_sensor_note(loaded: LoadedScene) -> str:
+    """How the pass's copies get their sensors: the demo world draws the model's cameras only."""
+    editor, note = loaded.sensor_editor()
     if not isinstance(editor, DemoWorldSensors) or editor.cameras is not None:
-        yield note
-        return
-    base._sensor_editor = (dataclasses.replace(editor, cameras=STRIP_CAMERAS, timings_ms={}), note)
-    try:
-        yield f"{note.removeprefix('demo world: ')} (only {', '.join(STRIP_CAMERAS)}, the cameras the model reads)"
-    finally:
-        base._sensor_editor = (editor, note)
+        return note
+    return f"{note.removeprefix('demo world: ')} (only {', '.join(STRIP_CAMERAS)}, the cameras the model reads)"
 
 
 def plan_edit(loaded: LoadedScene, params: PlanParams, candidate: Candidate, baseline: PlannedScene
@@ -80,7 +72,7 @@ def plan_edit(loaded: LoadedScene, params: PlanParams, candidate: Candidate, bas
     docstring) and scored; an edit that does not fit or cannot be planned is an outcome with its error."""
     start = time.perf_counter()
     try:
-        copy = loaded.with_edits(loaded.edits.plus(candidate.edit))
+        copy = loaded.with_edits(loaded.edits.plus(candidate.edit), cameras=STRIP_CAMERAS)
         if isinstance(candidate.edit, SetLight) and dataclasses.replace(baseline.params,
                                                                         keep_denoise_steps=False) == params:
             copy.__dict__["encoding"] = baseline.encoding  # the model's inputs are the logged ones
@@ -112,13 +104,13 @@ def run_sensitivity(loaded: LoadedScene, params: PlanParams, progress: Sensitivi
     if candidates is None:
         candidates = candidate_edits(loaded.scene, route, reference.output, range_m)
     outcomes = []
-    with strip_cameras_only(loaded) as note:
+    if progress is not None:
+        progress(0, len(candidates))
+    for i, candidate in enumerate(candidates, 1):
+        outcomes.append(plan_edit(loaded, params, candidate, baseline))
         if progress is not None:
-            progress(0, len(candidates))
-        for i, candidate in enumerate(candidates, 1):
-            outcomes.append(plan_edit(loaded, params, candidate, baseline))
-            if progress is not None:
-                progress(i, len(candidates))
+            progress(i, len(candidates))
+    note = pass_sensor_note(loaded)
     version = loaded.scoring_config.version
     return SensitivityReport(loaded.scene.token, version, score_name(version), reference,
                              tuple(rank_outcomes(outcomes)), time.perf_counter() - start, baseline_seconds,

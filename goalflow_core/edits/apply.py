@@ -28,7 +28,13 @@ from goalflow_core.edits.types import (
     ShiftAgent,
     ShiftEgoStart,
 )
-from goalflow_core.geometry import global_to_local, local_to_global, wrap_angle
+from goalflow_core.geometry import (
+    boxes_global_to_local,
+    boxes_local_to_global,
+    global_to_local,
+    local_to_global,
+    wrap_angle,
+)
 
 
 @dataclass(frozen=True)
@@ -85,6 +91,10 @@ class SensorEditor(Protocol):
 
     def edit_sensors(self, scene: Scene, change: CurrentFrameChange) -> SensorEdit: ...
 
+    def only_cameras(self, names: tuple[str, ...]) -> SensorEditor:
+        """This editor drawing only the cameras `names` (the others keep their logged images)."""
+        ...
+
 
 @dataclass(frozen=True)
 class EditedScene:
@@ -118,12 +128,9 @@ class EditedScene:
     def boxes_in_current_frame(self, boxes_global: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """track -> (7,) box in the edited scene's current ego frame (the frame its plan, LiDAR and map are drawn
         in; the logged one unless the ego start moved)."""
-        origin = self.change.ego_pose_global
-        out = {}
-        for track, box in boxes_global.items():
-            local = global_to_local(np.array([box[0], box[1], box[6]]), origin)
-            out[track] = np.array([local[0], local[1], box[2], box[3], box[4], box[5], local[2]])
-        return out
+        tracks = list(boxes_global)
+        local = boxes_global_to_local(np.array([boxes_global[t] for t in tracks]), self.change.ego_pose_global)
+        return dict(zip(tracks, local, strict=True))
 
 
 # ---------------------------------------------------------------------------------------------- agent tables
@@ -175,10 +182,7 @@ def _rotation(angle: float) -> np.ndarray:
 def _to_global(frame: Frame) -> _FrameAgents:
     ann = frame.annotations
     pose = frame.ego.pose_global
-    boxes = np.array(ann.boxes_ego, dtype=np.float64, copy=True).reshape(-1, 7)
-    if len(boxes):
-        poses = local_to_global(np.stack([boxes[:, 0], boxes[:, 1], boxes[:, 6]], axis=1), pose)
-        boxes[:, 0], boxes[:, 1], boxes[:, 6] = poses[:, 0], poses[:, 1], poses[:, 2]
+    boxes = boxes_local_to_global(ann.boxes_ego, pose)
     velocities = np.array(ann.velocities_ego, dtype=np.float64, copy=True).reshape(-1, 3)
     velocities[:, :2] = velocities[:, :2] @ _rotation(float(pose[2])).T
     return _FrameAgents(boxes, velocities, [str(n) for n in ann.names], list(ann.track_tokens),
@@ -191,12 +195,9 @@ def _to_frame(agents: _FrameAgents, frame: Frame, pose: np.ndarray, pose_changed
     ann = frame.annotations
     if not pose_changed and not agents.removed_any and not any(agents.touched):
         return ann
-    boxes = agents.boxes.copy()
+    boxes = boxes_global_to_local(agents.boxes, pose)
     velocities = agents.velocities.copy()
-    if len(boxes):
-        local = global_to_local(np.stack([boxes[:, 0], boxes[:, 1], boxes[:, 6]], axis=1), pose)
-        boxes[:, 0], boxes[:, 1], boxes[:, 6] = local[:, 0], local[:, 1], local[:, 2]
-        velocities[:, :2] = velocities[:, :2] @ _rotation(-float(pose[2])).T
+    velocities[:, :2] = velocities[:, :2] @ _rotation(-float(pose[2])).T
     if not pose_changed:
         logged = {t: i for i, t in enumerate(ann.track_tokens)}
         for row, (track, touched) in enumerate(zip(agents.tracks, agents.touched, strict=True)):
@@ -293,7 +294,7 @@ def check_edits(scene: Scene, edits: SceneEdits) -> None:
 
 # ---------------------------------------------------------------------------------------------- apply
 def _apply_agent_edit(edit: RemoveAgent | MoveAgent | ShiftAgent | AddVehicle, frames: list[_FrameAgents],
-                      times: np.ndarray, current: int, ego_pose: np.ndarray) -> None:
+                      times: np.ndarray, ego_pose: np.ndarray) -> None:
     if isinstance(edit, RemoveAgent):
         for f in frames:
             f.drop(edit.track)
@@ -369,7 +370,7 @@ def apply_edits(scene: Scene, edits: SceneEdits, sensors: SensorEditor | None = 
     frames = [_to_global(f) for f in scene.frames] if agent_edits else []
     logged_current = _to_global(scene.current_frame) if agent_edits else None
     for edit in agent_edits:
-        _apply_agent_edit(edit, frames, times, cur, logged_pose)
+        _apply_agent_edit(edit, frames, times, logged_pose)
 
     edited_pose = np.array(logged_pose, dtype=np.float64)
     for edit in edits:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import functools
 import json
 import time
+import zlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from goalflow_core.data.types import Scene
 from goalflow_core.data.writer import deterministic_token, encode_jpeg
 from goalflow_core.edits.apply import CurrentFrameChange, SensorEdit, SensorEditor
 from goalflow_core.edits.lidar import LoggedSensorEditor
-from goalflow_core.geometry import global_to_local, wrap_angle
+from goalflow_core.geometry import boxes_global_to_local, wrap_angle
 from goalflow_core.world.generate import (
     WORLD_CONFIG_FILE,
     FrameSnapshot,
@@ -151,16 +152,8 @@ def _placed_agent(track: str, box: np.ndarray, name: str, known: dict[str, Agent
     pose = np.array([box[0], box[1], box[6]], dtype=np.float64)
     if track in known:  # the world's own agent, drawn as it is (kind, colour), where the edit puts it
         return replace(known[track], pose=pose, active=True)
-    colour = VEHICLE_COLOURS[int(track[:8], 16) % len(VEHICLE_COLOURS)] if _is_hex(track) else VEHICLE_COLOURS[0]
+    colour = VEHICLE_COLOURS[zlib.crc32(track.encode()) % len(VEHICLE_COLOURS)]  # the same car, the same colour
     return Agent(track, name, "car", np.array(box[3:6], dtype=np.float64), colour, pose)
-
-
-def _is_hex(text: str) -> bool:
-    try:
-        int(text[:8], 16)
-    except ValueError:
-        return False
-    return True
 
 
 @dataclass
@@ -179,6 +172,9 @@ class DemoWorldSensors:
     frame_index: int
     timings_ms: dict[str, float] = field(default_factory=dict)
     cameras: tuple[str, ...] | None = None
+
+    def only_cameras(self, names: tuple[str, ...]) -> DemoWorldSensors:
+        return replace(self, cameras=tuple(names), timings_ms={})
 
     def edit_sensors(self, scene: Scene, change: CurrentFrameChange) -> SensorEdit:
         if not change.changes_sensors:  # a light edit: the demo world draws no traffic lights
@@ -220,10 +216,9 @@ def changed_spheres(change: CurrentFrameChange, known: dict[str, Agent]) -> np.n
     boxes += [known[t].box() for t in change.removed_tracks if t in known and t not in change.removed]
     if not boxes:
         return np.zeros((0, 4))
-    rows = np.array(boxes, dtype=np.float64).reshape(-1, 7)
-    local = global_to_local(np.stack([rows[:, 0], rows[:, 1], rows[:, 6]], axis=1), change.ego_pose_global)
-    radius = 0.5 * np.linalg.norm(rows[:, 3:6], axis=1) + 0.3
-    return np.stack([local[:, 0], local[:, 1], rows[:, 2], radius], axis=1)
+    local = boxes_global_to_local(np.array(boxes), change.ego_pose_global)
+    radius = 0.5 * np.linalg.norm(local[:, 3:6], axis=1) + 0.3
+    return np.stack([local[:, 0], local[:, 1], local[:, 2], radius], axis=1)
 
 
 def sensor_editor_for(data_root: Path, split: str, scene: Scene) -> tuple[SensorEditor, str]:

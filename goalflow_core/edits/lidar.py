@@ -13,7 +13,7 @@ import numpy as np
 
 from goalflow_core.data.types import Scene
 from goalflow_core.edits.apply import CurrentFrameChange, SensorEdit
-from goalflow_core.geometry import box_corners_2d, global_to_local
+from goalflow_core.geometry import box_corners_2d, boxes_global_to_local, global_to_local
 from goalflow_core.world.layouts import Prism
 from goalflow_core.world.lidar import cast_lidar, clip_rays_2d
 from goalflow_core.world.rig import LidarConfig
@@ -24,15 +24,6 @@ GROUND_KEEP_M = 0.1  # points lower than this above a removed box's bottom are k
 # A denser spinning LiDAR than the demo world's, for boxes cast into a logged (merged, five-sensor) cloud.
 LOGGED_CLOUD_LIDAR = LidarConfig(beams=64, azimuth_steps=2048)
 CAMERAS_NOT_EDITED = "cameras not edited"
-
-
-def boxes_in_frame(boxes_global: dict[str, np.ndarray], ego_pose: np.ndarray) -> np.ndarray:
-    """(N, 7) ego-frame boxes of global (7,) boxes [x, y, z, l, w, h, yaw]."""
-    rows = []
-    for box in boxes_global.values():
-        local = global_to_local(np.array([box[0], box[1], box[6]]), ego_pose)
-        rows.append([local[0], local[1], box[2], box[3], box[4], box[5], local[2]])
-    return np.array(rows, dtype=np.float64).reshape(-1, 7)
 
 
 def points_in_boxes(points: np.ndarray, boxes: np.ndarray, margin: float = CUT_MARGIN_M,
@@ -97,10 +88,10 @@ def edit_logged_cloud(points: np.ndarray, logged_pose: np.ndarray, change: Curre
         xy = out[:, :2].astype(np.float64)
         out[:, 0] = (c * xy[:, 0] - s * xy[:, 1] + rel[0]).astype(np.float32)
         out[:, 1] = (s * xy[:, 0] + c * xy[:, 1] + rel[1]).astype(np.float32)
-    cut = boxes_in_frame({**change.removed, **change.moved_from}, pose)
+    cut = boxes_global_to_local(np.array([*change.removed.values(), *change.moved_from.values()]), pose)
     if len(cut):
         out = out[~points_in_boxes(out, cut)]
-    placed = boxes_in_frame(change.placed, pose)
+    placed = boxes_global_to_local(np.array(list(change.placed.values())), pose)
     if len(placed):
         origin = np.asarray(lidar.origin, dtype=np.float64)
         out = out[~hidden_by_boxes(out, placed, origin)]
@@ -114,6 +105,9 @@ class LoggedSensorEditor:
     """The sensor editor of a real log: the LiDAR is edited (`edit_logged_cloud`), the cameras are not."""
 
     lidar: LidarConfig = field(default_factory=lambda: LOGGED_CLOUD_LIDAR)
+
+    def only_cameras(self, names: tuple[str, ...]) -> LoggedSensorEditor:
+        return self  # it draws no camera
 
     def edit_sensors(self, scene: Scene, change: CurrentFrameChange) -> SensorEdit:
         frame = scene.current_frame

@@ -44,7 +44,7 @@ from goalflow_core.edits.types import (
     ShiftAgent,
     parse_edit,
 )
-from goalflow_core.geometry import global_to_local, local_to_global
+from goalflow_core.geometry import boxes_global_to_local, boxes_local_to_global
 from goalflow_viz.interactive.controls import MessageBoard, RequestGate
 from goalflow_viz.recording import paths
 from goalflow_viz.replan import Replan
@@ -540,8 +540,4 @@ class WhatIfControls:
 def logged_frame_boxes(boxes: np.ndarray, pose: np.ndarray, logged_pose: np.ndarray) -> np.ndarray:
     """(N, 7) boxes of the ego frame at global `pose` in the ego frame at `logged_pose` (an edit that moved the
     ego's start moved the frame its scene's boxes are in)."""
-    out = np.array(boxes, dtype=np.float64, copy=True).reshape(-1, 7)
-    if len(out):
-        xy_yaw = global_to_local(local_to_global(out[:, [0, 1, 6]], pose), logged_pose)
-        out[:, 0], out[:, 1], out[:, 6] = xy_yaw[:, 0], xy_yaw[:, 1], xy_yaw[:, 2]
-    return out
+    return boxes_global_to_local(boxes_local_to_global(boxes, pose), logged_pose)

@@ -53,14 +53,6 @@ class WhatIfOverlay:
         return bool(self.removed or self.moved_from or self.added or self.ego_logged is not None)
 
 
-def _in_frame(boxes_global: dict[str, np.ndarray], view_pose: np.ndarray) -> dict[str, np.ndarray]:
-    out = {}
-    for track, box in boxes_global.items():
-        local = global_to_local(np.array([box[0], box[1], box[6]], dtype=np.float64), view_pose)
-        out[track] = np.array([local[0], local[1], box[2], box[3], box[4], box[5], local[2]], dtype=np.float64)
-    return out
-
-
 def ego_box(pose: np.ndarray) -> np.ndarray:
     """(7,) the ego's box at a rear-axle pose (x, y, heading) of the view frame."""
     x, y, heading = (float(v) for v in pose)
@@ -74,13 +66,13 @@ def whatif_overlay(edited: EditedScene | None) -> WhatIfOverlay:
         return WhatIfOverlay()
     change = edited.change
     view = np.asarray(change.ego_pose_global, dtype=np.float64)
-    moved_to = _in_frame({t: b for t, b in change.placed.items() if t in change.moved_from}, view)
-    added = _in_frame({t: b for t, b in change.placed.items() if t not in change.moved_from}, view)
+    in_view = edited.boxes_in_current_frame
+    moved_to = in_view({t: b for t, b in change.placed.items() if t in change.moved_from})
+    added = in_view({t: b for t, b in change.placed.items() if t not in change.moved_from})
     ego_logged = None
     if change.ego_moved:
         ego_logged = ego_box(global_to_local(np.asarray(change.logged_ego_pose_global, dtype=np.float64), view))
-    return WhatIfOverlay(_in_frame(change.removed, view), _in_frame(change.moved_from, view), moved_to, added,
-                         ego_logged)
+    return WhatIfOverlay(in_view(change.removed), in_view(change.moved_from), moved_to, added, ego_logged)
 
 
 def box_edges(box: np.ndarray) -> np.ndarray:
