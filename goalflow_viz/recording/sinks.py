@@ -39,17 +39,16 @@ class RerunSink:
 
     def __init__(self, rec: Recording) -> None:
         self.rec = rec
-        self._scene_logged = False
-        self._logged_edits: SceneEdits | None = None  # the what-if edits of the scene version logged last
+        self._logged_edits: SceneEdits | None = None  # the what-if edits of the scene version logged last (None: none)
 
     def on_replan(self, replan: Replan) -> None:
         """The first re-plan brings the scene's streams; each later one only its plan, at its own index, and the
         scene's streams again at that index when it was planned on another version of the scene (a what-if edit,
         or the logged scene after one)."""
-        again = self._scene_logged and replan.edits != self._logged_edits
-        log_replan(self.rec, replan, with_scene=not self._scene_logged or again, live=True,
-                   scene_replan=replan.index if again else None)
-        self._scene_logged, self._logged_edits = True, replan.edits
+        first = self._logged_edits is None
+        again = not first and replan.edits != self._logged_edits
+        log_replan(self.rec, replan, with_scene=first or again, live=True, scene_replan=replan.index if again else None)
+        self._logged_edits = replan.edits
 
     def flush(self, timeout_s: float = 5.0) -> None:
         self.rec.flush(timeout_sec=timeout_s)
