@@ -23,6 +23,13 @@ time is at least cpu / 2.
     .venv/bin/python benchmarks/bench_replan.py --sliders sigma           # only the full re-plan
     .venv/bin/python benchmarks/bench_replan.py --provisional-samples 0   # never two stages (the plain plan)
     .venv/bin/python benchmarks/bench_replan.py --main-thread-team        # load with 2 threads (see torch_threads.py)
+    .venv/bin/python benchmarks/bench_replan.py --sliders sigma --neighbour 1 --compare-fixed
+                                                   # quiet vs beside 1 busy process, this code vs 2 fixed threads
+
+`--neighbour N` starts N CPU-bound processes (a Python busy loop each) and measures every slider in blocks of
+`--block` runs, alternately quiet (the neighbours stopped with SIGSTOP) and busy (SIGCONT), so both conditions see
+the same host drift; it prints busy / quiet ratios of the medians and p90s. `--compare-fixed` adds, in the same
+blocks, the code before the thread policy: 2 fixed intra-op threads and the two flows one after the other.
 
 The sigma slider also times a baseline after each run: the bare `plan` call for the same parameters (uncached, on the
 worker thread, nothing around it), so `total / baseline` compares the whole slider path with the model alone under
@@ -37,6 +44,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -49,6 +58,8 @@ import viser
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from goalflow_core.compute.pair_runner import PairRunner  # noqa: E402
+from goalflow_core.compute.thread_policy import ThreadPolicy  # noqa: E402
 from goalflow_core.model.types import GoalSource  # noqa: E402
 from goalflow_viz.data_source import DataSpec, OpenedDataset, open_dataset  # noqa: E402
 from goalflow_viz.interactive.session import InteractiveSession  # noqa: E402
@@ -57,7 +68,8 @@ from goalflow_viz.model_source import load_planner  # noqa: E402
 from goalflow_viz.recording import paths  # noqa: E402
 
 STAGES = ("queue", "provisional_shown", "plan", "plan/flow", "plan/shadow_flow", "selection", "metrics", "rerun",
-          "viser", "total", "cpu", "baseline")
+          "viser", "total", "cpu", "baseline", "threads")
+NEIGHBOUR = "while True: pass"  # one CPU-bound process, as a training job or a test suite beside the viewer
 
 
 def open_scenes(data_root: str | None, maps_root: str | None) -> OpenedDataset:
@@ -119,7 +131,7 @@ def baseline_plan_ms(app: InteractiveSession, params: object) -> float:
 
 
 def measure(app: InteractiveSession, client: object | None, slider: str, warmup: int, runs: int,
-            with_baseline: bool = False) -> list[dict]:
+            with_baseline: bool = False, offset: int = 0) -> list[dict]:
     controls = app.plan_controls
     handle = {"sigma": controls.numeric["sigma"], "goal": controls.goal_xy,
               "lambda": controls.numeric["scorer_lambda"]}[slider]
@@ -127,7 +139,7 @@ def measure(app: InteractiveSession, client: object | None, slider: str, warmup:
     field = {"sigma": "sigma", "goal": "goal_override_xy", "lambda": "scorer_lambda"}[slider]
     records: list[dict[str, float]] = []
     for run in range(warmup + runs):
-        value = slider_value(slider, run)
+        value = slider_value(slider, offset + run)  # offset: every block of a run moves to values of its own
         before = len(app.history)
         cpu_start = time.process_time()
         if client is not None:
@@ -149,6 +161,8 @@ def measure(app: InteractiveSession, client: object | None, slider: str, warmup:
             for name in ("flow", "shadow_flow"):
                 if name in record.result.timings_ms:
                     row[f"plan/{name}"] = record.result.timings_ms[name]
+            if record.threads is not None:
+                row["threads"] = float(record.threads)
             records.append(row)
         time.sleep(0.02)  # a human-paced slider: measure latency, not throughput
     return records
@@ -170,6 +184,56 @@ def measure_version_switch(app: InteractiveSession, warmup: int, runs: int) -> l
         if run >= warmup:
             records.append({**record.latency_ms, "cpu": (time.process_time() - cpu_start) * 1e3})
         time.sleep(0.02)
+    return records
+
+
+class Neighbours:
+    """N busy-loop processes, paused (SIGSTOP) or running (SIGCONT) between blocks of runs."""
+
+    def __init__(self, count: int) -> None:
+        self.processes = [subprocess.Popen([sys.executable, "-c", NEIGHBOUR]) for _ in range(count)]
+        self.pause()
+
+    def pause(self) -> None:
+        for process in self.processes:
+            process.send_signal(signal.SIGSTOP)
+
+    def resume(self) -> None:
+        for process in self.processes:
+            process.send_signal(signal.SIGCONT)
+
+    def close(self) -> None:
+        for process in self.processes:
+            process.kill()
+            process.wait()
+
+
+def set_code(app: InteractiveSession, code: str, pair_runner: PairRunner | None) -> None:
+    """'adaptive': this code (thread policy, concurrent flows); 'fixed': before it (2 threads, flows in turn)."""
+    app.threads = ThreadPolicy() if code == "adaptive" else ThreadPolicy.fixed(2)
+    app.planner.pair_runner = pair_runner if code == "adaptive" else None
+
+
+def measure_conditions(app: InteractiveSession, client: object | None, slider: str, args: argparse.Namespace,
+                       neighbours: Neighbours) -> dict[str, list[dict]]:
+    """Blocks of `--block` runs per (quiet | busy) x (adaptive | fixed) condition, in turn, until `--runs` each."""
+    codes = ["adaptive", "fixed"] if args.compare_fixed else ["adaptive"]
+    conditions = [(load, code) for load in ("quiet", "busy") for code in codes]
+    records: dict[str, list[dict]] = {f"{load} {code}": [] for load, code in conditions}
+    pair_runner = app.planner.pair_runner
+    blocks = -(-args.runs // args.block)
+    offset = 0
+    for block in range(blocks):
+        for load, code in conditions:
+            (neighbours.resume if load == "busy" else neighbours.pause)()
+            set_code(app, code, pair_runner)
+            time.sleep(1.2)  # the policy's window (1 s) holds only readings of this condition
+            warmup = args.warmup if block == 0 else 0
+            records[f"{load} {code}"] += measure(app, client, slider, warmup, args.block,
+                                                 with_baseline=slider == "sigma", offset=offset)
+            offset += warmup + args.block
+    neighbours.pause()
+    set_code(app, "adaptive", pair_runner)
     return records
 
 
@@ -205,6 +269,12 @@ def main() -> None:
     parser.add_argument("--provisional-samples", type=int, default=None,
                         help="K of a progressive re-plan's first stage: default the planner's cost estimate decides "
                              "(two stages only when a plan would take > 150 ms), 0 never, K > 0 always")
+    parser.add_argument("--neighbour", type=int, default=0, metavar="N",
+                        help="start N CPU-bound processes and measure each slider quiet and beside them, in "
+                             "alternating blocks (prints busy / quiet ratios)")
+    parser.add_argument("--block", type=int, default=5, help="runs per block with --neighbour")
+    parser.add_argument("--compare-fixed", action="store_true",
+                        help="with --neighbour: also the code before the thread policy (2 threads, flows in turn)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if args.threads:
@@ -239,6 +309,25 @@ def main() -> None:
             app.plan_controls.goal_source.value = GoalSource.OVERRIDE.value
             assert app.wait_idle(120)
         steal_start = cpu_steal_ticks()
+        if args.neighbour:
+            neighbours = Neighbours(args.neighbour)
+            try:
+                by_condition = measure_conditions(app, client, slider, args, neighbours)
+            finally:
+                neighbours.close()
+            for condition, records in by_condition.items():
+                tables[f"{slider}, {condition}"] = percentile_table(records)
+            for code in ("adaptive", "fixed"):
+                quiet, busy = tables.get(f"{slider}, quiet {code}"), tables.get(f"{slider}, busy {code}")
+                if quiet and busy:
+                    for stage in ("total", "provisional_shown"):
+                        if stage in quiet and stage in busy:
+                            busy[f"{stage}: busy / quiet"] = {
+                                "median": busy[stage]["median"] / quiet[stage]["median"],
+                                "p90": busy[stage]["p90"] / quiet[stage]["p90"]}
+            app.plan_controls.goal_source.value = GoalSource.PREDICTED.value
+            assert app.wait_idle(120)
+            continue
         if slider == "version":
             records = measure_version_switch(app, args.warmup, args.runs)
         else:
@@ -264,8 +353,12 @@ def main() -> None:
     print(f"machine: {os.cpu_count()} CPUs, load average {load_at_start:.1f} at the start, {load:.1f} at the end; "
           "planner loaded "
           f"{'with torch threads on the main thread' if args.main_thread_team else 'single-threaded (as the CLI)'}")
+    if args.neighbour:
+        print(f"neighbours: {args.neighbour} busy-loop process(es), measured in alternating blocks of {args.block} "
+              "runs (quiet = paused with SIGSTOP); 'adaptive' = this code (thread policy + concurrent flows), "
+              "'fixed' = 2 threads, flows in turn (the code before)")
     for slider, table in tables.items():
-        print(f"\nslider {slider} ({SLIDER_NOTES[slider]})")
+        print(f"\nslider {slider} ({SLIDER_NOTES[slider.split(',')[0]]})")
         print(f"{'stage':<18}{'median ms':>12}{'p90 ms':>12}")
         for stage, row in table.items():
             p90 = "" if np.isnan(row["p90"]) else f"{row['p90']:>12.2f}"

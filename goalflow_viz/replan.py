@@ -18,6 +18,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from goalflow_core.compute.thread_policy import ThreadChoice
 from goalflow_core.data.types import Scene
 from goalflow_core.edits.apply import EditedScene
 from goalflow_core.edits.sensitivity import SensitivityReport
@@ -87,10 +88,12 @@ class ReplanLatency:
     Attributes:
         submitted_s: `time.perf_counter()` when the widget fired (0: not an interactive re-plan).
         stages_ms: stage name -> milliseconds, in the order the stages ran.
+        threads: the intra-op threads it planned on and why (`ThreadPolicy`), None where nobody chose.
     """
 
     submitted_s: float = 0.0
     stages_ms: dict[str, float] = field(default_factory=dict)
+    threads: ThreadChoice | None = None
 
     def add(self, stage: str, ms: float) -> None:
         self.stages_ms[stage] = self.stages_ms.get(stage, 0.0) + float(ms)
@@ -244,6 +247,7 @@ class ReplanRecord:
         index / token / reason / params / result: as on the `Replan`.
         latency_ms: every stage's milliseconds, `total` = widget event -> page updated.
         output_row: the output trajectory's nc, dac, ttc, ep, comfort, pdms, or None without a map.
+        threads: the intra-op threads it planned on (None where no policy chose).
     """
 
     index: int
@@ -253,11 +257,13 @@ class ReplanRecord:
     result: PlanResult
     latency_ms: dict[str, float]
     output_row: dict[str, float] | None = None
+    threads: int | None = None
 
     @staticmethod
     def of(replan: Replan) -> ReplanRecord:
+        threads = None if replan.latency.threads is None else replan.latency.threads.threads
         return ReplanRecord(replan.index, replan.token, replan.reason, replan.params, replan.result,
-                            dict(replan.latency.stages_ms), replan.output_row)
+                            dict(replan.latency.stages_ms), replan.output_row, threads)
 
 
 COMPARED_METRICS: tuple[tuple[str, str], ...] = (

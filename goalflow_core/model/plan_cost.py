@@ -8,6 +8,11 @@ uncached plan the estimate is this machine's, under its current load.
 Rule (interactive viewers): when a plan would take more than `PROGRESSIVE_THRESHOLD_MS`, show first the plan of the
 first K samples of the same seeded noise, K the largest multiple of `SAMPLE_STEP` whose estimated cost is within
 `PROVISIONAL_TARGET_MS` (at least `MIN_PROVISIONAL_SAMPLES`, at most a quarter of the samples), then the full plan.
+
+The figures come from the page's target: the first visible update of a re-plan within 50 ms. The provisional plan
+is scored and drawn before it shows (about 10-20 ms on 2 cores), so the threshold leaves that room, and the target
+keeps K small: at 8 rows a denoiser call costs mostly its fixed per-call work, so a larger K adds latency and
+little of the full plan's shape (`benchmarks/bench_replan.py --provisional-samples K` measures both).
 """
 
 from __future__ import annotations
@@ -16,8 +21,9 @@ from dataclasses import dataclass
 
 from goalflow_core.model.flow.normalization import NUM_TRAJECTORY_TOKENS
 
-PROGRESSIVE_THRESHOLD_MS = 150.0  # a plan above this is shown in two stages
-PROVISIONAL_TARGET_MS = 150.0  # what the provisional stage aims to cost
+FIRST_VISIBLE_TARGET_MS = 50.0  # a re-plan's first update on the page
+PROGRESSIVE_THRESHOLD_MS = 35.0  # a plan above this is shown in two stages
+PROVISIONAL_TARGET_MS = 12.0  # what the provisional stage's denoiser calls aim to cost
 MIN_PROVISIONAL_SAMPLES = 8
 SAMPLE_STEP = 8
 NUM_CONDITION_TOKENS = 2

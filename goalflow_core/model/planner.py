@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from goalflow_core.compute.cpu_share import allowed_cpus
+from goalflow_core.compute.pair_runner import PairRunner
 from goalflow_core.data.types import Scene
 from goalflow_core.errors import InvalidParameter
 from goalflow_core.model.config import GoalFlowConfig
@@ -127,6 +129,8 @@ class GoalFlowPlanner:
         navi_model: goal scorer; None when goal scores come from files or the goal is given otherwise.
         device: where the networks run.
         fp16: run the networks under fp16 autocast (CUDA only; ignored on the CPU).
+        concurrent_flows: on a CPU with two or more cores, integrate a re-plan's two flows at once as two
+            single-threaded tasks (`pair_runner`; same results); False runs them one after the other.
     """
 
     def __init__(
@@ -139,6 +143,7 @@ class GoalFlowPlanner:
         fp16: bool = False,
         bf16: bool = False,
         vocabulary_cache_dir: str | Path | None = None,
+        concurrent_flows: bool = True,
     ) -> None:
         self.config = config
         self.device = torch.device(device)
@@ -151,6 +156,8 @@ class GoalFlowPlanner:
                 self.navi_model.head.vocabulary_cache = VocabularyDecoderCache(vocabulary_cache_dir)
         self.autocast_dtype = autocast_dtype(self.device.type, fp16, bf16)
         self.fp16 = self.autocast_dtype == torch.float16
+        pairs = concurrent_flows and self.device.type == "cpu" and allowed_cpus() >= 2
+        self.pair_runner: PairRunner | None = PairRunner() if pairs else None
         dc = config.denoiser
         self.cost_model = PlanCostModel.for_device(
             denoiser_flops_per_row(config.d_model, dc.num_layers, dc.ffn_dim), self.device.type,
@@ -325,13 +332,14 @@ class GoalFlowPlanner:
 
     def _flow(
         self, encoding: SceneEncoding, params: PlanParams, goal_xy: np.ndarray | None, keep_path: bool,
-        cache: FlowCache | None, rows: int | None = None,
+        cache: FlowCache | None, rows: int | None = None, observe: bool = True,
     ) -> tuple[FlowRun, bool]:
         """(the flow conditioned on `goal_xy`, whether it came from `cache`).
 
         goal_xy None is the goal-free flow: the goal token dropped, as the release's shadow pass does. Both flows
         start from the same seeded noise. rows K: integrate only the first K rows of that (params.samples-row)
-        noise, or take them from a cached full run; such partial runs are never stored.
+        noise, or take them from a cached full run; such partial runs are never stored. observe: time this flow into
+        the cost model (False when it runs beside another: the pair is timed as one).
         """
         key = self._flow_key(params, goal_xy)
         if cache is not None and (cached := cache.get(encoding, key, keep_path)) is not None:
@@ -363,7 +371,7 @@ class GoalFlowPlanner:
             path = torch.stack(solved.path)  # (S + 1, M, 12, 30)
             steps = denormalize_trajectory(path)[:, :, OUTPUT_POSES].cpu().numpy()  # (S + 1, M, 8, 3)
         decoded = denormalize_trajectory(solved.x_1).cpu().numpy()  # (M, 12, 3)
-        if rows is None:  # the model estimates full plans; a few-row run pays the per-call overhead on few rows
+        if rows is None and observe:  # the model estimates full plans; a few-row run pays the per-call overhead
             self.cost_model.observe(x_0.shape[0], params.steps, _ms(t0))
         for array in (decoded, steps):
             if array is not None:
@@ -420,6 +428,42 @@ class GoalFlowPlanner:
             yield self._plan(encoding, params, cache, rows)
         yield self.plan(encoding, params, cache)
 
+    def _flows(
+        self, encoding: SceneEncoding, params: PlanParams, goal_xy: np.ndarray | None, with_shadow: bool,
+        cache: FlowCache | None, rows: int | None, timings: dict[str, float],
+    ) -> tuple[tuple[FlowRun, bool], tuple[FlowRun, bool] | None]:
+        """The conditioned flow and, `with_shadow`, the goal-free one, each with whether it came from `cache`;
+        their milliseconds go into `timings` ("flow", "shadow_flow").
+
+        When both must be integrated on the CPU and a `pair_runner` is set, they run at once as two single-threaded
+        tasks (see `goalflow_core.compute.pair_runner`); the results are the same bits either way.
+        """
+        keep = params.keep_denoise_steps
+
+        def timed(goal: np.ndarray | None, keep_path: bool, name: str, use_cache: FlowCache | None,
+                  observe: bool = True) -> tuple[FlowRun, bool]:
+            with torch.inference_mode():  # thread-local: the pair's helper thread needs its own
+                t0 = time.perf_counter()
+                run = self._flow(encoding, params, goal, keep_path, use_cache, rows, observe)
+                timings[name] = _ms(t0)
+                return run
+
+        def missing(goal: np.ndarray | None, keep_path: bool) -> bool:
+            return cache is None or not cache.contains(encoding, self._flow_key(params, goal), keep_path)
+
+        if not (with_shadow and self.pair_runner is not None and missing(goal_xy, keep) and missing(None, False)):
+            main = timed(goal_xy, keep, "flow", cache)
+            return main, (timed(None, False, "shadow_flow", cache) if with_shadow else None)
+        t0 = time.perf_counter()
+        main, shadow = self.pair_runner.run_pair(lambda: timed(goal_xy, keep, "flow", None, observe=False),
+                                                 lambda: timed(None, False, "shadow_flow", None, observe=False))
+        if rows is None:
+            self.cost_model.observe(2 * params.samples, params.steps, _ms(t0))  # the pair as one timed flow
+            if cache is not None:  # stored here, on the calling thread: the cache is not shared across threads
+                cache.put(encoding, self._flow_key(params, goal_xy), main[0])
+                cache.put(encoding, self._flow_key(params, None), shadow[0])
+        return main, shadow
+
     @torch.inference_mode()
     def plan(
         self, encoding: SceneEncoding, params: PlanParams | None = None, cache: FlowCache | None = None
@@ -448,12 +492,11 @@ class GoalFlowPlanner:
 
         M = params.samples if rows is None else rows
         time_grid = shifted_time_grid(params.steps, params.alpha)
-        t0 = time.perf_counter()
-        main, main_reused = self._flow(encoding, params, goal_xy, params.keep_denoise_steps, cache, rows)
+        with_shadow = goal_xy is not None and params.shadow
+        (main, main_reused), shadow_pair = self._flows(encoding, params, goal_xy, with_shadow, cache, rows, timings)
         decoded, steps = main.decoded, main.steps
         if main_reused:
             reused.append("flow")
-        timings["flow"] = _ms(t0)
 
         t0 = time.perf_counter()
         if goal_xy is None:
@@ -473,12 +516,11 @@ class GoalFlowPlanner:
         elif not params.shadow:
             reason = f"scorer pick #{chosen_index} (shadow off)"
         else:
-            t0 = time.perf_counter()
-            shadow_run, shadow_reused = self._flow(encoding, params, None, False, cache, rows)
+            assert shadow_pair is not None
+            shadow_run, shadow_reused = shadow_pair
             shadow_decoded = shadow_run.decoded  # (M, 12, 3)
             if shadow_reused:
                 reused.append("shadow_flow")
-            timings["shadow_flow"] = _ms(t0)
             shadow_full = shadow_decoded.mean(0)  # (12, 3)
             shadow_samples = shadow_decoded[:, OUTPUT_POSES]
             decision = decide_shadow(

@@ -39,6 +39,7 @@ from goalflow_viz.cli.options import (
     MetricsOption,
     ModelOptions,
     PlanOptions,
+    ProvisionalSamplesOption,
     compare_flag_check,
     loud_warning,
     parse_compare_params,
@@ -150,6 +151,7 @@ class SceneOptions:
         edits: the `--edit` texts, in order (checked when parsed); empty: the scene as logged.
         sensitivity: run the what-if sensitivity pass (`--sensitivity`): its table goes into the summary and
             stdout, the agents are coloured by it; sensitivity_range: the planning range agents are tried within (m).
+        provisional_samples: `--interactive`'s `--provisional-samples` K (None: from the plan's cost; 0: off).
     """
 
     token: str | None
@@ -173,6 +175,7 @@ class SceneOptions:
     edits: tuple[str, ...] = ()
     sensitivity: bool = False
     sensitivity_range: float = 32.0
+    provisional_samples: int | None = None
 
     @property
     def scene_edits(self) -> SceneEdits:
@@ -345,7 +348,8 @@ def run_interactive(options: SceneOptions, echo=typer.echo) -> None:
     config = ServeConfig(host=options.host, viser_port=options.viser_port, grpc_port=options.grpc_port,
                          web_port=options.web_port)
     serve_split(options.data, options.model, config, token=options.token, metrics=options.metrics,
-                initial_changes=dict(options.plan_changes), echo=echo, metrics_config=options.scoring.config())
+                initial_changes=dict(options.plan_changes), echo=echo, metrics_config=options.scoring.config(),
+                provisional_samples=options.provisional_samples)
 
 
 def check_viewer_ready(options: SceneOptions) -> None:
@@ -558,6 +562,7 @@ def scene_command(
     sensitivity_range: Annotated[float, typer.Option(
         min=0.0, help="--sensitivity: try the agents within this many metres of the ego (a square, ego frame; "
                       "the model's BEV / LiDAR reach 32 m), and those within 8 m of the plan.")] = 32.0,
+    provisional_samples: ProvisionalSamplesOption = None,
 ) -> None:
     """Stream everything GoalFlow saw and decided for one scene to Rerun (and/or save an .rrd)."""
     goal_xy = check_goal_flags(goal, goal_source)
@@ -566,6 +571,9 @@ def scene_command(
     check_edit_flags(edit, interactive, compare_checkpoint is not None or compare is not None, goal_scores)
     if sensitivity and interactive:
         raise InvalidParameter("--sensitivity records its table into a file or viewer; drop --interactive")
+    if provisional_samples is not None and not interactive:
+        raise InvalidParameter("--provisional-samples sets how the --interactive page shows a re-plan; add "
+                               "--interactive or drop it")
     options = SceneOptions(
         token=token, data=data.spec(), model=model.spec(),
         plan_changes=tuple(plan.changes(goal_xy=goal_xy, goal_source=goal_source,
@@ -576,6 +584,7 @@ def scene_command(
         host=host, model_b=None if compare_checkpoint is None else model.with_checkpoint(compare_checkpoint).spec(),
         compare_changes=None if compare is None else tuple(parse_compare_params(compare).items()), scoring=scoring,
         edits=tuple(edit or ()), sensitivity=sensitivity, sensitivity_range=sensitivity_range,
+        provisional_samples=provisional_samples,
     )
     run_scene(options, "goalflow-viz " + shlex.join(sys.argv[1:]))
 

@@ -16,7 +16,13 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from goalflow_viz.cli.options import AnyScoringOptions, DataOptions, ModelOptions, with_option_bundles
+from goalflow_viz.cli.options import (
+    AnyScoringOptions,
+    DataOptions,
+    ModelOptions,
+    ProvisionalSamplesOption,
+    with_option_bundles,
+)
 from goalflow_viz.ports import DEFAULT_GRPC_PORT, DEFAULT_VISER_PORT, DEFAULT_WEB_PORT
 
 if TYPE_CHECKING:  # the interactive layer loads when the command runs
@@ -36,6 +42,7 @@ class ServeOptions:
         triage: a `goalflow-viz triage` output folder to walk instead of the whole split.
         scoring: the version the page starts scoring with (`--metrics-version`; the page's dropdown switches it)
             and `--interpolated-states`.
+        provisional_samples: `--provisional-samples` K (None: from the plan's cost; 0: one stage).
     """
 
     token: str | None
@@ -45,6 +52,7 @@ class ServeOptions:
     metrics: bool = True
     triage: Path | None = None
     scoring: AnyScoringOptions = AnyScoringOptions()
+    provisional_samples: int | None = None
 
 
 @dataclass(frozen=True)
@@ -91,7 +99,7 @@ def run_serve(options: ServeOptions, given: Callable[[str], bool]) -> None:
         options, walk, changes = start.options, start.walk, start.changes
     serve_split(options.data.spec(), options.model.spec(), options.config, token=options.token,
                 metrics=options.metrics, initial_changes=changes, echo=typer.echo, walk=walk,
-                metrics_config=options.scoring.config())
+                metrics_config=options.scoring.config(), provisional_samples=options.provisional_samples)
 
 
 @with_option_bundles
@@ -115,6 +123,7 @@ def serve_command(
         help="A `goalflow-viz triage` output folder: walk only its scenes, worst first, with the cause on the page "
              "and filters by cause and command; data, checkpoint and plan default to the triage's. An A/B triage's "
              "plan B is each scene's pinned reference.")] = None,
+    provisional_samples: ProvisionalSamplesOption = None,
 ) -> None:
     """Serve the interactive debugger: Viser sliders re-plan live into the Rerun web viewer."""
     from goalflow_viz.interactive.servers import ServeConfig
@@ -124,7 +133,7 @@ def serve_command(
         return source is not None and source.name != "DEFAULT"
 
     config = ServeConfig(host=host, viser_port=port, grpc_port=grpc_port, web_port=web_port)
-    run_serve(ServeOptions(token, data, model, config, metrics, triage, scoring), given)
+    run_serve(ServeOptions(token, data, model, config, metrics, triage, scoring, provisional_samples), given)
 
 
 def register(app: typer.Typer) -> None:

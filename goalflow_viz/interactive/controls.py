@@ -598,14 +598,18 @@ class StatusPanel:
     def on_replan(self, replan: Replan) -> None:
         """The plan's stage, latency (total = widget event -> this panel) and the shown trajectories' metrics."""
         latency = {**replan.latency.stages_ms, "total": replan.latency.since_submitted_ms()}
-        self.show_plan(replan.index, replan.result, latency)
+        threads = None if replan.latency.threads is None else replan.latency.threads.describe()
+        self.show_plan(replan.index, replan.result, latency, threads)
         self.show_metrics(replan.metric_rows(("output", "chosen")) or None, scores_label(replan))
 
-    def show_plan(self, replan_index: int, result: PlanResult, latency_ms: Mapping[str, float]) -> None:
+    def show_plan(self, replan_index: int, result: PlanResult, latency_ms: Mapping[str, float],
+                  threads: str | None = None) -> None:
+        """threads: what the plan ran on ("2 threads", or why fewer: `ThreadChoice.describe`)."""
         parts = ", ".join(f"{name} {ms:.1f}" for name, ms in latency_ms.items() if name != "total")
         reused = f"; reused unchanged: {', '.join(result.reused_flows)}" if result.reused_flows else ""
+        on = f"; on {threads}" if threads else ""
         total = latency_ms.get("total", 0.0)
-        self.latency.content = f"re-plan #{replan_index}: **{total:.1f} ms** ({parts}{reused})"
+        self.latency.content = f"re-plan #{replan_index}: **{total:.1f} ms** ({parts}{reused}{on})"
         which = "shadow" if result.used_shadow else f"chosen (sample {result.chosen_index})"
         self.output.content = f"output: **{which}**, {result.output_reason}"
         if result.provisional:

@@ -98,12 +98,13 @@ def serve_interactive(
     data_description: str | None = None, reference_for_scene: SceneReferenceFn | None = None,
     echo: Callable[[str], None] = print, stop: threading.Event | None = None,
     on_page: Callable[[InteractiveSession], object] | None = None, metrics_config: MetricsConfig | None = None,
-    split: ScenesByToken | None = None,
+    split: ScenesByToken | None = None, provisional_samples: int | None = None,
 ) -> None:
     """Serve the control page (and Rerun) until Ctrl-C or `stop` is set; then shut everything down cleanly.
 
     `on_page(session)` adds to the page before the first plan (e.g. the triage panel of `serve --triage`);
-    `reference_for_scene` makes each scene's reference plan (an A/B triage's plan B).
+    `reference_for_scene` makes each scene's reference plan (an A/B triage's plan B). `provisional_samples`: K of
+    each re-plan's provisional stage (`InteractiveSession`: None = from the plan's cost, 0 = never).
 
     `goalflow-viz serve` and `scene TOKEN --interactive` (both through `serve_split`) serve Rerun here too. An
     embedding caller that streams Rerun elsewhere passes its own `recording_for` and `config.serve_rerun=False`.
@@ -126,6 +127,7 @@ def serve_interactive(
             running.viser_server, source, planner, recording_for, initial_token=initial_token, defaults=defaults,
             initial_params=initial_params, scores_fn=scores_fn, data_description=data_description,
             reference_for_scene=reference_for_scene, metrics_config=metrics_config, split=split,
+            provisional_samples=provisional_samples,
         )
         if on_page is not None:
             on_page(session)
@@ -169,13 +171,14 @@ class SceneWalk(Protocol):
 def serve_split(
     data: DataSpec, model_spec: ModelSpec, config: ServeConfig, *, token: str | None = None, metrics: bool = True,
     initial_changes: Mapping[str, object] | None = None, echo: Callable[..., None], walk: SceneWalk | None = None,
-    metrics_config: MetricsConfig | None = None,
+    metrics_config: MetricsConfig | None = None, provisional_samples: int | None = None,
 ) -> None:
     """Load the planner and the split, then serve the interactive session until Ctrl-C.
 
     `initial_changes` (PlanParams field -> value, e.g. from `scene` flags) set where the widgets start; "reset to
     checkpoint defaults" still returns to the checkpoint's own parameters. `walk`: walk only some scenes (default:
     every scene of the split). `metrics_config`: how the page scores at the start (default v1.1).
+    `provisional_samples`: `--provisional-samples` (None: from the plan's cost; 0: never).
     """
     with single_threaded_torch():  # the re-plan worker is to be the only thread with an OpenMP team
         model = load_planner(model_spec)
@@ -193,5 +196,5 @@ def serve_split(
         scores_fn=None if metrics else (lambda _loaded, _result: None), data_description=opened.description,
         echo=echo, on_page=None if walk is None else walk.add_to_page,
         reference_for_scene=None if walk is None else walk.reference_for_scene, metrics_config=metrics_config,
-        split=opened.dataset,
+        split=opened.dataset, provisional_samples=provisional_samples,
     )

@@ -48,6 +48,7 @@ from typing import Protocol
 
 import viser
 
+from goalflow_core.compute.thread_policy import ThreadPolicy
 from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.data.types import Scene
 from goalflow_core.edits.types import EditError, SceneEdits
@@ -205,6 +206,8 @@ class InteractiveSession:
         metrics_config: how scores are made at the start (`--metrics-version`, `--interpolated-states`); the
             page's "metrics version" dropdown switches the version (`rescore`). Default: v1.1.
         split: the split the scenes come from (`load_previous_scene`), for v2.2's extended comfort; None: EC NaN.
+        thread_policy: the intra-op threads of each re-plan (default: adaptive, `ThreadPolicy()`: one thread fewer
+            for every core another process keeps busy; it reads the machine while the worker waits).
     """
 
     def __init__(
@@ -213,7 +216,7 @@ class InteractiveSession:
         initial_params: PlanParams | None = None, scores_fn: ScoresFn | None = None,
         data_description: str | None = None, provisional_samples: int | None = None,
         reference_for_scene: SceneReferenceFn | None = None, metrics_config: MetricsConfig | None = None,
-        split: ScenesByToken | None = None,
+        split: ScenesByToken | None = None, thread_policy: ThreadPolicy | None = None,
     ) -> None:
         tokens = list(source.tokens())
         token = check_initial_token(tokens, initial_token)
@@ -239,7 +242,9 @@ class InteractiveSession:
         self.last_saved: tuple[str, bytes] | None = None
         self.pinned: Reference | None = None  # the reference plan of the loaded scene (worker thread writes)
         self._build_page(server, tokens, token, initial_params or self.defaults)
-        self.worker: ReplanWorker[ReplanRequest] = ReplanWorker(self._handle, on_error=self._on_worker_error)
+        self.threads = thread_policy if thread_policy is not None else ThreadPolicy()
+        self.worker: ReplanWorker[ReplanRequest] = ReplanWorker(self._handle, on_error=self._on_worker_error,
+                                                                on_idle=lambda: self.threads.observe())
 
     def _build_page(self, server: viser.ViserServer, tokens: list[str], token: str, initial: PlanParams) -> None:
         """The page's controllers and views, what a re-plan did first and the widgets that start one after."""
@@ -365,12 +370,13 @@ class InteractiveSession:
     def _handle(self, request: ReplanRequest) -> None:
         """One request: (load,) plan each stage, make its `Replan` and show it; a full plan becomes the last."""
         started = time.perf_counter()
+        threads = self.threads.apply()  # for the load, the encode and the plan alike
         if self._shown is None or self._shown.token != request.token:
             self._shown = self._load(request.token)
         shown = self._shown
         loaded, flows = self._planned_on(shown, request.edits)
         latency = ReplanLatency(request.submitted_s, {"queue": (started - request.submitted_s) * 1e3,
-                                                      "load": (time.perf_counter() - started) * 1e3})
+                                                      "load": (time.perf_counter() - started) * 1e3}, threads)
         stages = self._plan_stages(loaded, flows, request.params)
         index = self._replan_counts.get(request.token, 0) + 1  # a scene seen before continues its timeline
         try:
@@ -387,7 +393,8 @@ class InteractiveSession:
                 if self.worker.newer_request_waiting:  # a newer slider value: the full plan is not wanted
                     return
                 latency = ReplanLatency(request.submitted_s, {"queue": latency.stages_ms["queue"], "load": 0.0,
-                                                              "provisional_shown": latency.stages_ms["total"]})
+                                                              "provisional_shown": latency.stages_ms["total"]},
+                                        threads)
                 t_plan = time.perf_counter()
         finally:
             close = getattr(stages, "close", None)

@@ -9,6 +9,7 @@ handlers that log must set their timeline here, on the worker thread.
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
 import traceback
@@ -93,6 +94,8 @@ class ReplanWorker(Generic[RequestT]):
         on_error: called on the worker thread with (request or None, exception) when a handler or task raises;
             the worker keeps running. Default: print the traceback.
         name: the thread name.
+        on_idle: called on the worker thread every `idle_interval_s` while nothing is pending (e.g. a
+            `ThreadPolicy` taking a reading of the machine's load, so it knows it when the next request comes).
     """
 
     def __init__(
@@ -101,9 +104,13 @@ class ReplanWorker(Generic[RequestT]):
         *,
         on_error: Callable[[RequestT | None, BaseException], None] | None = None,
         name: str = "goalflow-replan",
+        on_idle: Callable[[], None] | None = None,
+        idle_interval_s: float = 0.1,
     ) -> None:
         self._handle = handle
         self._on_error = on_error
+        self._on_idle = on_idle
+        self._idle_interval_s = idle_interval_s
         self._state = threading.Condition()  # guards everything below, shared with the slot
         self._slot: LatestWinsSlot[RequestT] = LatestWinsSlot(self._state)
         self._tasks: deque[Callable[[], None]] = deque()
@@ -197,17 +204,26 @@ class ReplanWorker(Generic[RequestT]):
     # -- worker thread ---------------------------------------------------------------------------------------------
 
     def _next_work(self) -> tuple[RequestT | None, Callable[[], None]] | None:
-        """Wait for a task or request and mark the worker busy in the same critical section (no idle gap)."""
-        with self._state:
-            self._state.wait_for(lambda: bool(self._tasks) or self._slot.pending or self._slot.closed)
-            if self._tasks:
-                self._busy = True
-                return None, self._tasks.popleft()
-            if not self._slot.pending:
-                return None  # closed and empty
-            request = self._slot.take(timeout=0)
-            self._busy = True
-            return request, lambda: self._handle(request)
+        """Wait for a task or request and mark the worker busy in the same critical section (no idle gap);
+        `on_idle` runs between waits, outside the lock, so a callback never waits for it."""
+        timeout = None if self._on_idle is None else self._idle_interval_s
+        while True:
+            with self._state:
+                if self._state.wait_for(lambda: bool(self._tasks) or self._slot.pending or self._slot.closed,
+                                        timeout=timeout):
+                    if self._tasks:
+                        self._busy = True
+                        return None, self._tasks.popleft()
+                    if not self._slot.pending:
+                        return None  # closed and empty
+                    request = self._slot.take(timeout=0)
+                    self._busy = True
+                    return request, functools.partial(self._handle, request)
+            assert self._on_idle is not None
+            try:
+                self._on_idle()
+            except Exception:  # a failed reading must not stop the worker
+                traceback.print_exc()
 
     def _run(self) -> None:
         while (work := self._next_work()) is not None:

@@ -102,11 +102,10 @@ class ServedCommand:
 def start_served(arguments: Sequence[str], timeout: float = WAIT_S,
                  provisional_samples: int | None = None) -> ServedCommand:
     """Run `goalflow-viz ARGUMENTS` on free ports and wait for both printed URLs. `provisional_samples` K: the
-    session shows every re-plan in two stages, K samples first (`tests.browser.progressive_cli`)."""
-    program = [str(Path(sys.executable).with_name("goalflow-viz"))] if provisional_samples is None else [
-        sys.executable, "-m", "tests.browser.progressive_cli", str(provisional_samples)]
-    command = [*program, *arguments, "--port" if arguments[0] == "serve" else "--viser-port", "0",
-               "--grpc-port", "0", "--web-port", "0"]
+    session shows every re-plan in two stages, K samples first (`--provisional-samples K`)."""
+    stages = [] if provisional_samples is None else ["--provisional-samples", str(provisional_samples)]
+    command = [str(Path(sys.executable).with_name("goalflow-viz")), *arguments, *stages,
+               "--port" if arguments[0] == "serve" else "--viser-port", "0", "--grpc-port", "0", "--web-port", "0"]
     process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                text=True, bufsize=1, cwd=_REPO)
     lines: list[str] = []

@@ -2,8 +2,8 @@
 the command opens in the designed layout with the scene drawn in its 3D view, a σ drag on the Viser page redraws it
 with no other click, and both pages end on the FINAL plan, not on its provisional stage.
 
-The session is forced to show each re-plan in two stages, 8 samples and then all of them
-(`tests.browser.progressive_cli`; the demo model is too fast for `estimate_plan` to split a plan by itself). Both
+The session is made to show each re-plan in two stages, 8 samples and then all of them (`--provisional-samples 8`,
+whatever the plan's cost on the machine running the test). Both
 stages sit at one `replan` index, the final one logged last, so the viewer's Decision view, following the newest
 index, must show the final plan's decision ("chosen sample: #i of M", no "PROVISIONAL"), and the Viser status
 "final, M samples". The Rerun side is read from the viewer's widget tree, not from screenshots.

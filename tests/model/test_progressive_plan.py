@@ -118,9 +118,11 @@ def test_estimate_decides_k_from_the_measured_cost(setup) -> None:
 
 
 def test_provisional_sample_rule() -> None:
-    assert provisional_sample_count(128, ms_per_sample=1.0, full_ms=128.0) is None  # under the threshold
-    assert provisional_sample_count(1024, ms_per_sample=1.0, full_ms=1024.0) == 144  # 150 ms of samples, x8
-    assert provisional_sample_count(1024, ms_per_sample=0.01, full_ms=200.0) == 256  # capped at M / 4
+    assert provisional_sample_count(32, ms_per_sample=1.0, full_ms=32.0) is None  # under the threshold
+    # the demo config at ~0.8 ms per sample (100 ms per plan): a first stage of 8, within 12 ms of samples
+    assert provisional_sample_count(128, ms_per_sample=0.8, full_ms=102.4) == 8
+    assert provisional_sample_count(1024, ms_per_sample=0.1, full_ms=102.4) == 120  # 12 ms of samples, x8
+    assert provisional_sample_count(1024, ms_per_sample=0.001, full_ms=40.0) == 256  # capped at M / 4
     assert provisional_sample_count(128, ms_per_sample=50.0, full_ms=6400.0) == 8  # at least 8
     assert provisional_sample_count(16, ms_per_sample=50.0, full_ms=800.0) is None  # too few samples to split
     model = PlanCostModel(flops_per_row=1e9, prior_gflops=100.0)

@@ -1,6 +1,6 @@
 """Progressive re-plans and scene-load progress in the interactive session: the demo checkpoint over the shared
 small split, a real Viser server and in-memory Rerun recordings read back. Progressive plans are forced with the
-session's `provisional_samples` (the demo model plans too fast to trip the 150 ms rule on its own)."""
+session's `provisional_samples` (K fixed, so the test does not depend on how fast this host plans)."""
 
 from __future__ import annotations
 
@@ -45,10 +45,10 @@ def shown(small_split: tuple[Path, str, Path], planner: GoalFlowPlanner,
     loading: list[str] = []
     show_plan, show_loading = session.status.show_plan, session.status.show_loading
 
-    def record_plan(index, result, latency):
+    def record_plan(index, result, latency, *threads):
         if not stages or stages[-1][:3] != (index, result.params.sigma, result.provisional):
             stages.append((index, result.params.sigma, result.provisional, result.stage_label))
-        show_plan(index, result, latency)
+        show_plan(index, result, latency, *threads)
 
     def record_loading(token, line):
         loading.append(line)
@@ -97,8 +97,8 @@ def test_a_newer_value_after_the_provisional_drops_the_full_plan(shown) -> None:
     newer = ReplanRequest(token, dataclasses.replace(DEFAULTS, sigma=0.3), "newer", time.perf_counter())
     show_plan = session.status.show_plan
 
-    def drag_on(index, result, latency):  # the slider moves on while sigma 0.2's provisional is on the page
-        show_plan(index, result, latency)
+    def drag_on(index, result, latency, *threads):  # the slider moves on while sigma 0.2's provisional is on the page
+        show_plan(index, result, latency, *threads)
         if result.provisional and result.params.sigma == 0.2 and "total" in latency:
             session.worker.submit(newer)
 

@@ -129,3 +129,30 @@ def _wait_until(predicate, timeout: float = 5.0) -> bool:  # noqa: ANN001
             return True
         event.wait(0.01)
     return predicate()
+
+
+def test_on_idle_runs_on_the_worker_thread_only_while_nothing_is_pending() -> None:
+    """The thread policy reads the machine between re-plans: never during one, never blocking a submit."""
+    busy = threading.Event()
+    release = threading.Event()
+    calls: list[tuple[bool, bool]] = []  # (on the worker thread, during a request)
+
+    def handle(_request: int) -> None:
+        busy.set()
+        release.wait(5)
+        busy.clear()
+
+    worker: ReplanWorker[int] = ReplanWorker(handle, on_idle=lambda: calls.append(
+        (worker.on_worker_thread, busy.is_set())), idle_interval_s=0.01)
+    with worker:
+        threading.Event().wait(0.1)
+        idle_calls = len(calls)
+        worker.submit(1)
+        assert busy.wait(5)
+        threading.Event().wait(0.1)  # a request is running: no reading
+        assert len(calls) == idle_calls
+        release.set()
+        assert worker.wait_idle(5)
+        threading.Event().wait(0.1)
+    assert idle_calls >= 3 and len(calls) > idle_calls
+    assert all(on_worker and not during for on_worker, during in calls)

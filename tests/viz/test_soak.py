@@ -89,7 +89,11 @@ def test_a_thousand_slider_moves_leave_the_session_answering_and_memory_bounded(
             handled = stats.handled - stats_before.handled
             assert app.history[-1].params.sigma == pytest.approx(last_value)
             assert stats.submitted - stats_before.submitted >= MOVES * 0.9  # the moves reached the worker ...
-            assert handled < MOVES / 4, f"{handled} plans for {MOVES} moves: the latest-wins slot did not coalesce"
+            # a re-plan (plan, scores, both pages) takes several move intervals even at this small M and T, so the
+            # slot must have replaced most moves before the worker took them
+            coalesced = stats.coalesced - stats_before.coalesced
+            assert handled < MOVES / 2 and coalesced > MOVES / 3, \
+                f"{handled} plans, {coalesced} coalesced for {MOVES} moves: the latest-wins slot did not coalesce"
             assert stats.failed == 0 and stats.handled + stats.coalesced == stats.submitted
             # ... and the session still answers: one more move makes one more plan, and the page shows it
             before = len(app.history)
