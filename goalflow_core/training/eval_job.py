@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from goalflow_core.compute.thread_policy import ThreadPolicy
 from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.data.scene_filter import SceneFilter
 from goalflow_core.training.evaluate import (
@@ -34,7 +35,8 @@ class EvalJob:
         data_root / split / maps_root: the held-out split.
         ego_mlp: the ego-status MLP file, or None (its row is left out).
         settings: the evaluation settings.
-        torch_threads: intra-op threads per worker (None: torch's default).
+        torch_threads: intra-op threads per worker on a quiet machine (None: the CPUs it may use); each scene
+            takes one fewer for every core other work keeps busy (`goalflow_core.compute.ThreadPolicy`).
     """
 
     checkpoint: Path
@@ -46,16 +48,13 @@ class EvalJob:
     torch_threads: int | None = None
 
     def __call__(self) -> EvalSceneFunction:
-        import torch
-
         from goalflow_core.model.planner import GoalFlowPlanner
         from goalflow_core.training.train import load_ego_mlp
 
-        if self.torch_threads is not None:
-            torch.set_num_threads(self.torch_threads)
         dataset = NavsimDataset(self.data_root, self.split, self.maps_root, SceneFilter())
         mlp = None if self.ego_mlp is None else load_ego_mlp(self.ego_mlp)
-        return EvalSceneFunction(GoalFlowPlanner.from_checkpoint(self.checkpoint), dataset, mlp, self.settings)
+        return EvalSceneFunction(GoalFlowPlanner.from_checkpoint(self.checkpoint), dataset, mlp, self.settings,
+                                 threads=ThreadPolicy(self.torch_threads))
 
 
 @dataclass(frozen=True)
@@ -67,8 +66,10 @@ class EvalSceneFunction:
     ego_mlp: object
     settings: EvalSettings
     cache: SceneTrajectoryCache = field(default_factory=SceneTrajectoryCache)
+    threads: ThreadPolicy = field(default_factory=ThreadPolicy)
 
     def __call__(self, token: str) -> EvalReport:
+        self.threads.apply()
         return evaluate_planner(self.planner, self.dataset, [token], self.ego_mlp, self.settings, cache=self.cache)
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from goalflow_core.compute.thread_policy import ThreadPolicy
 from goalflow_core.data.openscene import NavsimDataset
 from goalflow_core.data.scene_filter import SceneFilter
 from goalflow_core.metrics.pdm import VERSION_V2_2, MetricsConfig
@@ -56,8 +57,9 @@ class TriageJob:
             the same log) planned by the same planner and parameters, which roughly doubles the planning cost;
             False (or a v1.x-only triage) leaves EC undefined (NaN, EPDMS / 14).
         progress_threshold: EP below which a scene with nothing else failing is a progress failure.
-        torch_threads: intra-op threads set in each worker's setup (None leaves torch's default; with N local
-            workers on C cores, C // N avoids oversubscription).
+        torch_threads: intra-op threads a worker plans a scene on when the machine is quiet (None: the CPUs it may
+            use; with N local workers on C cores, C // N avoids oversubscription); each scene takes one fewer for
+            every core other work keeps busy (`goalflow_core.compute.ThreadPolicy`, as the interactive page).
     """
 
     data: DataSpec
@@ -86,10 +88,6 @@ class TriageJob:
 
     def __call__(self) -> TriageSceneFunction:
         """The worker setup: open the split and load the planner(s) once."""
-        if self.torch_threads is not None:
-            import torch
-
-            torch.set_num_threads(self.torch_threads)
         dataset = self.data.open()
         plan = _variant(self.plan, load_planner(self.plan))
         compare = None
@@ -97,7 +95,8 @@ class TriageJob:
             planner = plan.planner if self.compare.same_model(self.plan) else load_planner(self.compare)
             compare = _variant(self.compare, planner)
         return TriageSceneFunction(dataset, plan, compare, self.metrics, self.progress_threshold,
-                                   self.other_metrics, self.uses_previous_frame)
+                                   self.other_metrics, self.uses_previous_frame,
+                                   threads=ThreadPolicy(self.torch_threads))
 
 
 def _variant(spec: PlannerSpec, planner) -> PlanVariant:
@@ -118,8 +117,10 @@ class TriageSceneFunction:
     other_metrics: MetricsConfig | None = None
     previous_frame: bool = False
     cache: PlanCache = field(default_factory=PlanCache)
+    threads: ThreadPolicy = field(default_factory=ThreadPolicy)
 
     def __call__(self, token: str) -> TriageRecord:
+        self.threads.apply()
         scene = self.dataset.load_scene(token)
         return plan_and_triage_scene(scene, self.plan, self.compare, self.metrics,
                                      progress_threshold=self.progress_threshold, other_metrics=self.other_metrics,
