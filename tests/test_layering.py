@@ -118,3 +118,14 @@ def test_the_official_models_do_not_import_the_planner() -> None:
     graph = _graph("goalflow_core")
     assert "goalflow_core.model.planner" not in graph["goalflow_core.model.goalflow"]
     assert _reaches(graph, "goalflow_core.model.checkpoint", "goalflow_core.model.planner") is None
+
+
+def test_the_compute_layer_knows_no_model_data_or_viewer() -> None:
+    """`goalflow_core.compute` (the thread rule, the pair runner) sits under the planner and the batch workers: it
+    imports nothing of the project but itself, so every layer may use it."""
+    graph = _graph("goalflow_core")
+    compute = [name for name in graph if name.startswith("goalflow_core.compute")]
+    assert "goalflow_core.compute.thread_policy" in compute and "goalflow_core.compute.cpu_share" in compute
+    offenders = [(name, m) for name in compute for m in graph[name] if not m.startswith("goalflow_core.compute")]
+    assert offenders == []
+    assert "goalflow_core.compute.pair_runner" in graph["goalflow_core.model.planner"]
