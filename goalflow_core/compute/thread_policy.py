@@ -7,6 +7,11 @@ both ways), so adapting is a matter of speed only.
 
 `torch.set_num_threads` sets the OpenMP team size of the calling thread (libgomp keeps it per thread), so a
 policy applied on a worker thread leaves the main thread's count alone.
+
+numpy's BLAS is set to one thread, process-wide, the first time a policy applies: this project's numpy linear
+algebra is on small matrices (the F_bev PCA, an SVD of 64 x 128; the scorer's LQR), where OpenBLAS's helper threads
+only add hand-offs, and each hand-off waits for a time slice when torch's threads or another process hold the
+cores: the PCA took ~100 ms instead of ~0.6 ms on a busy 2-core host. The numbers are the same either way.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from threadpoolctl import threadpool_limits
 
 from goalflow_core.compute.cpu_share import Contention, CpuShareWindow, allowed_cpus, threads_for
 
@@ -61,6 +67,7 @@ class ThreadPolicy:
         self.adaptive = adaptive
         self.window = window if window is not None else CpuShareWindow()
         self.last: ThreadChoice | None = None
+        self._blas_limited = False
 
     @classmethod
     def fixed(cls, threads: int) -> ThreadPolicy:
@@ -78,7 +85,11 @@ class ThreadPolicy:
         return ThreadChoice(threads_for(contention, self.wanted), self.wanted, contention)
 
     def apply(self) -> ThreadChoice:
-        """Choose, and set torch's intra-op threads of the calling thread to the choice."""
+        """Choose, and set torch's intra-op threads of the calling thread to the choice (and, once, numpy's BLAS to
+        one thread)."""
+        if not self._blas_limited:
+            threadpool_limits(1, user_api="blas")  # process-wide and kept: see the module docstring
+            self._blas_limited = True
         choice = self.choose()
         if torch.get_num_threads() != choice.threads:
             torch.set_num_threads(choice.threads)

@@ -473,6 +473,9 @@ def run_scene(options: SceneOptions, command_line: str, echo=typer.echo) -> Path
         return None
     check_viewer_ready(options)
     start = time.perf_counter()
+    from goalflow_core.compute.thread_policy import ThreadPolicy
+
+    ThreadPolicy().apply()  # the batch workers' thread rule: fewer threads where other work holds the cores
     loaded = load_scene(options, echo)
     replan = with_sensitivity(options, scene_replan(options, loaded, recording_params(options, loaded),
                                                     command_line), echo)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from goalflow_core.batch import Backend, ItemOutcome, LocalPool
+from goalflow_core.compute.thread_policy import ThreadPolicy
 from goalflow_core.data.fileio import describe_write_error, remove_stale_temps
 from goalflow_core.errors import OutputError
 from goalflow_core.metrics.pdm import MetricsConfig
@@ -71,7 +72,8 @@ class RecordJob:
         plan_changes: PlanParams fields to change from the model config's defaults.
         out_dir: where `<token>.rrd` files go.
         with_metrics: score trajectories when a map exists.
-        torch_threads: intra-op threads per worker (None: torch's default).
+        torch_threads: intra-op threads per worker on a quiet machine (None: the CPUs it may use); each scene
+            takes one fewer for every core other work keeps busy (`goalflow_core.compute.ThreadPolicy`).
         targets: token -> RecordTarget for tokens recorded elsewhere or with a note (e.g. triage's worst scenes).
         command_line: what the recordings' summaries name as the command.
         goal_scores_out: also write each scene's navi logits as the release's per-token goal-score files here
@@ -94,11 +96,8 @@ class RecordJob:
         return self.targets.get(token) or RecordTarget(self.out_dir / f"{token}.rrd")
 
     def __call__(self) -> RecordSceneFunction:
-        if self.torch_threads is not None:
-            import torch
-
-            torch.set_num_threads(self.torch_threads)
-        return RecordSceneFunction(self, open_dataset(self.data), load_planner(self.model))
+        return RecordSceneFunction(self, open_dataset(self.data), load_planner(self.model),
+                                   ThreadPolicy(self.torch_threads))
 
 
 @dataclass(frozen=True)
@@ -108,8 +107,10 @@ class RecordSceneFunction:
     job: RecordJob
     opened: OpenedDataset
     model: LoadedPlanner
+    threads: ThreadPolicy = field(default_factory=ThreadPolicy)
 
     def __call__(self, token: str) -> tuple[Path, int]:
+        self.threads.apply()
         session = open_loaded_scene(self.opened, token, self.model, self.job.metrics_config)
         params = session.default_params(**dict(self.job.plan_changes))
         planned = plan_scene(session, params, with_metrics=self.job.with_metrics)
@@ -133,7 +134,7 @@ class _Loaded:
     def __call__(self) -> RecordSceneFunction:
         opened = self.opened if self.opened is not None else open_dataset(self.job.data)
         model = self.model if self.model is not None else load_planner(self.job.model)
-        return RecordSceneFunction(self.job, opened, model)
+        return RecordSceneFunction(self.job, opened, model, ThreadPolicy(self.job.torch_threads))
 
 
 @dataclass(frozen=True)

@@ -231,6 +231,7 @@ def _log_replan_streams(rec: Recording, replan: Replan) -> None:
     result, goal_scores = replan.result, replan.planned.encoding.goal_scores
     at = streams.scene_time(replan.scene, replan.index)
     if goal_scores is not None and result.goal_final_score is not None:
-        streams.log_score_map(rec, "final", goal_scores.vocabulary, result.goal_final_score, at)
+        # recoloured only: the scene's streams (replan 0, or this re-plan's own scene) hold the cloud's points
+        streams.log_score_map(rec, "final", None, result.goal_final_score, at)
     streams.log_param_scalars(rec, param_scalars(result.params), at)
     streams.log_replan_summary(rec, replan_summary_markdown(replan), at)

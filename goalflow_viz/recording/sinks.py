@@ -99,6 +99,10 @@ def memory_recording(recording_id: str | None = None, *, what: str = "the record
     bytes turns a full disk into an ordinary OSError from our own write.
     """
     rec = new_recording(recording_id, send_properties=send_properties)
+    # A finished file has the recording's own timelines (frame, timestamp, denoise_step, replan); Rerun's automatic
+    # `log_time` (when each row was logged, within a second of the file's start) would add a column to every chunk
+    # and to the footer's manifest, ~1.5 % of a demo scene's file.
+    rec.set_log_time_enabled(False)
     stream = rec.binary_stream()
     out: list[bytes] = []
     try:

@@ -103,6 +103,15 @@ def _frame_time(rec: rr.RecordingStream, frame_index: int, timestamp_us: int) ->
     set_time(rec, StreamTime(frame_index, timestamp_us))
 
 
+def _clear_stale(rec: rr.RecordingStream, entity: str, at: StreamTime) -> None:
+    """Clear what an earlier re-plan may have drawn on `entity` (an interactive recording, `at.replan` set).
+
+    A batch recording logs each entity once, so there is nothing to clear: a Clear there would only add a chunk
+    (and its columns in the file's footer, ~2.5 kB) to an entity that holds no data."""
+    if at.replan is not None:
+        rec.log(entity, rr.Clear(recursive=False))
+
+
 def _strips(strips: object, colour: tuple[int, ...], width: float, **extra: object) -> rr.LineStrips3D:
     """Line strips of one colour, `width` UI points wide."""
     return rr.LineStrips3D(strips, colors=[colour], radii=rr.Radius.ui_points(width), **extra)
@@ -405,14 +414,19 @@ def score_values(scores: GoalScores) -> dict[str, np.ndarray]:
 
 
 def log_score_map(
-    rec: rr.RecordingStream, kind: str, vocabulary: np.ndarray, values: np.ndarray, at: StreamTime,
+    rec: rr.RecordingStream, kind: str, vocabulary: np.ndarray | None, values: np.ndarray, at: StreamTime,
 ) -> colourmaps.ValueRange:
     """One score map: the whole vocabulary (N, 3) coloured by `values` (N,) on the ground, the values attached for
-    hovering. Returns the colour range (the legend's)."""
+    hovering. Returns the colour range (the legend's).
+
+    `vocabulary` None: only the colours and the values of an entity whose points this recording holds already
+    (an interactive re-plan recolours the scene's cloud; the viewer's latest-at takes the points from the scene's
+    row), so each re-plan does not carry the N x 3 positions again (8192 points: 98 kB)."""
     set_time(rec, at)
     colours, span = colourmaps.colour_values(values, palette.SCORE_COLOURMAP, palette.SCORE_LOWER_PERCENTILE)
-    rec.log(paths.score_map(kind), rr.Points3D(poses_to_points(vocabulary, GOAL_Z), colors=colours, radii=0.25),
-            rr.AnyValues(score=np.asarray(values, dtype=np.float32)))
+    points = (rr.Points3D.from_fields(colors=colours) if vocabulary is None
+              else rr.Points3D(poses_to_points(vocabulary, GOAL_Z), colors=colours, radii=0.25))
+    rec.log(paths.score_map(kind), points, rr.AnyValues(score=np.asarray(values, dtype=np.float32)))
     return span
 
 
@@ -437,12 +451,12 @@ def log_goal_markers(
         rec.log(paths.GOAL_SELECTED, rr.Points3D(goal, colors=[palette.GOAL.colour], radii=0.8,
                                                  labels=[f"goal ({result.goal_source.value})"]))
     else:
-        rec.log(paths.GOAL_SELECTED, rr.Clear(recursive=False))
+        _clear_stale(rec, paths.GOAL_SELECTED, at)
     if vocabulary is not None and len(result.top_k_indices):
         top = poses_to_points(np.asarray(vocabulary)[np.asarray(result.top_k_indices)], GOAL_Z + 0.03)
         rec.log(paths.GOAL_TOP_K, rr.Points3D(top, colors=[palette.TOP_K.colour], radii=0.45))
     else:
-        rec.log(paths.GOAL_TOP_K, rr.Clear(recursive=False))
+        _clear_stale(rec, paths.GOAL_TOP_K, at)
     if ground_truth_goal is not None:
         gt = np.array([[ground_truth_goal[0], ground_truth_goal[1], GOAL_Z + 0.05]], dtype=np.float32)
         rec.log(paths.GOAL_GROUND_TRUTH,
@@ -454,7 +468,8 @@ def log_plan(rec: rr.RecordingStream, result: PlanResult, decision: str, at: Str
     (`decision`: markdown at `paths.PLAN_DECISION`).
 
     Each strip entity carries its poses (`pose_components`, times 0.5..4.0 s); the sample batches also carry
-    `sample_index`. A trajectory that does not exist (shadow off) is cleared, poses included.
+    `sample_index`. A trajectory that does not exist (shadow off) is cleared, poses included, where an earlier
+    re-plan may have drawn it (`_clear_stale`); a batch recording leaves it out.
     """
     set_time(rec, at)
     samples = poses_to_points(result.samples, TRAJECTORY_Z)  # (M, 8, 3)
@@ -472,14 +487,14 @@ def log_plan(rec: rr.RecordingStream, result: PlanResult, decision: str, at: Str
                                                    labels=["shadow"]),
                 _poses(result.shadow, PLAN_POSE_TIMES_S))
     else:
-        rec.log(paths.PLAN_SHADOW, rr.Clear(recursive=False))
+        _clear_stale(rec, paths.PLAN_SHADOW, at)
     shadow_samples = getattr(result, "shadow_samples", None)
     if shadow_samples is not None:
         strips = poses_to_points(shadow_samples, TRAJECTORY_Z)
         rec.log(paths.PLAN_SHADOW_SAMPLES, _strips(strips, palette.rgba(palette.SHADOW_SAMPLES), 0.8),
                 _poses(shadow_samples, PLAN_POSE_TIMES_S, np.arange(len(shadow_samples))))
     else:
-        rec.log(paths.PLAN_SHADOW_SAMPLES, rr.Clear(recursive=False))
+        _clear_stale(rec, paths.PLAN_SHADOW_SAMPLES, at)
     which = "shadow" if result.used_shadow else "chosen"
     output = poses_to_points(result.output, TRAJECTORY_Z + 0.03)[None]
     provisional = " (provisional)" if result.provisional else ""
@@ -498,7 +513,7 @@ def log_reference_plan(
     set_time(rec, at)
     if result is None:
         for entity in (paths.PLAN_REFERENCE_OUTPUT, paths.PLAN_REFERENCE_CHOSEN):  # each, as the pose reader sees
-            rec.log(entity, rr.Clear(recursive=False))
+            _clear_stale(rec, entity, at)
         return
     which = "shadow" if result.used_shadow else "chosen"
     output = poses_to_points(result.output, TRAJECTORY_Z + 0.035)[None]
@@ -513,7 +528,7 @@ def log_reference_plan(
                                 labels=[f"{label}: chosen"]),
                 _poses(result.chosen, PLAN_POSE_TIMES_S))
     else:
-        rec.log(paths.PLAN_REFERENCE_CHOSEN, rr.Clear(recursive=False))
+        _clear_stale(rec, paths.PLAN_REFERENCE_CHOSEN, at)
 
 
 def log_sample_outcomes(
@@ -534,7 +549,7 @@ def log_sample_outcomes(
     for group in paths.OUTCOMES:
         index = np.flatnonzero(outcome == group)
         if len(index) == 0:
-            rec.log(paths.plan_outcome(group), rr.Clear(recursive=False))
+            _clear_stale(rec, paths.plan_outcome(group), at)
             continue
         values = {name: np.asarray(v, dtype=np.float32)[index] for name, v in sub_metrics.items()}
         group_labels = None if labels is None else [str(labels[i]) for i in index]

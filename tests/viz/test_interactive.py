@@ -128,7 +128,9 @@ def test_initial_plan_encodes_once_and_logs_replan_one(session: InteractiveSessi
     for entity in (paths.camera("CAM_F0"), paths.LIDAR, paths.BEV_SEMANTIC, paths.score_map("final")):
         stamps = [r for b in rec.batches[entity] if paths.TIMELINE_REPLAN in b.schema.names
                   for r in b.column(paths.TIMELINE_REPLAN).to_pylist()]
-        assert stamps[0] == 0, entity
+        # by time, not stream order: a re-plan's recoloured score cloud (colours and scores, no points) is a
+        # chunk of its own, which the stream may hold before the scene's
+        assert min(stamps) == 0, entity
     assert rec.timeline_values(paths.TIMELINE_REPLAN) == {0, 1}
     summary = rec.last(paths.SUMMARY, "TextDocument:text")[0]
     assert f"## Scene `{token}`" in summary and "sigma 0.1, steps 2, samples 8" in summary
