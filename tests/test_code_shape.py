@@ -62,5 +62,6 @@ def test_rerun_is_called_only_by_streams_blueprint_and_the_sinks() -> None:
                 continue
             if not in_docstring and uses.search(line):
                 offenders.append(f"{rel}:{number}: {line.strip()}")
-    # the recorded-pose reader reads files with Rerun's reader: reading, not logging
-    assert [o for o in offenders if not o.startswith("recording/trajectory_poses.py")] == []
+    # the recorded-pose reader and the size measure read files with Rerun's reader: reading, not logging
+    readers = ("recording/trajectory_poses.py", "recording/rrd_size.py")
+    assert [o for o in offenders if not o.startswith(readers)] == []
