@@ -9,7 +9,7 @@ Reports, for one scene:
   largest entities;
 and `goalflow-viz record` over --record-scenes scenes: seconds per scene in steady state (process start-up and each
 worker's first scene left out: the window from the k-th to the last recording written, k = workers, by the files'
-modification times) for 1 process and 2 workers (one torch thread per process, as `record` runs), interleaved
+modification times) for 1 process and 2 workers (each scene on the thread rule's count, as `record` runs), interleaved
 --record-repeats times; the 2-worker throughput against the 1-process run of the same repeat; each run's per-scene
 model floor (encode + plan + scoring context + metrics, from the recordings' own summaries) and the
 `.rrd` / sensor-bytes ratio of every recorded scene. The load average is printed beside every figure: on a shared
@@ -262,8 +262,8 @@ def main() -> None:
         tokens = re.findall(r"^([0-9a-f]{16})\s", listing.stdout, re.M)[: args.record_scenes]
         before = load()
         stages = stage_cpu_ms(spec, tokens[: args.stage_scenes + 1], {"keep_denoise_steps": True})
-        print(f"\nCPU ms per scene of each stage, this process as `record` runs it (1 torch thread, 1 BLAS "
-              f"thread), {args.stage_scenes} scenes after one warm-up; {before} / {load()}")
+        print(f"\nCPU ms per scene of each stage, this process as `record` runs it (the thread rule's count "
+              f"per scene, BLAS on 1 thread), {args.stage_scenes} scenes after one warm-up; {before} / {load()}")
         print("| " + " | ".join(stages) + " | total |\n|" + "---|" * (len(stages) + 1))
         print("| " + " | ".join(f"{ms:.1f}" for ms in stages.values()) + f" | {sum(stages.values()):.1f} |")
         floor = sum(stages[stage] for stage in ("encode", "plan", "scoring context", "metrics"))
@@ -276,9 +276,9 @@ def main() -> None:
                 label = "1 process" if workers == 1 else f"{workers} workers"
                 runs.append(record_run(f"{label} (#{repeat + 1})", tokens, flags, workdir / f"rec{workers}-{repeat}",
                                        workers, dataset))
-        print(f"\n`goalflow-viz record` of {len(tokens)} scenes, one torch thread per process (steady state: from "
-              "the k-th recording written to the last, k = workers; floor: encode + plan + scoring context + metrics "
-              "per scene, median, from the recordings' own timings)")
+        print(f"\n`goalflow-viz record` of {len(tokens)} scenes, each scene on the thread rule's count (steady "
+              "state: from the k-th recording written to the last, k = workers; floor: encode + plan + scoring "
+              "context + metrics per scene, median, from the recordings' own timings)")
         print("| run | wall s (start-up incl.) | CPU s | steady s/scene | scenes/s | floor ms | "
               "steady / floor | .rrd / sensor bytes (median, max) | load before / after |")
         print("|---|---|---|---|---|---|---|---|---|")
