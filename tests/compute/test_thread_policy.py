@@ -9,7 +9,6 @@ import threading
 import time
 from dataclasses import replace
 
-import numpy as np
 import pytest
 import torch
 
@@ -25,19 +24,7 @@ from goalflow_core.compute.pair_runner import PairRunner
 from goalflow_core.compute.thread_policy import ThreadPolicy
 from goalflow_core.model.flow_cache import FlowCache
 from goalflow_core.model.types import PlanResult
-from tests.model.planner_fixtures import random_inputs, small_planner
-
-FIELDS = ("samples", "chosen", "output", "shadow", "shadow_samples", "selection_scores", "denoise_steps")
-
-
-def _assert_same(a: PlanResult, b: PlanResult) -> None:
-    for name in FIELDS:
-        x, y = getattr(a, name), getattr(b, name)
-        assert (x is None) == (y is None), name
-        if x is not None:
-            assert np.array_equal(x, y), name
-    assert (a.chosen_index, a.used_shadow, a.output_reason, a.shadow_deviation, a.provisional) == (
-        b.chosen_index, b.used_shadow, b.output_reason, b.shadow_deviation, b.provisional)
+from tests.model.planner_fixtures import assert_same_plan, random_inputs, small_planner
 
 
 def test_the_rule_gives_up_one_thread_per_core_that_other_work_takes() -> None:
@@ -161,7 +148,7 @@ def test_adaptive_threads_concurrent_flows_and_the_progressive_stage_leave_the_f
         for progressive in (False, True):
             threads, result = _on_new_thread(lambda p=progressive: adapted(p))
             assert threads == 1  # the neighbour took a core
-            _assert_same(result, reference)
+            assert_same_plan(result, reference)
     finally:
         neighbour.kill()
         neighbour.wait()
@@ -170,10 +157,10 @@ def test_adaptive_threads_concurrent_flows_and_the_progressive_stage_leave_the_f
             torch.set_num_threads(n)
             return paired.plan(encoding, params)
 
-        _assert_same(_on_new_thread(fixed), reference)
+        assert_same_plan(_on_new_thread(fixed), reference)
     cache = FlowCache()
     first = paired.plan(encoding, params, cache)  # both flows stored by the pair, then reused
     again = paired.plan(encoding, params, cache)
-    _assert_same(first, reference)
-    _assert_same(again, reference)
+    assert_same_plan(first, reference)
+    assert_same_plan(again, reference)
     assert set(again.reused_flows) == {"flow", "shadow_flow"}

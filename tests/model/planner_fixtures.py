@@ -5,13 +5,14 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from goalflow_core.model.config import GoalFlowConfig
 from goalflow_core.model.goal import GoalModuleConfig
 from goalflow_core.model.goalflow import GoalFlowNaviModel, GoalFlowTrajModel
 from goalflow_core.model.planner import GoalFlowPlanner
-from goalflow_core.model.types import ModelInputs
+from goalflow_core.model.types import ModelInputs, PlanResult
 from goalflow_core.model.vocabulary import synthetic_vocabulary
 
 
@@ -37,3 +38,17 @@ def random_inputs(config: GoalFlowConfig, seed: int) -> ModelInputs:
         lidar=(torch.rand(1, 1, 256, 256, generator=gen) > 0.97).float(),
         status=torch.tensor([[0.0, 1.0, 0.0, 0.0, 6.0, 0.1, 0.2, 0.0]]) + 0.1 * seed,
     )
+
+
+PLAN_ARRAYS = ("samples", "chosen", "output", "shadow", "shadow_samples", "selection_scores", "denoise_steps")
+
+
+def assert_same_plan(a: PlanResult, b: PlanResult) -> None:
+    """Two plans are the same bits: every array, the pick, the output's reason and the stage."""
+    for name in PLAN_ARRAYS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert (x is None) == (y is None), name
+        if x is not None:
+            assert np.array_equal(x, y), name
+    assert (a.chosen_index, a.used_shadow, a.output_reason, a.shadow_deviation, a.provisional) == (
+        b.chosen_index, b.used_shadow, b.output_reason, b.shadow_deviation, b.provisional)

@@ -16,20 +16,8 @@ from goalflow_core.model.plan_cost import (
     denoiser_flops_per_row,
     provisional_sample_count,
 )
-from goalflow_core.model.types import GoalSource, PlanResult
-from tests.model.planner_fixtures import random_inputs, small_planner
-
-FIELDS = ("samples", "chosen", "output", "shadow", "shadow_samples", "selection_scores", "denoise_steps")
-
-
-def _assert_same(a: PlanResult, b: PlanResult) -> None:
-    for name in FIELDS:
-        x, y = getattr(a, name), getattr(b, name)
-        assert (x is None) == (y is None), name
-        if x is not None:
-            assert np.array_equal(x, y), name
-    assert (a.chosen_index, a.used_shadow, a.output_reason, a.shadow_deviation) == (
-        b.chosen_index, b.used_shadow, b.output_reason, b.shadow_deviation)
+from goalflow_core.model.types import GoalSource
+from tests.model.planner_fixtures import assert_same_plan, random_inputs, small_planner
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +34,7 @@ def test_final_result_equals_plan_and_provisional_uses_the_first_rows(setup) -> 
     results = list(planner.plan_progressive(encoding, params, provisional_samples=8))
     assert [r.provisional for r in results] == [True, False]
     provisional, final = results
-    _assert_same(final, plain)
+    assert_same_plan(final, plain)
     assert final.stage_label == "32 samples" and provisional.stage_label == "provisional: 8 of 32 samples"
     assert provisional.samples.shape == (8, 8, 3) and provisional.shadow_samples.shape == (8, 8, 3)
     assert provisional.params == params and 0 <= provisional.chosen_index < 8
@@ -61,7 +49,7 @@ def test_every_goal_source_and_denoise_steps_stay_exact(setup) -> None:
                     {"goal_source": GoalSource.OVERRIDE, "goal_override_xy": (12.0, -2.0)}):
         p = replace(params, **changes)
         *_, final = planner.plan_progressive(encoding, p, provisional_samples=8)
-        _assert_same(final, planner.plan(encoding, p))
+        assert_same_plan(final, planner.plan(encoding, p))
     first = next(planner.plan_progressive(encoding, replace(params, keep_denoise_steps=True), provisional_samples=8))
     assert first.provisional and first.denoise_steps.shape == (params.steps + 1, 8, 8, 3)
 
@@ -74,13 +62,13 @@ def test_flow_cache_interplay(setup) -> None:
     assert provisional.provisional and len(cache) == 0  # partial runs are never stored
     final = next(stream)
     assert len(cache) == 2 and final.reused_flows == ()
-    _assert_same(final, planner.plan(encoding, params))
+    assert_same_plan(final, planner.plan(encoding, params))
 
     estimate = planner.estimate_plan(encoding, params, cache)
     assert estimate.flows_to_run == 0 and estimate.full_ms == 0 and not estimate.progressive
     again = list(planner.plan_progressive(encoding, params, cache))  # all cached: no provisional stage
     assert len(again) == 1 and again[0].reused_flows == ("flow", "shadow_flow")
-    _assert_same(again[0], final)
+    assert_same_plan(again[0], final)
 
     forced = next(planner.plan_progressive(encoding, params, cache, provisional_samples=8))
     assert forced.provisional and np.array_equal(forced.samples, final.samples[:8])  # sliced from the cached run
