@@ -223,7 +223,7 @@ ProvisionalSamplesOption = Annotated[int | None, typer.Option(
     "--provisional-samples", min=0, metavar="K",
     help="Show a slow re-plan first as the plan of the first K samples of the same seeded noise (labelled "
          "provisional on the page and in Rerun), then the exact full plan. Default: K from the plan's measured cost, "
-         "whenever a re-plan would take over 40 ms (the demo config's sigma slider, the official model); 0: one "
+         "whenever a re-plan would take over 35 ms (the demo config's sigma slider, the official model); 0: one "
          "stage, always.")]
 METRICS_VERSIONS = ("v1.1", "v1.0", "v2.2")  # every version a command may take (ScoringOptions.ACCEPTED says which)
 BOTH_VERSIONS = "both"  # triage only: every scene scored under v2.2 and v1.1 in one pass
