@@ -76,8 +76,9 @@ class Contention:
 
     def describe(self) -> str:
         others = "unknown" if math.isnan(self.others_mean) else f"{self.others_mean:.2f}"
+        readings = "reading" if self.samples == 1 else "readings"
         return (f"{self.cpus} CPUs, other runnable tasks {others} on average, steal {100 * self.steal_share:.0f} % "
-                f"({self.samples} readings)")
+                f"({self.samples} {readings})")
 
 
 def threads_for(contention: Contention, wanted: int) -> int:
