@@ -1,9 +1,12 @@
 """How many intra-op threads the next plan gets: the rule of `cpu_share`, applied to torch on the calling thread.
 
 Shared by the interactive re-plan worker (`goalflow_viz.interactive`) and the batch workers (record, triage,
-eval): each asks `ThreadPolicy.apply()` before a plan. The thread count never changes a result: every op the
-planner runs gives the same bits on one thread as on several (`tests/compute/test_thread_policy.py` checks a plan
-both ways), so adapting is a matter of speed only.
+eval): each asks `ThreadPolicy.apply()` before a plan. The thread count never changes a plan: the denoiser's and
+the scorer's ops give the same bits on one thread as on several (`tests/compute/test_thread_policy.py` checks a
+plan both ways), so adapting is a matter of speed there. The encode is not bit-stable across thread counts
+everywhere: on the demo config only the display-only BEV semantic logits move (by at most 3.8e-6 over six demo
+scenes, no class flips), on the official config the perception trunks' convolutions too (~8e-6 on the agent
+states): float rounding of a reduction split another way, which a plan then starts from.
 
 `torch.set_num_threads` sets the OpenMP team size of the calling thread (libgomp keeps it per thread), so a
 policy applied on a worker thread leaves the main thread's count alone.
@@ -55,7 +58,7 @@ class ThreadPolicy:
 
     Args:
         wanted: threads on a quiet machine (default: the CPUs this process may use).
-        adaptive: False always sets `wanted` (`--threads N` on a command: the user decides).
+        adaptive: False always sets `wanted` (a count the caller fixes, e.g. a benchmark's baseline).
         window: the readings to decide from (default: the last second's). A worker that waits calls `observe()`
             now and then, so the window is full when a request comes.
 
