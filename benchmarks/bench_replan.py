@@ -58,6 +58,7 @@ import viser
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from goalflow_core.compute.cpu_share import contention_of, read_cpu_share  # noqa: E402
 from goalflow_core.compute.pair_runner import PairRunner  # noqa: E402
 from goalflow_core.compute.thread_policy import ThreadPolicy  # noqa: E402
 from goalflow_core.model.types import GoalSource  # noqa: E402
@@ -237,20 +238,6 @@ def measure_conditions(app: InteractiveSession, client: object | None, slider: s
     return records
 
 
-def cpu_steal_ticks() -> tuple[int, int]:
-    """(steal, total) jiffies of all CPUs from /proc/stat; (0, 0) where there is none."""
-    try:
-        fields = [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
-    except (OSError, ValueError, IndexError):
-        return 0, 0
-    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
-
-
-def steal_percent(start: tuple[int, int], end: tuple[int, int]) -> float:
-    total = end[1] - start[1]
-    return float("nan") if total <= 0 else 100.0 * (end[0] - start[0]) / total
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=40)
@@ -308,7 +295,7 @@ def main() -> None:
         if slider == "goal":  # the override needs its goal source first (one re-plan, not measured)
             app.plan_controls.goal_source.value = GoalSource.OVERRIDE.value
             assert app.wait_idle(120)
-        steal_start = cpu_steal_ticks()
+        steal_start = read_cpu_share()
         if args.neighbour:
             neighbours = Neighbours(args.neighbour)
             try:
@@ -337,7 +324,8 @@ def main() -> None:
             ratios = np.array([r["total"] / r["baseline"] for r in records])
             tables[slider]["total / baseline"] = {"median": float(np.median(ratios)),
                                                   "p90": float(np.percentile(ratios, 90))}
-        tables[slider]["steal %"] = {"median": steal_percent(steal_start, cpu_steal_ticks()), "p90": float("nan")}
+        steal = contention_of([steal_start, read_cpu_share()]).steal_share
+        tables[slider]["steal %"] = {"median": 100.0 * steal, "p90": float("nan")}
         app.plan_controls.goal_source.value = GoalSource.PREDICTED.value
         assert app.wait_idle(120)
 
